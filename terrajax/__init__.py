@@ -1,0 +1,20 @@
+"""terrajax: differentiable terramechanics of planetary rovers on loose, sloped soil.
+
+The model of Inotsume et al. (J. Field Robotics 2013), specified in MODEL.md. SI units and
+radians throughout.
+"""
+
+from ._params import Soil as Soil
+from ._params import Wheel as Wheel
+from ._quadrature import Quadrature as Quadrature
+from ._sidewall import VALIDITY_LIMIT as VALIDITY_LIMIT
+from ._sidewall import wall_resistance as wall_resistance
+from ._wheel import ContactForces as ContactForces
+from ._wheel import StressField as StressField
+from ._wheel import bottom_forces as bottom_forces
+from ._wheel import contact_forces as contact_forces
+from ._wheel import sidewall_forces as sidewall_forces
+from ._wheel import stress_field as stress_field
+from ._wheel import wheel_forces as wheel_forces
+
+__version__ = "0.1.0"

@@ -1,0 +1,136 @@
+"""Bottom stresses of an inclined rigid wheel on soil and their integrals (Eq. 10–25).
+
+Geometry (MODEL.md): the sinkage across the width is h'(y) = hc + y·tanγ, y ∈ [−b/2, b/2]
+(y positive toward uphill); the wheel touches soil on the interval [y_lo, y_hi] where h' > 0.
+Each slice y has entry angle θf = acos(1 − h'/r), exit angle θr = −acos(1 − λ(s)·h'/r) and
+maximum-stress angle θm = (a0 + a1·s)·θf.
+
+Integration runs over the true contact region: Gauss–Legendre in y over [y_lo, y_hi], and in θ
+over the two smooth pieces [θr, θm] and [θm, θf] of every slice, so the forces are smooth in
+sinkage, contact angle and slip. Singular points (|v| = 0, j = 0, cosθ − cosθf = 0, h' = 0)
+are guarded with the double-`where` pattern so no gradient is NaN.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from ._params import Soil, Wheel
+from ._quadrature import Quadrature, map_nodes
+
+__all__ = ["contact_geometry", "stresses", "bottom_forces_scalar", "safe_norm", "safe_power",
+           "entry_angle", "slice_angles"]
+
+
+def safe_norm(a, b):
+    """√(a² + b²) with a finite (zero) gradient where a = b = 0."""
+    sq = a * a + b * b
+    positive = sq > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1.0)), 0.0)
+
+
+def safe_power(x, n):
+    """x**n for x ≥ 0 (clamped), with finite gradients at x = 0."""
+    positive = x > 0
+    safe = jnp.where(positive, x, 1.0)
+    return jnp.where(positive, jnp.exp(n * jnp.log(safe)), 0.0)
+
+
+def entry_angle(sinkage, radius):
+    """acos(1 − h/r) for h > 0 (0 where h ≤ 0), with finite gradients everywhere."""
+    u = sinkage / radius
+    inside = u > 0
+    safe = jnp.where(inside, jnp.clip(u, 1e-300, 2.0 - 1e-12), 1.0)
+    return jnp.where(inside, jnp.arccos(1.0 - safe), 0.0)
+
+
+def contact_geometry(soil: Soil, wheel: Wheel, sinkage, slip, contact_angle):
+    """The contact interval and plate dimension for a (scalar) wheel state.
+
+    Returns `(y_lo, y_hi, plate_width)` in m: the contact interval across the width and
+    lw = min(lc, be), lc = r·(sin θf* + sin|θr*|) the chord of the deepest slice.
+    """
+    half = 0.5 * wheel.width
+    tan_g = jnp.tan(contact_angle)
+    nonzero = tan_g != 0
+    crossing = -sinkage / jnp.where(nonzero, tan_g, 1.0)
+    y_lo = jnp.where(tan_g > 0, jnp.clip(crossing, -half, half), -half)
+    y_hi = jnp.where(tan_g < 0, jnp.clip(crossing, -half, half), half)
+    # Level contact (tanγ = 0) touches over the whole width only if hc > 0.
+    y_hi = jnp.where(~nonzero & (sinkage <= 0), y_lo, y_hi)
+    effective_width = y_hi - y_lo
+    deepest = sinkage + half * jnp.abs(tan_g)
+    lam = soil.exit_angle_coefficient(slip)
+    theta_f = entry_angle(deepest, wheel.radius)
+    theta_r = entry_angle(lam * deepest, wheel.radius)
+    chord = wheel.radius * (jnp.sin(theta_f) + jnp.sin(theta_r))
+    plate = jnp.minimum(chord, effective_width)
+    return y_lo, y_hi, plate
+
+
+def slice_angles(soil: Soil, wheel: Wheel, local_sinkage, slip):
+    """(θf, θr, θm) [rad] of the slice with sinkage h'(y) = `local_sinkage` (Eq. 15–16, 18)."""
+    theta_f = entry_angle(local_sinkage, wheel.radius)
+    theta_r = -entry_angle(soil.exit_angle_coefficient(slip) * local_sinkage, wheel.radius)
+    theta_m = (soil.a0 + soil.a1 * slip) * theta_f
+    return theta_f, theta_r, theta_m
+
+
+def stresses(soil: Soil, wheel: Wheel, theta, local_sinkage, slip, slip_angle, plate_width):
+    """Normal and shear stresses (σ, τt, τl) in Pa at wheel angle `theta` [rad] (Eq. 17–25).
+
+    `local_sinkage` is h'(y) of the slice [m]; `plate_width` is lw [m]. Arguments broadcast.
+    Outside [θr, θf] of the slice the stresses are zero.
+    """
+    r = wheel.radius
+    theta_f, theta_r, theta_m = slice_angles(soil, wheel, local_sinkage, slip)
+    span = theta_m - theta_r
+    safe_span = jnp.where(span > 0, span, 1.0)
+    rear = theta < theta_m
+    theta_eq = jnp.where(rear, theta_f - (theta - theta_r) * (theta_f - theta_m) / safe_span,
+                         theta)
+    safe_plate = jnp.where(plate_width > 0, plate_width, 1.0)
+    modulus = soil.c * soil.kc + soil.rho * soil.gravity * safe_plate * soil.kphi
+    sigma = modulus * safe_power(r / safe_plate, soil.n) * safe_power(
+        jnp.cos(theta_eq) - jnp.cos(theta_f), soil.n)
+    # Janosi shear with the Wong–Chiang direction (Eq. 19–25).
+    one_minus_s = 1.0 - slip
+    tan_b = jnp.tan(slip_angle)
+    j_t = r * ((theta_f - theta) - one_minus_s * (jnp.sin(theta_f) - jnp.sin(theta)))
+    j_l = -r * one_minus_s * (theta_f - theta) * tan_b
+    j = safe_norm(j_t, j_l)
+    tau = (soil.c + sigma * jnp.tan(soil.phi)) * (1.0 - jnp.exp(-j / soil.k))
+    v_t = 1.0 - one_minus_s * jnp.cos(theta)
+    v_l = -one_minus_s * tan_b * jnp.ones_like(theta)
+    speed = safe_norm(v_t, v_l)
+    moving = speed > 0
+    inv_speed = jnp.where(moving, 1.0 / jnp.where(moving, speed, 1.0), 0.0)
+    in_contact = (theta > theta_r) & (theta < theta_f) & (local_sinkage > 0) & (plate_width > 0)
+    zero = jnp.zeros_like(sigma)
+    sigma = jnp.where(in_contact, sigma, zero)
+    tau = jnp.where(in_contact, tau, zero)
+    return sigma, tau * v_t * inv_speed, tau * v_l * inv_speed
+
+
+def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_angle,
+                         quadrature: Quadrature):
+    """Bottom forces (Fxb, Fyb, Fzb) [N] for one scalar wheel state (Eq. 10–13).
+
+    Also returns the effective width be [m] and plate dimension lw [m].
+    """
+    r = wheel.radius
+    y_lo, y_hi, plate = contact_geometry(soil, wheel, sinkage, slip, contact_angle)
+    y, w_y = map_nodes(quadrature.n_y, y_lo, y_hi)  # (n_y,)
+    h = sinkage + y * jnp.tan(contact_angle)
+    theta_f, theta_r, theta_m = slice_angles(soil, wheel, h, slip)
+    front, w_front = map_nodes(quadrature.n_theta, theta_m, theta_f)  # (n_y, n_theta)
+    back, w_back = map_nodes(quadrature.n_theta, theta_r, theta_m)
+    theta = jnp.concatenate([back, front], axis=-1)
+    w_theta = jnp.concatenate([w_back, w_front], axis=-1)
+    sigma, tau_t, tau_l = stresses(soil, wheel, theta, h[:, None], slip, slip_angle, plate)
+    cos_t, sin_t = jnp.cos(theta), jnp.sin(theta)
+    weights = r * w_y[:, None] * w_theta
+    fx = jnp.sum(weights * (tau_t * cos_t - sigma * sin_t))
+    fy = jnp.sum(weights * tau_l)
+    fz = jnp.sum(weights * (tau_t * sin_t + sigma * cos_t))
+    return jnp.stack([fx, fy, fz]), y_hi - y_lo, plate

@@ -1,0 +1,220 @@
+"""Parameters as frozen pytrees: soil, wheel (and, in `_rover.py`, the rover).
+
+Every field is in SI units and angles are in radians. Fields are JAX array leaves, so a
+`Soil` can be differentiated (`jax.grad` with respect to a `Soil`) and batched (`jax.vmap`
+over a `Soil` whose leaves carry a leading batch axis).
+
+Validation happens when a parameter object is built from concrete numbers: impossible values
+raise `ValueError` with a sentence naming the field, its value and the allowed range, before
+anything is traced. Values that are tracers (inside `jit`, `vmap` or `grad`) are not checked.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["Soil", "Wheel", "as_float_array", "check_range"]
+
+
+def as_float_array(value):
+    """Convert a number or array to a floating JAX array (tracers pass through)."""
+    if isinstance(value, jax.core.Tracer):
+        return value
+    return jnp.asarray(value, dtype=jnp.result_type(float))
+
+
+def _concrete(value):
+    """The value as a NumPy array, or None when it is a tracer."""
+    if isinstance(value, jax.core.Tracer):
+        return None
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, jax.errors.TracerArrayConversionError):
+        return None
+
+
+def check_range(owner, name, value, low=None, high=None, *, low_open=False, high_open=False,
+                unit=""):
+    """Raise `ValueError` if a concrete `value` lies outside [low, high] (open ends optional).
+
+    `owner` and `name` name the field in the message; `unit` is appended to the numbers.
+    """
+    arr = _concrete(value)
+    if arr is None:
+        return
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{owner}.{name} must be a finite number, got {_fmt(arr)}.")
+    bad = np.zeros(arr.shape, dtype=bool)
+    if low is not None:
+        bad |= (arr <= low) if low_open else (arr < low)
+    if high is not None:
+        bad |= (arr >= high) if high_open else (arr > high)
+    if np.any(bad):
+        lo = "-inf" if low is None else f"{low:g}{unit}"
+        hi = "inf" if high is None else f"{high:g}{unit}"
+        bracket = ("(" if low_open or low is None else "[") + f"{lo}, {hi}" + (
+            ")" if high_open or high is None else "]")
+        raise ValueError(
+            f"{owner}.{name} = {_fmt(arr[bad])}{unit} is outside the allowed range {bracket}."
+        )
+
+
+def _fmt(arr):
+    flat = np.ravel(arr)
+    if flat.size == 1:
+        return f"{flat[0]:g}"
+    return "[" + ", ".join(f"{v:g}" for v in flat[:4]) + (", ...]" if flat.size > 4 else "]")
+
+
+class _Params(eqx.Module):
+    """Common behaviour: `replace` returns a validated copy with some fields changed."""
+
+    def replace(self, **changes):
+        """A copy with the given fields changed (validated like the constructor)."""
+        return dataclasses.replace(self, **changes)
+
+
+class Soil(_Params):
+    """Soil and wheel–soil interface parameters (MODEL.md, Table 3).
+
+    Fields (all scalars, or arrays of one common batch shape when vmapping over soils):
+
+    - `c`: soil cohesion [Pa], ≥ 0.
+    - `phi`: internal friction angle φ [rad], in (0, π/2).
+    - `rho`: soil bulk density ρ [kg/m³], > 0.
+    - `kc`: cohesive Reece modulus [-] (dimensionless).
+    - `kphi`: frictional Reece modulus [-] (dimensionless), ≥ 0.
+    - `n`: sinkage exponent [-], > 0.
+    - `a0`, `a1`: coefficients of the maximum-stress angle θm = (a0 + a1·s)·θf [-].
+    - `k`: Janosi shear deformation modulus [m], > 0.
+    - `ca`: wall–soil adhesion c_a [Pa], ≥ 0.
+    - `delta`: wall–soil (external) friction angle δ [rad], in [0, φ].
+    - `lam`: coefficients of the exit-angle polynomial λ(s) = lam[0] + lam[1]·s + lam[2]·s² + …
+      [-], shape (m,) (a constant λ is allowed: shape (1,)).
+    - `gravity`: gravitational acceleration g [m/s²], > 0.
+    """
+
+    c: jax.Array = eqx.field(converter=as_float_array)
+    phi: jax.Array = eqx.field(converter=as_float_array)
+    rho: jax.Array = eqx.field(converter=as_float_array)
+    kc: jax.Array = eqx.field(converter=as_float_array)
+    kphi: jax.Array = eqx.field(converter=as_float_array)
+    n: jax.Array = eqx.field(converter=as_float_array)
+    a0: jax.Array = eqx.field(converter=as_float_array)
+    a1: jax.Array = eqx.field(converter=as_float_array)
+    k: jax.Array = eqx.field(converter=as_float_array)
+    ca: jax.Array = eqx.field(converter=as_float_array)
+    delta: jax.Array = eqx.field(converter=as_float_array)
+    lam: jax.Array = eqx.field(converter=as_float_array)
+    gravity: jax.Array = eqx.field(converter=as_float_array, default=9.81)
+
+    def __check_init__(self):
+        check_range("Soil", "c", self.c, 0.0, unit=" Pa")
+        check_range("Soil", "phi", self.phi, 0.0, math.pi / 2, low_open=True, high_open=True,
+                    unit=" rad")
+        check_range("Soil", "rho", self.rho, 0.0, low_open=True, unit=" kg/m^3")
+        check_range("Soil", "kc", self.kc)
+        check_range("Soil", "kphi", self.kphi, 0.0)
+        check_range("Soil", "n", self.n, 0.0, low_open=True)
+        check_range("Soil", "a0", self.a0)
+        check_range("Soil", "a1", self.a1)
+        check_range("Soil", "k", self.k, 0.0, low_open=True, unit=" m")
+        check_range("Soil", "ca", self.ca, 0.0, unit=" Pa")
+        check_range("Soil", "gravity", self.gravity, 0.0, low_open=True, unit=" m/s^2")
+        check_range("Soil", "lam", self.lam)
+        delta, phi = _concrete(self.delta), _concrete(self.phi)
+        if delta is not None and phi is not None:
+            check_range("Soil", "delta", delta, 0.0, unit=" rad")
+            if np.any(delta > phi + 1e-12):
+                raise ValueError(
+                    f"Soil.delta = {_fmt(delta)} rad is outside the allowed range [0, phi]: "
+                    f"the wall-soil friction angle cannot exceed phi = {_fmt(phi)} rad."
+                )
+        lam = _concrete(self.lam)
+        if lam is not None and lam.ndim == 0:
+            raise ValueError("Soil.lam must be a sequence of polynomial coefficients, "
+                             "e.g. (0.8151, -1.9494, 2.1033); got a single number. "
+                             "Use (value,) for a constant exit-angle coefficient.")
+
+    @classmethod
+    def toyoura(cls, **overrides) -> Soil:
+        """Toyoura sand with the El-Dorado-II-A wheel (Table 3), λ(s) of MODEL.md.
+
+        Keyword arguments override fields, e.g. `Soil.toyoura(delta=0.2, ca=200.0)`.
+        """
+        values = dict(
+            c=0.0,
+            phi=math.radians(38.0),
+            rho=1490.0,
+            kc=0.0,
+            kphi=122.73,
+            n=1.703,
+            a0=0.40,
+            a1=0.15,
+            k=0.0283,
+            ca=0.0,
+            delta=0.0,
+            lam=(0.8151, -1.9494, 2.1033),
+            gravity=9.81,
+        )
+        values.update(overrides)
+        return cls(**values)
+
+    @classmethod
+    def cohesive_sand(cls, **overrides) -> Soil:
+        """An illustrative cohesive, adhesive sand (not from the paper; used in tests).
+
+        c = 800 Pa, φ = 33°, c_a = 400 Pa, δ = 18°, constant λ = 0.6.
+        """
+        values = dict(c=800.0, phi=math.radians(33.0), rho=1600.0, kc=50.0, kphi=150.0,
+                      n=1.2, a0=0.40, a1=0.20, k=0.015, ca=400.0, delta=math.radians(18.0),
+                      lam=(0.6,), gravity=9.81)
+        values.update(overrides)
+        return cls(**values)
+
+    @classmethod
+    def regolith_simulant(cls, **overrides) -> Soil:
+        """An illustrative lunar-regolith-simulant-like soil (not from the paper; in tests).
+
+        c = 600 Pa, φ = 36°, c_a = 250 Pa, δ = 22°, λ(s) = 0.7 − s + s².
+        """
+        values = dict(c=600.0, phi=math.radians(36.0), rho=1650.0, kc=30.0, kphi=250.0,
+                      n=1.0, a0=0.35, a1=0.25, k=0.012, ca=250.0, delta=math.radians(22.0),
+                      lam=(0.7, -1.0, 1.0), gravity=9.81)
+        values.update(overrides)
+        return cls(**values)
+
+    def exit_angle_coefficient(self, slip):
+        """λ(s), the exit-angle coefficient at slip ratio `slip` [-] (MODEL.md §Bottom)."""
+        return jnp.polyval(jnp.flip(self.lam, axis=-1), slip)
+
+
+class Wheel(_Params):
+    """A rigid cylindrical wheel.
+
+    - `radius`: wheel radius r [m], > 0.
+    - `width`: wheel width b [m], > 0.
+    """
+
+    radius: jax.Array = eqx.field(converter=as_float_array)
+    width: jax.Array = eqx.field(converter=as_float_array)
+
+    def __check_init__(self):
+        check_range("Wheel", "radius", self.radius, 0.0, low_open=True, unit=" m")
+        check_range("Wheel", "width", self.width, 0.0, low_open=True, unit=" m")
+
+    @classmethod
+    def el_dorado_2a(cls) -> Wheel:
+        """The El-Dorado-II-A wheel: ϕ200 × 100 mm (Table 1, Table 3)."""
+        return cls(radius=0.10, width=0.10)
+
+    @classmethod
+    def el_dorado_2b(cls) -> Wheel:
+        """The El-Dorado-II-B wheel: ϕ208 × 100 mm (Table 4)."""
+        return cls(radius=0.104, width=0.10)

@@ -1,0 +1,74 @@
+"""The one quadrature module: Gauss–Legendre rules and the discretisation sizes.
+
+Every integral in terrajax (bottom stresses over θ and y, sidewall pressure along the chord)
+goes through `gauss_legendre` and `integrate`, so a change of rule is made in one place.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["Quadrature", "gauss_legendre", "map_nodes"]
+
+
+class Quadrature(eqx.Module):
+    """Discretisation sizes of the wheel–soil integrals (static: they fix array shapes).
+
+    - `n_y`: Gauss–Legendre nodes across the contact width [y_lo, y_hi].
+    - `n_theta`: nodes on each of the two smooth pieces of a slice, [θr, θm] and [θm, θf].
+    - `n_wall`: nodes along each sidewall chord, θ ∈ [−θf,face, θf,face].
+    - `n_mu`: grid points of the failure-plane angle µ before the local refinement.
+    - `n_refine`: safeguarded Newton steps that polish µ* after the grid search.
+
+    The defaults were chosen by the convergence study in `experiments/convergence.py`
+    (results in `benchmarks/README.md`): every force component agrees with a converged
+    reference to better than 0.1 % of Fz over the acceptance domain.
+    """
+
+    n_y: int = eqx.field(static=True, default=6)
+    n_theta: int = eqx.field(static=True, default=6)
+    n_wall: int = eqx.field(static=True, default=6)
+    n_mu: int = eqx.field(static=True, default=12)
+    n_refine: int = eqx.field(static=True, default=2)
+
+    def __check_init__(self):
+        for name in ("n_y", "n_theta", "n_wall", "n_mu"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 2:
+                raise ValueError(f"Quadrature.{name} must be an integer >= 2, got {value!r}.")
+        if not isinstance(self.n_refine, int) or self.n_refine < 0:
+            raise ValueError(f"Quadrature.n_refine must be an integer >= 0, got {self.n_refine!r}.")
+
+    @classmethod
+    def reference(cls) -> Quadrature:
+        """A converged rule (used as the reference of the convergence study)."""
+        return cls(n_y=48, n_theta=48, n_wall=48, n_mu=64, n_refine=4)
+
+
+@functools.lru_cache(maxsize=None)
+def _gauss_legendre_np(n: int):
+    x, w = np.polynomial.legendre.leggauss(n)
+    return x, w
+
+
+def gauss_legendre(n: int):
+    """Nodes and weights of the n-point Gauss–Legendre rule on [−1, 1] (NumPy, float64)."""
+    return _gauss_legendre_np(n)
+
+
+def map_nodes(n: int, lower, upper):
+    """Gauss–Legendre nodes and weights mapped to [lower, upper].
+
+    `lower`, `upper` are arrays of a common shape S; returns `(nodes, weights)` of shape S + (n,).
+    """
+    x, w = gauss_legendre(n)
+    lower = jnp.asarray(lower)[..., None]
+    upper = jnp.asarray(upper)[..., None]
+    half = 0.5 * (upper - lower)
+    nodes = lower + half * (jnp.asarray(x, dtype=half.dtype) + 1.0)
+    weights = half * jnp.asarray(w, dtype=half.dtype)
+    return nodes, weights

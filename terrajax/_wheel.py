@@ -1,0 +1,225 @@
+"""Wheel forces: bottom stresses plus sidewall earth pressure (Eq. 9, 26–31, MODEL.md).
+
+Public entry points broadcast over the leading dimensions of the state arguments (sinkage,
+slip, slip angle, contact angle, slope) and work under `jit`, `vmap`, `grad` and `jacfwd`.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._contact import bottom_forces_scalar, entry_angle, stresses
+from ._params import Soil, Wheel, _concrete, as_float_array
+from ._quadrature import Quadrature, map_nodes
+from ._sidewall import VALIDITY_LIMIT, _optimal_resistance, wedge_validity
+
+__all__ = ["ContactForces", "contact_forces", "wheel_forces", "bottom_forces",
+           "sidewall_forces", "stress_field", "StressField"]
+
+DEFAULT_QUADRATURE = Quadrature()
+
+
+class ContactForces(eqx.Module):
+    """The force breakdown of a wheel in the wheel frame; leading shape S of the inputs.
+
+    - `total`: (Fx, Fy, Fz) [N], shape S + (3,): bottom + sidewall (Eq. 9).
+    - `bottom`: bottom forces (Fxb, Fyb, Fzb) [N], shape S + (3,) (Eq. 10–13).
+    - `sidewall`: sidewall forces (Fxs, Fys, Fzs) [N], shape S + (3,) (Eq. 31).
+    - `passive_face`, `active_face`: Fsp and Fsa [N], shape S (Eq. 28–30).
+    - `effective_width`: be, the contact width across the wheel [m], shape S.
+    - `plate_width`: lw = min(lc, be) [m], shape S.
+    - `wall_validity`: the passive face's Coulomb square-root argument [-], shape S.
+    - `wall_valid`: False where the passive wedge is beyond its validity limit (the model stays
+      finite there by lowering δ, but the numbers are not to be trusted), shape S.
+    """
+
+    total: jax.Array
+    bottom: jax.Array
+    sidewall: jax.Array
+    passive_face: jax.Array
+    active_face: jax.Array
+    effective_width: jax.Array
+    plate_width: jax.Array
+    wall_validity: jax.Array
+    wall_valid: jax.Array
+
+
+def _face_force(soil, wheel, edge_sinkage, wall_angle, surface_angle, sign, quadrature):
+    """Force of one sidewall face [N]: ∫ P(H(θ))·r·cosθ dθ over the submerged chord (Eq. 28)."""
+    r = wheel.radius
+    theta_face = entry_angle(edge_sinkage, r)
+    theta, weights = map_nodes(quadrature.n_wall, -theta_face, theta_face)
+    depth = r * (jnp.cos(theta) - jnp.cos(theta_face)) * jnp.cos(wall_angle)
+    depth = jnp.maximum(depth, 0.0)
+    pile = jnp.where(sign > 0, 1.0, 0.0)
+    pressure, _, degenerate = _optimal_resistance(depth, wall_angle, surface_angle, soil, sign,
+                                                  pile, quadrature.n_mu, quadrature.n_refine)
+    force = jnp.sum(weights * pressure * r * jnp.cos(theta))
+    return force, degenerate & (edge_sinkage > 0)
+
+
+def _contact_scalar(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope, quadrature):
+    bottom, effective_width, plate = bottom_forces_scalar(
+        soil, wheel, sinkage, slip, slip_angle, contact_angle, quadrature)
+    half_tan = 0.5 * wheel.width * jnp.tan(contact_angle)
+    wall_tilt = contact_angle - slope  # γ' = γ − α; the downhill face's wall angle
+    # Sliding downhill (β < 0) bulldozes the downhill face: it is passive, the uphill one active.
+    downhill_passive = slip_angle < 0
+    sign_down = jnp.where(downhill_passive, 1.0, -1.0)
+    force_down, degen_down = _face_force(soil, wheel, sinkage - half_tan, wall_tilt, -slope,
+                                         sign_down, quadrature)
+    force_up, degen_up = _face_force(soil, wheel, sinkage + half_tan, -wall_tilt, slope,
+                                     -sign_down, quadrature)
+    passive = jnp.where(downhill_passive, force_down, force_up)
+    active = jnp.where(downhill_passive, force_up, force_down)
+    resultant = passive - active  # Eq. 30 with consistent signs (MODEL.md)
+    sin_d, cos_d = jnp.sin(soil.delta), jnp.cos(soil.delta)
+    sin_b = jnp.sin(slip_angle)
+    sidewall = jnp.stack([-resultant * sin_d * jnp.abs(sin_b),
+                          -resultant * cos_d * sin_b,
+                          resultant * sin_d])
+    validity = jnp.where(downhill_passive,
+                         wedge_validity(wall_tilt, -slope, soil.phi, soil.delta),
+                         wedge_validity(-wall_tilt, slope, soil.phi, soil.delta))
+    passive_in_soil = jnp.where(downhill_passive, sinkage - half_tan, sinkage + half_tan) > 0
+    degenerate = jnp.where(downhill_passive, degen_down, degen_up)
+    valid = ~(passive_in_soil & ((validity > VALIDITY_LIMIT) | degenerate))
+    return ContactForces(
+        total=bottom + sidewall, bottom=bottom, sidewall=sidewall, passive_face=passive,
+        active_face=active, effective_width=effective_width, plate_width=plate,
+        wall_validity=validity, wall_valid=valid)
+
+
+def _check_state(name, value):
+    arr = _concrete(value)
+    if arr is None:
+        return
+    if not np.issubdtype(np.asarray(value).dtype, np.number) and not isinstance(value, float):
+        raise ValueError(f"{name} must be a number or an array of numbers, got {value!r}.")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite; got {arr[~np.isfinite(arr)][:3]} among its "
+                         "values.")
+
+
+def _prepare(soil, wheel, state, quadrature):
+    if not isinstance(soil, Soil):
+        raise ValueError(f"soil must be a terrajax.Soil, got {type(soil).__name__}.")
+    if not isinstance(wheel, Wheel):
+        raise ValueError(f"wheel must be a terrajax.Wheel, got {type(wheel).__name__}.")
+    if not isinstance(quadrature, Quadrature):
+        raise ValueError("quadrature must be a terrajax.Quadrature, got "
+                         f"{type(quadrature).__name__}.")
+    names = ("sinkage", "slip", "slip_angle", "contact_angle", "slope")
+    for name, value in zip(names, state):
+        try:
+            _check_state(name, value)
+        except TypeError:
+            raise ValueError(f"{name} must be a number or an array of numbers, "
+                             f"got {value!r}.") from None
+    arrays = [as_float_array(v) for v in state]
+    try:
+        shape = jnp.broadcast_shapes(*(a.shape for a in arrays))
+    except ValueError:
+        shapes = ", ".join(f"{n}{tuple(a.shape)}" for n, a in zip(names, arrays))
+        raise ValueError(f"the wheel state arguments do not broadcast together: {shapes}.") \
+            from None
+    slip_angle = _concrete(state[2])
+    if slip_angle is not None and np.any(np.abs(slip_angle) >= np.pi / 2):
+        raise ValueError("slip_angle must lie in (-pi/2, pi/2) rad (a wheel sliding sideways "
+                         "faster than it rolls forward is outside the model).")
+    return [jnp.broadcast_to(a, shape) for a in arrays], shape
+
+
+def contact_forces(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_angle=0.0,
+                   slope=0.0, *, quadrature: Quadrature = DEFAULT_QUADRATURE) -> ContactForces:
+    """Wheel–soil contact forces with their breakdown (Eq. 9–31); see `ContactForces`.
+
+    Args:
+        soil, wheel: parameters (scalar leaves).
+        sinkage: central sinkage h'c [m], shape broadcasting with the others.
+        slip: slip ratio s [-] (driving slip in [0, 1); small negative values allowed).
+        slip_angle: slip angle β [rad], positive counter-clockwise (β < 0: sliding downhill).
+        contact_angle: γ, tilt of the soil surface relative to the wheel [rad] (γ = ψh on a
+            uniform slope).
+        slope: α, the slope angle [rad].
+        quadrature: discretisation sizes (static).
+    """
+    arrays, shape = _prepare(soil, wheel, (sinkage, slip, slip_angle, contact_angle, slope),
+                             quadrature)
+    flat = [a.reshape(-1) for a in arrays]
+
+    def one(h, s, b, g, a):
+        return _contact_scalar(soil, wheel, h, s, b, g, a, quadrature)
+
+    result = jax.vmap(one)(*flat)
+    return jax.tree_util.tree_map(lambda x: x.reshape(shape + x.shape[1:]), result)
+
+
+def wheel_forces(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_angle=0.0,
+                 slope=0.0, *, quadrature: Quadrature = DEFAULT_QUADRATURE):
+    """Wheel forces (Fx, Fy, Fz) [N] in the wheel frame, shape S + (3,) (Eq. 9).
+
+    Fx is the drawbar pull, Fy the side force (positive uphill), Fz the vertical force. Arguments
+    as in `contact_forces`.
+    """
+    return contact_forces(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope,
+                          quadrature=quadrature).total
+
+
+def bottom_forces(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_angle=0.0,
+                  slope=0.0, *, quadrature: Quadrature = DEFAULT_QUADRATURE):
+    """Bottom forces (Fxb, Fyb, Fzb) [N], shape S + (3,) (Eq. 10–13)."""
+    return contact_forces(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope,
+                          quadrature=quadrature).bottom
+
+
+def sidewall_forces(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_angle=0.0,
+                    slope=0.0, *, quadrature: Quadrature = DEFAULT_QUADRATURE):
+    """Sidewall forces (Fxs, Fys, Fzs) [N], shape S + (3,) (Eq. 26–31)."""
+    return contact_forces(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope,
+                          quadrature=quadrature).sidewall
+
+
+class StressField(eqx.Module):
+    """Stresses on a regular (θ, y) grid, for plots.
+
+    - `theta`: wheel angles [rad], shape (n_theta,); `y`: positions across the width [m],
+      shape (n_y,).
+    - `sigma`, `tau_t`, `tau_l`: normal, tangential and lateral stress [Pa], shape
+      (n_y, n_theta); zero outside the contact patch.
+    """
+
+    theta: jax.Array
+    y: jax.Array
+    sigma: jax.Array
+    tau_t: jax.Array
+    tau_l: jax.Array
+
+
+def stress_field(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_angle=0.0, *,
+                 n_theta: int = 121, n_y: int = 41) -> StressField:
+    """σ, τt and τl on a regular (θ, y) grid covering the contact patch (Eq. 17–25).
+
+    Scalar state arguments (as in `contact_forces`). The θ range spans the deepest slice.
+    """
+    from ._contact import contact_geometry
+
+    arrays, shape = _prepare(soil, wheel, (sinkage, slip, slip_angle, contact_angle, 0.0),
+                             DEFAULT_QUADRATURE)
+    if shape != ():
+        raise ValueError("stress_field takes scalar state arguments (one wheel state).")
+    sinkage, slip, slip_angle, contact_angle, _ = arrays
+    _, _, plate = contact_geometry(soil, wheel, sinkage, slip, contact_angle)
+    half = 0.5 * wheel.width
+    y = jnp.linspace(-half, half, n_y)
+    h = sinkage + y * jnp.tan(contact_angle)
+    deepest = jnp.max(h)
+    theta_max = entry_angle(deepest, wheel.radius)
+    theta_min = -entry_angle(soil.exit_angle_coefficient(slip) * deepest, wheel.radius)
+    theta = jnp.linspace(theta_min, theta_max, n_theta)
+    sigma, tau_t, tau_l = stresses(soil, wheel, theta[None, :], h[:, None], slip, slip_angle,
+                                   plate)
+    return StressField(theta=theta, y=y, sigma=sigma, tau_t=tau_t, tau_l=tau_l)
