@@ -18,3 +18,4 @@ from ._wheel import stress_field as stress_field
 from ._wheel import wheel_forces as wheel_forces
 
 __version__ = "0.1.0"
+from ._wheel import sinkage_for_load as sinkage_for_load

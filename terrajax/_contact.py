@@ -13,6 +13,7 @@ are guarded with the double-`where` pattern so no gradient is NaN.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from ._params import Soil, Wheel
@@ -52,10 +53,12 @@ def contact_geometry(soil: Soil, wheel: Wheel, sinkage, slip, contact_angle):
     """
     half = 0.5 * wheel.width
     tan_g = jnp.tan(contact_angle)
-    nonzero = tan_g != 0
+    # Below this tilt the crossing point lies far outside the wheel: treat as level, which also
+    # keeps the gradient of −hc/tanγ from overflowing.
+    nonzero = jnp.abs(tan_g) > 1e-9
     crossing = -sinkage / jnp.where(nonzero, tan_g, 1.0)
-    y_lo = jnp.where(tan_g > 0, jnp.clip(crossing, -half, half), -half)
-    y_hi = jnp.where(tan_g < 0, jnp.clip(crossing, -half, half), half)
+    y_lo = jnp.where(nonzero & (tan_g > 0), jnp.clip(crossing, -half, half), -half)
+    y_hi = jnp.where(nonzero & (tan_g < 0), jnp.clip(crossing, -half, half), half)
     # Level contact (tanγ = 0) touches over the whole width only if hc > 0.
     y_hi = jnp.where(~nonzero & (sinkage <= 0), y_lo, y_hi)
     effective_width = y_hi - y_lo
@@ -130,6 +133,10 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
     sigma, tau_t, tau_l = stresses(soil, wheel, theta, h[:, None], slip, slip_angle, plate)
     cos_t, sin_t = jnp.cos(theta), jnp.sin(theta)
     weights = r * w_y[:, None] * w_theta
+    # Materialise the stresses once: without the barrier XLA fuses the whole stress computation
+    # into each of the three reductions and evaluates it three times.
+    sigma, tau_t, tau_l, cos_t, sin_t = jax.lax.optimization_barrier(
+        (sigma, tau_t, tau_l, cos_t, sin_t))
     fx = jnp.sum(weights * (tau_t * cos_t - sigma * sin_t))
     fy = jnp.sum(weights * tau_l)
     fz = jnp.sum(weights * (tau_t * sin_t + sigma * cos_t))

@@ -35,7 +35,7 @@ def _concrete(value):
         return None
     try:
         return np.asarray(value, dtype=float)
-    except (TypeError, jax.errors.TracerArrayConversionError):
+    except (TypeError, ValueError, jax.errors.TracerArrayConversionError):
         return None
 
 

@@ -6,6 +6,8 @@ slip, slip angle, contact angle, slope) and work under `jit`, `vmap`, `grad` and
 
 from __future__ import annotations
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -17,7 +19,7 @@ from ._quadrature import Quadrature, map_nodes
 from ._sidewall import VALIDITY_LIMIT, _optimal_resistance, wedge_validity
 
 __all__ = ["ContactForces", "contact_forces", "wheel_forces", "bottom_forces",
-           "sidewall_forces", "stress_field", "StressField"]
+           "sidewall_forces", "stress_field", "StressField", "sinkage_for_load"]
 
 DEFAULT_QUADRATURE = Quadrature()
 
@@ -94,10 +96,10 @@ def _contact_scalar(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope
 
 
 def _check_state(name, value):
+    if isinstance(value, jax.core.Tracer):
+        return
     arr = _concrete(value)
     if arr is None:
-        return
-    if not np.issubdtype(np.asarray(value).dtype, np.number) and not isinstance(value, float):
         raise ValueError(f"{name} must be a number or an array of numbers, got {value!r}.")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite; got {arr[~np.isfinite(arr)][:3]} among its "
@@ -114,11 +116,7 @@ def _prepare(soil, wheel, state, quadrature):
                          f"{type(quadrature).__name__}.")
     names = ("sinkage", "slip", "slip_angle", "contact_angle", "slope")
     for name, value in zip(names, state):
-        try:
-            _check_state(name, value)
-        except TypeError:
-            raise ValueError(f"{name} must be a number or an array of numbers, "
-                             f"got {value!r}.") from None
+        _check_state(name, value)
     arrays = [as_float_array(v) for v in state]
     try:
         shape = jnp.broadcast_shapes(*(a.shape for a in arrays))
@@ -150,12 +148,18 @@ def contact_forces(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_
     arrays, shape = _prepare(soil, wheel, (sinkage, slip, slip_angle, contact_angle, slope),
                              quadrature)
     flat = [a.reshape(-1) for a in arrays]
+    result = _contact_batch(soil, wheel, quadrature, *flat)
+    return jax.tree_util.tree_map(lambda x: x.reshape(shape + x.shape[1:]), result)
+
+
+@jax.jit
+def _contact_batch(soil, wheel, quadrature, *flat_state):
+    """The vmapped scalar model over flat state arrays (compiled once per shape and rule)."""
 
     def one(h, s, b, g, a):
         return _contact_scalar(soil, wheel, h, s, b, g, a, quadrature)
 
-    result = jax.vmap(one)(*flat)
-    return jax.tree_util.tree_map(lambda x: x.reshape(shape + x.shape[1:]), result)
+    return jax.vmap(one)(*flat_state)
 
 
 def wheel_forces(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_angle=0.0,
@@ -223,3 +227,35 @@ def stress_field(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_an
     sigma, tau_t, tau_l = stresses(soil, wheel, theta[None, :], h[:, None], slip, slip_angle,
                                    plate)
     return StressField(theta=theta, y=y, sigma=sigma, tau_t=tau_t, tau_l=tau_l)
+
+
+def sinkage_for_load(soil: Soil, wheel: Wheel, load, slip, slip_angle, contact_angle=0.0,
+                     slope=0.0, *, quadrature: Quadrature = DEFAULT_QUADRATURE,
+                     max_sinkage=None, iterations: int = 60):
+    """Central sinkage h'c [m] at which the wheel's Fz equals `load` [N] (bisection).
+
+    Broadcasts over its arguments. Fz rises monotonically with sinkage, so bisection on
+    [0, max_sinkage] (default: the wheel radius) is robust; `iterations` halvings give
+    r·2^−iterations resolution. Loads beyond Fz(max_sinkage) return max_sinkage.
+    """
+    arrays, shape = _prepare(soil, wheel, (load, slip, slip_angle, contact_angle, slope),
+                             quadrature)
+    top = wheel.radius if max_sinkage is None else max_sinkage
+    flat = [a.reshape(-1) for a in arrays]
+    return _sinkage_batch(soil, wheel, quadrature, top, iterations, *flat).reshape(shape)
+
+
+@functools.partial(jax.jit, static_argnums=(4,))
+def _sinkage_batch(soil, wheel, quadrature, top, iterations, load, slip, slip_angle,
+                   contact_angle, slope):
+    def one(w, s, b, g, a):
+        def body(_, bracket):
+            lo, hi = bracket
+            mid = 0.5 * (lo + hi)
+            fz = _contact_scalar(soil, wheel, mid, s, b, g, a, quadrature).total[2]
+            return jnp.where(fz > w, lo, mid), jnp.where(fz > w, mid, hi)
+
+        lo, hi = jax.lax.fori_loop(0, iterations, body, (jnp.zeros_like(w), jnp.full_like(w, top)))
+        return 0.5 * (lo + hi)
+
+    return jax.vmap(one)(load, slip, slip_angle, contact_angle, slope)

@@ -1,0 +1,224 @@
+"""Wheel forces: symmetry, signs, Fig. 11 trends, an independent reference, gradients, NaNs."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from jax.test_util import check_grads
+
+import terrajax as tj
+from terrajax._sidewall import wedge_validity
+
+from . import _numpy_reference as ref
+
+WHEEL = tj.Wheel.el_dorado_2a()
+SOILS = {
+    "toyoura": tj.Soil.toyoura(),
+    "cohesive_sand": tj.Soil.cohesive_sand(),
+    "regolith_simulant": tj.Soil.regolith_simulant(),
+}
+deg = math.radians
+
+
+def forces(soil, *state, **kw):
+    return np.asarray(tj.wheel_forces(soil, WHEEL, *state, **kw))
+
+
+@pytest.mark.parametrize("name", SOILS)
+def test_level_ground_symmetry_in_slip_angle(name):
+    soil = SOILS[name]
+    betas = np.radians([5.0, 12.0, 25.0])
+    for s in (0.0, 0.3, 0.7):
+        plus = forces(soil, 0.015, s, betas)
+        minus = forces(soil, 0.015, s, -betas)
+        np.testing.assert_allclose(plus[:, 1], -minus[:, 1], rtol=1e-12, atol=1e-12)  # odd
+        np.testing.assert_allclose(plus[:, [0, 2]], minus[:, [0, 2]], rtol=1e-12)  # even
+        zero = forces(soil, 0.015, s, 0.0)
+        assert zero[1] == 0.0
+
+
+@pytest.mark.parametrize("name", SOILS)
+def test_side_force_opposes_sideslip(name):
+    soil = SOILS[name]
+    for slope in (0.0, deg(20)):
+        for beta in (deg(-20), deg(-5), deg(5), deg(20)):
+            f = tj.contact_forces(soil, WHEEL, 0.02, 0.2, beta, slope, slope)
+            assert np.sign(float(f.total[1])) == -np.sign(beta)
+            assert np.sign(float(f.bottom[1])) == -np.sign(beta)
+            if slope == 0.0:
+                # On a slope the deeper uphill face's active pressure can outweigh the
+                # shallow downhill face's passive one, so only the total opposes the sideslip.
+                assert np.sign(float(f.sidewall[1])) == -np.sign(beta)
+
+
+def test_fig11_trends():
+    """Fig. 11: Fx rises with s and falls with |β|; |Fy| falls with s and rises with |β|."""
+    soil = SOILS["toyoura"]
+    slips = np.linspace(0.05, 0.9, 12)
+    betas = np.radians([0.0, 5.0, 10.0, 20.0, 30.0])
+    s_grid, b_grid = np.meshgrid(slips, -betas, indexing="ij")
+    f = forces(soil, 0.02, s_grid, b_grid)
+    fx, fy = f[..., 0], np.abs(f[..., 1])
+    assert np.all(np.diff(fx, axis=0) > 0)
+    assert np.all(np.diff(fx, axis=1) < 0)
+    assert np.all(np.diff(fy[:, 1:], axis=0) < 0)
+    assert np.all(np.diff(fy, axis=1) > 0)
+
+
+def test_level_vertical_wheel_has_no_sidewall_force_at_zero_slip_angle():
+    f = tj.contact_forces(SOILS["toyoura"], WHEEL, 0.02, 0.3, 0.0)
+    np.testing.assert_array_equal(np.asarray(f.sidewall)[:2], 0.0)
+
+
+def test_partial_contact_width():
+    # 5 mm central sinkage, 20° contact angle: the downhill edge is out of the soil.
+    f = tj.contact_forces(SOILS["toyoura"], WHEEL, 0.005, 0.2, 0.0, deg(20), deg(20))
+    expected = 0.05 + 0.005 / math.tan(deg(20))
+    assert float(f.effective_width) == pytest.approx(expected, rel=1e-12)
+    assert float(f.active_face) >= 0
+
+
+def reference_states(n, seed):
+    rng = np.random.default_rng(seed)
+    states = []
+    while len(states) < n:
+        state = (rng.uniform(0.002, 0.04), rng.uniform(0.0, 0.9), deg(rng.uniform(-30, 30)),
+                 deg(rng.uniform(0, 30)), deg(rng.uniform(0, 30)))
+        states.append(state)
+    return states
+
+
+@pytest.mark.parametrize("name", SOILS)
+def test_against_independent_numpy_reference(name):
+    """The library at its converged rule equals an independent SciPy quadrature (1e-5 Fz) and
+    the default rule stays within the documented 0.1 % of Fz."""
+    soil = SOILS[name]
+    p = ref.soil_dict(soil)
+    for state in reference_states(3, seed=sorted(SOILS).index(name)):
+        hc, s, beta, gamma, alpha = state
+        wall = gamma - alpha if beta < 0 else alpha - gamma
+        surf = -alpha if beta < 0 else alpha
+        if float(wedge_validity(wall, surf, soil.phi, soil.delta)) > tj.VALIDITY_LIMIT:
+            continue
+        expected = ref.wheel_forces(p, 0.1, 0.1, *state)
+        fine = forces(soil, *state, quadrature=tj.Quadrature.reference())
+        default = forces(soil, *state)
+        scale = abs(expected[2])
+        np.testing.assert_allclose(fine, expected, atol=1e-5 * scale, rtol=0)
+        np.testing.assert_allclose(default, expected, atol=1e-3 * scale, rtol=0)
+
+
+SOIL_FIELDS = ("c", "phi", "rho", "kc", "kphi", "n", "a0", "a1", "k", "ca", "delta", "lam",
+               "gravity")  # every field of terrajax.Soil
+
+AWKWARD = {
+    "random": (0.018, 0.35, deg(-12), deg(8), deg(17)),
+    "beta_zero_level": (0.02, 0.3, 0.0, 0.0, 0.0),
+    "slip_zero": (0.015, 0.0, deg(-10), deg(10), deg(15)),
+    "gamma_zero": (0.02, 0.25, deg(-8), 0.0, deg(10)),
+    "partial_contact": (0.004, 0.3, deg(-10), deg(20), deg(20)),
+    "face_leaving_soil": (0.0175 + 1e-4, 0.3, deg(-10), deg(19.29), deg(20)),
+}
+
+
+@jax.jit
+def _forces_of(soil, state):
+    return tj.wheel_forces(soil, WHEEL, *state)
+
+
+@pytest.mark.parametrize("point", AWKWARD)
+def test_gradients_wrt_state(point):
+    soil = tj.Soil.regolith_simulant()
+    if point == "beta_zero_level":
+        # With δ > 0, Eq. 31's |sin β| (and the passive face's switch on a slope) make β = 0 a
+        # kink by construction; the smooth case is the level wheel with δ = 0.
+        soil = soil.replace(delta=0.0)
+    check_grads(lambda *x: _forces_of(soil, x), AWKWARD[point], order=1, modes=["fwd", "rev"],
+                eps=1e-7, atol=1e-4, rtol=1e-4)
+
+
+def test_gradients_wrt_every_soil_field():
+    """One directional check over all Soil leaves at once (each leaf perturbed at random)."""
+    base = tj.Soil.regolith_simulant()
+    state = AWKWARD["random"]
+    # Rescale so that one eps perturbs each field by a comparable relative amount.
+    scales = jax.tree_util.tree_map(lambda v: jnp.maximum(jnp.abs(v), 0.05), base)
+    unit = jax.tree_util.tree_map(lambda v, s: v / s, base, scales)
+
+    def f(u):
+        soil = jax.tree_util.tree_map(lambda x, s: x * s, u, scales)
+        return _forces_of(soil, state)
+
+    check_grads(f, (unit,), order=1, modes=["fwd", "rev"], eps=1e-6, atol=1e-4, rtol=1e-4)
+    # and every field has a gradient that is finite and, where the model uses it, nonzero
+    jac = jax.jacfwd(lambda soil: _forces_of(soil, state))(base)
+    for field in SOIL_FIELDS:
+        leaf = np.asarray(getattr(jac, field))
+        assert np.all(np.isfinite(leaf)), field
+        assert np.any(leaf != 0), field
+
+
+def test_jit_vmap_jacfwd_broadcast():
+    soil = SOILS["toyoura"]
+    hc = jnp.linspace(0.01, 0.03, 4)[:, None]
+    slip = jnp.linspace(0.1, 0.6, 3)[None, :]
+    out = jax.jit(lambda h, s: tj.wheel_forces(soil, WHEEL, h, s, -0.1, 0.1, 0.2))(hc, slip)
+    assert out.shape == (4, 3, 3)
+    one = tj.wheel_forces(soil, WHEEL, hc[2, 0], slip[0, 1], -0.1, 0.1, 0.2)
+    np.testing.assert_allclose(out[2, 1], one, rtol=1e-12)
+    jac = jax.jacfwd(lambda x: tj.wheel_forces(soil, WHEEL, x[0], x[1], x[2], x[3], x[4]))(
+        jnp.array([0.02, 0.2, -0.1, 0.1, 0.2]))
+    assert jac.shape == (3, 5) and np.all(np.isfinite(jac))
+
+
+def test_bad_arguments_raise_value_error():
+    soil = SOILS["toyoura"]
+    with pytest.raises(ValueError, match="do not broadcast"):
+        tj.wheel_forces(soil, WHEEL, jnp.ones(3) * 0.01, jnp.ones(4) * 0.1, 0.0)
+    with pytest.raises(ValueError, match="slip_angle"):
+        tj.wheel_forces(soil, WHEEL, 0.01, 0.1, 2.0)
+    with pytest.raises(ValueError, match="finite"):
+        tj.wheel_forces(soil, WHEEL, float("nan"), 0.1, 0.0)
+    with pytest.raises(ValueError, match="terrajax.Soil"):
+        tj.wheel_forces({"k": 1}, WHEEL, 0.01, 0.1, 0.0)
+    with pytest.raises(ValueError, match="number"):
+        tj.wheel_forces(soil, WHEEL, "deep", 0.1, 0.0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    hc=st.floats(0.0005, 0.045),
+    slip=st.floats(-0.05, 0.95),
+    beta=st.floats(-35.0, 35.0),
+    gamma=st.floats(-5.0, 35.0),
+    alpha=st.floats(0.0, 32.0),
+    soil_name=st.sampled_from(sorted(SOILS)),
+)
+def test_no_nan_in_values_or_gradients(hc, slip, beta, gamma, alpha, soil_name):
+    soil = SOILS[soil_name]
+    state = (hc, slip, deg(beta), deg(gamma), deg(alpha))
+    value, grads = _value_and_grads(soil, state)
+    assert np.all(np.isfinite(value))
+    for leaf in jax.tree_util.tree_leaves(grads):
+        assert np.all(np.isfinite(leaf))
+
+
+@jax.jit
+def _value_and_grads(soil, state):
+    def total(soil, state):
+        return jnp.sum(tj.wheel_forces(soil, WHEEL, *state))
+
+    return total(soil, state), jax.grad(total, argnums=(0, 1))(soil, state)
+
+
+def test_stress_field_grid():
+    field = tj.stress_field(SOILS["toyoura"], WHEEL, 0.01, 0.3, -0.2, deg(15))
+    assert field.sigma.shape == (41, 121)
+    assert float(jnp.max(field.sigma)) > 0
+    # the downhill edge is out of the soil at this contact angle
+    assert float(jnp.max(field.sigma[0])) == 0.0
+    assert np.all(np.asarray(field.tau_l) >= 0)  # β < 0 gives uphill lateral shear
