@@ -19,3 +19,7 @@ from ._wheel import wheel_forces as wheel_forces
 
 __version__ = "0.1.0"
 from ._wheel import sinkage_for_load as sinkage_for_load
+from ._params import Rover as Rover
+from ._equilibrium import RESULT_CODES as RESULT_CODES
+from ._equilibrium import Equilibrium as Equilibrium
+from ._equilibrium import solve_equilibrium as solve_equilibrium

@@ -19,7 +19,10 @@ import jax.numpy as jnp
 from ._params import Soil, Wheel
 from ._quadrature import Quadrature, map_nodes
 
-__all__ = ["contact_geometry", "stresses", "bottom_forces_scalar", "safe_norm", "safe_power",
+#: Regularisation of the slip-velocity magnitude |v|/(rω) in the shear direction (Eq. 20–23).
+SLIP_SPEED_EPS = 1e-4
+
+__all__ = ["SLIP_SPEED_EPS", "contact_geometry", "stresses", "bottom_forces_scalar", "safe_norm", "safe_power",
            "entry_angle", "slice_angles"]
 
 
@@ -105,9 +108,10 @@ def stresses(soil: Soil, wheel: Wheel, theta, local_sinkage, slip, slip_angle, p
     tau = (soil.c + sigma * jnp.tan(soil.phi)) * (1.0 - jnp.exp(-j / soil.k))
     v_t = 1.0 - one_minus_s * jnp.cos(theta)
     v_l = -one_minus_s * tan_b * jnp.ones_like(theta)
-    speed = safe_norm(v_t, v_l)
-    moving = speed > 0
-    inv_speed = jnp.where(moving, 1.0 / jnp.where(moving, speed, 1.0), 0.0)
+    # Regularised direction: where the slip velocity vanishes (s ≤ 0, β = 0) the Wong–Chiang
+    # direction is a sign function and Fy would jump at β = 0; SLIP_SPEED_EPS smooths it over
+    # |β| ≲ 1e-4 rad and changes nothing measurable elsewhere (MODEL.md deviation, README).
+    inv_speed = jax.lax.rsqrt(v_t * v_t + v_l * v_l + SLIP_SPEED_EPS**2)
     in_contact = (theta > theta_r) & (theta < theta_f) & (local_sinkage > 0) & (plate_width > 0)
     zero = jnp.zeros_like(sigma)
     sigma = jnp.where(in_contact, sigma, zero)

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["Soil", "Wheel", "as_float_array", "check_range"]
+__all__ = ["Soil", "Wheel", "Rover", "as_float_array", "check_range"]
 
 
 def as_float_array(value):
@@ -218,3 +218,67 @@ class Wheel(_Params):
     def el_dorado_2b(cls) -> Wheel:
         """The El-Dorado-II-B wheel: ϕ208 × 100 mm (Table 4)."""
         return cls(radius=0.104, width=0.10)
+
+
+class Rover(_Params):
+    """A four-wheel rover on a side slope (§2.3, Fig. 3, Table 1 and 4).
+
+    - `wheel`: the (identical) wheels.
+    - `mass`: rover mass m [kg], > 0.
+    - `lu`, `ld`: distances of the centre of gravity from the uphill and downhill wheels along
+      the slope's y axis [m], ≥ 0 (Eq. 3–4).
+    - `lh`: height of the centre of gravity along the slope normal [m], ≥ 0.
+    - `tread`: lateral distance between left and right wheels [m], > 0.
+    - `wheelbase`: distance between front and rear axles [m], > 0.
+    - `roll_min`, `roll_max`: the reachable roll ψh range [rad].
+
+    The paper holds `lu`, `ld`, `lh` fixed as the roll changes; that is the default here.
+    """
+
+    wheel: Wheel
+    mass: jax.Array = eqx.field(converter=as_float_array)
+    lu: jax.Array = eqx.field(converter=as_float_array)
+    ld: jax.Array = eqx.field(converter=as_float_array)
+    lh: jax.Array = eqx.field(converter=as_float_array)
+    tread: jax.Array = eqx.field(converter=as_float_array)
+    wheelbase: jax.Array = eqx.field(converter=as_float_array)
+    roll_min: jax.Array = eqx.field(converter=as_float_array)
+    roll_max: jax.Array = eqx.field(converter=as_float_array)
+
+    def __check_init__(self):
+        if not isinstance(self.wheel, Wheel):
+            raise ValueError(f"Rover.wheel must be a terrajax.Wheel, got "
+                             f"{type(self.wheel).__name__}.")
+        check_range("Rover", "mass", self.mass, 0.0, low_open=True, unit=" kg")
+        for name in ("lu", "ld", "lh"):
+            check_range("Rover", name, getattr(self, name), 0.0, unit=" m")
+        check_range("Rover", "tread", self.tread, 0.0, low_open=True, unit=" m")
+        check_range("Rover", "wheelbase", self.wheelbase, 0.0, low_open=True, unit=" m")
+        lo, hi = _concrete(self.roll_min), _concrete(self.roll_max)
+        if lo is not None and hi is not None and np.any(lo > hi):
+            raise ValueError(f"Rover.roll_min = {_fmt(lo)} rad exceeds Rover.roll_max = "
+                             f"{_fmt(hi)} rad.")
+
+    @classmethod
+    def el_dorado_2a(cls, mass: float = 23.8) -> Rover:
+        """El-Dorado-II-A (Table 1): 23.8 kg (33.8 kg loaded), Lu = Ld = 275 mm, Lh = 187 mm,
+        tread 550 mm, wheelbase 600 mm, roll 0–20° as in the sandbox campaign (Table 2)."""
+        return cls(wheel=Wheel.el_dorado_2a(), mass=mass, lu=0.275, ld=0.275, lh=0.187,
+                   tread=0.55, wheelbase=0.60, roll_min=0.0, roll_max=math.radians(20.0))
+
+    @classmethod
+    def el_dorado_2b(cls, mass: float = 35.0) -> Rover:
+        """El-Dorado-II-B (Table 4): 35 kg, ϕ208 × 100 mm wheels, tread 550 mm, wheelbase
+        600 mm, roll about ±31°. The paper gives no COG for II-B: Lu = Ld = 275 mm (half the
+        tread) and Lh = 250 mm (a third of its 750 mm height) are assumptions."""
+        return cls(wheel=Wheel.el_dorado_2b(), mass=mass, lu=0.275, ld=0.275, lh=0.25,
+                   tread=0.55, wheelbase=0.60, roll_min=-math.radians(31.0),
+                   roll_max=math.radians(31.0))
+
+    def wheel_loads(self, slope, gravity=9.81):
+        """(Wu, Wd) [N]: the gravity load on each uphill and each downhill wheel (Eq. 3–4)."""
+        weight = self.mass * gravity
+        denom = 2.0 * (self.lu + self.ld) * jnp.cos(slope)
+        uphill = weight * (self.ld * jnp.cos(slope) - self.lh * jnp.sin(slope)) / denom
+        downhill = weight * (self.lu * jnp.cos(slope) + self.lh * jnp.sin(slope)) / denom
+        return uphill, downhill

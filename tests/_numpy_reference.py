@@ -15,6 +15,10 @@ from scipy.integrate import quad
 from scipy.optimize import minimize_scalar
 
 
+#: The regularisation of |v| that the library documents (README, "Deviations from MODEL.md").
+SLIP_SPEED_EPS = 1e-4
+
+
 def soil_dict(soil):
     """Plain floats from a terrajax.Soil (the only contact with the library)."""
     return {name: np.asarray(getattr(soil, name), dtype=float).tolist()
@@ -66,8 +70,8 @@ def _bottom(p, r, b, hc, s, beta, gamma, tol):
             tau = (p["c"] + sigma * math.tan(p["phi"])) * (1 - math.exp(-j / p["k"]))
             vt = 1 - (1 - s) * math.cos(theta)
             vl = -(1 - s) * math.tan(beta)
-            v = math.hypot(vt, vl)
-            taut, taul = (tau * vt / v, tau * vl / v) if v > 0 else (0.0, 0.0)
+            v = math.sqrt(vt * vt + vl * vl + SLIP_SPEED_EPS**2)
+            taut, taul = tau * vt / v, tau * vl / v
             if comp == 0:
                 return r * (taut * math.cos(theta) - sigma * math.sin(theta))
             if comp == 1:

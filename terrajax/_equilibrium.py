@@ -1,0 +1,292 @@
+"""Static equilibrium of the rover on a side slope (Eq. 3–8, Fig. 14), differentiated implicitly.
+
+Unknowns: the central sinkages of the uphill and downhill wheels, the slip ratio s and the slip
+angle β (front and rear wheels carry equal loads; every wheel has contact angle γ = ψh). The
+equations (Eq. 8), scaled by the weight W so that the residual is dimensionless:
+
+    Fz(h_up) = Wu·cosα',   Fz(h_down) = Wd·cosα',   2(Fx_up + Fx_down) = 0,
+    2(Fy_up + Fy_down) = W·sinα',   α' = α − ψh.
+
+The forward solve is a damped Newton iteration in (log h_up, log h_down, s, β) with a
+backtracking line search and bounds (sinkage positive, s < 1); `jax.lax.custom_root` gives the
+gradients by the implicit function theorem, so nothing is differentiated through the iterations.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._params import Rover, Soil, _concrete, as_float_array
+from ._quadrature import Quadrature
+from ._wheel import DEFAULT_QUADRATURE, _contact_scalar
+
+__all__ = ["Equilibrium", "solve_equilibrium", "RESULT_CODES", "residual"]
+
+#: Result codes of `solve_equilibrium` (`Equilibrium.code`).
+CONVERGED = 0
+NO_EQUILIBRIUM = 1  # the wheels cannot carry the load: s → 1 or the wheels sink to the axle
+TIPPED = 2  # the uphill wheels carry no load (Ld·cosα ≤ Lh·sinα)
+MAX_STEPS = 3  # Newton did not converge within max_steps
+NONFINITE = 4  # a non-finite value appeared
+WALL_INVALID = 5  # converged, but a passive sidewall wedge is outside its validity domain
+RESULT_CODES = {CONVERGED: "converged", NO_EQUILIBRIUM: "no_equilibrium", TIPPED: "tipped",
+                MAX_STEPS: "max_steps", NONFINITE: "nonfinite", WALL_INVALID: "wall_invalid"}
+
+_SLIP_MAX = 0.999
+_SLIP_MIN = -0.5
+_BETA_MAX = 1.2  # rad
+_LOG_H_MIN = np.log(1e-5)
+
+
+class Equilibrium(eqx.Module):
+    """The solution of the rover's static equilibrium; leading shape S of the conditions.
+
+    Physical outputs are NaN where `converged` is False (the code says why).
+
+    - `slip`: slip ratio s [-], shape S.
+    - `slip_angle`: slip angle β [rad], shape S (β < 0: sliding downhill).
+    - `sinkage_uphill`, `sinkage_downhill`: central sinkages h'c [m], shape S.
+    - `forces_uphill`, `forces_downhill`: (Fx, Fy, Fz) of one wheel of each side [N], S + (3,).
+    - `load_uphill`, `load_downhill`: Wu, Wd per wheel [N] (Eq. 3–4), shape S.
+    - `residual`: the residual of Eq. 8 divided by the weight W [-], shape S + (4,).
+    - `iterations`: Newton iterations taken, shape S (int).
+    - `code`: result code, shape S (int): see `RESULT_CODES`.
+    - `converged`: True for codes `converged` and `wall_invalid`, shape S (bool).
+    - `wall_valid`: False where a passive sidewall wedge left its domain, shape S (bool).
+    """
+
+    slip: jax.Array
+    slip_angle: jax.Array
+    sinkage_uphill: jax.Array
+    sinkage_downhill: jax.Array
+    forces_uphill: jax.Array
+    forces_downhill: jax.Array
+    load_uphill: jax.Array
+    load_downhill: jax.Array
+    residual: jax.Array
+    iterations: jax.Array
+    code: jax.Array
+    converged: jax.Array
+    wall_valid: jax.Array
+
+    def code_names(self):
+        """The result codes as strings (NumPy array of the same shape)."""
+        codes = np.asarray(self.code)
+        return np.vectorize(RESULT_CODES.get, otypes=[object])(codes)
+
+
+def _unpack(x):
+    return jnp.exp(x[0]), jnp.exp(x[1]), x[2], x[3]
+
+
+def _evaluate(rover, soil, slope, roll, x, quadrature):
+    """Residual of Eq. 8 / W and the contact forces of the uphill and downhill wheels.
+
+    x = (log h_up [log m], log h_down [log m], s [-], β [rad]). The two wheels go through one
+    vmapped model (half the compiled code of two calls)."""
+    h_up, h_down, slip, slip_angle = _unpack(x)
+    pair = jax.vmap(lambda h: _contact_scalar(soil, rover.wheel, h, slip, slip_angle, roll,
+                                              slope, quadrature))(jnp.stack([h_up, h_down]))
+    fx, fy, fz = pair.total[:, 0], pair.total[:, 1], pair.total[:, 2]
+    weight = rover.mass * soil.gravity
+    w_up, w_down = rover.wheel_loads(slope, soil.gravity)
+    eff = slope - roll
+    res = jnp.stack([
+        (fz[0] - w_up * jnp.cos(eff)) / weight,
+        (fz[1] - w_down * jnp.cos(eff)) / weight,
+        2.0 * (fx[0] + fx[1]) / weight,
+        (2.0 * (fy[0] + fy[1]) - weight * jnp.sin(eff)) / weight,
+    ])
+    return res, pair
+
+
+def residual(rover: Rover, soil: Soil, slope, roll, x, quadrature=DEFAULT_QUADRATURE):
+    """The residual of Eq. 8 divided by the weight W [-], shape (4,), for one condition at
+    unknowns x = (log h_up [log m], log h_down [log m], s [-], β [rad])."""
+    return _evaluate(rover, soil, slope, roll, x, quadrature)[0]
+
+
+_LOG_H_MAX = float(np.log(0.09))
+
+
+def _project(x):
+    return jnp.stack([jnp.clip(x[0], _LOG_H_MIN, _LOG_H_MAX),
+                      jnp.clip(x[1], _LOG_H_MIN, _LOG_H_MAX),
+                      jnp.clip(x[2], _SLIP_MIN, _SLIP_MAX),
+                      jnp.clip(x[3], -_BETA_MAX, _BETA_MAX)])
+
+
+def _initial_guess(rover, soil, slope, roll):
+    """A physically motivated start: sinkage growing with the wheel load (about 20 mm for a
+    quarter of 23.8 kg on Toyoura sand), s = 0.1, β following the lateral load."""
+    eff = slope - roll
+    w_up, w_down = rover.wheel_loads(slope, soil.gravity)
+    reference = 58.0 * rover.wheel.radius / 0.1  # N
+
+    def log_h(load):
+        ratio = jnp.clip(load * jnp.cos(eff) / reference, 0.05, 20.0)
+        return jnp.log(0.02 * rover.wheel.radius / 0.1) + 0.6 * jnp.log(ratio)
+
+    return jnp.stack([log_h(w_up), log_h(w_down), 0.1 + 0.0 * eff, -0.5 * eff])
+
+
+def _newton(fn, x0, max_steps, tol):
+    """Damped Newton with backtracking on max|F| and projection onto the bounds.
+
+    Returns (x, iterations)."""
+
+    def norm(r):
+        return jnp.max(jnp.abs(r))
+
+    def with_value(x):
+        r = fn(x)
+        return r, r
+
+    def cond(state):
+        _, it, done = state
+        return (~done) & (it < max_steps)
+
+    def body(state):
+        x, it, _ = state
+        jac, f = jax.jacfwd(with_value, has_aux=True)(x)
+        step = jnp.linalg.solve(jac, f)
+        step = jnp.where(jnp.all(jnp.isfinite(step)), step, jnp.zeros_like(step))
+        # Keep steps physical: at most a factor e in sinkage, 0.3 in slip, 0.3 rad in β.
+        scale = jnp.max(jnp.abs(step) / jnp.array([1.0, 1.0, 0.3, 0.3]))
+        step = step / jnp.maximum(scale, 1.0)
+        f_norm = norm(f)
+
+        def ls_cond(ls):
+            t, _, f_new, k = ls
+            accepted = norm(f_new) <= (1.0 - 1e-4 * t) * f_norm
+            return (k == 0) | ((k < 12) & ~accepted)
+
+        def ls_body(ls):
+            t, _, _, k = ls
+            t = jnp.where(k == 0, 1.0, 0.5 * t)
+            x_new = _project(x - t * step)
+            return t, x_new, fn(x_new), k + 1
+
+        _, x_new, f_new, _ = jax.lax.while_loop(
+            ls_cond, ls_body, (jnp.asarray(1.0, x.dtype), x, f, jnp.asarray(0)))
+        done = (norm(f_new) < tol) | (jnp.max(jnp.abs(x_new - x)) < 1e-15)
+        # A failed line search keeps the best point found (x_new), and Newton goes on from it.
+        return x_new, it + 1, done
+
+    x, it, _ = jax.lax.while_loop(cond, body, (x0, jnp.asarray(0), jnp.asarray(False)))
+    return x, it
+
+
+def _solve_scalar(rover, soil, slope, roll, init_x, has_init, quadrature, max_steps, tol):
+    w_up, w_down = rover.wheel_loads(slope, soil.gravity)
+    tipped = w_up <= 0
+
+    def fn(x):
+        return residual(rover, soil, slope, roll, x, quadrature)
+
+    guess = jax.lax.stop_gradient(
+        jnp.where(has_init & jnp.all(jnp.isfinite(init_x)), init_x,
+                  _initial_guess(rover, soil, slope, roll)))
+
+    def solve(f, x0):
+        x, it = _newton(f, x0, max_steps, tol)
+        return x, it
+
+    def tangent_solve(g, y):
+        return jnp.linalg.solve(jax.jacfwd(g)(y), y)
+
+    x, iterations = jax.lax.custom_root(fn, guess, solve, tangent_solve, has_aux=True)
+    res, pair = _evaluate(rover, soil, slope, roll, x, quadrature)
+    h_up, h_down, slip, slip_angle = _unpack(x)
+    finite = jnp.all(jnp.isfinite(res)) & jnp.all(jnp.isfinite(x))
+    ok = finite & (jnp.max(jnp.abs(res)) < tol)
+    radius = rover.wheel.radius
+    at_limit = (slip >= _SLIP_MAX - 1e-9) | (jnp.maximum(x[0], x[1]) >= _LOG_H_MAX - 1e-9) | \
+        (jnp.maximum(h_up, h_down) >= 0.8 * radius)
+    wall_valid = jnp.all(pair.wall_valid)
+    code = jnp.where(
+        tipped, TIPPED,
+        jnp.where(~finite, NONFINITE,
+                  jnp.where(ok & ~at_limit, jnp.where(wall_valid, CONVERGED, WALL_INVALID),
+                            jnp.where(at_limit, NO_EQUILIBRIUM, MAX_STEPS))))
+    converged = (code == CONVERGED) | (code == WALL_INVALID)
+
+    def mask(v):
+        return jnp.where(converged, v, jnp.nan)
+
+    return Equilibrium(
+        slip=mask(slip), slip_angle=mask(slip_angle), sinkage_uphill=mask(h_up),
+        sinkage_downhill=mask(h_down), forces_uphill=mask(pair.total[0]),
+        forces_downhill=mask(pair.total[1]), load_uphill=w_up, load_downhill=w_down,
+        residual=jnp.where(finite, res, jnp.nan), iterations=iterations, code=code,
+        converged=converged, wall_valid=wall_valid)
+
+
+def _init_vector(init: Equilibrium):
+    return jnp.stack([jnp.log(init.sinkage_uphill), jnp.log(init.sinkage_downhill), init.slip,
+                      init.slip_angle], axis=-1)
+
+
+def solve_equilibrium(rover: Rover, soil: Soil, slope, roll, *, init: Equilibrium | None = None,
+                      quadrature: Quadrature = DEFAULT_QUADRATURE, max_steps: int = 40,
+                      tol: float | None = None) -> Equilibrium:
+    """Static equilibrium of the rover on a side slope (Eq. 3–8): slip, slip angle, sinkages.
+
+    Args:
+        rover: the rover (scalar leaves; vmap over a batched `Rover` for several masses).
+        soil: the soil (scalar leaves).
+        slope: slope angle α [rad], shape broadcasting with `roll`.
+        roll: roll ψh [rad] (positive tilts uphill, levelling the rover), broadcasting.
+        init: a previous `Equilibrium` of the same shape to warm-start from (non-converged
+            elements fall back to the default initial guess).
+        quadrature: discretisation of the wheel forces (static).
+        max_steps: Newton iterations at most.
+        tol: convergence threshold on max |residual| / W (default 1e-10 in float64, 1e-5 in
+            float32).
+
+    Returns:
+        An `Equilibrium` of the broadcast shape. Works under `jit`, `vmap` and `grad`;
+        gradients (through `jax.lax.custom_root`) are those of the implicit function.
+    """
+    if not isinstance(rover, Rover):
+        raise ValueError(f"rover must be a terrajax.Rover, got {type(rover).__name__}.")
+    if not isinstance(soil, Soil):
+        raise ValueError(f"soil must be a terrajax.Soil, got {type(soil).__name__}.")
+    if not isinstance(max_steps, int) or max_steps < 1:
+        raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}.")
+    slope, roll = as_float_array(slope), as_float_array(roll)
+    for name, value in (("slope", slope), ("roll", roll)):
+        arr = _concrete(value)
+        if arr is not None and (not np.all(np.isfinite(arr)) or np.any(np.abs(arr) >= np.pi / 2)):
+            raise ValueError(f"{name} must be finite and within (-90, 90) degrees (in rad).")
+    try:
+        shape = jnp.broadcast_shapes(slope.shape, roll.shape)
+    except ValueError:
+        raise ValueError(f"slope {slope.shape} and roll {roll.shape} do not broadcast.") from None
+    if tol is None:
+        tol = 1e-10 if slope.dtype == jnp.float64 else 1e-5
+    slope_f = jnp.broadcast_to(slope, shape).reshape(-1)
+    roll_f = jnp.broadcast_to(roll, shape).reshape(-1)
+    if init is None:
+        init_x = jnp.zeros(slope_f.shape + (4,), slope_f.dtype)
+        has_init = jnp.zeros(slope_f.shape, bool)
+    else:
+        if not isinstance(init, Equilibrium) or init.slip.shape != shape:
+            raise ValueError(f"init must be an Equilibrium of shape {shape} (the broadcast shape "
+                             "of slope and roll).")
+        init_x = _init_vector(init).reshape(-1, 4)
+        has_init = init.converged.reshape(-1)
+    result = _solve_batch(rover, soil, slope_f, roll_f, init_x, has_init, quadrature, max_steps,
+                          tol)
+    return jax.tree_util.tree_map(lambda v: v.reshape(shape + v.shape[1:]), result)
+
+
+@eqx.filter_jit
+def _solve_batch(rover, soil, slope, roll, init_x, has_init, quadrature, max_steps, tol):
+    def one(a, p, x0, has):
+        return _solve_scalar(rover, soil, a, p, x0, has, quadrature, max_steps, tol)
+
+    return jax.vmap(one)(slope, roll, init_x, has_init)
