@@ -19,8 +19,9 @@ import jax.numpy as jnp
 from ._params import Soil, Wheel
 from ._quadrature import Quadrature, map_nodes
 
-#: Regularisation of the slip-velocity magnitude |v|/(rω) in the shear direction (Eq. 20–23).
-SLIP_SPEED_EPS = 1e-4
+#: Regularisation of the slip-velocity magnitude |v|/(rω) in the shear direction (Eq. 20–23):
+#: the direction is (vjt, vjl)/√(vjt² + vjl² + eps²).
+SLIP_SPEED_EPS = 1e-2
 
 __all__ = ["SLIP_SPEED_EPS", "contact_geometry", "stresses", "bottom_forces_scalar", "safe_norm", "safe_power",
            "entry_angle", "slice_angles"]
@@ -109,8 +110,10 @@ def stresses(soil: Soil, wheel: Wheel, theta, local_sinkage, slip, slip_angle, p
     v_t = 1.0 - one_minus_s * jnp.cos(theta)
     v_l = -one_minus_s * tan_b * jnp.ones_like(theta)
     # Regularised direction: where the slip velocity vanishes (s ≤ 0, β = 0) the Wong–Chiang
-    # direction is a sign function and Fy would jump at β = 0; SLIP_SPEED_EPS smooths it over
-    # |β| ≲ 1e-4 rad and changes nothing measurable elsewhere (MODEL.md deviation, README).
+    # direction is a sign function, Fy jumps at β = 0 and Fx grows like √(−s) below s = 0, so
+    # the equilibrium at ψh = α (s ≈ 0, β = 0) has no smooth root. SLIP_SPEED_EPS (a slip
+    # speed of 1 % of rω) smooths it; it changes forces only where |v|/(rω) ≲ 0.05
+    # (README, "Deviations from MODEL.md").
     inv_speed = jax.lax.rsqrt(v_t * v_t + v_l * v_l + SLIP_SPEED_EPS**2)
     in_contact = (theta > theta_r) & (theta < theta_f) & (local_sinkage > 0) & (plate_width > 0)
     zero = jnp.zeros_like(sigma)

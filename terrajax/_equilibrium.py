@@ -27,7 +27,8 @@ __all__ = ["Equilibrium", "solve_equilibrium", "RESULT_CODES", "residual"]
 
 #: Result codes of `solve_equilibrium` (`Equilibrium.code`).
 CONVERGED = 0
-NO_EQUILIBRIUM = 1  # the wheels cannot carry the load: s → 1 or the wheels sink to the axle
+NO_EQUILIBRIUM = 1  # no root: s → 1, sinkage at the limit, |β| runs away, or Newton stalls at a
+#                    nonzero minimum of the residual
 TIPPED = 2  # the uphill wheels carry no load (Ld·cosα ≤ Lh·sinα)
 MAX_STEPS = 3  # Newton did not converge within max_steps
 NONFINITE = 4  # a non-finite value appeared
@@ -48,7 +49,8 @@ class Equilibrium(eqx.Module):
 
     - `slip`: slip ratio s [-], shape S.
     - `slip_angle`: slip angle β [rad], shape S (β < 0: sliding downhill).
-    - `sinkage_uphill`, `sinkage_downhill`: central sinkages h'c [m], shape S.
+    - `sinkage_uphill`, `sinkage_downhill`: central sinkages h'c [m], shape S (negative when a
+      tilted wheel's centre line is out of the soil and only its deeper edge touches).
     - `forces_uphill`, `forces_downhill`: (Fx, Fy, Fz) of one wheel of each side [N], S + (3,).
     - `load_uphill`, `load_downhill`: Wu, Wd per wheel [N] (Eq. 3–4), shape S.
     - `residual`: the residual of Eq. 8 divided by the weight W [-], shape S + (4,).
@@ -78,16 +80,20 @@ class Equilibrium(eqx.Module):
         return np.vectorize(RESULT_CODES.get, otypes=[object])(codes)
 
 
-def _unpack(x):
-    return jnp.exp(x[0]), jnp.exp(x[1]), x[2], x[3]
+def _unpack(x, half_tilt):
+    """Central sinkages from x = (log deepest sinkage up, down, s, β); `half_tilt` = b/2·|tanγ|.
+
+    The unknowns are the deepest sinkages across the width (always > 0 in contact): with a
+    tilted wheel the central sinkage can be negative (the centre out of the soil)."""
+    return jnp.exp(x[0]) - half_tilt, jnp.exp(x[1]) - half_tilt, x[2], x[3]
 
 
 def _evaluate(rover, soil, slope, roll, x, quadrature):
     """Residual of Eq. 8 / W and the contact forces of the uphill and downhill wheels.
 
-    x = (log h_up [log m], log h_down [log m], s [-], β [rad]). The two wheels go through one
-    vmapped model (half the compiled code of two calls)."""
-    h_up, h_down, slip, slip_angle = _unpack(x)
+    x = (log deepest sinkage up [log m], down [log m], s [-], β [rad]). The two wheels go
+    through one vmapped model (half the compiled code of two calls)."""
+    h_up, h_down, slip, slip_angle = _unpack(x, _half_tilt(rover, roll))
     pair = jax.vmap(lambda h: _contact_scalar(soil, rover.wheel, h, slip, slip_angle, roll,
                                               slope, quadrature))(jnp.stack([h_up, h_down]))
     fx, fy, fz = pair.total[:, 0], pair.total[:, 1], pair.total[:, 2]
@@ -103,9 +109,14 @@ def _evaluate(rover, soil, slope, roll, x, quadrature):
     return res, pair
 
 
+def _half_tilt(rover, roll):
+    return 0.5 * rover.wheel.width * jnp.abs(jnp.tan(roll))
+
+
 def residual(rover: Rover, soil: Soil, slope, roll, x, quadrature=DEFAULT_QUADRATURE):
     """The residual of Eq. 8 divided by the weight W [-], shape (4,), for one condition at
-    unknowns x = (log h_up [log m], log h_down [log m], s [-], β [rad])."""
+    unknowns x = (log of the deepest sinkage across the width of the uphill and downhill wheels
+    [log m], s [-], β [rad])."""
     return _evaluate(rover, soil, slope, roll, x, quadrature)[0]
 
 
@@ -128,29 +139,39 @@ def _initial_guess(rover, soil, slope, roll):
 
     def log_h(load):
         ratio = jnp.clip(load * jnp.cos(eff) / reference, 0.05, 20.0)
-        return jnp.log(0.02 * rover.wheel.radius / 0.1) + 0.6 * jnp.log(ratio)
+        central = 0.02 * rover.wheel.radius / 0.1 * ratio**0.6
+        return jnp.log(central + 0.5 * _half_tilt(rover, roll))
 
     return jnp.stack([log_h(w_up), log_h(w_down), 0.1 + 0.0 * eff, -0.5 * eff])
 
 
-def _newton(fn, x0, max_steps, tol):
-    """Damped Newton with backtracking on max|F| and projection onto the bounds.
+_STALL_PATIENCE = 6  # iterations without a 10 % drop of ‖F‖₂ before giving up
+_LINE_SEARCH_STEPS = 8
 
-    Returns (x, iterations)."""
+
+def _newton(fn, x0, max_steps, tol):
+    """Damped Newton with backtracking on ‖F‖₂ and projection onto the bounds.
+
+    Stops when ‖F‖₂ < tol, or when ‖F‖₂ has not dropped by 10 % in `_STALL_PATIENCE`
+    iterations (no root nearby: the caller classifies it), or after `max_steps`. Under `vmap`
+    every element pays for the slowest, so giving up early on hopeless elements matters.
+    Returns (x, iterations).
+    """
 
     def norm(r):
-        return jnp.max(jnp.abs(r))
+        # The 2-norm merit: the Newton direction is always a descent direction for it.
+        return jnp.sqrt(jnp.sum(r * r))
 
     def with_value(x):
         r = fn(x)
         return r, r
 
     def cond(state):
-        _, it, done = state
+        _, it, done, _, _ = state
         return (~done) & (it < max_steps)
 
     def body(state):
-        x, it, _ = state
+        x, it, _, best, stall = state
         jac, f = jax.jacfwd(with_value, has_aux=True)(x)
         step = jnp.linalg.solve(jac, f)
         step = jnp.where(jnp.all(jnp.isfinite(step)), step, jnp.zeros_like(step))
@@ -162,7 +183,7 @@ def _newton(fn, x0, max_steps, tol):
         def ls_cond(ls):
             t, _, f_new, k = ls
             accepted = norm(f_new) <= (1.0 - 1e-4 * t) * f_norm
-            return (k == 0) | ((k < 12) & ~accepted)
+            return (k == 0) | ((k < _LINE_SEARCH_STEPS) & ~accepted)
 
         def ls_body(ls):
             t, _, _, k = ls
@@ -172,11 +193,17 @@ def _newton(fn, x0, max_steps, tol):
 
         _, x_new, f_new, _ = jax.lax.while_loop(
             ls_cond, ls_body, (jnp.asarray(1.0, x.dtype), x, f, jnp.asarray(0)))
-        done = (norm(f_new) < tol) | (jnp.max(jnp.abs(x_new - x)) < 1e-15)
-        # A failed line search keeps the best point found (x_new), and Newton goes on from it.
-        return x_new, it + 1, done
+        new_norm = norm(f_new)
+        improved = new_norm < 0.9 * best
+        best = jnp.where(improved, new_norm, best)
+        stall = jnp.where(improved, 0, stall + 1)
+        done = (new_norm < tol) | (jnp.max(jnp.abs(x_new - x)) < 1e-15) | \
+            (stall >= _STALL_PATIENCE)
+        return x_new, it + 1, done, best, stall
 
-    x, it, _ = jax.lax.while_loop(cond, body, (x0, jnp.asarray(0), jnp.asarray(False)))
+    init = (x0, jnp.asarray(0), jnp.asarray(False), jnp.asarray(jnp.inf, x0.dtype),
+            jnp.asarray(0))
+    x, it, _, _, _ = jax.lax.while_loop(cond, body, init)
     return x, it
 
 
@@ -200,18 +227,21 @@ def _solve_scalar(rover, soil, slope, roll, init_x, has_init, quadrature, max_st
 
     x, iterations = jax.lax.custom_root(fn, guess, solve, tangent_solve, has_aux=True)
     res, pair = _evaluate(rover, soil, slope, roll, x, quadrature)
-    h_up, h_down, slip, slip_angle = _unpack(x)
+    h_up, h_down, slip, slip_angle = _unpack(x, _half_tilt(rover, roll))
     finite = jnp.all(jnp.isfinite(res)) & jnp.all(jnp.isfinite(x))
     ok = finite & (jnp.max(jnp.abs(res)) < tol)
     radius = rover.wheel.radius
+    # Iterates pinned at a bound mean no root inside: s → 1, the wheels sink to the limit, or
+    # the slip angle runs away (the lateral shear cannot carry the downhill load).
     at_limit = (slip >= _SLIP_MAX - 1e-9) | (jnp.maximum(x[0], x[1]) >= _LOG_H_MAX - 1e-9) | \
-        (jnp.maximum(h_up, h_down) >= 0.8 * radius)
+        (jnp.maximum(h_up, h_down) >= 0.8 * radius) | (jnp.abs(slip_angle) >= _BETA_MAX - 1e-6)
     wall_valid = jnp.all(pair.wall_valid)
     code = jnp.where(
         tipped, TIPPED,
         jnp.where(~finite, NONFINITE,
                   jnp.where(ok & ~at_limit, jnp.where(wall_valid, CONVERGED, WALL_INVALID),
-                            jnp.where(at_limit, NO_EQUILIBRIUM, MAX_STEPS))))
+                            jnp.where(at_limit | (iterations < max_steps), NO_EQUILIBRIUM,
+                                      MAX_STEPS))))
     converged = (code == CONVERGED) | (code == WALL_INVALID)
 
     def mask(v):
@@ -225,9 +255,11 @@ def _solve_scalar(rover, soil, slope, roll, init_x, has_init, quadrature, max_st
         converged=converged, wall_valid=wall_valid)
 
 
-def _init_vector(init: Equilibrium):
-    return jnp.stack([jnp.log(init.sinkage_uphill), jnp.log(init.sinkage_downhill), init.slip,
-                      init.slip_angle], axis=-1)
+def _init_vector(init: Equilibrium, rover, roll):
+    half_tilt = _half_tilt(rover, roll)
+    return jnp.stack([jnp.log(init.sinkage_uphill + half_tilt),
+                      jnp.log(init.sinkage_downhill + half_tilt), init.slip, init.slip_angle],
+                     axis=-1)
 
 
 def solve_equilibrium(rover: Rover, soil: Soil, slope, roll, *, init: Equilibrium | None = None,
@@ -277,7 +309,7 @@ def solve_equilibrium(rover: Rover, soil: Soil, slope, roll, *, init: Equilibriu
         if not isinstance(init, Equilibrium) or init.slip.shape != shape:
             raise ValueError(f"init must be an Equilibrium of shape {shape} (the broadcast shape "
                              "of slope and roll).")
-        init_x = _init_vector(init).reshape(-1, 4)
+        init_x = _init_vector(init, rover, roll_f.reshape(shape)).reshape(-1, 4)
         has_init = init.converged.reshape(-1)
     result = _solve_batch(rover, soil, slope_f, roll_f, init_x, has_init, quadrature, max_steps,
                           tol)

@@ -16,7 +16,7 @@ from scipy.optimize import minimize_scalar
 
 
 #: The regularisation of |v| that the library documents (README, "Deviations from MODEL.md").
-SLIP_SPEED_EPS = 1e-4
+SLIP_SPEED_EPS = 1e-2
 
 
 def soil_dict(soil):
