@@ -45,8 +45,8 @@ def main(argv=None):
 
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
-
     import numpy_contact
+
     import terrajax as tj
 
     wheel = tj.Wheel.el_dorado_2a()

@@ -131,7 +131,7 @@ def _face(p, r, edge, wall, surf, sign, n_wall, n_mu, n_refine):
 
 
 def wheel_forces(p, r, b, hc, s, beta, gamma, alpha, n_y=6, n_t=6, n_wall=6, n_mu=12,
-                 n_refine=2):
+                 n_refine=3):
     """(N, 3) forces for flat arrays of states; `p` a dict of floats (lam a NumPy array)."""
     fb = bottom(p, r, b, hc, s, beta, gamma, n_y, n_t)
     ht = 0.5 * b * np.tan(gamma)

@@ -57,7 +57,7 @@ def main(argv=None):
     corners = np.array([(h, s, b, g, a) for h in (0.002, 0.04) for s in (0.0, 0.9)
                         for b in (-math.radians(30), 0.0, math.radians(30))
                         for g in (0.0, math.radians(30)) for a in (0.0, math.radians(30))]).T
-    state = tuple(np.concatenate([x, c]) for x, c in zip(state, corners))
+    state = tuple(np.concatenate([x, c]) for x, c in zip(state, corners, strict=False))
     print(f"{len(state[0])} states per soil; error = max |F_rule - F_ref| / Fz_ref")
     print(f"{'rule':44s} " + " ".join(f"{name:>24s}" for name in SOILS))
     refs = {name: np.asarray(tj.wheel_forces(soil, wheel, *state,

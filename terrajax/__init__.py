@@ -18,8 +18,11 @@ from ._wheel import stress_field as stress_field
 from ._wheel import wheel_forces as wheel_forces
 
 __version__ = "0.1.0"
-from ._wheel import sinkage_for_load as sinkage_for_load
-from ._params import Rover as Rover
 from ._equilibrium import RESULT_CODES as RESULT_CODES
 from ._equilibrium import Equilibrium as Equilibrium
 from ._equilibrium import solve_equilibrium as solve_equilibrium
+from ._params import Rover as Rover
+from ._sweep import Sweep as Sweep
+from ._sweep import solve_conditions as solve_conditions
+from ._sweep import sweep as sweep
+from ._wheel import sinkage_for_load as sinkage_for_load

@@ -23,7 +23,8 @@ from ._quadrature import Quadrature, map_nodes
 #: the direction is (vjt, vjl)/√(vjt² + vjl² + eps²).
 SLIP_SPEED_EPS = 1e-2
 
-__all__ = ["SLIP_SPEED_EPS", "contact_geometry", "stresses", "bottom_forces_scalar", "safe_norm", "safe_power",
+__all__ = ["SLIP_SPEED_EPS", "contact_geometry", "stresses", "bottom_forces_scalar", "safe_norm",
+           "safe_power",
            "entry_angle", "slice_angles"]
 
 

@@ -220,7 +220,8 @@ def _solve_scalar(rover, soil, slope, roll, init_x, has_init, quadrature, max_st
 
     def solve(f, x0):
         x, it = _newton(f, x0, max_steps, tol)
-        return x, it
+        # custom_root's JVP rule wants a floating auxiliary output (no float0 tangents).
+        return x, it.astype(x.dtype)
 
     def tangent_solve(g, y):
         return jnp.linalg.solve(jax.jacfwd(g)(y), y)

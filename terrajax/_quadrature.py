@@ -22,7 +22,7 @@ class Quadrature(eqx.Module):
     - `n_theta`: nodes on each of the two smooth pieces of a slice, [θr, θm] and [θm, θf].
     - `n_wall`: nodes along each sidewall chord, θ ∈ [−θf,face, θf,face].
     - `n_mu`: grid points of the failure-plane angle µ before the local refinement.
-    - `n_refine`: safeguarded Newton steps that polish µ* after the grid search.
+    - `n_refine`: parabolic polishing steps on finer stencils after the grid search.
 
     The defaults were chosen by the convergence study in `experiments/convergence.py`
     (results in `benchmarks/README.md`): every force component agrees with a converged
@@ -33,7 +33,7 @@ class Quadrature(eqx.Module):
     n_theta: int = eqx.field(static=True, default=6)
     n_wall: int = eqx.field(static=True, default=6)
     n_mu: int = eqx.field(static=True, default=12)
-    n_refine: int = eqx.field(static=True, default=2)
+    n_refine: int = eqx.field(static=True, default=3)
 
     def __check_init__(self):
         for name in ("n_y", "n_theta", "n_wall", "n_mu"):
@@ -49,7 +49,7 @@ class Quadrature(eqx.Module):
         return cls(n_y=48, n_theta=48, n_wall=48, n_mu=64, n_refine=4)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _gauss_legendre_np(n: int):
     x, w = np.polynomial.legendre.leggauss(n)
     return x, w

@@ -109,8 +109,9 @@ def _optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
     """Resistance P [N/m] at the optimal µ for depths `depth` (shape (m,)) of one face.
 
     `wall`, `surf`, `sign`, `pile` and the soil are scalars shared by the face. A grid search
-    over the admissible interval, a parabolic step and `n_refine` Newton steps (kept inside the
-    grid bracket) find µ* per depth without gradients; P is then evaluated at the fixed µ*, so
+    over the admissible interval, a parabolic step and `n_refine` parabolic polishing steps on
+    finer stencils (kept inside the grid bracket) find µ* per depth without gradients; P is
+    then evaluated at the fixed µ*, so
     gradients follow the envelope theorem. Returns (P, mu_star, degenerate).
     """
     sg = jax.lax.stop_gradient
@@ -136,15 +137,18 @@ def _optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
     mu = centre + jnp.clip(shift, -1.0, 1.0) * step
     bracket_lo, bracket_hi = centre - step, centre + step
 
-    slope = jax.grad(search_objective)
-
-    def newton(mu_i, h_i):
-        g, curv = jax.jvp(lambda m: slope(m, h_i), (mu_i,), (jnp.ones_like(mu_i),))
-        ok = curv > 0
-        return jnp.where(ok, mu_i - g / jnp.where(ok, curv, 1.0), mu_i)
-
+    # Polish: parabolic steps on ever finer three-point stencils (no nested autodiff, so the
+    # compiled model stays small); each shrinks the µ error by about the stencil ratio cubed.
+    spacing = step
     for _ in range(n_refine):
-        mu = jnp.clip(jax.vmap(newton)(mu, depth_sg), bracket_lo, bracket_hi)
+        spacing = 0.25 * spacing
+        f_lo = search_objective(mu - spacing, depth_sg)
+        f_0 = search_objective(mu, depth_sg)
+        f_hi = search_objective(mu + spacing, depth_sg)
+        curvature = f_lo - 2.0 * f_0 + f_hi
+        convex = curvature > 0
+        shift = jnp.where(convex, 0.5 * (f_lo - f_hi) / jnp.where(convex, curvature, 1.0), 0.0)
+        mu = jnp.clip(mu + jnp.clip(shift, -2.0, 2.0) * spacing, bracket_lo, bracket_hi)
     mu = sg(mu)
     resistance = sign * _objective(mu, depth, wall, surf, soil, sign, pile)
     # Active pressure never pulls on the wall (cohesion can make the formula negative).

@@ -71,10 +71,15 @@ def _contact_scalar(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope
     # Sliding downhill (β < 0) bulldozes the downhill face: it is passive, the uphill one active.
     downhill_passive = slip_angle < 0
     sign_down = jnp.where(downhill_passive, 1.0, -1.0)
-    force_down, degen_down = _face_force(soil, wheel, sinkage - half_tan, wall_tilt, -slope,
-                                         sign_down, quadrature)
-    force_up, degen_up = _face_force(soil, wheel, sinkage + half_tan, -wall_tilt, slope,
-                                     -sign_down, quadrature)
+    # Both faces through one vmapped call (half the compiled code of two calls):
+    # index 0 is the downhill face (y = −b/2), index 1 the uphill face (y = +b/2).
+    forces, degens = jax.vmap(
+        lambda edge, wall, surf, sign: _face_force(soil, wheel, edge, wall, surf, sign,
+                                                   quadrature))(
+        jnp.stack([sinkage - half_tan, sinkage + half_tan]), jnp.stack([wall_tilt, -wall_tilt]),
+        jnp.stack([-slope, slope]), jnp.stack([sign_down, -sign_down]))
+    force_down, force_up = forces[0], forces[1]
+    degen_down, degen_up = degens[0], degens[1]
     passive = jnp.where(downhill_passive, force_down, force_up)
     active = jnp.where(downhill_passive, force_up, force_down)
     resultant = passive - active  # Eq. 30 with consistent signs (MODEL.md)
@@ -115,13 +120,13 @@ def _prepare(soil, wheel, state, quadrature):
         raise ValueError("quadrature must be a terrajax.Quadrature, got "
                          f"{type(quadrature).__name__}.")
     names = ("sinkage", "slip", "slip_angle", "contact_angle", "slope")
-    for name, value in zip(names, state):
+    for name, value in zip(names, state, strict=False):
         _check_state(name, value)
     arrays = [as_float_array(v) for v in state]
     try:
         shape = jnp.broadcast_shapes(*(a.shape for a in arrays))
     except ValueError:
-        shapes = ", ".join(f"{n}{tuple(a.shape)}" for n, a in zip(names, arrays))
+        shapes = ", ".join(f"{n}{tuple(a.shape)}" for n, a in zip(names, arrays, strict=False))
         raise ValueError(f"the wheel state arguments do not broadcast together: {shapes}.") \
             from None
     slip_angle = _concrete(state[2])

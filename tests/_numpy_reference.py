@@ -14,7 +14,6 @@ import numpy as np
 from scipy.integrate import quad
 from scipy.optimize import minimize_scalar
 
-
 #: The regularisation of |v| that the library documents (README, "Deviations from MODEL.md").
 SLIP_SPEED_EPS = 1e-2
 
@@ -155,7 +154,7 @@ def _face(p, r, edge, wall, surf, passive, n_nodes=40):
     tff = math.acos(1 - edge / r)
     x, w = np.polynomial.legendre.leggauss(n_nodes)
     total = 0.0
-    for xi, wi in zip(x, w):
+    for xi, wi in zip(x, w, strict=False):
         theta = tff * xi
         depth = r * (math.cos(theta) - math.cos(tff)) * math.cos(wall)
         total += tff * wi * wall_pressure(p, depth, wall, surf, passive, passive) \
@@ -177,3 +176,149 @@ def wheel_forces(p, r, b, hc, s, beta, gamma, alpha, tol=1e-10):
     side = np.array([-fs * math.sin(d) * abs(math.sin(beta)), -fs * math.cos(d) * math.sin(beta),
                      fs * math.sin(d)])
     return bottom + side
+
+
+# --- a fast vectorised variant for equilibrium solves (fixed high-order rules, dense µ grid) ---
+
+def _gl(n, lo, hi):
+    x, w = np.polynomial.legendre.leggauss(n)
+    lo, hi = np.asarray(lo, float)[..., None], np.asarray(hi, float)[..., None]
+    return lo + 0.5 * (hi - lo) * (x + 1), 0.5 * (hi - lo) * w
+
+
+def _bottom_fast(p, r, b, hc, s, beta, gamma, n=32):
+    t = math.tan(gamma)
+    half = b / 2
+    if abs(t) > 1e-12:
+        cross = -hc / t
+        y_lo, y_hi = (min(max(cross, -half), half), half) if t > 0 else \
+            (-half, min(max(cross, -half), half))
+    else:
+        y_lo, y_hi = (-half, half) if hc > 0 else (0.0, 0.0)
+    be = y_hi - y_lo
+    if be <= 0:
+        return np.zeros(3)
+    lam = _lam(p, s)
+    h_max = hc + half * abs(t)
+    lw = min(r * (math.sin(math.acos(1 - h_max / r)) + math.sin(math.acos(1 - lam * h_max / r))),
+             be)
+    big_k = p["c"] * p["kc"] + p["rho"] * p["gravity"] * lw * p["kphi"]
+    y, wy = _gl(n, y_lo, y_hi)
+    h = np.maximum(hc + y * t, 1e-15)
+    tf = np.arccos(1 - h / r)
+    tr = -np.arccos(1 - lam * h / r)
+    tm = (p["a0"] + p["a1"] * s) * tf
+    total = np.zeros(3)
+    for lo, hi, rear in ((tr, tm, True), (tm, tf, False)):
+        th, wt = _gl(n, lo, hi)
+        tf2, tr2, tm2 = tf[:, None], tr[:, None], tm[:, None]
+        th_eq = tf2 - (th - tr2) * (tf2 - tm2) / (tm2 - tr2) if rear else th
+        sig = big_k * (r / lw) ** p["n"] * np.maximum(np.cos(th_eq) - np.cos(tf2), 0) ** p["n"]
+        jt = r * ((tf2 - th) - (1 - s) * (np.sin(tf2) - np.sin(th)))
+        jl = -r * (1 - s) * (tf2 - th) * math.tan(beta)
+        tau = (p["c"] + sig * math.tan(p["phi"])) * (1 - np.exp(-np.hypot(jt, jl) / p["k"]))
+        vt = 1 - (1 - s) * np.cos(th)
+        vl = -(1 - s) * math.tan(beta)
+        v = np.sqrt(vt**2 + vl**2 + SLIP_SPEED_EPS**2)
+        taut, taul = tau * vt / v, tau * vl / v
+        w = r * wy[:, None] * wt
+        total += [np.sum(w * (taut * np.cos(th) - sig * np.sin(th))), np.sum(w * taul),
+                  np.sum(w * (taut * np.sin(th) + sig * np.cos(th)))]
+    return total
+
+
+def _wedge_vectorised(p, depth, wall, surf, mu, passive, pile):
+    """Wall-normal force / cos δ of trial wedges at angles `mu` (array), by Cramer's rule."""
+    phi, delta = p["phi"], p["delta"]
+    cw = math.cos(wall)
+    gap = np.sin(mu - surf)
+    plane_len = depth * math.cos(wall - surf) / (cw * gap)  # u
+    t_surf = depth * np.cos(mu - wall) / (cw * gap)
+    area = 0.5 * plane_len * depth * np.cos(mu - wall) / cw
+    if pile:
+        area = area + 0.5 * t_surf**2 * math.sin(surf + phi) * math.cos(wall - surf) / math.cos(
+            wall + phi)
+    weight = p["rho"] * p["gravity"] * area
+    sgn = 1.0 if passive else -1.0
+    a11 = math.cos(wall) + sgn * math.tan(delta) * math.sin(wall)
+    a21 = math.sin(wall) - sgn * math.tan(delta) * math.cos(wall)
+    a12 = -np.sin(mu) - sgn * math.tan(phi) * np.cos(mu)
+    a22 = np.cos(mu) - sgn * math.tan(phi) * np.sin(mu)
+    wall_len = depth / cw
+    r1 = -sgn * p["ca"] * wall_len * math.sin(wall) + sgn * p["c"] * plane_len * np.cos(mu)
+    r2 = weight + sgn * p["ca"] * wall_len * math.cos(wall) + sgn * p["c"] * plane_len * np.sin(mu)
+    det = a11 * a22 - a12 * a21
+    n_w = (r1 * a22 - a12 * r2) / det
+    n_f = (a11 * r2 - a21 * r1) / det
+    return np.where(n_f >= 0, n_w / math.cos(delta), np.nan)
+
+
+def _pressure_fast(p, depth, wall, surf, passive, pile):
+    if depth <= 0:
+        return 0.0
+    mu = np.linspace(surf + 1e-6, math.pi / 2 + min(wall, 0.0) - 1e-6, 3001)
+    vals = _wedge_vectorised(p, depth, wall, surf, mu, passive, pile)
+    ok = np.isfinite(vals) & (vals > 0) if passive else np.isfinite(vals)
+    if not np.any(ok):
+        return 0.0
+    i = int(np.argmin(np.where(ok, vals, np.inf)) if passive else
+            np.argmax(np.where(ok, vals, -np.inf)))
+    i = min(max(i, 1), len(mu) - 2)
+    f0, f1, f2 = vals[i - 1:i + 2]
+    denom = f0 - 2 * f1 + f2
+    best = f1 - 0.125 * (f0 - f2) ** 2 / denom if np.isfinite(denom) and denom != 0 else f1
+    return best if passive else max(best, 0.0)
+
+
+def wheel_forces_fast(p, r, b, hc, s, beta, gamma, alpha, n=32, n_wall=24):
+    """Like `wheel_forces`, with fixed high-order rules: for solving the equilibrium."""
+    bottom = _bottom_fast(p, r, b, hc, s, beta, gamma, n)
+    t = math.tan(gamma)
+    eps = alpha - gamma
+    down_passive = beta < 0
+    x, w = np.polynomial.legendre.leggauss(n_wall)
+    faces = []
+    for edge, wall, surf, passive in ((hc - b / 2 * t, -eps, -alpha, down_passive),
+                                      (hc + b / 2 * t, eps, alpha, not down_passive)):
+        if edge <= 0:
+            faces.append(0.0)
+            continue
+        tff = math.acos(1 - edge / r)
+        total = 0.0
+        for xi, wi in zip(x, w, strict=False):
+            theta = tff * xi
+            depth = r * (math.cos(theta) - math.cos(tff)) * math.cos(wall)
+            total += tff * wi * _pressure_fast(p, depth, wall, surf, passive, passive) * r * \
+                math.cos(theta)
+        faces.append(total)
+    f_down, f_up = faces
+    fs = (f_down - f_up) if down_passive else (f_up - f_down)
+    d = p["delta"]
+    return bottom + np.array([-fs * math.sin(d) * abs(math.sin(beta)),
+                              -fs * math.cos(d) * math.sin(beta), fs * math.sin(d)])
+
+
+def solve_equilibrium(p, r, b, mass, lu, ld, lh, slope, roll, guess):
+    """SciPy fsolve on Eq. 8 with the plain model; unknowns (h_up, h_down, s, β) [m, m, -, rad].
+
+    `guess` is the starting point. Returns the solution and the residual / weight."""
+    from scipy.optimize import fsolve
+
+    g = p["gravity"]
+    weight = mass * g
+    w_up = weight * (ld * math.cos(slope) - lh * math.sin(slope)) / (2 * (lu + ld) * math.cos(
+        slope))
+    w_down = weight * (lu * math.cos(slope) + lh * math.sin(slope)) / (2 * (lu + ld) * math.cos(
+        slope))
+    eff = slope - roll
+
+    def res(z):
+        h_up, h_down, s, beta = z
+        fu = wheel_forces_fast(p, r, b, h_up, s, beta, roll, slope)
+        fd = wheel_forces_fast(p, r, b, h_down, s, beta, roll, slope)
+        return np.array([fu[2] - w_up * math.cos(eff), fd[2] - w_down * math.cos(eff),
+                         2 * (fu[0] + fd[0]), 2 * (fu[1] + fd[1]) - weight * math.sin(eff)]) \
+            / weight
+
+    z = fsolve(res, guess, xtol=1e-12)
+    return z, res(z)

@@ -1,0 +1,127 @@
+"""Batched slope × roll × mass sweeps of the equilibrium, sharded over devices.
+
+The grid is flattened, padded to a whole number of fixed-size chunks (one compilation for any
+grid), and each chunk is one jitted, vmapped solve. With several devices (GPUs, or CPU devices
+from `XLA_FLAGS=--xla_force_host_platform_device_count=N`) each chunk is laid out with a
+`jax.sharding.NamedSharding` over a one-axis mesh, so XLA splits the batch across devices; the
+same code runs on one CPU.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from ._equilibrium import Equilibrium, _solve_scalar
+from ._params import Rover, Soil
+from ._quadrature import Quadrature
+from ._wheel import DEFAULT_QUADRATURE
+
+__all__ = ["Sweep", "sweep", "solve_conditions"]
+
+
+class Sweep(eqx.Module):
+    """A sweep's results on the grid (n_slopes, n_rolls, n_masses).
+
+    - `slopes`, `rolls` [rad], `masses` [kg]: the grid's coordinates, shapes (n_slopes,),
+      (n_rolls,), (n_masses,).
+    - `equilibrium`: an `Equilibrium` whose fields have leading shape
+      (n_slopes, n_rolls, n_masses); NaN where not converged, with the result `code`.
+    """
+
+    slopes: jax.Array
+    rolls: jax.Array
+    masses: jax.Array
+    equilibrium: Equilibrium
+
+
+@eqx.filter_jit
+def _solve_chunk(rover, soil, slope, roll, mass, quadrature, max_steps, tol):
+    def one(a, p, m):
+        r = eqx.tree_at(lambda rv: rv.mass, rover, m)
+        return _solve_scalar(r, soil, a, p, jnp.zeros(4, a.dtype), jnp.asarray(False),
+                             quadrature, max_steps, tol)
+
+    return jax.vmap(one)(slope, roll, mass)
+
+
+def solve_conditions(rover: Rover, soil: Soil, slope, roll, mass, *,
+                     quadrature: Quadrature = DEFAULT_QUADRATURE, max_steps: int = 40,
+                     tol: float | None = None, chunk_size: int = 4096, devices=None,
+                     progress=None) -> Equilibrium:
+    """Equilibria of flat arrays of conditions (slope [rad], roll [rad], mass [kg]), shape (N,).
+
+    Chunks of `chunk_size` conditions (padded; one compilation) are sharded over `devices`
+    (default: all of `jax.devices()`). `progress(done, total)` is called after each chunk.
+    """
+    slope, roll, mass = (np.asarray(v, dtype=float).reshape(-1) for v in (slope, roll, mass))
+    if not (slope.shape == roll.shape == mass.shape):
+        raise ValueError("slope, roll and mass must have the same number of conditions.")
+    if np.any(mass <= 0) or not np.all(np.isfinite(mass)):
+        raise ValueError("every mass must be a positive number of kilograms.")
+    for name, value in (("slope", slope), ("roll", roll)):
+        if not np.all(np.isfinite(value)) or np.any(np.abs(value) >= np.pi / 2):
+            raise ValueError(f"every {name} must be finite and within (-90, 90) degrees.")
+    n = slope.size
+    if n == 0:
+        raise ValueError("the sweep has no conditions.")
+    dtype = jnp.result_type(float)
+    if tol is None:
+        tol = 1e-10 if dtype == jnp.float64 else 1e-5
+    devices = list(jax.devices() if devices is None else devices)
+    chunk = min(chunk_size, n)
+    chunk = -(-chunk // len(devices)) * len(devices)  # a multiple of the device count
+    n_chunks = -(-n // chunk)
+    padded = n_chunks * chunk
+
+    def pad(v, fill):
+        return np.concatenate([v, np.full(padded - n, fill)])
+
+    # Padding repeats a benign condition (level ground) so that no padded element stalls.
+    slope_p, roll_p, mass_p = pad(slope, 0.0), pad(roll, 0.0), pad(mass, float(mass[0]))
+    sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
+    parts = []
+    for i in range(n_chunks):
+        sl = slice(i * chunk, (i + 1) * chunk)
+        args = [jax.device_put(jnp.asarray(v[sl], dtype), sharding)
+                for v in (slope_p, roll_p, mass_p)]
+        parts.append(jax.device_get(_solve_chunk(rover, soil, *args, quadrature, max_steps, tol)))
+        if progress is not None:
+            progress(min((i + 1) * chunk, n), n)
+    joined = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs)[:n], *parts)
+    return joined
+
+
+def sweep(rover: Rover, soil: Soil, slopes, rolls, masses=None, *,
+          quadrature: Quadrature = DEFAULT_QUADRATURE, max_steps: int = 40,
+          tol: float | None = None, chunk_size: int = 4096, devices=None,
+          progress=None) -> Sweep:
+    """The equilibrium on the full grid slopes × rolls × masses (Fig. 16's simulation).
+
+    Args:
+        rover, soil: parameters (scalar leaves); `masses` default to `rover.mass`.
+        slopes: slope angles α [rad], shape (n_slopes,).
+        rolls: roll angles ψh [rad], shape (n_rolls,).
+        masses: rover masses [kg], shape (n_masses,).
+        chunk_size, devices, progress: see `solve_conditions`.
+
+    Returns:
+        A `Sweep` with arrays of shape (n_slopes, n_rolls, n_masses) and result codes.
+    """
+    if not isinstance(rover, Rover):
+        raise ValueError(f"rover must be a terrajax.Rover, got {type(rover).__name__}.")
+    slopes = np.atleast_1d(np.asarray(slopes, dtype=float))
+    rolls = np.atleast_1d(np.asarray(rolls, dtype=float))
+    masses = np.atleast_1d(np.asarray(rover.mass if masses is None else masses, dtype=float))
+    for name, v in (("slopes", slopes), ("rolls", rolls), ("masses", masses)):
+        if v.ndim != 1:
+            raise ValueError(f"{name} must be a one-dimensional list of values.")
+    a, p, m = np.meshgrid(slopes, rolls, masses, indexing="ij")
+    flat = solve_conditions(rover, soil, a.ravel(), p.ravel(), m.ravel(), quadrature=quadrature,
+                            max_steps=max_steps, tol=tol, chunk_size=chunk_size,
+                            devices=devices, progress=progress)
+    grid = jax.tree_util.tree_map(lambda v: v.reshape(a.shape + v.shape[1:]), flat)
+    return Sweep(slopes=slopes, rolls=rolls, masses=masses, equilibrium=grid)
