@@ -27,9 +27,9 @@ SOILS = {
 
 CANDIDATES = [
     tj.Quadrature(n_y=4, n_theta=4, n_wall=4, n_mu=8, n_refine=1),
-    tj.Quadrature(n_y=5, n_theta=5, n_wall=5, n_mu=10, n_refine=2),
-    tj.Quadrature(n_y=6, n_theta=6, n_wall=6, n_mu=12, n_refine=2),
-    tj.Quadrature(n_y=8, n_theta=8, n_wall=8, n_mu=16, n_refine=2),
+    tj.Quadrature(n_y=5, n_theta=5, n_wall=5, n_mu=10, n_refine=3),
+    tj.Quadrature(n_y=6, n_theta=6, n_wall=6, n_mu=12, n_refine=3),
+    tj.Quadrature(n_y=8, n_theta=8, n_wall=8, n_mu=16, n_refine=3),
     tj.Quadrature(n_y=12, n_theta=12, n_wall=12, n_mu=24, n_refine=3),
 ]
 
