@@ -29,10 +29,9 @@ def _lam(p, s):
     return sum(coef * s**i for i, coef in enumerate(p["lam"]))
 
 
-def _bottom(p, r, b, hc, s, beta, gamma, tol):
-    t = math.tan(gamma)
+def _patch(p, r, b, hc, s, t):
+    """Contact interval (where hc + y·t > 0), λ, plate width lw and modulus K; None if none."""
     half = b / 2
-    # contact interval where hc + y t > 0
     if t > 0:
         y_lo, y_hi = max(-half, min(half, -hc / t)), half
     elif t < 0:
@@ -41,12 +40,21 @@ def _bottom(p, r, b, hc, s, beta, gamma, tol):
         y_lo, y_hi = (-half, half) if hc > 0 else (0.0, 0.0)
     be = y_hi - y_lo
     if be <= 0:
-        return np.zeros(3)
+        return None
     lam = _lam(p, s)
     h_max = hc + half * abs(t)
     lc = r * (math.sin(math.acos(1 - h_max / r)) + math.sin(math.acos(1 - lam * h_max / r)))
     lw = min(lc, be)
     big_k = p["c"] * p["kc"] + p["rho"] * p["gravity"] * lw * p["kphi"]
+    return y_lo, y_hi, lam, lw, big_k
+
+
+def _bottom(p, r, b, hc, s, beta, gamma, tol):
+    t = math.tan(gamma)
+    patch = _patch(p, r, b, hc, s, t)
+    if patch is None:
+        return np.zeros(3)
+    y_lo, y_hi, lam, lw, big_k = patch
 
     def slice_integrands(y, comp):
         h = hc + y * t
@@ -188,21 +196,10 @@ def _gl(n, lo, hi):
 
 def _bottom_fast(p, r, b, hc, s, beta, gamma, n=32):
     t = math.tan(gamma)
-    half = b / 2
-    if abs(t) > 1e-12:
-        cross = -hc / t
-        y_lo, y_hi = (min(max(cross, -half), half), half) if t > 0 else \
-            (-half, min(max(cross, -half), half))
-    else:
-        y_lo, y_hi = (-half, half) if hc > 0 else (0.0, 0.0)
-    be = y_hi - y_lo
-    if be <= 0:
+    patch = _patch(p, r, b, hc, s, t)
+    if patch is None:
         return np.zeros(3)
-    lam = _lam(p, s)
-    h_max = hc + half * abs(t)
-    lw = min(r * (math.sin(math.acos(1 - h_max / r)) + math.sin(math.acos(1 - lam * h_max / r))),
-             be)
-    big_k = p["c"] * p["kc"] + p["rho"] * p["gravity"] * lw * p["kphi"]
+    y_lo, y_hi, lam, lw, big_k = patch
     y, wy = _gl(n, y_lo, y_hi)
     h = np.maximum(hc + y * t, 1e-15)
     tf = np.arccos(1 - h / r)
