@@ -40,10 +40,10 @@ def bottom(p, r, b, hc, s, beta, gamma, n_y, n_t):
     tf = _acos1m(h, r)
     tr = -_acos1m(lam[:, None] * h, r)
     tm = (p["a0"] + p["a1"] * s)[:, None] * tf
-    th_b, w_b = _gl(n_t, tr, tm)
-    th_f, w_f = _gl(n_t, tm, tf)
-    th = np.concatenate([th_b, th_f], -1)
-    wt = np.concatenate([w_b, w_f], -1)
+    zero = np.zeros_like(tm)
+    pieces = [_gl(n_t, lo, hi) for lo, hi in ((tr, zero), (zero, tm), (tm, tf))]
+    th = np.concatenate([p[0] for p in pieces], -1)
+    wt = np.concatenate([p[1] for p in pieces], -1)
     tf3, tr3, tm3 = tf[..., None], tr[..., None], tm[..., None]
     span = np.where(tm3 - tr3 > 0, tm3 - tr3, 1.0)
     th_eq = np.where(th < tm3, tf3 - (th - tr3) * (tf3 - tm3) / span, th)
@@ -130,7 +130,7 @@ def _face(p, r, edge, wall, surf, sign, n_wall, n_mu, n_refine):
     return np.sum(w * pr * r * np.cos(th), -1)
 
 
-def wheel_forces(p, r, b, hc, s, beta, gamma, alpha, n_y=6, n_t=6, n_wall=6, n_mu=12,
+def wheel_forces(p, r, b, hc, s, beta, gamma, alpha, n_y=5, n_t=7, n_wall=6, n_mu=12,
                  n_refine=3):
     """(N, 3) forces for flat arrays of states; `p` a dict of floats (lam a NumPy array)."""
     fb = bottom(p, r, b, hc, s, beta, gamma, n_y, n_t)

@@ -29,8 +29,8 @@ CANDIDATES = [
     tj.Quadrature(n_y=4, n_theta=4, n_wall=4, n_mu=8, n_refine=1),
     tj.Quadrature(n_y=5, n_theta=5, n_wall=5, n_mu=10, n_refine=3),
     tj.Quadrature(n_y=6, n_theta=6, n_wall=6, n_mu=12, n_refine=3),
+    tj.Quadrature(n_y=5, n_theta=7, n_wall=6, n_mu=12, n_refine=3),  # the default
     tj.Quadrature(n_y=8, n_theta=8, n_wall=8, n_mu=16, n_refine=3),
-    tj.Quadrature(n_y=12, n_theta=12, n_wall=12, n_mu=24, n_refine=3),
 ]
 
 
@@ -54,8 +54,8 @@ def main(argv=None):
     wheel = tj.Wheel.el_dorado_2a()
     state = sample_domain(args.points)
     # Corner cases: the deepest, shallowest and most tilted states of the domain.
-    corners = np.array([(h, s, b, g, a) for h in (0.002, 0.04) for s in (0.0, 0.9)
-                        for b in (-math.radians(30), 0.0, math.radians(30))
+    corners = np.array([(h, s, b, g, a) for h in (0.002, 0.04) for s in (0.0, 0.01, 0.9)
+                        for b in (-math.radians(30), -math.radians(1), 0.0, math.radians(30))
                         for g in (0.0, math.radians(30)) for a in (0.0, math.radians(30))]).T
     state = tuple(np.concatenate([x, c]) for x, c in zip(state, corners, strict=False))
     print(f"{len(state[0])} states per soil; error = max |F_rule - F_ref| / Fz_ref")

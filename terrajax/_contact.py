@@ -134,10 +134,14 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
     y, w_y = map_nodes(quadrature.n_y, y_lo, y_hi)  # (n_y,)
     h = sinkage + y * jnp.tan(contact_angle)
     theta_f, theta_r, theta_m = slice_angles(soil, wheel, h, slip)
+    # Three smooth pieces: [θr, 0], [0, θm], [θm, θf]. σ has a kink at θm; at low slip the
+    # tangential slip velocity 1 − (1 − s)·cosθ is smallest at θ = 0, where the shear
+    # direction ramps sharply, so θ = 0 is a piece boundary too (Gauss nodes cluster there).
     front, w_front = map_nodes(quadrature.n_theta, theta_m, theta_f)  # (n_y, n_theta)
-    back, w_back = map_nodes(quadrature.n_theta, theta_r, theta_m)
-    theta = jnp.concatenate([back, front], axis=-1)
-    w_theta = jnp.concatenate([w_back, w_front], axis=-1)
+    middle, w_middle = map_nodes(quadrature.n_theta, jnp.zeros_like(theta_m), theta_m)
+    back, w_back = map_nodes(quadrature.n_theta, theta_r, jnp.zeros_like(theta_r))
+    theta = jnp.concatenate([back, middle, front], axis=-1)
+    w_theta = jnp.concatenate([w_back, w_middle, w_front], axis=-1)
     sigma, tau_t, tau_l = stresses(soil, wheel, theta, h[:, None], slip, slip_angle, plate)
     cos_t, sin_t = jnp.cos(theta), jnp.sin(theta)
     weights = r * w_y[:, None] * w_theta

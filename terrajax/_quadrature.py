@@ -19,7 +19,8 @@ class Quadrature(eqx.Module):
     """Discretisation sizes of the wheel–soil integrals (static: they fix array shapes).
 
     - `n_y`: Gauss–Legendre nodes across the contact width [y_lo, y_hi].
-    - `n_theta`: nodes on each of the two smooth pieces of a slice, [θr, θm] and [θm, θf].
+    - `n_theta`: nodes on each of the three smooth pieces of a slice, [θr, 0], [0, θm] and
+      [θm, θf].
     - `n_wall`: nodes along each sidewall chord, θ ∈ [−θf,face, θf,face].
     - `n_mu`: grid points of the failure-plane angle µ before the local refinement.
     - `n_refine`: parabolic polishing steps on finer stencils after the grid search.
@@ -29,8 +30,8 @@ class Quadrature(eqx.Module):
     reference to better than 0.1 % of Fz over the acceptance domain.
     """
 
-    n_y: int = eqx.field(static=True, default=6)
-    n_theta: int = eqx.field(static=True, default=6)
+    n_y: int = eqx.field(static=True, default=5)
+    n_theta: int = eqx.field(static=True, default=7)
     n_wall: int = eqx.field(static=True, default=6)
     n_mu: int = eqx.field(static=True, default=12)
     n_refine: int = eqx.field(static=True, default=3)

@@ -41,9 +41,18 @@ def parse_list(text, name):
 
 
 def _setup_jax():
+    import os
+
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    # JAX's persistent compilation cache: the first run on a machine compiles (~10 s), later
+    # runs load the compiled solver. TERRAJAX_CACHE_DIR="" switches it off.
+    cache = os.environ.get("TERRAJAX_CACHE_DIR",
+                           os.path.join(os.path.expanduser("~"), ".cache", "terrajax", "jax"))
+    if cache:
+        jax.config.update("jax_compilation_cache_dir", cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
 def cmd_forces(args):
