@@ -21,6 +21,13 @@ __version__ = "0.1.0"
 from ._equilibrium import RESULT_CODES as RESULT_CODES
 from ._equilibrium import Equilibrium as Equilibrium
 from ._equilibrium import solve_equilibrium as solve_equilibrium
+from ._fit import FitResult as FitResult
+from ._fit import fit as fit
+from ._logs import Campaign as Campaign
+from ._logs import LogError as LogError
+from ._logs import RunSlip as RunSlip
+from ._logs import read_campaign as read_campaign
+from ._logs import read_log as read_log
 from ._params import Rover as Rover
 from ._sweep import Sweep as Sweep
 from ._sweep import solve_conditions as solve_conditions

@@ -206,6 +206,108 @@ def cmd_sweep(args):
     return 0
 
 
+def cmd_fit(args):
+    from terrajax._logs import LogError, read_campaign
+
+    params = tuple(p.strip() for p in args.params.split(",") if p.strip())
+    try:
+        campaign = read_campaign(args.folder, skip_bad=args.skip_bad)
+    except LogError as exc:
+        raise UsageError(str(exc)) from None
+    for _path, reason in campaign.skipped:
+        print(f"skipped {reason}", file=sys.stderr)
+    _setup_jax()
+    import json
+
+    import numpy as np
+
+    import terrajax as tj
+    from terrajax import plots
+    from terrajax._fit import FITTABLE
+    from terrajax._io import atomic_savefig, atomic_write_text
+
+    for p in params:
+        if p not in FITTABLE:
+            raise UsageError(f"--params: cannot fit '{p}'; choose from {', '.join(FITTABLE)}.")
+    start = time.perf_counter()
+
+    def progress(it, total, loss):
+        elapsed = time.perf_counter() - start
+        sys.stderr.write(f"\rfit: iteration {it}/{total}, loss {loss:.4g} ({elapsed:.0f} s)")
+        sys.stderr.flush()
+
+    result = tj.fit(campaign, tj.Soil.toyoura(), params, starts=args.starts,
+                    robust=args.robust, progress=progress)
+    sys.stderr.write("\n")
+    units = {"k": ("m", 1.0), "delta": ("deg", 180 / math.pi), "ca": ("Pa", 1.0),
+             "c": ("Pa", 1.0), "phi": ("deg", 180 / math.pi)}
+    print(f"{len(campaign.runs)} runs, {len(params)} parameters, {result.code} after "
+          f"{result.iterations} iterations, chi2/dof = {result.chi2_per_dof:.2f}")
+    print(f"{'parameter':14s} {'estimate':>12s} {'std error':>12s} {'95 % interval':>24s}  "
+          "verdict")
+    for p in params:
+        unit, f = units.get(p, ("", 1.0))
+        lo, hi = result.interval95[p]
+        label = f"{p} [{unit}]" if unit else p
+        interval = f"[{lo * f:.4g}, {hi * f:.4g}]"
+        print(f"{label:14s} {result.estimate[p] * f:12.5g} {result.stderr[p] * f:12.3g} "
+              f"{interval:>24s}  {result.verdict[p]}")
+    for p in params:
+        if result.verdict[p] != "determined":
+            print(f"  {p}: {result.reason[p]}")
+    out = Path(args.out)
+    payload = {
+        "params": list(params),
+        "estimate": result.estimate, "stderr": result.stderr,
+        "interval95": {p: list(v) for p, v in result.interval95.items()},
+        "covariance": np.asarray(result.covariance).tolist(),
+        "correlation": np.asarray(result.correlation).tolist(),
+        "verdict": result.verdict, "reason": result.reason,
+        "information_eigenvalues": np.asarray(result.information_eigenvalues).tolist(),
+        "loss": result.loss, "loss_history": np.asarray(result.loss_history).tolist(),
+        "chi2_per_dof": result.chi2_per_dof, "code": result.code,
+        "iterations": result.iterations, "starts": result.starts,
+        "sigma_replicate": {"slip": result.sigma_replicate[0],
+                            "slip_angle_rad": result.sigma_replicate[1]},
+        "runs": [{"run_id": r.run_id, "path": r.path, "slip": r.slip, "slip_se": r.slip_se,
+                  "slip_angle_rad": r.slip_angle, "slip_angle_se_rad": r.slip_angle_se,
+                  "predicted_slip": float(ps), "predicted_slip_angle_rad": float(pb)}
+                 for r, ps, pb in zip(campaign.runs, result.predicted_slip,
+                                      result.predicted_slip_angle, strict=True)],
+        "skipped": [{"path": p, "reason": why} for p, why in campaign.skipped],
+    }
+    # model curves at the fitted soil, one panel per (slope, mass)
+    rover = tj.Rover.el_dorado_2a()
+    keys = sorted({(round(r.mass, 3), round(math.degrees(r.slope), 3)) for r in campaign.runs})
+    rolls = np.linspace(min(math.degrees(r.roll) for r in campaign.runs),
+                        max(math.degrees(r.roll) for r in campaign.runs), 21)
+    cm = np.repeat([k[0] for k in keys], len(rolls))
+    ca = np.radians(np.repeat([k[1] for k in keys], len(rolls)))
+    cr = np.radians(np.tile(rolls, len(keys)))
+    curves = tj.solve_conditions(rover, result.soil, ca, cr, cm, chunk_size=len(cm))
+    panels = []
+    for k, (m, a) in enumerate(keys):
+        sl = slice(k * len(rolls), (k + 1) * len(rolls))
+        runs = [r for r in campaign.runs if round(r.mass, 3) == m and
+                round(math.degrees(r.slope), 3) == a]
+        panels.append(dict(
+            slope_deg=a, mass=m, roll_deg=rolls, slip=np.asarray(curves.slip[sl]),
+            slip_angle_deg=np.degrees(np.asarray(curves.slip_angle[sl])),
+            meas_roll_deg=[math.degrees(r.roll) for r in runs],
+            meas_slip=[r.slip for r in runs], meas_slip_err=[1.96 * r.slip_se for r in runs],
+            meas_slip_angle_deg=[math.degrees(r.slip_angle) for r in runs],
+            meas_slip_angle_err=[1.96 * math.degrees(r.slip_angle_se) for r in runs]))
+    est = ", ".join(f"{p} = {result.estimate[p] * units.get(p, ('', 1.0))[1]:.4g} "
+                    f"{units.get(p, ('', 1.0))[0]}".rstrip() for p in params)
+    fig = plots.fig16_slip(panels, title=f"Fitted model ({est}) and measured slip "
+                                         "(95 % error bars), cf. Fig. 16")
+    atomic_write_text(out / "fit.json", json.dumps(payload, indent=2) + "\n")
+    atomic_savefig(fig, out / "fit.png", dpi=110)
+    print(f"wrote {out / 'fit.json'}")
+    print(f"wrote {out / 'fit.png'}")
+    return 0
+
+
 def build_parser():
     parser = argparse.ArgumentParser(
         prog="terrajax",
@@ -232,6 +334,16 @@ def build_parser():
     p.add_argument("--chunk", type=int, default=1024, help="conditions per compiled batch")
     p.add_argument("--out", default="out/sweep", help="output folder")
     p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("fit", help="fit soil parameters to sandbox logs (slip and slip angle)")
+    p.add_argument("folder", help="folder of sandbox logs (*.csv), e.g. data/sandbox")
+    p.add_argument("--params", default="k,delta,ca", help="Soil fields to fit (comma list)")
+    p.add_argument("--starts", type=int, default=2, help="starting points, batched")
+    p.add_argument("--robust", action="store_true", help="Cauchy loss instead of squares")
+    p.add_argument("--skip-bad", action="store_true",
+                   help="leave malformed logs out (listed) instead of stopping")
+    p.add_argument("--out", default="out/fit", help="output folder")
+    p.set_defaults(func=cmd_fit)
     return parser
 
 

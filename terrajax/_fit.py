@@ -1,0 +1,375 @@
+"""Identification of soil parameters from measured slip (weighted least squares, optax L-BFGS).
+
+Residuals per run i: (s_model − s_i)/σ_s,i and (β_model − β_i)/σ_β,i, the model being the
+rover equilibrium at the run's (mass, slope, roll). The weights combine each run's standard
+error with the pooled run-to-run scatter of the replicates (σ² = SE² + σ²_rep; the soil of a
+sandbox varies between runs more than the motion capture's noise), so intervals are honest
+when replicates exist. Bounds are kept by reparameterisation (log for positive fields,
+φ·sigmoid for δ, softplus for c and c_a); several starts run batched under `vmap`; gradients
+come through the implicit equilibrium. Uncertainty: Gauss–Newton covariance (JᵀJ)⁻¹ of the
+whitened residuals at the estimate, scaled by χ²/dof when that exceeds 1.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from ._equilibrium import _solve_scalar
+from ._logs import Campaign
+from ._params import Rover, Soil
+from ._wheel import DEFAULT_QUADRATURE
+
+__all__ = ["fit", "FitResult", "FITTABLE", "CONVERGED", "MAX_STEPS_REACHED", "MODEL_FAILED"]
+
+#: Fields that can be fitted, their bound transform and a typical scale for the verdict.
+FITTABLE = {
+    "k": ("positive", 0.01),
+    "kphi": ("positive", 50.0),
+    "n": ("positive", 0.5),
+    "rho": ("positive", 500.0),
+    "c": ("nonnegative", 100.0),
+    "ca": ("nonnegative", 100.0),
+    "kc": ("free", 10.0),
+    "a0": ("free", 0.1),
+    "a1": ("free", 0.1),
+    "phi": ("angle", 0.1),
+    "delta": ("delta", 0.1),
+}
+
+CONVERGED, MAX_STEPS_REACHED, MODEL_FAILED = 0, 1, 2
+_CODES = {CONVERGED: "converged", MAX_STEPS_REACHED: "max_steps", MODEL_FAILED: "model_failed"}
+
+
+class FitResult(eqx.Module):
+    """The result of `fit`.
+
+    - `params`: names of the fitted fields, tuple.
+    - `estimate`: dict name → value (SI units, radians); `stderr`: dict name → standard error.
+    - `covariance`: (p, p) array, `correlation`: (p, p) array.
+    - `interval95`: dict name → (low, high), estimate ± 1.96·stderr cut to the admissible
+      range of the parameter (c_a ≥ 0, 0 ≤ δ ≤ φ, ...).
+    - `soil`: the fitted `Soil`.
+    - `loss_history`: loss (½χ²) per iteration of the best start; `loss`: its final value.
+    - `chi2_per_dof`: χ² / (2·n_runs − p).
+    - `predicted_slip`, `predicted_slip_angle`: model at each run [-, rad], shape (n_runs,).
+    - `code`: convergence code (`converged`, `max_steps`, `model_failed`); `iterations`.
+    - `information_eigenvalues`: eigenvalues of the scaled information matrix DJᵀJD, with
+      D the typical scales of FITTABLE; `verdict`: dict name → 'determined', 'weakly determined'
+      or 'not determined'; `reason`: dict name → a sentence.
+    - `sigma_replicate`: pooled run-to-run scatter of (slip, slip angle) used in the weights.
+    """
+
+    params: tuple = eqx.field(static=True)
+    estimate: dict
+    stderr: dict
+    covariance: np.ndarray
+    correlation: np.ndarray
+    interval95: dict
+    soil: Soil
+    loss_history: np.ndarray
+    loss: float
+    chi2_per_dof: float
+    predicted_slip: np.ndarray
+    predicted_slip_angle: np.ndarray
+    code: str
+    iterations: int
+    information_eigenvalues: np.ndarray
+    verdict: dict
+    reason: dict
+    sigma_replicate: tuple
+    starts: int
+
+
+def _to_natural(kind, u, soil):
+    if kind == "positive":
+        return jnp.exp(u)
+    if kind == "nonnegative":
+        return jax.nn.softplus(u)
+    if kind == "angle":
+        return 0.5 * math.pi * jax.nn.sigmoid(u)
+    if kind == "delta":
+        return soil.phi * jax.nn.sigmoid(u)
+    return u
+
+
+def _to_unconstrained(kind, value, soil):
+    value = float(value)
+    if kind == "positive":
+        return math.log(value)
+    if kind == "nonnegative":
+        value = max(value, 1e-6)
+        return value + math.log(-math.expm1(-value)) if value < 30 else value
+    if kind == "angle":
+        p = min(max(value / (0.5 * math.pi), 1e-6), 1 - 1e-6)
+        return math.log(p / (1 - p))
+    if kind == "delta":
+        p = min(max(value / float(soil.phi), 1e-4), 1 - 1e-4)
+        return math.log(p / (1 - p))
+    return value
+
+
+def _replicate_sigma(keys, values):
+    """Pooled within-condition standard deviation of `values` grouped by `keys`."""
+    groups = {}
+    for k, v in zip(keys, values, strict=True):
+        groups.setdefault(k, []).append(v)
+    ss, dof = 0.0, 0
+    for vs in groups.values():
+        if len(vs) > 1:
+            ss += float(np.sum((np.asarray(vs) - np.mean(vs)) ** 2))
+            dof += len(vs) - 1
+    return math.sqrt(ss / dof) if dof > 0 else 0.0
+
+
+def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rover | None = None,
+        *, robust: bool = False, starts: int = 3, max_steps: int = 200, gtol: float = 1e-6,
+        xtol: float = 1e-9, seed: int = 0, quadrature=DEFAULT_QUADRATURE,
+        progress=None) -> FitResult:
+    """Fit `params` (fields of `soil`) to the measured slip ratio and slip angle of `campaign`.
+
+    Args:
+        campaign: runs from `read_campaign` (or a `Campaign` built by hand).
+        soil: the starting soil; fields not in `params` stay fixed at its values.
+        params: names of scalar `Soil` fields to fit (see `FITTABLE`).
+        rover: the rover (default El-Dorado-II-A); each run's mass replaces `rover.mass`.
+        robust: use a Cauchy loss (ρ(r) = log(1 + r²)) instead of squares, against outliers.
+        starts: number of starting points, batched with `vmap` (the first is `soil` itself,
+            the others perturb it by factors drawn in [1/3, 3] in the natural scale).
+        max_steps: L-BFGS iterations at most; stops when the gradient's max norm (in the
+            unconstrained coordinates) is below `gtol` or the step below `xtol`.
+        progress: optional callback(iteration, max_steps, best_loss).
+
+    Returns:
+        A `FitResult`.
+    """
+    if not isinstance(campaign, Campaign):
+        raise ValueError("campaign must be a terrajax Campaign (from read_campaign).")
+    if not isinstance(soil, Soil):
+        raise ValueError(f"soil must be a terrajax.Soil, got {type(soil).__name__}.")
+    params = tuple(params)
+    if not params:
+        raise ValueError("params must name at least one Soil field to fit.")
+    for name in params:
+        if name not in FITTABLE:
+            raise ValueError(f"cannot fit '{name}': fittable fields are "
+                             f"{', '.join(FITTABLE)}.")
+    if len(set(params)) != len(params):
+        raise ValueError("params lists a field twice.")
+    if not isinstance(starts, int) or starts < 1:
+        raise ValueError("starts must be a positive integer.")
+    rover = tj_rover() if rover is None else rover
+    n_runs = len(campaign.runs)
+    if 2 * n_runs <= len(params):
+        raise ValueError(f"{n_runs} runs cannot determine {len(params)} parameters.")
+
+    mass, slope, roll = campaign.mass, campaign.slope, campaign.roll
+    keys = list(zip(np.round(mass, 6), np.round(slope, 8), np.round(roll, 8), strict=True))
+    unique = sorted(set(keys))
+    index = np.array([unique.index(k) for k in keys])
+    cond = np.array(unique)
+    sig_rep = (_replicate_sigma(keys, campaign.slip), _replicate_sigma(keys, campaign.slip_angle))
+    sigma_s = np.sqrt(campaign.slip_se**2 + sig_rep[0] ** 2)
+    sigma_b = np.sqrt(campaign.slip_angle_se**2 + sig_rep[1] ** 2)
+    kinds = [FITTABLE[p][0] for p in params]
+    scales = np.array([FITTABLE[p][1] for p in params])
+    data = tuple(jnp.asarray(v) for v in (cond[:, 0], cond[:, 1], cond[:, 2], index,
+                                          campaign.slip, campaign.slip_angle, sigma_s, sigma_b))
+
+    def soil_of(u):
+        changes = {p: _to_natural(k, u[i], soil) for i, (p, k) in enumerate(zip(
+            params, kinds, strict=True))}
+        return eqx.tree_at(lambda s: tuple(getattr(s, p) for p in params), soil,
+                           tuple(changes[p] for p in params))
+
+    def model(u):
+        s = soil_of(u)
+        m, a, p = data[0], data[1], data[2]
+
+        def one(mi, ai, pi):
+            r = eqx.tree_at(lambda rv: rv.mass, rover, mi)
+            return _solve_scalar(r, s, ai, pi, jnp.zeros(4), jnp.asarray(False), quadrature,
+                                 40, 1e-10)
+
+        return jax.vmap(one)(m, a, p)
+
+    def residuals(u):
+        eq = model(u)
+        idx = data[3]
+        r_s = (eq.slip[idx] - data[4]) / data[6]
+        r_b = (eq.slip_angle[idx] - data[5]) / data[7]
+        return jnp.concatenate([r_s, r_b])
+
+    def robust_weights(r):
+        return 2.0 / (1.0 + r * r) if robust else jnp.ones_like(r)
+
+    def objective(u):
+        """(loss, gradient, residuals, Jacobian of the residuals), all from one forward-mode
+        pass: with a handful of parameters this is cheaper than reverse mode through the
+        implicit solve, and the Jacobian also gives the covariance (one compilation)."""
+
+        def with_value(x):
+            r = residuals(x)
+            return r, r
+
+        jac, r = jax.jacfwd(with_value, has_aux=True)(u)
+        # NaN residuals (a condition without equilibrium at these parameters) make the loss
+        # large but finite, so the line search backs off instead of failing.
+        finite = jnp.isfinite(r) & jnp.all(jnp.isfinite(jac), axis=1)
+        r = jnp.where(finite, r, 1e3)
+        jac = jnp.where(finite[:, None], jac, 0.0)
+        value = jnp.sum(jnp.log1p(r * r)) if robust else 0.5 * jnp.sum(r * r)
+        grad = jac.T @ (robust_weights(r) * r) if robust else jac.T @ r
+        return value, grad, r, jac
+
+    # starting points
+    rng = np.random.default_rng(seed)
+    def start_value(p, value):
+        # Keep starts away from the bounds, where sigmoid and softplus flatten the gradient.
+        kind, scale = FITTABLE[p]
+        if kind == "delta":
+            return min(max(value, 0.1 * float(soil.phi)), 0.9 * float(soil.phi))
+        if kind == "nonnegative":
+            return max(value, 0.2 * scale)
+        return value
+
+    u0 = np.array([_to_unconstrained(k, start_value(p, float(getattr(soil, p))), soil)
+                   for p, k in zip(params, kinds, strict=True)])
+    starts_u = [u0]
+    for _ in range(starts - 1):
+        factors = np.exp(rng.uniform(math.log(1 / 3), math.log(3), len(params)))
+        natural = [float(getattr(soil, p)) * f if FITTABLE[p][0] != "delta" else
+                   min(float(getattr(soil, p)) * f + 0.05 * f, 0.95 * float(soil.phi))
+                   for p, f in zip(params, factors, strict=True)]
+        natural = [start_value(p, max(v, 1e-3 * FITTABLE[p][1]))
+                   for v, p in zip(natural, params, strict=True)]
+        starts_u.append(np.array([_to_unconstrained(k, v, soil) for v, k in zip(
+            natural, kinds, strict=True)]))
+    u = jnp.asarray(np.stack(starts_u))
+
+    # L-BFGS directions from optax; the step length by backtracking on the loss, done here so
+    # that one compiled function (loss and gradient of every start) serves the whole fit.
+    optimizer = optax.lbfgs(learning_rate=1.0, linesearch=None)
+    evaluate = jax.jit(jax.vmap(objective))
+
+    def value_and_grad(x):
+        value, grad, _, _ = evaluate(x)
+        return value, grad
+
+    direction = jax.jit(jax.vmap(lambda g, st, x: optimizer.update(g, st, x)))
+    state = jax.vmap(optimizer.init)(u)
+    value, grad = (np.array(v) for v in value_and_grad(u))
+    u = np.array(u)
+    history, code, it = [], MAX_STEPS_REACHED, 0
+    active = np.isfinite(value)
+    for it in range(1, max_steps + 1):
+        updates, new_state = direction(jnp.asarray(grad), state, jnp.asarray(u))
+        updates = np.array(updates)
+        slope_dir = np.sum(updates * grad, axis=1)
+        # fall back to steepest descent where the L-BFGS direction is not a descent direction
+        bad = ~(slope_dir < 0)
+        updates[bad] = -grad[bad] / np.maximum(np.abs(grad[bad]).max(axis=1, keepdims=True), 1.0)
+        slope_dir = np.sum(updates * grad, axis=1)
+        t = np.ones(len(u))
+        accepted = np.zeros(len(u), bool)
+        cand_value, cand_grad, cand = value.copy(), grad.copy(), u.copy()
+        for _ in range(12):
+            trial = u + t[:, None] * updates
+            v_t, g_t = (np.array(x) for x in value_and_grad(jnp.asarray(trial)))
+            ok = np.isfinite(v_t) & (v_t <= value + 1e-4 * t * slope_dir) & ~accepted & active
+            cand[ok], cand_value[ok], cand_grad[ok] = trial[ok], v_t[ok], g_t[ok]
+            accepted |= ok
+            if np.all(accepted | ~active):
+                break
+            t = np.where(accepted, t, 0.5 * t)
+        step_size = np.max(np.abs(cand - u), axis=1)
+        state = jax.tree_util.tree_map(
+            lambda new, old, keep=accepted: jnp.where(
+                keep.reshape((-1,) + (1,) * (new.ndim - 1)), new, old), new_state, state)
+        u, value, grad = cand, cand_value, cand_grad
+        best = int(np.nanargmin(np.where(np.isfinite(value), value, np.inf)))
+        history.append(float(value[best]))
+        if progress is not None:
+            progress(it, max_steps, float(value[best]))
+        converged = (np.max(np.abs(grad), axis=1) < gtol) | (step_size < xtol) | ~accepted
+        active &= ~converged
+        if not np.any(active):
+            code = CONVERGED
+            break
+    u = jnp.asarray(u)
+    final, _, res_all, jac_all = (np.asarray(x) for x in evaluate(u))
+    best = int(np.nanargmin(np.where(np.isfinite(final), final, np.inf)))
+    u_best = u[best]
+    fitted_soil = soil_of(u_best)
+    theta = np.array([float(getattr(fitted_soil, p)) for p in params])
+    # Jacobian in the natural parameters: chain rule through the bound transforms.
+    dtheta_du = np.array([float(jax.grad(lambda x, k=k: _to_natural(k, x, soil))(u_best[i]))
+                          for i, k in enumerate(kinds)])
+    res = res_all[best]
+    jac = jac_all[best] / dtheta_du[None, :]
+    if not np.all(np.isfinite(res)) or np.any(np.abs(res) >= 1e3):
+        code = MODEL_FAILED
+    predicted = res * np.concatenate([sigma_s, sigma_b]) + np.concatenate(
+        [campaign.slip, campaign.slip_angle])
+    dof = max(len(res) - len(params), 1)
+    chi2 = float(np.sum(res**2))
+    info = jac.T @ jac
+    cov = np.linalg.pinv(info) * max(1.0, chi2 / dof)
+    se = np.sqrt(np.clip(np.diag(cov), 0, None))
+    corr = cov / np.outer(se, se) if np.all(se > 0) else np.full_like(cov, np.nan)
+    scaled = np.diag(scales) @ info @ np.diag(scales)
+    eigen = np.linalg.eigvalsh(scaled)
+    estimate = {p: float(theta[i]) for i, p in enumerate(params)}
+    stderr = {p: float(se[i]) for i, p in enumerate(params)}
+    verdict, reason = {}, {}
+    for i, p in enumerate(params):
+        ref = max(abs(estimate[p]), scales[i])
+        rel = se[i] / ref
+        partner = None
+        if len(params) > 1:
+            others = [j for j in range(len(params)) if j != i]
+            j = max(others, key=lambda j: abs(corr[i, j]))
+            if abs(corr[i, j]) > 0.95:
+                partner = (params[j], corr[i, j])
+        if rel < 0.1:
+            verdict[p] = "determined"
+            reason[p] = f"standard error {100 * rel:.1f} % of its scale"
+        elif rel < 0.5:
+            verdict[p] = "weakly determined"
+            reason[p] = f"standard error {100 * rel:.0f} % of its scale"
+        else:
+            verdict[p] = "not determined"
+            reason[p] = (f"standard error {rel:.1f}× its scale: the slips of these runs barely "
+                         "change with it")
+        if partner is not None and verdict[p] != "determined":
+            reason[p] += f"; correlated with {partner[0]} (r = {partner[1]:+.2f})"
+    return FitResult(
+        params=params, estimate=estimate, stderr=stderr, covariance=cov, correlation=corr,
+        interval95={p: _clip_to_domain(p, estimate[p] - 1.96 * stderr[p],
+                                       estimate[p] + 1.96 * stderr[p], soil) for p in params},
+        soil=fitted_soil, loss_history=np.array(history), loss=float(final[best]),
+        chi2_per_dof=chi2 / dof, predicted_slip=predicted[:n_runs],
+        predicted_slip_angle=predicted[n_runs:], code=_CODES[code],
+        iterations=it, information_eigenvalues=eigen, verdict=verdict, reason=reason,
+        sigma_replicate=sig_rep, starts=starts)
+
+
+def _clip_to_domain(name, low, high, soil):
+    """The interval, cut to the parameter's admissible range (e.g. c_a ≥ 0, δ ≤ φ)."""
+    kind = FITTABLE[name][0]
+    if kind in ("positive", "nonnegative"):
+        low = max(low, 0.0)
+    elif kind == "delta":
+        low, high = max(low, 0.0), min(high, float(soil.phi))
+    elif kind == "angle":
+        low, high = max(low, 0.0), min(high, 0.5 * math.pi)
+    return (low, high)
+
+
+def tj_rover():
+    return Rover.el_dorado_2a()

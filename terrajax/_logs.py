@@ -1,0 +1,308 @@
+"""Sandbox logs: read, validate, and measure slip from trajectories (Eq. 1–2).
+
+The format (documented in `data/README.md`): one CSV file per run, `#` metadata lines
+`# key: value` at the top, then a header row and numeric rows. Units are part of the column
+names (`time_s`, `x_m`, `y_mm`, `omega_fl_rad_s`, `omega_fl_rpm`, ...). Columns may come in any
+order and extra columns are ignored; blank lines and further `#` comment lines are skipped.
+
+Every problem raises `LogError` with the file, the line and a sentence saying what is wrong.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["LogError", "RunSlip", "read_log", "read_campaign", "Campaign"]
+
+REQUIRED_METADATA = ("mass_kg", "slope_deg", "roll_deg", "wheel_radius_m")
+OPTIONAL_METADATA = ("rover", "soil", "run_id", "date", "generator")
+WHEELS = ("fl", "fr", "rl", "rr")
+MIN_SAMPLES = 20
+
+_LENGTH = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+_TIME = {"s": 1.0, "ms": 0.001}
+_ANGLE = {"deg": math.pi / 180, "rad": 1.0}
+_ANGULAR_SPEED = {"rad_s": 1.0, "deg_s": math.pi / 180, "rpm": 2 * math.pi / 60}
+
+
+class LogError(ValueError):
+    """A malformed sandbox log: `path`, `line` (1-based, or None) and `reason`."""
+
+    def __init__(self, path, line, reason):
+        self.path, self.line, self.reason = str(path), line, reason
+        where = f"{self.path}:{line}" if line is not None else self.path
+        super().__init__(f"{where}: {reason}")
+
+
+@dataclass(frozen=True)
+class RunSlip:
+    """Slip measured from one run (steady part), with standard errors.
+
+    Fields: `path`, `run_id`, `mass` [kg], `slope` [rad], `roll` [rad], `wheel_radius` [m],
+    `slip` [-] and `slip_se`, `slip_angle` [rad] and `slip_angle_se`, `vx`, `vy` [m/s] with
+    `vx_se`, `vy_se`, `wheel_speed` rω [m/s] with `wheel_speed_se`, `window` (t0, t1) [s] of
+    the steady part, `samples` used, and the metadata dict.
+    """
+
+    path: str
+    run_id: str
+    mass: float
+    slope: float
+    roll: float
+    wheel_radius: float
+    slip: float
+    slip_se: float
+    slip_angle: float
+    slip_angle_se: float
+    vx: float
+    vy: float
+    vx_se: float
+    vy_se: float
+    wheel_speed: float
+    wheel_speed_se: float
+    window: tuple
+    samples: int
+    metadata: dict = field(default_factory=dict)
+
+
+def _unit_of(name, prefix, table, path, line):
+    unit = name[len(prefix):]
+    if unit not in table:
+        raise LogError(path, line, f"column '{name}' has unknown unit '{unit}' (expected one "
+                                   f"of {', '.join(table)}).")
+    return table[unit]
+
+
+def _parse(path):
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise LogError(path, None, f"cannot be read ({exc.strerror}).") from None
+    if b"\x00" in raw:
+        raise LogError(path, None, "is a binary file, not a CSV sandbox log.")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw[:exc.start].count(b"\n") + 1
+        raise LogError(path, line, "is not UTF-8 text (binary junk?).") from None
+    metadata, header, rows = {}, None, []
+    for number, line in enumerate(text.splitlines(), start=1):
+        stripped = line.strip()
+        if not stripped:
+            continue
+        if stripped.startswith("#"):
+            body = stripped[1:].strip()
+            if header is None and ":" in body:
+                key, value = body.split(":", 1)
+                metadata[key.strip().lower()] = value.strip()
+            continue
+        if header is None:
+            if "," not in stripped:
+                delim = ";" if ";" in stripped else ("\t" if "\t" in stripped else None)
+                hint = f" (found '{delim}' instead)" if delim else ""
+                raise LogError(path, number, f"the header must be comma-separated{hint}.")
+            header = [c.strip() for c in stripped.split(",")]
+            header_line = number
+            continue
+        cells = [c.strip() for c in stripped.split(",")]
+        if len(cells) != len(header):
+            raise LogError(path, number, f"has {len(cells)} fields, the header has "
+                                         f"{len(header)} (wrong delimiter or a broken row?).")
+        try:
+            values = [float(c) if c else math.nan for c in cells]
+        except ValueError:
+            bad = next(c for c in cells if not _is_float(c))
+            raise LogError(path, number, f"value '{bad[:20]}' is not a number.") from None
+        if not all(math.isfinite(v) for v in values):
+            raise LogError(path, number, "has an empty, NaN or infinite value.")
+        rows.append((number, values))
+    if header is None:
+        raise LogError(path, None, "has no header row (an empty file or metadata only).")
+    if not rows:
+        raise LogError(path, header_line, "has a header but no data rows.")
+    return path, metadata, header, header_line, rows
+
+
+def _is_float(text):
+    try:
+        float(text)
+        return True
+    except ValueError:
+        return False
+
+
+def _column(header, prefix, table, path, line, required=True):
+    matches = [i for i, name in enumerate(header) if name.startswith(prefix)]
+    if not matches:
+        if required:
+            raise LogError(path, line, f"is missing a '{prefix}<unit>' column.")
+        return None, None
+    i = matches[0]
+    return i, _unit_of(header[i], prefix, table, path, line)
+
+
+def read_log(path) -> RunSlip:
+    """Read one sandbox log and measure its slip ratio and slip angle (Eq. 1–2).
+
+    Steady part (the documented rule): the samples where the mean wheel speed is at least
+    90 % of its median, with the first 20 % of that span dropped as the start-up transient (the
+    rover's sideslip settles after the wheels reach speed) and the last 5 % as the stop.
+    Velocities vx, vy are least-squares slopes of x(t), y(t) over that window with their
+    standard errors; rω is the least-squares slope of r times the integrated encoder angle;
+    s = 1 − vx/(rω), β = atan(vy/vx), with standard errors by the delta method.
+    """
+    path, metadata, header, header_line, rows = _parse(path)
+    for key in REQUIRED_METADATA:
+        if key not in metadata:
+            raise LogError(path, None, f"is missing the metadata line '# {key}: <value>'.")
+    meta_values = {}
+    for key in REQUIRED_METADATA:
+        try:
+            meta_values[key] = float(metadata[key])
+        except ValueError:
+            raise LogError(path, None, f"metadata '{key}' = '{metadata[key]}' is not a "
+                                       "number.") from None
+    if meta_values["mass_kg"] <= 0 or meta_values["wheel_radius_m"] <= 0:
+        raise LogError(path, None, "metadata mass_kg and wheel_radius_m must be positive.")
+    if not -60 < meta_values["slope_deg"] < 60 or not -60 < meta_values["roll_deg"] < 60:
+        raise LogError(path, None, "metadata slope_deg and roll_deg must lie in (-60, 60).")
+    t_i, t_scale = _column(header, "time_", _TIME, path, header_line)
+    x_i, x_scale = _column(header, "x_", _LENGTH, path, header_line)
+    y_i, y_scale = _column(header, "y_", _LENGTH, path, header_line)
+    _column(header, "heading_", _ANGLE, path, header_line, required=False)
+    wheel_cols = []
+    for wheel in WHEELS:
+        i, scale = _column(header, f"omega_{wheel}_", _ANGULAR_SPEED, path, header_line)
+        wheel_cols.append((i, scale))
+    data = np.array([v for _, v in rows])
+    lines = np.array([n for n, _ in rows])
+    if len(data) < MIN_SAMPLES:
+        raise LogError(path, header_line, f"has only {len(data)} samples; at least "
+                                          f"{MIN_SAMPLES} are needed.")
+    t = data[:, t_i] * t_scale
+    steps = np.diff(t)
+    if np.any(steps <= 0):
+        k = int(np.argmax(steps <= 0)) + 1
+        raise LogError(path, int(lines[k]), f"time does not increase ({t[k - 1]:g} s, then "
+                                            f"{t[k]:g} s).")
+    x, y = data[:, x_i] * x_scale, data[:, y_i] * y_scale
+    omega = np.stack([data[:, i] * s for i, s in wheel_cols], axis=1)
+    mean_speed = np.mean(omega, axis=1)
+    median = float(np.median(mean_speed))
+    if not median > 0:
+        raise LogError(path, None, "the wheels are not turning (median encoder speed is not "
+                                   "positive).")
+    on = np.flatnonzero(mean_speed >= 0.9 * median)
+    first, last = int(on[0]), int(on[-1])
+    span = t[last] - t[first]
+    t0, t1 = t[first] + 0.2 * span, t[last] - 0.05 * span
+    window = (t >= t0) & (t <= t1)
+    if np.count_nonzero(window) < MIN_SAMPLES:
+        raise LogError(path, None, f"the steady part has only {np.count_nonzero(window)} "
+                                   f"samples; at least {MIN_SAMPLES} are needed.")
+    tw = t[window]
+    vx, vx_se = _slope(tw, x[window])
+    vy, vy_se = _slope(tw, y[window])
+    r = meta_values["wheel_radius_m"]
+    # rω from the slope of the integrated encoder angle: quantised counts telescope, so this is
+    # far more precise than the scatter of the per-sample speeds suggests.
+    travelled = r * np.concatenate([[0.0], np.cumsum(0.5 * (mean_speed[1:] + mean_speed[:-1])
+                                                     * steps)])
+    wheel_speed, wheel_speed_se = _slope(tw, travelled[window])
+    if vx <= 0:
+        raise LogError(path, None, "the rover does not move forward in the steady part "
+                                   f"(vx = {vx:.3g} m/s).")
+    slip = 1.0 - vx / wheel_speed
+    slip_se = math.hypot(vx_se / wheel_speed, vx * wheel_speed_se / wheel_speed**2)
+    slip_angle = math.atan2(vy, vx)
+    denom = vx**2 + vy**2
+    slip_angle_se = math.hypot(vx * vy_se, vy * vx_se) / denom
+    return RunSlip(
+        path=str(path), run_id=metadata.get("run_id", path.stem),
+        mass=meta_values["mass_kg"], slope=math.radians(meta_values["slope_deg"]),
+        roll=math.radians(meta_values["roll_deg"]), wheel_radius=r, slip=slip, slip_se=slip_se,
+        slip_angle=slip_angle, slip_angle_se=slip_angle_se, vx=vx, vy=vy, vx_se=vx_se,
+        vy_se=vy_se, wheel_speed=wheel_speed, wheel_speed_se=wheel_speed_se,
+        window=(float(t0), float(t1)), samples=int(np.count_nonzero(window)),
+        metadata=dict(metadata))
+
+
+def _slope(t, v):
+    """Least-squares slope of v(t) and its standard error (white residuals)."""
+    tc = t - t.mean()
+    sxx = float(np.sum(tc**2))
+    slope = float(np.sum(tc * (v - v.mean())) / sxx)
+    resid = v - v.mean() - slope * tc
+    dof = max(len(t) - 2, 1)
+    se = math.sqrt(float(np.sum(resid**2)) / dof / sxx)
+    return slope, se
+
+
+@dataclass(frozen=True)
+class Campaign:
+    """A set of runs: arrays (one entry per run) and the runs themselves.
+
+    `mass` [kg], `slope`, `roll` [rad], `slip`, `slip_se` [-], `slip_angle`, `slip_angle_se`
+    [rad]: NumPy arrays of shape (n_runs,). `skipped`: (path, reason) of logs left out.
+    """
+
+    runs: tuple
+    skipped: tuple = ()
+
+    def array(self, name):
+        return np.array([getattr(r, name) for r in self.runs], dtype=float)
+
+    @property
+    def mass(self):
+        return self.array("mass")
+
+    @property
+    def slope(self):
+        return self.array("slope")
+
+    @property
+    def roll(self):
+        return self.array("roll")
+
+    @property
+    def slip(self):
+        return self.array("slip")
+
+    @property
+    def slip_se(self):
+        return self.array("slip_se")
+
+    @property
+    def slip_angle(self):
+        return self.array("slip_angle")
+
+    @property
+    def slip_angle_se(self):
+        return self.array("slip_angle_se")
+
+
+def read_campaign(folder, *, skip_bad=False) -> Campaign:
+    """Read every `*.csv` log in `folder` (sorted by name). With `skip_bad`, malformed logs are
+    left out and listed in `Campaign.skipped`; otherwise the first one raises `LogError`."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise LogError(folder, None, "is not a folder of sandbox logs.")
+    files = sorted(folder.glob("*.csv"))
+    if not files:
+        raise LogError(folder, None, "holds no *.csv sandbox logs.")
+    runs, skipped = [], []
+    for f in files:
+        try:
+            runs.append(read_log(f))
+        except LogError as exc:
+            if not skip_bad:
+                raise
+            skipped.append((str(f), str(exc)))
+    if not runs:
+        raise LogError(folder, None, "holds no readable sandbox log.")
+    return Campaign(runs=tuple(runs), skipped=tuple(skipped))
