@@ -1,0 +1,104 @@
+"""The fit of k, δ, c_a on the shipped logs: terrajax (gradients) against SciPy Nelder–Mead.
+
+    python benchmarks/fit.py
+
+Both minimise the same loss (½χ² of the whitened slip and slip-angle residuals, in the same
+unconstrained coordinates, from the same start): terrajax with `terrajax.fit` (L-BFGS with
+implicit gradients), the baseline with `scipy.optimize.minimize(method="Nelder-Mead")` on a
+jitted forward-only loss. Reported: wall time (including compilation, each in this process),
+loss evaluations, and the time the baseline needs to reach terrajax's final loss (+1e-6
+relative).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+jax.config.update("jax_enable_x64", True)
+
+import equinox as eqx  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+import terrajax as tj  # noqa: E402
+from terrajax._equilibrium import _solve_scalar  # noqa: E402
+from terrajax._fit import _replicate_sigma, _to_natural, _to_unconstrained  # noqa: E402
+
+PARAMS = ("k", "delta", "ca")
+KINDS = ("positive", "delta", "nonnegative")
+
+
+def main():
+    data = Path(__file__).parents[1] / "data" / "sandbox"
+    campaign = tj.read_campaign(data)
+    soil = tj.Soil.toyoura()
+    t0 = time.perf_counter()
+    result = tj.fit(campaign, soil, PARAMS, starts=1)
+    t_tj = time.perf_counter() - t0
+    print(f"terrajax.fit (1 start): {t_tj:.1f} s including compilation, "
+          f"{result.iterations} iterations, loss {result.loss:.6f}, {result.code}")
+
+    # the same loss for Nelder-Mead, forward only
+    rover = tj.Rover.el_dorado_2a()
+    keys = list(zip(np.round(campaign.mass, 6), np.round(campaign.slope, 8),
+                    np.round(campaign.roll, 8), strict=True))
+    unique = sorted(set(keys))
+    index = jnp.asarray([unique.index(k) for k in keys])
+    cond = jnp.asarray(np.array(unique))
+    rep = (_replicate_sigma(keys, campaign.slip), _replicate_sigma(keys, campaign.slip_angle))
+    sig_s = jnp.asarray(np.sqrt(campaign.slip_se**2 + rep[0] ** 2))
+    sig_b = jnp.asarray(np.sqrt(campaign.slip_angle_se**2 + rep[1] ** 2))
+    slip, beta = jnp.asarray(campaign.slip), jnp.asarray(campaign.slip_angle)
+
+    @jax.jit
+    def loss(u):
+        values = tuple(_to_natural(k, u[i], soil) for i, k in enumerate(KINDS))
+        s = eqx.tree_at(lambda s: tuple(getattr(s, p) for p in PARAMS), soil, values)
+
+        def one(m, a, p):
+            r = eqx.tree_at(lambda rv: rv.mass, rover, m)
+            return _solve_scalar(r, s, a, p, jnp.zeros(4), jnp.asarray(False),
+                                 tj.Quadrature(), 40, 1e-10)
+
+        eq = jax.vmap(one)(cond[:, 0], cond[:, 1], cond[:, 2])
+        r = jnp.concatenate([(eq.slip[index] - slip) / sig_s,
+                             (eq.slip_angle[index] - beta) / sig_b])
+        r = jnp.where(jnp.isfinite(r), r, 1e3)
+        return 0.5 * jnp.sum(r * r)
+
+    from scipy.optimize import minimize
+
+    start = np.array([_to_unconstrained(k, v, soil) for k, v in zip(
+        KINDS, (float(soil.k), 0.1 * float(soil.phi), 20.0), strict=True)])
+    target = result.loss * (1 + 1e-6)
+    trace = []
+    t0 = time.perf_counter()
+
+    def f(u):
+        value = float(loss(jnp.asarray(u)))
+        trace.append((time.perf_counter() - t0, value))
+        return value
+
+    res = minimize(f, start, method="Nelder-Mead",
+                   options={"xatol": 1e-8, "fatol": 1e-10, "maxfev": 4000})
+    t_nm = time.perf_counter() - t0
+    reached = next(((t, i + 1) for i, (t, v) in enumerate(trace) if v <= target), None)
+    print(f"Nelder-Mead: {t_nm:.1f} s including compilation, {res.nfev} loss evaluations, "
+          f"final loss {res.fun:.6f}")
+    if reached is None:
+        print(f"Nelder-Mead never reached terrajax's loss {result.loss:.6f} "
+              f"(best {min(v for _, v in trace):.6f})")
+    else:
+        print(f"Nelder-Mead reached terrajax's loss after {reached[1]} evaluations, "
+              f"{reached[0]:.1f} s: terrajax is {reached[0] / t_tj:.1f}x faster")
+    est = [float(_to_natural(k, res.x[i], soil)) for i, k in enumerate(KINDS)]
+    print("Nelder-Mead estimate: k = %.5f m, delta = %.3f deg, ca = %.1f Pa"
+          % (est[0], math.degrees(est[1]), est[2]))
+
+
+if __name__ == "__main__":
+    main()
