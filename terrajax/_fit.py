@@ -1,4 +1,4 @@
-"""Identification of soil parameters from measured slip (weighted least squares, optax L-BFGS).
+"""Identification of soil parameters from measured slip (weighted least squares).
 
 Residuals per run i: (s_model − s_i)/σ_s,i and (β_model − β_i)/σ_β,i, the model being the
 rover equilibrium at the run's (mass, slope, roll). The weights combine each run's standard
@@ -6,8 +6,9 @@ error with the pooled run-to-run scatter of the replicates (σ² = SE² + σ²_r
 sandbox varies between runs more than the motion capture's noise), so intervals are honest
 when replicates exist. Bounds are kept by reparameterisation (log for positive fields,
 φ·sigmoid for δ, softplus for c and c_a); several starts run batched under `vmap`; gradients
-come through the implicit equilibrium. Uncertainty: Gauss–Newton covariance (JᵀJ)⁻¹ of the
-whitened residuals at the estimate, scaled by χ²/dof when that exceeds 1.
+come through the implicit equilibrium; the descent is Levenberg–Marquardt by default (or optax's
+L-BFGS, `method="lbfgs"`) with a backtracking line search. Uncertainty: the Gauss–Newton
+covariance (JᵀJ)⁻¹ of the whitened residuals at the estimate, scaled by χ²/dof when above 1.
 """
 
 from __future__ import annotations
@@ -128,7 +129,8 @@ def _replicate_sigma(keys, values):
 
 
 def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rover | None = None,
-        *, robust: bool = False, starts: int = 3, max_steps: int = 200, gtol: float = 1e-6,
+        *, robust: bool = False, starts: int = 3, method: str = "gauss-newton",
+        max_steps: int = 200, gtol: float = 1e-6,
         xtol: float = 1e-9, seed: int = 0, quadrature=DEFAULT_QUADRATURE,
         progress=None) -> FitResult:
     """Fit `params` (fields of `soil`) to the measured slip ratio and slip angle of `campaign`.
@@ -141,7 +143,10 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         robust: use a Cauchy loss (ρ(r) = log(1 + r²)) instead of squares, against outliers.
         starts: number of starting points, batched with `vmap` (the first is `soil` itself,
             the others perturb it by factors drawn in [1/3, 3] in the natural scale).
-        max_steps: L-BFGS iterations at most; stops when the gradient's max norm (in the
+        method: "gauss-newton" (Levenberg–Marquardt on the whitened residuals, the Jacobian
+            coming through the implicit equilibrium) or "lbfgs" (optax's L-BFGS directions).
+            Both use a backtracking line search on the loss.
+        max_steps: iterations at most; stops when the gradient's max norm (in the
             unconstrained coordinates) is below `gtol` or the step below `xtol`.
         progress: optional callback(iteration, max_steps, best_loss).
 
@@ -161,6 +166,8 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
                              f"{', '.join(FITTABLE)}.")
     if len(set(params)) != len(params):
         raise ValueError("params lists a field twice.")
+    if method not in ("gauss-newton", "lbfgs"):
+        raise ValueError(f"method must be 'gauss-newton' or 'lbfgs', got {method!r}.")
     if not isinstance(starts, int) or starts < 1:
         raise ValueError("starts must be a positive integer.")
     rover = tj_rover() if rover is None else rover
@@ -252,24 +259,33 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
             natural, kinds, strict=True)]))
     u = jnp.asarray(np.stack(starts_u))
 
-    # L-BFGS directions from optax; the step length by backtracking on the loss, done here so
-    # that one compiled function (loss and gradient of every start) serves the whole fit.
+    # Directions: Levenberg–Marquardt (Gauss–Newton on the whitened residuals, damped) by
+    # default, or optax's L-BFGS; the step length by backtracking on the loss, done here so
+    # that one compiled function (loss, gradient and Jacobian of every start) serves the fit.
     optimizer = optax.lbfgs(learning_rate=1.0, linesearch=None)
     evaluate = jax.jit(jax.vmap(objective))
-
-    def value_and_grad(x):
-        value, grad, _, _ = evaluate(x)
-        return value, grad
-
     direction = jax.jit(jax.vmap(lambda g, st, x: optimizer.update(g, st, x)))
     state = jax.vmap(optimizer.init)(u)
-    value, grad = (np.array(v) for v in value_and_grad(u))
+    value, grad, r_now, j_now = (np.array(v) for v in evaluate(u))
     u = np.array(u)
+    damping = np.full(len(u), 1e-3)
     history, code, it = [], MAX_STEPS_REACHED, 0
     active = np.isfinite(value)
     for it in range(1, max_steps + 1):
-        updates, new_state = direction(jnp.asarray(grad), state, jnp.asarray(u))
-        updates = np.array(updates)
+        if method == "lbfgs":
+            updates, new_state = direction(jnp.asarray(grad), state, jnp.asarray(u))
+            updates = np.array(updates)
+        else:
+            new_state = state
+            updates = np.zeros_like(u)
+            for i in range(len(u)):
+                weights = 2.0 / (1.0 + r_now[i] ** 2) if robust else np.ones_like(r_now[i])
+                hess = j_now[i].T @ (weights[:, None] * j_now[i])
+                scale = np.diag(hess) + 1e-12 * max(np.max(np.diag(hess)), 1e-300)
+                try:
+                    updates[i] = -np.linalg.solve(hess + damping[i] * np.diag(scale), grad[i])
+                except np.linalg.LinAlgError:
+                    updates[i] = -grad[i]
         slope_dir = np.sum(updates * grad, axis=1)
         # fall back to steepest descent where the L-BFGS direction is not a descent direction
         bad = ~(slope_dir < 0)
@@ -278,20 +294,25 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         t = np.ones(len(u))
         accepted = np.zeros(len(u), bool)
         cand_value, cand_grad, cand = value.copy(), grad.copy(), u.copy()
+        cand_r, cand_j = r_now.copy(), j_now.copy()
         for _ in range(12):
             trial = u + t[:, None] * updates
-            v_t, g_t = (np.array(x) for x in value_and_grad(jnp.asarray(trial)))
+            v_t, g_t, r_t, j_t = (np.array(x) for x in evaluate(jnp.asarray(trial)))
             ok = np.isfinite(v_t) & (v_t <= value + 1e-4 * t * slope_dir) & ~accepted & active
             cand[ok], cand_value[ok], cand_grad[ok] = trial[ok], v_t[ok], g_t[ok]
+            cand_r[ok], cand_j[ok] = r_t[ok], j_t[ok]
             accepted |= ok
             if np.all(accepted | ~active):
                 break
             t = np.where(accepted, t, 0.5 * t)
+        # Marquardt's rule: trust the Gauss–Newton model more after a full step, less after a cut.
+        damping = np.where(accepted & (t == 1.0), np.maximum(damping / 3.0, 1e-9),
+                           np.minimum(damping * 4.0, 1e6))
         step_size = np.max(np.abs(cand - u), axis=1)
         state = jax.tree_util.tree_map(
             lambda new, old, keep=accepted: jnp.where(
                 keep.reshape((-1,) + (1,) * (new.ndim - 1)), new, old), new_state, state)
-        u, value, grad = cand, cand_value, cand_grad
+        u, value, grad, r_now, j_now = cand, cand_value, cand_grad, cand_r, cand_j
         best = int(np.nanargmin(np.where(np.isfinite(value), value, np.inf)))
         history.append(float(value[best]))
         if progress is not None:
