@@ -37,9 +37,9 @@ def main():
     campaign = tj.read_campaign(data)
     soil = tj.Soil.toyoura()
     t0 = time.perf_counter()
-    result = tj.fit(campaign, soil, PARAMS, starts=1)
+    result = tj.fit(campaign, soil, PARAMS, starts=2)
     t_tj = time.perf_counter() - t0
-    print(f"terrajax.fit (1 start): {t_tj:.1f} s including compilation, "
+    print(f"terrajax.fit (2 starts, as the CLI): {t_tj:.1f} s including compilation, "
           f"{result.iterations} iterations, loss {result.loss:.6f}, {result.code}")
 
     # the same loss for Nelder-Mead, forward only

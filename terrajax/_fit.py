@@ -317,7 +317,11 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         history.append(float(value[best]))
         if progress is not None:
             progress(it, max_steps, float(value[best]))
-        converged = (np.max(np.abs(grad), axis=1) < gtol) | (step_size < xtol) | ~accepted
+        # A failed line search raises the damping (a shorter, more gradient-like step) and
+        # tries again; it ends the start only once the damping is at its ceiling.
+        stuck = ~accepted & ((damping >= 1e6) | (method == "lbfgs"))
+        converged = (np.max(np.abs(grad), axis=1) < gtol) | (accepted & (step_size < xtol)) | \
+            stuck
         active &= ~converged
         if not np.any(active):
             code = CONVERGED
