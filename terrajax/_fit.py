@@ -128,6 +128,55 @@ def _replicate_sigma(keys, values):
     return math.sqrt(ss / dof) if dof > 0 else 0.0
 
 
+def _soil_of(u, soil, params, kinds):
+    """The soil with `params` set from unconstrained coordinates `u` (shape (p,))."""
+    values = tuple(_to_natural(k, u[i], soil) for i, k in enumerate(kinds))
+    return eqx.tree_at(lambda s: tuple(getattr(s, p) for p in params), soil, values)
+
+
+def _residuals(u, soil, rover, data, params, kinds, quadrature):
+    """Whitened residuals (slip, then slip angle) of every run, shape (2·n_runs,)."""
+    s = _soil_of(u, soil, params, kinds)
+    mass, slope, roll, index, slip, slip_angle, sigma_s, sigma_b = data
+
+    def one(mi, ai, pi):
+        r = eqx.tree_at(lambda rv: rv.mass, rover, mi)
+        return _solve_scalar(r, s, ai, pi, jnp.zeros(4, ai.dtype), jnp.asarray(False),
+                             quadrature, 40, 1e-10)
+
+    eq = jax.vmap(one)(mass, slope, roll)
+    return jnp.concatenate([(eq.slip[index] - slip) / sigma_s,
+                            (eq.slip_angle[index] - slip_angle) / sigma_b])
+
+
+def _objective(u, soil, rover, data, params, kinds, robust, quadrature):
+    """(loss, gradient, residuals, Jacobian of the residuals) of one start, all from one
+    forward-mode pass: with a handful of parameters this is cheaper than reverse mode through
+    the implicit solve, and the Jacobian also gives the covariance (one compilation)."""
+
+    def with_value(x):
+        r = _residuals(x, soil, rover, data, params, kinds, quadrature)
+        return r, r
+
+    jac, r = jax.jacfwd(with_value, has_aux=True)(u)
+    # NaN residuals (a condition without equilibrium at these parameters) make the loss large
+    # but finite, so the line search backs off instead of failing.
+    finite = jnp.isfinite(r) & jnp.all(jnp.isfinite(jac), axis=1)
+    r = jnp.where(finite, r, 1e3)
+    jac = jnp.where(finite[:, None], jac, 0.0)
+    if robust:
+        return jnp.sum(jnp.log1p(r * r)), jac.T @ (2.0 * r / (1.0 + r * r)), r, jac
+    return 0.5 * jnp.sum(r * r), jac.T @ r, r, jac
+
+
+@eqx.filter_jit
+def _evaluate_starts(u, soil, rover, data, params, kinds, robust, quadrature):
+    """`_objective` for every start (rows of `u`); compiled once per problem shape, so
+    repeated fits (coverage studies, design checks) reuse it."""
+    return jax.vmap(lambda x: _objective(x, soil, rover, data, params, kinds, robust,
+                                         quadrature))(u)
+
+
 def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rover | None = None,
         *, robust: bool = False, starts: int = 3, method: str = "gauss-newton",
         max_steps: int = 200, gtol: float = 1e-6,
@@ -183,56 +232,10 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
     sig_rep = (_replicate_sigma(keys, campaign.slip), _replicate_sigma(keys, campaign.slip_angle))
     sigma_s = np.sqrt(campaign.slip_se**2 + sig_rep[0] ** 2)
     sigma_b = np.sqrt(campaign.slip_angle_se**2 + sig_rep[1] ** 2)
-    kinds = [FITTABLE[p][0] for p in params]
+    kinds = tuple(FITTABLE[p][0] for p in params)
     scales = np.array([FITTABLE[p][1] for p in params])
     data = tuple(jnp.asarray(v) for v in (cond[:, 0], cond[:, 1], cond[:, 2], index,
                                           campaign.slip, campaign.slip_angle, sigma_s, sigma_b))
-
-    def soil_of(u):
-        changes = {p: _to_natural(k, u[i], soil) for i, (p, k) in enumerate(zip(
-            params, kinds, strict=True))}
-        return eqx.tree_at(lambda s: tuple(getattr(s, p) for p in params), soil,
-                           tuple(changes[p] for p in params))
-
-    def model(u):
-        s = soil_of(u)
-        m, a, p = data[0], data[1], data[2]
-
-        def one(mi, ai, pi):
-            r = eqx.tree_at(lambda rv: rv.mass, rover, mi)
-            return _solve_scalar(r, s, ai, pi, jnp.zeros(4), jnp.asarray(False), quadrature,
-                                 40, 1e-10)
-
-        return jax.vmap(one)(m, a, p)
-
-    def residuals(u):
-        eq = model(u)
-        idx = data[3]
-        r_s = (eq.slip[idx] - data[4]) / data[6]
-        r_b = (eq.slip_angle[idx] - data[5]) / data[7]
-        return jnp.concatenate([r_s, r_b])
-
-    def robust_weights(r):
-        return 2.0 / (1.0 + r * r) if robust else jnp.ones_like(r)
-
-    def objective(u):
-        """(loss, gradient, residuals, Jacobian of the residuals), all from one forward-mode
-        pass: with a handful of parameters this is cheaper than reverse mode through the
-        implicit solve, and the Jacobian also gives the covariance (one compilation)."""
-
-        def with_value(x):
-            r = residuals(x)
-            return r, r
-
-        jac, r = jax.jacfwd(with_value, has_aux=True)(u)
-        # NaN residuals (a condition without equilibrium at these parameters) make the loss
-        # large but finite, so the line search backs off instead of failing.
-        finite = jnp.isfinite(r) & jnp.all(jnp.isfinite(jac), axis=1)
-        r = jnp.where(finite, r, 1e3)
-        jac = jnp.where(finite[:, None], jac, 0.0)
-        value = jnp.sum(jnp.log1p(r * r)) if robust else 0.5 * jnp.sum(r * r)
-        grad = jac.T @ (robust_weights(r) * r) if robust else jac.T @ r
-        return value, grad, r, jac
 
     # starting points
     rng = np.random.default_rng(seed)
@@ -263,7 +266,9 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
     # default, or optax's L-BFGS; the step length by backtracking on the loss, done here so
     # that one compiled function (loss, gradient and Jacobian of every start) serves the fit.
     optimizer = optax.lbfgs(learning_rate=1.0, linesearch=None)
-    evaluate = jax.jit(jax.vmap(objective))
+    def evaluate(x):
+        return _evaluate_starts(x, soil, rover, data, params, kinds, robust, quadrature)
+
     direction = jax.jit(jax.vmap(lambda g, st, x: optimizer.update(g, st, x)))
     state = jax.vmap(optimizer.init)(u)
     value, grad, r_now, j_now = (np.array(v) for v in evaluate(u))
@@ -330,7 +335,7 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
     final, _, res_all, jac_all = (np.asarray(x) for x in evaluate(u))
     best = int(np.nanargmin(np.where(np.isfinite(final), final, np.inf)))
     u_best = u[best]
-    fitted_soil = soil_of(u_best)
+    fitted_soil = _soil_of(u_best, soil, params, kinds)
     theta = np.array([float(getattr(fitted_soil, p)) for p in params])
     # Jacobian in the natural parameters: chain rule through the bound transforms.
     dtheta_du = np.array([float(jax.grad(lambda x, k=k: _to_natural(k, x, soil))(u_best[i]))
