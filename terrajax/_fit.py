@@ -8,7 +8,8 @@ when replicates exist. Bounds are kept by reparameterisation (log for positive f
 φ·sigmoid for δ, softplus for c and c_a); several starts run batched under `vmap`; gradients
 come through the implicit equilibrium; the descent is Levenberg–Marquardt by default (or optax's
 L-BFGS, `method="lbfgs"`) with a backtracking line search. Uncertainty: the Gauss–Newton
-covariance (JᵀJ)⁻¹ of the whitened residuals at the estimate, scaled by χ²/dof when above 1.
+covariance (JᵀJ)⁻¹ of the whitened residuals or, with enough runs, the cluster-robust
+sandwich (a run's slip and slip angle share its soil, so their errors are correlated).
 """
 
 from __future__ import annotations
@@ -64,6 +65,8 @@ class FitResult(eqx.Module):
       D the typical scales of FITTABLE; `verdict`: dict name → 'determined', 'weakly determined'
       or 'not determined'; `reason`: dict name → a sentence.
     - `sigma_replicate`: pooled run-to-run scatter of (slip, slip angle) used in the weights.
+    - `covariance_kind`: which estimate `covariance` is: the cluster-robust sandwich (one
+      cluster per run) when there are at least 5 runs per parameter, else Gauss–Newton.
     """
 
     params: tuple = eqx.field(static=True)
@@ -85,6 +88,7 @@ class FitResult(eqx.Module):
     reason: dict
     sigma_replicate: tuple
     starts: int
+    covariance_kind: str
 
 
 def _to_natural(kind, u, soil):
@@ -349,7 +353,17 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
     dof = max(len(res) - len(params), 1)
     chi2 = float(np.sum(res**2))
     info = jac.T @ jac
-    cov = np.linalg.pinv(info) * max(1.0, chi2 / dof)
+    bread = np.linalg.pinv(info)
+    cov_model = bread * max(1.0, chi2 / dof)
+    # Cluster-robust (sandwich) covariance with one cluster per run: a run's slip and slip
+    # angle share that run's soil, so their residuals are correlated, which the model-based
+    # (JᵀJ)⁻¹ ignores (it came out 1.5× too narrow over repeated synthetic campaigns). The
+    # sandwich needs enough runs (clusters); with fewer than 5 per parameter the model-based
+    # covariance is used.
+    scores = jac[:n_runs] * res[:n_runs, None] + jac[n_runs:] * res[n_runs:, None]
+    meat = scores.T @ scores * n_runs / max(n_runs - len(params), 1)
+    use_sandwich = n_runs >= 5 * len(params)
+    cov = bread @ meat @ bread if use_sandwich else cov_model
     se = np.sqrt(np.clip(np.diag(cov), 0, None))
     corr = cov / np.outer(se, se) if np.all(se > 0) else np.full_like(cov, np.nan)
     scaled = np.diag(scales) @ info @ np.diag(scales)
@@ -386,7 +400,9 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         chi2_per_dof=chi2 / dof, predicted_slip=predicted[:n_runs],
         predicted_slip_angle=predicted[n_runs:], code=_CODES[code],
         iterations=it, information_eigenvalues=eigen, verdict=verdict, reason=reason,
-        sigma_replicate=sig_rep, starts=starts)
+        sigma_replicate=sig_rep, starts=starts,
+        covariance_kind="cluster-robust sandwich (per run)" if use_sandwich else
+        "Gauss-Newton (J'J)^-1, scaled by chi2/dof when above 1")
 
 
 def _clip_to_domain(name, low, high, soil):
