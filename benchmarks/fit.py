@@ -95,9 +95,21 @@ def main():
     else:
         print(f"Nelder-Mead reached terrajax's loss after {reached[1]} evaluations, "
               f"{reached[0]:.1f} s: terrajax is {reached[0] / t_tj:.1f}x faster")
+    # warm: both again, compiled
+    t0 = time.perf_counter()
+    tj.fit(campaign, soil, PARAMS, starts=2)
+    t_tj_warm = time.perf_counter() - t0
+    trace.clear()
+    t0 = time.perf_counter()
+    minimize(f, start, method="Nelder-Mead",
+             options={"xatol": 1e-8, "fatol": 1e-10, "maxfev": 4000})
+    warm = next(((t, i + 1) for i, (t, v) in enumerate(trace) if v <= target), None)
+    if warm is not None:
+        print(f"compiled (second run of each): terrajax {t_tj_warm:.1f} s, Nelder-Mead to the "
+              f"same loss {warm[0]:.1f} s ({warm[1]} evaluations): {warm[0] / t_tj_warm:.1f}x")
     est = [float(_to_natural(k, res.x[i], soil)) for i, k in enumerate(KINDS)]
-    print("Nelder-Mead estimate: k = %.5f m, delta = %.3f deg, ca = %.1f Pa"
-          % (est[0], math.degrees(est[1]), est[2]))
+    print(f"Nelder-Mead estimate: k = {est[0]:.5f} m, delta = {math.degrees(est[1]):.3f} deg, "
+          f"ca = {est[2]:.1f} Pa")
 
 
 if __name__ == "__main__":
