@@ -139,12 +139,19 @@ def main():
           f"fields {t_grad * 1000:.1f} ms = {t_grad / t_fwd:.2f}x forward; full Jacobian of the "
           f"20 slips {t_jac * 1000:.1f} ms = {t_jac / t_fwd:.2f}x")
 
-    # cold start of the CLI (fresh process)
-    t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "terrajax.cli", "sweep", "--out", "/tmp/tj_bench"],
-                   check=True, capture_output=True)
-    print(f"cold start `terrajax sweep` (Table 2, import + compile + run + plots): "
-          f"{time.perf_counter() - t0:.1f} s")
+    # cold start of the CLI (fresh process), first with an empty compilation cache, then again
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as out:
+        env = dict(os.environ, TERRAJAX_CACHE_DIR=cache)
+        times = []
+        for _ in range(2):
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "terrajax.cli", "sweep", "--out", out],
+                           check=True, capture_output=True, env=env)
+            times.append(time.perf_counter() - t0)
+    print(f"cold start `terrajax sweep` (Table 2 at 1°, import + compile + run + plots): "
+          f"{times[0]:.1f} s with an empty compilation cache, {times[1]:.1f} s with it filled")
 
     # SciPy baseline on the Table-2 conditions and 30 of the random ones
     def guess(slope, roll):
