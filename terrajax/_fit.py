@@ -223,7 +223,7 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         raise ValueError(f"method must be 'gauss-newton' or 'lbfgs', got {method!r}.")
     if not isinstance(starts, int) or starts < 1:
         raise ValueError("starts must be a positive integer.")
-    rover = tj_rover() if rover is None else rover
+    rover = Rover.el_dorado_2a() if rover is None else rover
     n_runs = len(campaign.runs)
     if 2 * n_runs <= len(params):
         raise ValueError(f"{n_runs} runs cannot determine {len(params)} parameters.")
@@ -415,7 +415,3 @@ def _clip_to_domain(name, low, high, soil):
     elif kind == "angle":
         low, high = max(low, 0.0), min(high, 0.5 * math.pi)
     return (low, high)
-
-
-def tj_rover():
-    return Rover.el_dorado_2a()
