@@ -97,9 +97,13 @@ def _saturated_delta(wall, surf, phi, delta):
     return jnp.where(exceeded, jnp.clip(delta_limit, 0.0, delta), delta)
 
 
-def _objective(mu, depth, wall, surf, soil, sign, pile):
+def _face_delta(wall, surf, soil, sign):
+    """The wall friction angle the face uses: saturated on a passive face (see above)."""
+    return jnp.where(sign > 0, _saturated_delta(wall, surf, soil.phi, soil.delta), soil.delta)
+
+
+def _objective(mu, depth, wall, surf, soil, delta, sign, pile):
     """sign·P at failure-plane angle `mu`: minimised for passive, maximised P for active."""
-    delta = jnp.where(sign > 0, _saturated_delta(wall, surf, soil.phi, soil.delta), soil.delta)
     n_rho, n_c, n_ca = wedge_factors(mu, wall, surf, soil.phi, delta, sign, pile)
     total = soil.rho * soil.gravity * depth**2 * n_rho + depth * (soil.c * n_c + soil.ca * n_ca)
     return sign * total
@@ -117,14 +121,13 @@ def _optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
     sg = jax.lax.stop_gradient
     depth_sg, wall_sg, surf_sg = sg(depth), sg(wall), sg(surf)
     soil_sg = jax.tree_util.tree_map(sg, soil)
-    delta_eff = jnp.where(sign > 0, _saturated_delta(wall_sg, surf_sg, soil_sg.phi, soil_sg.delta),
-                          soil_sg.delta)
+    delta_eff = _face_delta(wall_sg, surf_sg, soil_sg, sign)  # once per face, not per µ
     lo, hi, degenerate = _mu_interval(wall_sg, surf_sg, soil_sg.phi, delta_eff, sign)
     step = (hi - lo) / n_mu
     grid = lo + step * (jnp.arange(n_mu) + 0.5)
 
     def search_objective(mu, h):
-        return _objective(mu, h, wall_sg, surf_sg, soil_sg, sign, pile)
+        return _objective(mu, h, wall_sg, surf_sg, soil_sg, delta_eff, sign, pile)
 
     values = search_objective(grid[None, :], depth_sg[:, None])
     best = jnp.clip(jnp.argmin(values, axis=1), 1, n_mu - 2)
@@ -150,7 +153,8 @@ def _optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
         shift = jnp.where(convex, 0.5 * (f_lo - f_hi) / jnp.where(convex, curvature, 1.0), 0.0)
         mu = jnp.clip(mu + jnp.clip(shift, -2.0, 2.0) * spacing, bracket_lo, bracket_hi)
     mu = sg(mu)
-    resistance = sign * _objective(mu, depth, wall, surf, soil, sign, pile)
+    resistance = sign * _objective(mu, depth, wall, surf, soil,
+                                   _face_delta(wall, surf, soil, sign), sign, pile)
     # Active pressure never pulls on the wall (cohesion can make the formula negative).
     resistance = jnp.where(sign > 0, resistance, jnp.maximum(resistance, 0.0))
     return resistance, mu, degenerate

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._contact import bottom_forces_scalar, entry_angle, stresses
+from ._contact import bottom_forces_scalar, contact_geometry, entry_angle, stresses
 from ._params import Soil, Wheel, _concrete, as_float_array
 from ._quadrature import Quadrature, map_nodes
 from ._sidewall import VALIDITY_LIMIT, _optimal_resistance, wedge_validity
@@ -111,7 +111,10 @@ def _check_state(name, value):
                          "values.")
 
 
-def _prepare(soil, wheel, state, quadrature):
+STATE_NAMES = ("sinkage", "slip", "slip_angle", "contact_angle", "slope")
+
+
+def _prepare(soil, wheel, state, quadrature, names=STATE_NAMES):
     if not isinstance(soil, Soil):
         raise ValueError(f"soil must be a terrajax.Soil, got {type(soil).__name__}.")
     if not isinstance(wheel, Wheel):
@@ -119,7 +122,6 @@ def _prepare(soil, wheel, state, quadrature):
     if not isinstance(quadrature, Quadrature):
         raise ValueError("quadrature must be a terrajax.Quadrature, got "
                          f"{type(quadrature).__name__}.")
-    names = ("sinkage", "slip", "slip_angle", "contact_angle", "slope")
     for name, value in zip(names, state, strict=False):
         _check_state(name, value)
     arrays = [as_float_array(v) for v in state]
@@ -214,8 +216,6 @@ def stress_field(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_an
 
     Scalar state arguments (as in `contact_forces`). The θ range spans the deepest slice.
     """
-    from ._contact import contact_geometry
-
     arrays, shape = _prepare(soil, wheel, (sinkage, slip, slip_angle, contact_angle, 0.0),
                              DEFAULT_QUADRATURE)
     if shape != ():
@@ -244,7 +244,7 @@ def sinkage_for_load(soil: Soil, wheel: Wheel, load, slip, slip_angle, contact_a
     r·2^−iterations resolution. Loads beyond Fz(max_sinkage) return max_sinkage.
     """
     arrays, shape = _prepare(soil, wheel, (load, slip, slip_angle, contact_angle, slope),
-                             quadrature)
+                             quadrature, names=("load",) + STATE_NAMES[1:])
     top = wheel.radius if max_sinkage is None else max_sinkage
     flat = [a.reshape(-1) for a in arrays]
     return _sinkage_batch(soil, wheel, quadrature, top, iterations, *flat).reshape(shape)
