@@ -18,6 +18,13 @@ from ._wheel import stress_field as stress_field
 from ._wheel import wheel_forces as wheel_forces
 
 __version__ = "0.1.0"
+from ._control import Command as Command
+from ._control import Measurement as Measurement
+from ._control import combine as combine
+from ._control import open_loop as open_loop
+from ._control import roll_controller as roll_controller
+from ._control import steering_geometry as steering_geometry
+from ._control import yaw_controller as yaw_controller
 from ._equilibrium import RESULT_CODES as RESULT_CODES
 from ._equilibrium import Equilibrium as Equilibrium
 from ._equilibrium import solve_equilibrium as solve_equilibrium
@@ -29,7 +36,17 @@ from ._logs import RunSlip as RunSlip
 from ._logs import read_campaign as read_campaign
 from ._logs import read_log as read_log
 from ._params import Rover as Rover
+from ._rollout import STATUS_CODES as STATUS_CODES
+from ._rollout import Pose as Pose
+from ._rollout import Trajectory as Trajectory
+from ._rollout import downhill_deviation as downhill_deviation
+from ._rollout import rollout as rollout
+from ._rollout import traverse as traverse
 from ._sweep import Sweep as Sweep
 from ._sweep import solve_conditions as solve_conditions
 from ._sweep import sweep as sweep
+from ._terrain import Terrain as Terrain
+from ._terrain import dune as dune
+from ._terrain import dune_soils as dune_soils
+from ._terrain import dunes as dunes
 from ._wheel import sinkage_for_load as sinkage_for_load

@@ -88,11 +88,16 @@ def _unpack(x, half_tilt):
     return jnp.exp(x[0]) - half_tilt, jnp.exp(x[1]) - half_tilt, x[2], x[3]
 
 
-def _evaluate(rover, soil, slope, roll, x, quadrature):
+def _evaluate(rover, soil, slope, roll, x, quadrature, grade=0.0):
     """Residual of Eq. 8 / W and the contact forces of the uphill and downhill wheels.
 
     x = (log deepest sinkage up [log m], down [log m], s [-], β [rad]). The two wheels go
-    through one vmapped model (half the compiled code of two calls)."""
+    through one vmapped model (half the compiled code of two calls).
+
+    `grade` [rad] is the inclination along the direction of travel (positive climbing), which
+    the paper's pure cross-slope traverse does not have: the weight's component W·sin(grade)
+    must then be carried by the drawbar pull, and the rest, W·cos(grade), acts as the weight
+    of Eq. 3–8 with cross slope `slope`. With the default 0.0 this is exactly Eq. 8."""
     h_up, h_down, slip, slip_angle = _unpack(x, _half_tilt(rover, roll))
     pair = jax.vmap(lambda h: _contact_scalar(soil, rover.wheel, h, slip, slip_angle, roll,
                                               slope, quadrature))(jnp.stack([h_up, h_down]))
@@ -100,11 +105,15 @@ def _evaluate(rover, soil, slope, roll, x, quadrature):
     weight = rover.mass * soil.gravity
     w_up, w_down = rover.wheel_loads(slope, soil.gravity)
     eff = slope - roll
+    if isinstance(grade, float) and grade == 0.0:
+        along, across = 0.0, 1.0  # the paper's case, without extra operations
+    else:
+        along, across = jnp.sin(grade), jnp.cos(grade)
     res = jnp.stack([
-        (fz[0] - w_up * jnp.cos(eff)) / weight,
-        (fz[1] - w_down * jnp.cos(eff)) / weight,
-        2.0 * (fx[0] + fx[1]) / weight,
-        (2.0 * (fy[0] + fy[1]) - weight * jnp.sin(eff)) / weight,
+        (fz[0] - across * w_up * jnp.cos(eff)) / weight,
+        (fz[1] - across * w_down * jnp.cos(eff)) / weight,
+        (2.0 * (fx[0] + fx[1]) - along * weight) / weight,
+        (2.0 * (fy[0] + fy[1]) - across * weight * jnp.sin(eff)) / weight,
     ])
     return res, pair
 
@@ -113,11 +122,12 @@ def _half_tilt(rover, roll):
     return 0.5 * rover.wheel.width * jnp.abs(jnp.tan(roll))
 
 
-def residual(rover: Rover, soil: Soil, slope, roll, x, quadrature=DEFAULT_QUADRATURE):
+def residual(rover: Rover, soil: Soil, slope, roll, x, quadrature=DEFAULT_QUADRATURE,
+             grade=0.0):
     """The residual of Eq. 8 divided by the weight W [-], shape (4,), for one condition at
     unknowns x = (log of the deepest sinkage across the width of the uphill and downhill wheels
-    [log m], s [-], β [rad])."""
-    return _evaluate(rover, soil, slope, roll, x, quadrature)[0]
+    [log m], s [-], β [rad]); `grade` [rad] is an optional inclination along the travel."""
+    return _evaluate(rover, soil, slope, roll, x, quadrature, grade)[0]
 
 
 _LOG_H_MAX = float(np.log(0.09))
@@ -149,13 +159,14 @@ _STALL_PATIENCE = 6  # iterations without a 10 % drop of ‖F‖₂ before givin
 _LINE_SEARCH_STEPS = 8
 
 
-def _newton(fn, x0, max_steps, tol):
+def _newton(fn, x0, max_steps, tol, active=True):
     """Damped Newton with backtracking on ‖F‖₂ and projection onto the bounds.
 
     Stops when ‖F‖₂ < tol, or when ‖F‖₂ has not dropped by 10 % in `_STALL_PATIENCE`
     iterations (no root nearby: the caller classifies it), or after `max_steps`. Under `vmap`
     every element pays for the slowest, so giving up early on hopeless elements matters.
-    Returns (x, iterations).
+    `active` False returns x0 without iterating (a batched retry where only some elements
+    need it then costs nothing for the others). Returns (x, iterations).
     """
 
     def norm(r):
@@ -201,25 +212,26 @@ def _newton(fn, x0, max_steps, tol):
             (stall >= _STALL_PATIENCE)
         return x_new, it + 1, done, best, stall
 
-    init = (x0, jnp.asarray(0), jnp.asarray(False), jnp.asarray(jnp.inf, x0.dtype),
+    init = (x0, jnp.asarray(0), ~jnp.asarray(active), jnp.asarray(jnp.inf, x0.dtype),
             jnp.asarray(0))
     x, it, _, _, _ = jax.lax.while_loop(cond, body, init)
     return x, it
 
 
-def _solve_scalar(rover, soil, slope, roll, init_x, has_init, quadrature, max_steps, tol):
+def _solve_scalar(rover, soil, slope, roll, init_x, has_init, quadrature, max_steps, tol,
+                  grade=0.0, active=True):
     w_up, w_down = rover.wheel_loads(slope, soil.gravity)
     tipped = w_up <= 0
 
     def fn(x):
-        return residual(rover, soil, slope, roll, x, quadrature)
+        return residual(rover, soil, slope, roll, x, quadrature, grade)
 
     guess = jax.lax.stop_gradient(
         jnp.where(has_init & jnp.all(jnp.isfinite(init_x)), init_x,
                   _initial_guess(rover, soil, slope, roll)))
 
     def solve(f, x0):
-        x, it = _newton(f, x0, max_steps, tol)
+        x, it = _newton(f, x0, max_steps, tol, active)
         # custom_root's JVP rule wants a floating auxiliary output (no float0 tangents).
         return x, it.astype(x.dtype)
 
@@ -227,7 +239,7 @@ def _solve_scalar(rover, soil, slope, roll, init_x, has_init, quadrature, max_st
         return jnp.linalg.solve(jax.jacfwd(g)(y), y)
 
     x, iterations = jax.lax.custom_root(fn, guess, solve, tangent_solve, has_aux=True)
-    res, pair = _evaluate(rover, soil, slope, roll, x, quadrature)
+    res, pair = _evaluate(rover, soil, slope, roll, x, quadrature, grade)
     h_up, h_down, slip, slip_angle = _unpack(x, _half_tilt(rover, roll))
     finite = jnp.all(jnp.isfinite(res)) & jnp.all(jnp.isfinite(x))
     ok = finite & (jnp.max(jnp.abs(res)) < tol)
@@ -263,7 +275,8 @@ def _init_vector(init: Equilibrium, rover, roll):
                      axis=-1)
 
 
-def solve_equilibrium(rover: Rover, soil: Soil, slope, roll, *, init: Equilibrium | None = None,
+def solve_equilibrium(rover: Rover, soil: Soil, slope, roll, *, grade=None,
+                      init: Equilibrium | None = None,
                       quadrature: Quadrature = DEFAULT_QUADRATURE, max_steps: int = 40,
                       tol: float | None = None) -> Equilibrium:
     """Static equilibrium of the rover on a side slope (Eq. 3–8): slip, slip angle, sinkages.
@@ -273,6 +286,9 @@ def solve_equilibrium(rover: Rover, soil: Soil, slope, roll, *, init: Equilibriu
         soil: the soil (scalar leaves).
         slope: slope angle α [rad], shape broadcasting with `roll`.
         roll: roll ψh [rad] (positive tilts uphill, levelling the rover), broadcasting.
+        grade: optional inclination along the direction of travel [rad] (positive climbing;
+            not in the paper, whose rover traverses along the contour): the drawbar pull then
+            carries W·sin(grade). Broadcasts with `slope` and `roll`.
         init: a previous `Equilibrium` of the same shape to warm-start from (non-converged
             elements fall back to the default initial guess).
         quadrature: discretisation of the wheel forces (static).
@@ -291,14 +307,20 @@ def solve_equilibrium(rover: Rover, soil: Soil, slope, roll, *, init: Equilibriu
     if not isinstance(max_steps, int) or max_steps < 1:
         raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}.")
     slope, roll = as_float_array(slope), as_float_array(roll)
-    for name, value in (("slope", slope), ("roll", roll)):
+    checked = [("slope", slope), ("roll", roll)]
+    if grade is not None:
+        grade = as_float_array(grade)
+        checked.append(("grade", grade))
+    for name, value in checked:
         arr = _concrete(value)
         if arr is not None and (not np.all(np.isfinite(arr)) or np.any(np.abs(arr) >= np.pi / 2)):
             raise ValueError(f"{name} must be finite and within (-90, 90) degrees (in rad).")
     try:
-        shape = jnp.broadcast_shapes(slope.shape, roll.shape)
+        shape = jnp.broadcast_shapes(slope.shape, roll.shape,
+                                     () if grade is None else grade.shape)
     except ValueError:
-        raise ValueError(f"slope {slope.shape} and roll {roll.shape} do not broadcast.") from None
+        raise ValueError(f"slope {slope.shape}, roll {roll.shape} and grade "
+                         f"{None if grade is None else grade.shape} do not broadcast.") from None
     if tol is None:
         tol = 1e-10 if slope.dtype == jnp.float64 else 1e-5
     slope_f = jnp.broadcast_to(slope, shape).reshape(-1)
@@ -312,14 +334,22 @@ def solve_equilibrium(rover: Rover, soil: Soil, slope, roll, *, init: Equilibriu
                              "of slope and roll).")
         init_x = _init_vector(init, rover, roll_f.reshape(shape)).reshape(-1, 4)
         has_init = init.converged.reshape(-1)
+    grade_f = None if grade is None else jnp.broadcast_to(grade, shape).reshape(-1)
     result = _solve_batch(rover, soil, slope_f, roll_f, init_x, has_init, quadrature, max_steps,
-                          tol)
+                          tol, grade_f)
     return jax.tree_util.tree_map(lambda v: v.reshape(shape + v.shape[1:]), result)
 
 
 @eqx.filter_jit
-def _solve_batch(rover, soil, slope, roll, init_x, has_init, quadrature, max_steps, tol):
-    def one(a, p, x0, has):
-        return _solve_scalar(rover, soil, a, p, x0, has, quadrature, max_steps, tol)
+def _solve_batch(rover, soil, slope, roll, init_x, has_init, quadrature, max_steps, tol,
+                 grade=None):
+    if grade is None:
+        def one(a, p, x0, has):
+            return _solve_scalar(rover, soil, a, p, x0, has, quadrature, max_steps, tol)
 
-    return jax.vmap(one)(slope, roll, init_x, has_init)
+        return jax.vmap(one)(slope, roll, init_x, has_init)
+
+    def one_graded(a, p, x0, has, g):
+        return _solve_scalar(rover, soil, a, p, x0, has, quadrature, max_steps, tol, g)
+
+    return jax.vmap(one_graded)(slope, roll, init_x, has_init, grade)

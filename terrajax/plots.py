@@ -9,7 +9,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["fig11_forces", "fig16_slip", "fig10_lateral_load"]
+__all__ = ["fig11_forces", "fig16_slip", "fig10_lateral_load", "fig23_traverse",
+           "traverse_summary"]
 
 
 def fig11_forces(slips, slip_angles_deg, drawbar_pull, side_force, title=""):
@@ -96,6 +97,101 @@ def fig10_lateral_load(panels, title=""):
         ax.grid(alpha=0.3)
     axes[0, 0].set_ylabel("lateral load per wheel [N]")
     axes[0, 0].legend(fontsize=7)
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+_CONTROLLER_COLORS = {"none": "C3", "roll": "C0", "yaw": "C2", "roll+yaw": "C1"}
+
+
+def fig23_traverse(runs, terrain_map, title=""):
+    """One seed's traverses (Fig. 23): (a) paths in the horizontal plane over the terrain, (b)
+    absolute roll against time with the slope under the rover, (c) yaw against time.
+
+    `runs`: dict controller name → dict of NumPy arrays `time` [s], `x`, `y` [m],
+    `heading_deg`, `roll_deg`, `slope_deg`, and `status` (str, final).
+    `terrain_map`: dict with `x` (nX,), `y` (nY,) [m], `height` (nY, nX) [m] and
+    `looseness` (nY, nX) [-].
+    """
+    fig = plt.figure(figsize=(12, 7.2), constrained_layout=True)
+    grid = fig.add_gridspec(2, 2, width_ratios=[1.25, 1])
+    ax_path = fig.add_subplot(grid[:, 0])
+    ax_roll = fig.add_subplot(grid[0, 1])
+    ax_yaw = fig.add_subplot(grid[1, 1], sharex=ax_roll)
+    xs, ys = terrain_map["x"], terrain_map["y"]
+    image = ax_path.imshow(terrain_map["looseness"], origin="lower", cmap="YlOrBr", vmin=0,
+                           vmax=1, extent=(xs[0], xs[-1], ys[0], ys[-1]), alpha=0.55,
+                           aspect="equal")
+    contours = ax_path.contour(xs, ys, terrain_map["height"], levels=12, colors="0.35",
+                               linewidths=0.6)
+    ax_path.clabel(contours, fontsize=6, fmt="%.1f m")
+    fig.colorbar(image, ax=ax_path, shrink=0.6, label="soil looseness w (0 firm, 1 loose)")
+    for name, run in runs.items():
+        color = _CONTROLLER_COLORS.get(name, None)
+        ax_path.plot(run["x"], run["y"], "-", color=color, lw=2,
+                     label=f"{name} ({run['status']})")
+        ax_path.plot(run["x"][-1], run["y"][-1], "o", color=color, ms=5)
+        ax_roll.plot(run["time"], run["roll_deg"], "-", color=color, label=name)
+        ax_yaw.plot(run["time"], run["heading_deg"], "-", color=color, label=name)
+    first = next(iter(runs.values()))
+    ax_roll.plot(first["time"], first["slope_deg"], "--", color="0.4", lw=1,
+                 label=f"slope under the rover ({next(iter(runs))})")
+    ax_path.axhline(0.0, color="k", lw=0.8, ls=":")
+    ax_path.set(xlabel="X [m] (horizontal, desired direction)", ylabel="Y [m] (uphill)",
+                title="(a) Traversal paths in the horizontal plane")
+    ax_path.set_xlim(xs[0], xs[-1])
+    ax_path.legend(loc="lower left", fontsize=8)
+    ax_roll.set(ylabel="roll ψ [deg]", title="(b) Roll angle (IMU)")
+    ax_yaw.set(xlabel="time [s]", ylabel="yaw θ [deg]", title="(c) Yaw angle")
+    for ax in (ax_roll, ax_yaw):
+        ax.grid(alpha=0.3)
+        ax.axhline(0.0, color="k", lw=0.6)
+    ax_roll.legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def traverse_summary(deviations, ratios, paper_ratios, title=""):
+    """Downhill deviation per seed and controller, and its ratio to the uncontrolled run.
+
+    `deviations`: dict name → (n_seeds,) [m]; `ratios`: dict name → (n_seeds,) [-] (for the
+    controlled runs); `paper_ratios`: dict name → the paper's single-run ratio [-].
+    """
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
+    names = list(deviations)
+    rng = np.random.default_rng(0)
+    for i, name in enumerate(names):
+        values = np.asarray(deviations[name])
+        jitter = rng.uniform(-0.15, 0.15, len(values))
+        axes[0].plot(i + jitter, values, "o", ms=3, alpha=0.6,
+                     color=_CONTROLLER_COLORS.get(name))
+    axes[0].boxplot([np.asarray(deviations[n]) for n in names], positions=range(len(names)),
+                    widths=0.5, showfliers=False)
+    axes[0].set_xticks(range(len(names)), names)
+    axes[0].set(ylabel="downhill deviation at the end [m]",
+                title=f"Final downhill deviation ({len(next(iter(deviations.values())))} dunes)")
+    controlled = list(ratios)
+    for i, name in enumerate(controlled):
+        values = 100 * np.asarray(ratios[name])
+        jitter = rng.uniform(-0.15, 0.15, len(values))
+        axes[1].plot(i + jitter, values, "o", ms=3, alpha=0.6,
+                     color=_CONTROLLER_COLORS.get(name))
+        if name in paper_ratios:
+            axes[1].plot([i - 0.35, i + 0.35], [100 * paper_ratios[name]] * 2, "k--", lw=1.5)
+            axes[1].annotate(f"paper {100 * paper_ratios[name]:.0f} %",
+                             (i + 0.37, 100 * paper_ratios[name]), fontsize=8, va="center")
+    if controlled:
+        axes[1].boxplot([100 * np.asarray(ratios[n]) for n in controlled],
+                        positions=range(len(controlled)), widths=0.5, showfliers=False)
+        axes[1].set_xticks(range(len(controlled)), controlled)
+        axes[1].set_xlim(-0.6, len(controlled) - 0.1)
+    axes[1].set(ylabel="deviation / uncontrolled deviation [%]",
+                title="Ratio to the uncontrolled run, per dune")
+    for ax in axes:
+        ax.grid(alpha=0.3, axis="y")
+        ax.axhline(0.0, color="k", lw=0.6)
     if title:
         fig.suptitle(title)
     return fig
