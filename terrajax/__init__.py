@@ -25,6 +25,8 @@ from ._control import open_loop as open_loop
 from ._control import roll_controller as roll_controller
 from ._control import steering_geometry as steering_geometry
 from ._control import yaw_controller as yaw_controller
+from ._design import Design as Design
+from ._design import design_experiment as design_experiment
 from ._equilibrium import RESULT_CODES as RESULT_CODES
 from ._equilibrium import Equilibrium as Equilibrium
 from ._equilibrium import solve_equilibrium as solve_equilibrium
@@ -35,6 +37,13 @@ from ._logs import LogError as LogError
 from ._logs import RunSlip as RunSlip
 from ._logs import read_campaign as read_campaign
 from ._logs import read_log as read_log
+from ._optimize import CostWeights as CostWeights
+from ._optimize import RollOptimum as RollOptimum
+from ._optimize import configured_rover as configured_rover
+from ._optimize import evaluate_roll as evaluate_roll
+from ._optimize import optimal_roll as optimal_roll
+from ._optimize import roll_cost as roll_cost
+from ._optimize import rollover_risk as rollover_risk
 from ._params import Rover as Rover
 from ._rollout import STATUS_CODES as STATUS_CODES
 from ._rollout import Pose as Pose
@@ -49,4 +58,8 @@ from ._terrain import Terrain as Terrain
 from ._terrain import dune as dune
 from ._terrain import dune_soils as dune_soils
 from ._terrain import dunes as dunes
+from ._tuning import GAIN_NAMES as GAIN_NAMES
+from ._tuning import TuningResult as TuningResult
+from ._tuning import gains_controller as gains_controller
+from ._tuning import tune_gains as tune_gains
 from ._wheel import sinkage_for_load as sinkage_for_load

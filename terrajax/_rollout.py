@@ -23,9 +23,9 @@ static model the paper validates, and nothing it does not:
    κ·u plus the front–rear difference of lateral speed over the wheelbase. The pose integrates
    with forward Euler in the horizontal plane (velocities on the surface projected onto it).
 6. **Stopping.** A rover whose equilibrium fails stops where it is and is flagged: `stuck`
-   (no equilibrium while driving forward, s → 1: the wheels cannot pull the load), `slid` (no
-   equilibrium while braking, s → −0.5 on a downhill grade, or β running away: the soil
-   cannot hold the rover, which would slide off; a static model cannot follow it), `tipped`,
+   (no equilibrium for want of drawbar pull, s → 1), `slid` (the lateral balance fails, β
+   running away, or the wheels cannot brake on a downhill grade: the soil cannot hold the
+   rover, which would slide off; a static model cannot follow it), `tipped`,
    `off_map`, `solver_failed`;
    `arrived` when it reaches `goal_x`. Its pose and slips then stay at their last values, so
    nothing downstream sees NaN.
@@ -204,7 +204,13 @@ def _step_fn(rover, terrain, controller, dt, goal_x, quadrature, max_steps, tol)
                         heading=pose.heading + jnp.where(moving, dt * yaw_rate, 0.0))
 
         codes = eqs.code
-        lost = jnp.where(jnp.mean(last_slip) < 0, SLID, STUCK)
+        # Which balance failed, from the residual where Newton gave up (on the worse axle):
+        # the lateral one, or the longitudinal one with too little drawbar pull (stuck) or
+        # too much (cannot brake: slid).
+        res = jnp.where(jnp.isfinite(eqs.residual), eqs.residual, 0.0)
+        worst = res[jnp.argmax(jnp.max(jnp.abs(res), axis=1))]
+        lost = jnp.where((jnp.abs(worst[3]) >= jnp.abs(worst[2])) | (worst[2] > 0), SLID,
+                         STUCK)
         failure = jnp.where(jnp.any(codes == TIPPED), TIPPED_OVER,
                             jnp.where(jnp.any(codes == NO_EQUILIBRIUM), lost, SOLVER_FAILED))
         inside = jnp.all(samples.inside)

@@ -477,6 +477,204 @@ def cmd_traverse(args):
     return 0
 
 
+def cmd_optimize_roll(args):
+    slopes = parse_list(args.slope, "slope")
+    masses = parse_list(args.mass, "mass")
+    if any(not 0 <= a < 60 for a in slopes):
+        raise UsageError("--slope: slopes must lie in [0, 60) degrees.")
+    if any(m <= 0 for m in masses):
+        raise UsageError("--mass: masses must be positive.")
+    _setup_jax()
+    import json
+
+    import numpy as np
+
+    import terrajax as tj
+    from terrajax import plots
+    from terrajax._io import atomic_savefig, atomic_write_text, csv_text
+
+    rover = tj.Rover.el_dorado_2b() if args.rover == "el_dorado_2b" else tj.Rover.el_dorado_2a()
+    soil = tj.Soil.toyoura()
+    low, high = float(rover.roll_min), float(rover.roll_max)
+    a = np.radians(np.array(slopes))
+    bar = ProgressBar("optimize roll (masses)", min_seconds=0.0)
+    bar(0, len(masses))
+    strategies = {"optimal": {}, "levelled ψh = α": {}, "ψh = 0": {}}
+    rows, report = [], []
+    for k, m in enumerate(masses):
+        opt = tj.optimal_roll(rover, soil, a, m)
+        level = tj.evaluate_roll(rover, soil, a, np.clip(a, low, high), m)
+        flat = tj.evaluate_roll(rover, soil, a, np.clip(0.0, low, high), m)
+        for label, r in (("optimal", opt), ("levelled ψh = α", level), ("ψh = 0", flat)):
+            strategies[label][m] = dict(roll_deg=np.degrees(np.asarray(r.roll)),
+                                        slip=np.asarray(r.slip),
+                                        slip_angle_deg=np.degrees(np.asarray(r.slip_angle)),
+                                        risk=np.asarray(r.risk), cost=np.asarray(r.cost))
+        for i, slope in enumerate(slopes):
+            entry = {"mass_kg": m, "slope_deg": slope}
+            for label, key in (("optimal", "optimal"), ("levelled ψh = α", "levelled"),
+                               ("ψh = 0", "zero_roll")):
+                v = strategies[label][m]
+                entry[key] = {f: float(v[f][i]) for f in ("roll_deg", "slip", "slip_angle_deg",
+                                                           "risk", "cost")}
+            entry["optimal"]["at_bound"] = bool(opt.at_bound[i])
+            entry["optimal"]["converged"] = bool(opt.converged[i])
+            report.append(entry)
+            o, lv = entry["optimal"], entry["levelled"]
+            rows.append([m, slope, o["roll_deg"], o["slip"], o["slip_angle_deg"], o["risk"],
+                         o["cost"], lv["roll_deg"], lv["slip"], lv["slip_angle_deg"],
+                         lv["risk"], lv["cost"], entry["zero_roll"]["slip"],
+                         entry["zero_roll"]["slip_angle_deg"], entry["zero_roll"]["risk"],
+                         entry["zero_roll"]["cost"]])
+        bar(k + 1, len(masses))
+    w = tj.CostWeights()
+    print(f"cost J = (s/{w.slip:g})² + (β/{math.degrees(w.slip_angle):g}°)² + "
+          f"(risk/{w.risk:g})², risk = (Wd − Wu)/(Wd + Wu); {args.rover}, Toyoura sand, "
+          f"roll range [{math.degrees(low):g}°, {math.degrees(high):g}°]")
+    print(f"{'mass':>5s} {'slope':>5s} | {'optimal ψh':>10s} {'s':>7s} {'β':>7s} {'risk':>6s} | "
+          f"{'ψh = α':>7s} {'s':>7s} {'β':>7s} {'risk':>6s} | {'ψh=0: s':>7s} {'β':>7s}")
+    for e in report:
+        o, lv, z = e["optimal"], e["levelled"], e["zero_roll"]
+        bound = "*" if o["at_bound"] else " "
+        print(f"{e['mass_kg']:5.1f} {e['slope_deg']:5.1f} | {o['roll_deg']:9.2f}°{bound} "
+              f"{o['slip']:7.4f} {o['slip_angle_deg']:6.2f}° {o['risk']:6.3f} | "
+              f"{lv['roll_deg']:6.2f}° {lv['slip']:7.4f} {lv['slip_angle_deg']:6.2f}° "
+              f"{lv['risk']:6.3f} | {z['slip']:7.4f} {z['slip_angle_deg']:6.2f}°")
+    print("* at the roll limit")
+    out = Path(args.out)
+    # ψh = 0 slips 10–50× more: it is in the table and the CSV, not on the same axes.
+    shown = {k: v for k, v in strategies.items() if k != "ψh = 0"}
+    fig = plots.optimal_roll_figure(slopes, shown, title=f"Optimal roll against the "
+                                    f"levelled heuristic ψh = α ({args.rover}, Toyoura sand)")
+    atomic_write_text(out / "optimize_roll.csv", csv_text(
+        ["mass_kg", "slope_deg", "optimal_roll_deg", "optimal_slip", "optimal_slip_angle_deg",
+         "optimal_risk", "optimal_cost", "levelled_roll_deg", "levelled_slip",
+         "levelled_slip_angle_deg", "levelled_risk", "levelled_cost", "zero_roll_slip",
+         "zero_roll_slip_angle_deg", "zero_roll_risk", "zero_roll_cost"], rows))
+    payload = {"rover": args.rover, "soil": "toyoura",
+               "cost": {"slip_ref": w.slip, "slip_angle_ref_deg": math.degrees(w.slip_angle),
+                        "risk_ref": w.risk},
+               "stopping": "coarse grid (17 points over the roll range), then 30 bisection "
+                           "halvings of dJ/dψh over two grid spacings (bracket < 1e-8 rad)",
+               "conditions": report}
+    atomic_write_text(out / "optimize_roll.json", json.dumps(payload, indent=2) + "\n")
+    atomic_savefig(fig, out / "optimize_roll.png", dpi=110)
+    for f in ("optimize_roll.csv", "optimize_roll.json", "optimize_roll.png"):
+        print(f"wrote {out / f}")
+    return 0
+
+
+def cmd_design(args):
+    from terrajax._logs import LogError, read_campaign
+
+    params = tuple(p.strip() for p in args.params.split(",") if p.strip())
+    try:
+        campaign = read_campaign(args.folder, skip_bad=args.skip_bad)
+    except LogError as exc:
+        raise UsageError(str(exc)) from None
+    _setup_jax()
+    import json
+    import tempfile
+
+    import numpy as np
+
+    import terrajax as tj
+    from terrajax import plots
+    from terrajax._design import RIG_LIMITS
+    from terrajax._fit import FITTABLE
+    from terrajax._io import atomic_savefig, atomic_write_text, csv_text
+    from terrajax._synthetic import simulate_campaign
+
+    for p in params:
+        if p not in FITTABLE:
+            raise UsageError(f"--params: cannot fit '{p}'; choose from {', '.join(FITTABLE)}.")
+    start = time.perf_counter()
+
+    def fit_progress(label):
+        def progress(it, total, loss):
+            sys.stderr.write(f"\r{label}: iteration {it}/{total}, loss {loss:.4g} "
+                             f"({time.perf_counter() - start:.0f} s)")
+            sys.stderr.flush()
+        return progress
+
+    base = tj.Soil.toyoura()
+    current = tj.fit(campaign, base, params, starts=2, progress=fit_progress("fit the logs"))
+    sys.stderr.write("\n")
+    # the fit's per-run weights: standard error and replicate scatter combined (RMS over runs)
+    sigma_s = math.sqrt(float(np.mean(campaign.slip_se**2)) + current.sigma_replicate[0] ** 2)
+    sigma_b = math.sqrt(float(np.mean(campaign.slip_angle_se**2)) +
+                        current.sigma_replicate[1] ** 2)
+    keys = sorted({(round(float(m), 6), round(float(a), 8), round(float(p), 8))
+                   for m, a, p in zip(campaign.mass, campaign.slope, campaign.roll, strict=True)})
+    reference = np.array(keys)
+    runs = max(1, round(len(campaign.runs) / len(reference)))
+    bar = ProgressBar("design (selection steps)", min_seconds=0.0)
+    design = tj.design_experiment(current.soil, params, reference, sigma_s, sigma_b, runs=runs,
+                                  progress=bar)
+    # Check by simulation: the same generator, fresh noise, both campaigns, fitted alike.
+    degrees = [(float(m), math.degrees(a), math.degrees(p)) for m, a, p in reference]
+    proposed = [(float(m), math.degrees(a), math.degrees(p)) for m, a, p in design.conditions]
+    fits = {}
+    for label, conds, counts, seed in (
+            ("reference", degrees, [runs] * len(degrees), args.seed),
+            ("design", proposed, [int(n) for n in design.runs], args.seed + 1)):
+        with tempfile.TemporaryDirectory() as tmp:
+            simulate_campaign(seed, tmp, conds, counts)
+            simulated = read_campaign(tmp)
+        fits[label] = tj.fit(simulated, base, params, starts=2,
+                             progress=fit_progress(f"simulate and fit the {label}"))
+        sys.stderr.write("\n")
+    units = {"k": ("mm", 1e3), "delta": ("deg", 180 / math.pi), "ca": ("Pa", 1.0),
+             "c": ("Pa", 1.0), "phi": ("deg", 180 / math.pi), "kphi": ("", 1.0),
+             "n": ("", 1.0)}
+    print(f"current estimates from {len(campaign.runs)} runs: " + ", ".join(
+        f"{p} = {current.estimate[p] * units.get(p, ('', 1.0))[1]:.4g} "
+        f"{units.get(p, ('', 1.0))[0]}" for p in params))
+    print(f"per-run σ: slip {sigma_s:.4f}, slip angle {math.degrees(sigma_b):.3f}°; "
+          f"{len(design.conditions)} distinct conditions, {int(design.runs.sum())} runs "
+          f"(the reference: {len(reference)} × {runs})")
+    print("proposed runs (mass, slope, roll, runs):")
+    for (m, a, p), n in zip(design.conditions, design.runs, strict=True):
+        print(f"  {m:5.1f} kg  {math.degrees(a):5.1f}°  {math.degrees(p):5.1f}°  × {int(n)}")
+    print(f"{'parameter':10s} {'predicted: reference':>21s} {'design':>9s} "
+          f"{'simulated: reference':>21s} {'design':>9s} {'ratio':>6s}")
+    table = {}
+    for p in params:
+        unit, f = units.get(p, ("", 1.0))
+        pr, pd = design.stderr_reference[p] * f, design.stderr_design[p] * f
+        sr, sd = fits["reference"].stderr[p] * f, fits["design"].stderr[p] * f
+        table[p] = dict(unit=unit, predicted_reference=pr, predicted_design=pd,
+                        simulated_reference=sr, simulated_design=sd, simulated_ratio=sr / sd)
+        print(f"{p + ' [' + unit + ']':10s} {pr:21.4g} {pd:9.4g} {sr:21.4g} {sd:9.4g} "
+              f"{sr / sd:5.2f}×")
+    out = Path(args.out)
+    fig = plots.design_figure(
+        params, {p: f"[{units.get(p, ('', 1.0))[0]}]" for p in params},
+        {"predicted, reference": {p: table[p]["predicted_reference"] for p in params},
+         "predicted, design": {p: table[p]["predicted_design"] for p in params},
+         "simulated, reference": {p: table[p]["simulated_reference"] for p in params},
+         "simulated, design": {p: table[p]["simulated_design"] for p in params}},
+        np.array(degrees), np.array(proposed), design.runs,
+        title="D-optimal sandbox campaign against the reference grid")
+    payload = {"params": list(params), "current_estimate": current.estimate,
+               "sigma_slip": sigma_s, "sigma_slip_angle_rad": sigma_b,
+               "rig_limits": RIG_LIMITS,
+               "criterion": "D-optimal (log det of the information), greedy then Fedorov "
+                            "exchange until no swap improves it",
+               "proposed": [{"mass_kg": c[0], "slope_deg": c[1], "roll_deg": c[2],
+                             "runs": int(n)} for c, n in zip(proposed, design.runs,
+                                                              strict=True)],
+               "stderr": table}
+    atomic_write_text(out / "design.csv", csv_text(
+        ["mass_kg", "slope_deg", "roll_deg", "runs"],
+        [[c[0], c[1], c[2], int(n)] for c, n in zip(proposed, design.runs, strict=True)]))
+    atomic_write_text(out / "design.json", json.dumps(payload, indent=2) + "\n")
+    atomic_savefig(fig, out / "design.png", dpi=110)
+    for f in ("design.csv", "design.json", "design.png"):
+        print(f"wrote {out / f}")
+    return 0
+
+
 def build_parser():
     parser = argparse.ArgumentParser(
         prog="terrajax",
@@ -530,6 +728,30 @@ def build_parser():
     p.add_argument("--dt", type=float, default=1.0, help="time step [s] (default 1)")
     p.add_argument("--out", default="out/traverse", help="output folder")
     p.set_defaults(func=cmd_traverse)
+
+    p = sub.add_parser("optimize", help="gradient-based optimisation (optimize roll)")
+    opt = p.add_subparsers(dest="target", required=True)
+    q = opt.add_parser("roll", help="the roll that minimises slip, sideslip and rollover risk",
+                       description="Minimises J = (s/0.05)^2 + (beta/2deg)^2 + (risk/0.5)^2 "
+                                   "over the rover's roll range, the centre of gravity moving "
+                                   "with the legs, and compares with psi_h = alpha and 0.")
+    q.add_argument("--slope", default="5:30:5", help="slopes [deg] (default 5:30:5)")
+    q.add_argument("--mass", default="35,45", help="rover masses [kg] (default 35,45)")
+    q.add_argument("--rover", default="el_dorado_2b", choices=["el_dorado_2b", "el_dorado_2a"])
+    q.add_argument("--out", default="out/optimize", help="output folder")
+    q.set_defaults(func=cmd_optimize_roll)
+
+    p = sub.add_parser("design", help="propose the sandbox runs that best pin down the fit",
+                       description="Fits the logs, then proposes a campaign of the same size "
+                                   "(D-optimal within the rig's limits), predicts the standard "
+                                   "errors before and after, and checks them by simulating "
+                                   "both campaigns and fitting them.")
+    p.add_argument("folder", help="folder of sandbox logs, e.g. data/sandbox")
+    p.add_argument("--params", default="k,delta,ca", help="Soil fields to fit (comma list)")
+    p.add_argument("--seed", type=int, default=7, help="seed of the simulated check")
+    p.add_argument("--skip-bad", action="store_true", help="leave malformed logs out")
+    p.add_argument("--out", default="out/design", help="output folder")
+    p.set_defaults(func=cmd_design)
     return parser
 
 

@@ -10,7 +10,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 __all__ = ["fig11_forces", "fig16_slip", "fig10_lateral_load", "fig23_traverse",
-           "traverse_summary"]
+           "traverse_summary", "optimal_roll_figure", "design_figure"]
 
 
 def fig11_forces(slips, slip_angles_deg, drawbar_pull, side_force, title=""):
@@ -192,6 +192,70 @@ def traverse_summary(deviations, ratios, paper_ratios, title=""):
     for ax in axes:
         ax.grid(alpha=0.3, axis="y")
         ax.axhline(0.0, color="k", lw=0.6)
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def optimal_roll_figure(slopes_deg, strategies, title=""):
+    """Roll, slip ratio, slip angle and rollover risk against slope for several roll
+    strategies and masses.
+
+    `strategies`: dict label → dict mass → dict of arrays over `slopes_deg`: `roll_deg`,
+    `slip`, `slip_angle_deg`, `risk`.
+    """
+    fig, axes = plt.subplots(1, 4, figsize=(15, 3.9), constrained_layout=True)
+    styles = ["-", "--", ":", "-."]
+    colors = {"optimal": "C1", "levelled ψh = α": "C0", "ψh = 0": "C3"}
+    for label, by_mass in strategies.items():
+        for k, (mass, v) in enumerate(by_mass.items()):
+            kw = dict(color=colors.get(label), ls=styles[k % len(styles)], marker="o", ms=3,
+                      label=f"{label}, {mass:g} kg")
+            axes[0].plot(slopes_deg, v["roll_deg"], **kw)
+            axes[1].plot(slopes_deg, v["slip"], **kw)
+            axes[2].plot(slopes_deg, v["slip_angle_deg"], **kw)
+            axes[3].plot(slopes_deg, v["risk"], **kw)
+    axes[0].set(ylabel="roll ψh [deg]", title="Roll")
+    axes[1].set(ylabel="slip ratio s [-]", title="Slip ratio")
+    axes[2].set(ylabel="slip angle β [deg]", title="Slip angle")
+    axes[3].set(ylabel="(Wd − Wu)/(Wd + Wu) [-]", title="Rollover risk")
+    for ax in axes:
+        ax.set_xlabel("slope α [deg]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def design_figure(params, labels, stderrs, reference, design, runs, title=""):
+    """Standard errors before and after (predicted and simulated-and-fitted), and the
+    conditions of both campaigns.
+
+    `stderrs`: dict series label → dict param → standard error in display units; `labels`:
+    param → axis label; `reference`, `design`: (n, 3) of (mass [kg], slope [deg], roll [deg]);
+    `runs`: (n_design,) run counts.
+    """
+    fig, axes = plt.subplots(1, len(params) + 1, figsize=(4.0 * (len(params) + 1), 4.0),
+                             constrained_layout=True)
+    series = list(stderrs)
+    colors = ["0.55", "C0", "0.3", "C1"]
+    for k, p in enumerate(params):
+        ax = axes[k]
+        values = [stderrs[s][p] for s in series]
+        ax.bar(range(len(series)), values, color=colors[:len(series)])
+        ax.set_xticks(range(len(series)), series, rotation=20, ha="right", fontsize=8)
+        ax.set(title=f"standard error of {p}", ylabel=labels[p])
+        ax.grid(alpha=0.3, axis="y")
+    ax = axes[-1]
+    ax.scatter(reference[:, 1], reference[:, 2], s=30 * reference[:, 0] / 23.8, marker="s",
+               facecolors="none", edgecolors="0.4", label="reference (Table 2)")
+    sc = ax.scatter(design[:, 1], design[:, 2], s=25 * np.asarray(runs), c=design[:, 0],
+                    cmap="viridis", label="designed (size: runs)")
+    fig.colorbar(sc, ax=ax, label="mass [kg]")
+    ax.set(xlabel="slope [deg]", ylabel="roll [deg]", title="Conditions")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
     if title:
         fig.suptitle(title)
     return fig

@@ -1,0 +1,118 @@
+"""Synthetic sandbox campaigns: what the paper's sandbox would record (Table 2 style).
+
+Used by `experiments/make_sandbox.py` (the shipped `data/sandbox`) and by `terrajax design`
+(to check a proposed campaign by simulating and fitting it). The "true" soil is Toyoura sand
+(Table 3) with k = 0.025 m, δ = 15° and c_a = 250 Pa; each run perturbs k and kphi by 3 %
+(run-to-run soil variation), the rover starts from rest (wheels ramp up over 2 s, the sideslip
+settles with a 3 s time constant) and stops at the end, the motion capture adds 5 mm of white
+noise (σ) at 20 Hz, the encoders have 2048 counts per revolution, and the wheels turn at
+rω = 20 mm/s for about 1 m of travel. The equilibrium slip comes from `solve_equilibrium`.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from ._equilibrium import solve_equilibrium
+from ._params import Rover, Soil
+
+__all__ = ["TRUE", "TABLE2_CONDITIONS", "true_soil", "simulate_campaign"]
+
+TRUE = dict(k=0.025, delta=math.radians(15.0), ca=250.0)
+VARIATION = 0.03  # relative run-to-run variation of k and kphi
+NOISE_M = 0.005
+RATE_HZ = 20.0
+COUNTS_PER_REV = 2048
+WHEEL_SPEED = 0.020  # rω [m/s]
+DURATION_S = 55.0
+TABLE2 = [(23.8, 10.0), (23.8, 15.0), (23.8, 20.0), (33.8, 20.0)]
+ROLLS_DEG = [0.0, 5.0, 10.0, 15.0, 20.0]
+RUNS = 3
+
+
+#: Table 2's conditions (mass [kg], slope [deg], roll [deg]).
+TABLE2_CONDITIONS = [(m, a, p) for m, a in TABLE2 for p in ROLLS_DEG]
+
+
+def true_soil():
+    return Soil.toyoura(**TRUE)
+
+
+def simulate_campaign(seed, out=None, conditions=None, runs_per_condition=None):
+    """Simulate a campaign: `RUNS` runs (or `runs_per_condition[i]`) of each (mass [kg],
+    slope [deg], roll [deg]) in `conditions` (default Table 2). Writes the logs into `out` if
+    given.
+
+    Returns (logs, true slips, true slip angles [rad]): logs as (file name, text) pairs."""
+    rng = np.random.default_rng(seed)
+    base = true_soil()
+    rover = Rover.el_dorado_2a()
+    conditions = conditions or [(m, a, p) for m, a in TABLE2 for p in ROLLS_DEG]
+    counts = [RUNS] * len(conditions) if runs_per_condition is None else runs_per_condition
+    runs = [(m, a, p, k) for (m, a, p), n in zip(conditions, counts, strict=True)
+            for k in range(n)]
+    k_run = base.k * (1 + VARIATION * rng.standard_normal(len(runs)))
+    kphi_run = base.kphi * (1 + VARIATION * rng.standard_normal(len(runs)))
+    soils = jax.vmap(lambda k, kp: base.replace(k=k, kphi=kp))(k_run, kphi_run)
+    mass = np.array([r[0] for r in runs])
+    slope = np.radians([r[1] for r in runs])
+    roll = np.radians([r[2] for r in runs])
+
+    def one(soil, m, a, p):
+        return solve_equilibrium(rover.replace(mass=m), soil, a, p)
+
+    eq = jax.jit(jax.vmap(one))(soils, mass, slope, roll)
+    if not np.all(np.asarray(eq.converged)):
+        raise RuntimeError("an equilibrium of the synthetic campaign did not converge")
+    logs = []
+    for i, (m, a, p, k) in enumerate(runs):
+        text = _log_text(rng, m, a, p, k, float(eq.slip[i]), float(eq.slip_angle[i]), seed)
+        logs.append((f"m{m:g}_a{a:02.0f}_r{p:02.0f}_{k + 1}.csv", text))
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        for name, text in logs:
+            (out / name).write_text(text)
+    return logs, np.asarray(eq.slip), np.asarray(eq.slip_angle)
+
+
+def _log_text(rng, mass, slope_deg, roll_deg, run, slip, slip_angle, seed):
+    r = 0.10
+    t = np.arange(0.0, DURATION_S, 1.0 / RATE_HZ)
+    ramp = np.clip(t / 2.0, 0, 1) * np.clip((DURATION_S - 1.0 - t) / 2.0, 0, 1)
+    omega = WHEEL_SPEED / r * ramp  # rad/s
+    vx = WHEEL_SPEED * (1 - slip) * ramp
+    vy = vx * math.tan(slip_angle) * (1 - np.exp(-t / 3.0))
+    dt = 1.0 / RATE_HZ
+    x = np.cumsum(vx) * dt + NOISE_M * rng.standard_normal(t.size)
+    y = np.cumsum(vy) * dt + NOISE_M * rng.standard_normal(t.size)
+    heading = np.degrees(0.002 * rng.standard_normal(t.size))
+    lines = [
+        "# terrajax sandbox log v1",
+        "# generator: experiments/make_sandbox.py (synthetic; see data/README.md)",
+        f"# seed: {seed}",
+        "# rover: el_dorado_2a",
+        f"# mass_kg: {mass:g}",
+        f"# slope_deg: {slope_deg:g}",
+        f"# roll_deg: {roll_deg:g}",
+        f"# wheel_radius_m: {r:g}",
+        "# soil: toyoura (synthetic truth)",
+        f"# run_id: m{mass:g}_a{slope_deg:g}_r{roll_deg:g}_{run + 1}",
+        "# date: 2026-12-13",
+        "time_s,x_m,y_m,heading_deg,omega_fl_rad_s,omega_fr_rad_s,omega_rl_rad_s,omega_rr_rad_s",
+    ]
+    counts_per_rad = COUNTS_PER_REV / (2 * math.pi)
+    wheel_cols = []
+    for _ in range(4):
+        angle = np.cumsum(omega) * dt + rng.uniform(0, 1 / counts_per_rad)
+        counts = np.floor(angle * counts_per_rad)
+        measured = np.diff(counts, prepend=counts[0]) / counts_per_rad / dt
+        wheel_cols.append(measured)
+    for i in range(t.size):
+        w = ",".join(f"{c[i]:.5f}" for c in wheel_cols)
+        lines.append(f"{t[i]:.3f},{x[i]:.5f},{y[i]:.5f},{heading[i]:.3f},{w}")
+    return "\n".join(lines) + "\n"
