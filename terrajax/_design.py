@@ -1,13 +1,24 @@
 """Experiment design: the sandbox runs that most shrink the fitted parameters' uncertainty.
 
-D-optimal design on the information matrix of the identification (`fit`): each candidate
-condition c (mass, slope, roll within the rig's limits) contributes
-I_c = n_runs · J_cᵀ Σ⁻¹ J_c, where J_c = ∂(s, β)/∂θ is the Jacobian of the equilibrium's slip
-ratio and slip angle with respect to the fitted parameters θ at the current estimates (through
-the implicit equilibrium, `jax.jacfwd`), and Σ = diag(σ_s², σ_β²) the per-run variance the fit
-uses (standard error plus replicate scatter). A campaign of N conditions maximises log det ΣI_c:
-greedy selection (a condition may be chosen more than once: more replicates), then Fedorov
-exchange passes until no single swap improves it. Predicted standard errors are √diag(I⁻¹).
+D-optimal design for the identification (`fit`): among candidate conditions (mass, slope,
+roll within the rig's limits), choose N (a condition may be chosen more than once: more
+replicates) that maximise log det of the fit's precision, the inverse of the covariance its
+estimator will have. With J_c = ∂(s, β)/∂θ the Jacobian of the equilibrium's slip ratio and
+slip angle with respect to the fitted parameters θ at the current estimates (through the
+implicit equilibrium, `jax.jacfwd`):
+
+- each run's true variance at condition c is σ²_j,c = σ_j² + v²·Σ_f (∂y_j/∂ log f)²: the
+  measurement's standard error plus the run-to-run scatter that a relative variation v of the
+  soil's k and kφ propagates there (a rover sliding far downhill scatters more);
+- `fit` weights every run with the pooled variance (σ_j² plus the replicates' pooled scatter),
+  W_j = 1/(σ_j² + v²·mean_c Σ_f (∂y_j/∂ log f)²);
+- so its covariance is the sandwich A⁻¹BA⁻¹, A = Σ n_c J_cᵀWJ_c, B = Σ n_c J_cᵀWΣ_cWJ_c
+  (with v = 0 this is the textbook (ΣJ_cᵀΣ⁻¹J_c)⁻¹).
+
+Greedy selection, then Fedorov exchange passes until no single swap improves the criterion.
+With `focus`, the criterion is the log det of that block of the covariance (Ds-optimality:
+the other parameters are nuisances).
+Predicted standard errors are √diag(A⁻¹BA⁻¹).
 """
 
 from __future__ import annotations
@@ -24,7 +35,7 @@ from ._fit import FITTABLE
 from ._params import Rover, Soil
 from ._wheel import DEFAULT_QUADRATURE
 
-__all__ = ["Design", "design_experiment", "information", "RIG_LIMITS"]
+__all__ = ["Design", "design_experiment", "information", "soil_scatter", "RIG_LIMITS"]
 
 #: Candidate grid within the sandbox rig's limits (assumed; the paper gives Table 2 only):
 #: El-Dorado-II-A with 0–20 kg of payload, the sandbox tilted 5–30°, roll 0–20° (Table 2's).
@@ -67,27 +78,38 @@ def _jacobians(rover, soil, params, mass, slope, roll, quadrature):
     return jax.vmap(jax.jacfwd(outputs), in_axes=(None, 0, 0, 0))(theta, mass, slope, roll)
 
 
-def information(rover: Rover, soil: Soil, params, conditions, sigma_slip, sigma_slip_angle, *,
-                quadrature=DEFAULT_QUADRATURE):
-    """Per-run information matrices J_cᵀΣ⁻¹J_c, shape (n, p, p), in the natural units of
-    `params`, for `conditions` (n, 3) = (mass [kg], slope [rad], roll [rad]); NaN rows where
-    the equilibrium does not converge."""
+def _columns(conditions):
     conditions = np.asarray(conditions, dtype=float)
-    jac = np.asarray(_jacobians(rover, soil, tuple(params), *(jnp.asarray(conditions[:, i])
-                                                               for i in range(3)), quadrature))
-    weighted = jac / np.array([sigma_slip, sigma_slip_angle])[None, :, None]
+    return tuple(jnp.asarray(conditions[:, i]) for i in range(3))
+
+
+def soil_scatter(rover: Rover, soil: Soil, conditions, *, quadrature=DEFAULT_QUADRATURE):
+    """Σ_f (∂y/∂ log f)² over f ∈ {k, kφ} for y = (s, β) at each condition, shape (n, 2):
+    the run-to-run variance per unit relative soil variation squared."""
+    jac = np.asarray(_jacobians(rover, soil, ("k", "kphi"), *_columns(conditions), quadrature))
+    values = np.array([float(soil.k), float(soil.kphi)])
+    return np.sum((jac * values[None, None, :]) ** 2, axis=2)
+
+
+def information(rover: Rover, soil: Soil, params, conditions, sigma_slip, sigma_slip_angle, *,
+                soil_variation=None, quadrature=DEFAULT_QUADRATURE):
+    """Per-run information matrices J_cᵀΣ_c⁻¹J_c, shape (n, p, p), in the natural units of
+    `params`, for `conditions` (n, 3) = (mass [kg], slope [rad], roll [rad]); NaN rows where
+    the equilibrium does not converge. `soil_variation` v [-] adds the propagated run-to-run
+    scatter (module docstring)."""
+    jac = np.asarray(_jacobians(rover, soil, tuple(params), *_columns(conditions), quadrature))
+    variance = np.array([sigma_slip, sigma_slip_angle])[None, :] ** 2
+    if soil_variation is not None:
+        variance = variance + soil_variation**2 * soil_scatter(rover, soil, conditions,
+                                                               quadrature=quadrature)
+    weighted = jac / np.sqrt(variance)[:, :, None]
     return np.einsum("nij,nik->njk", weighted, weighted)
-
-
-def _log_det(matrix):
-    sign, value = np.linalg.slogdet(matrix)
-    return value if sign > 0 else -np.inf
 
 
 def design_experiment(soil: Soil, params, reference_conditions, sigma_slip, sigma_slip_angle,
                       *, rover: Rover | None = None, n_conditions: int | None = None,
                       runs: int = 3, candidates=None, exchange_passes: int = 5,
-                      progress=None) -> Design:
+                      soil_variation=None, focus=None, progress=None) -> Design:
     """Propose `n_conditions` × `runs` sandbox runs (default: as many conditions as the
     reference) maximising the information about `params` at the estimates in `soil`.
 
@@ -100,6 +122,10 @@ def design_experiment(soil: Soil, params, reference_conditions, sigma_slip, sigm
             slip ratio and slip angle (the fit's weights).
         candidates: (m, 3) candidate conditions; default the grid of `RIG_LIMITS`.
         exchange_passes: Fedorov exchange passes at most after the greedy start.
+        soil_variation: relative run-to-run variation of k and kφ [-] (None: only the given
+            sigmas, the same at every condition).
+        focus: the parameters whose joint uncertainty matters (Ds-optimality: log det of
+            their block of the covariance); default all of `params` (D-optimality).
         progress: optional callback(done, total) over the selection steps.
 
     Returns: a `Design`; its conditions are the distinct ones chosen, with their run counts.
@@ -109,6 +135,8 @@ def design_experiment(soil: Soil, params, reference_conditions, sigma_slip, sigm
         if name not in FITTABLE:
             raise ValueError(f"cannot design for '{name}': fittable fields are "
                              f"{', '.join(FITTABLE)}.")
+    if focus is not None and not set(focus) <= set(params):
+        raise ValueError(f"focus {tuple(focus)} must be among params {params}.")
     if not (sigma_slip > 0 and sigma_slip_angle > 0):
         raise ValueError("sigma_slip and sigma_slip_angle must be positive.")
     rover = Rover.el_dorado_2a() if rover is None else rover
@@ -121,51 +149,94 @@ def design_experiment(soil: Soil, params, reference_conditions, sigma_slip, sigm
                            np.radians(RIG_LIMITS["rolls_deg"]), indexing="ij")
         candidates = np.stack([g.ravel() for g in grid], axis=1)
     candidates = np.asarray(candidates, dtype=float).reshape(-1, 3)
-    info_c = runs * information(rover, soil, params, candidates, sigma_slip, sigma_slip_angle)
-    usable = np.all(np.isfinite(info_c.reshape(len(candidates), -1)), axis=1)
-    info_r = runs * information(rover, soil, params, reference, sigma_slip, sigma_slip_angle)
+    params_t = tuple(params)
+    base = np.array([sigma_slip, sigma_slip_angle]) ** 2
+    v2 = 0.0 if soil_variation is None else float(soil_variation) ** 2
+
+    def model(conds):
+        jac = np.asarray(_jacobians(rover, soil, params_t, *_columns(conds),
+                                    DEFAULT_QUADRATURE))
+        scatter = (soil_scatter(rover, soil, conds) if soil_variation is not None
+                   else np.zeros((len(conds), 2)))
+        return jac, scatter
+
+    jac_c, scatter_c = model(candidates)
+    usable = np.all(np.isfinite(jac_c.reshape(len(candidates), -1)), axis=1) & \
+        np.all(np.isfinite(scatter_c), axis=1)
+    jac_c = np.where(usable[:, None, None], jac_c, 0.0)
+    scatter_c = np.where(usable[:, None], scatter_c, 0.0)
+    jac_r, scatter_r = model(reference)
     scale = np.array([FITTABLE[p][1] for p in params])
-    scaling = np.outer(scale, scale)  # information in the scaled parameters θ/scale
-    info_c_scaled = info_c * scaling
-    ridge = 1e-9 * np.eye(len(params))  # lets the first picks have a finite log det
+
+    def covariance(jac, scatter, counts):
+        """The covariance of the fit (natural units) for `counts` runs at each condition:
+        pooled weights as `fit` uses them, the true per-condition variance (sandwich)."""
+        n = counts * runs
+        pooled = base + v2 * (n @ scatter) / n.sum()
+        true = base[None, :] + v2 * scatter
+        a = np.einsum("c,cji,j,cjk->ik", n, jac, 1.0 / pooled, jac)
+        b = np.einsum("c,cji,cj,cjk->ik", n, jac, true / pooled**2, jac)
+        a_inv = np.linalg.inv(a + 1e-12 * np.diag(1.0 / scale**2))
+        return a_inv @ b @ a_inv
+
+    focus_index = np.arange(len(params)) if focus is None else \
+        np.array([params.index(f) for f in focus])
+
+    def score(counts):
+        if counts.sum() == 0:
+            return -np.inf
+        cov = covariance(jac_c, scatter_c, counts) / np.outer(scale, scale)
+        cov = cov[np.ix_(focus_index, focus_index)]
+        sign, logdet = np.linalg.slogdet(cov)
+        return -logdet if sign > 0 else -np.inf
+
+    counts = np.zeros(len(candidates))
+    steps = n_conditions + exchange_passes
+    candidates_ok = np.flatnonzero(usable)
+
+    def best_addition(counts):
+        scores = []
+        for i in candidates_ok:
+            counts[i] += 1
+            scores.append(score(counts))
+            counts[i] -= 1
+        return int(candidates_ok[int(np.argmax(scores))]), max(scores)
 
     chosen = []
-    total = ridge.copy()
-    steps = n_conditions + exchange_passes
     for step in range(n_conditions):
-        scores = [(_log_det(total + info_c_scaled[i]) if usable[i] else -np.inf)
-                  for i in range(len(candidates))]
-        best = int(np.argmax(scores))
+        best, _ = best_addition(counts)
+        counts[best] += 1
         chosen.append(best)
-        total = total + info_c_scaled[best]
         if progress is not None:
             progress(step + 1, steps)
     for sweep in range(exchange_passes):
         improved = False
         for slot in range(n_conditions):
-            without = total - info_c_scaled[chosen[slot]]
-            scores = [(_log_det(without + info_c_scaled[i]) if usable[i] else -np.inf)
-                      for i in range(len(candidates))]
-            best = int(np.argmax(scores))
-            if scores[best] > _log_det(total) + 1e-10:
+            current = score(counts)
+            counts[chosen[slot]] -= 1
+            best, value = best_addition(counts)
+            if value > current + 1e-10:
                 chosen[slot] = best
-                total = without + info_c_scaled[best]
                 improved = True
+            counts[chosen[slot]] += 1
         if progress is not None:
             progress(n_conditions + sweep + 1, steps)
         if not improved:
             break
     if progress is not None:
         progress(steps, steps)
-    unique, counts = np.unique(np.array(chosen), return_counts=True)
-    info_design = info_c[np.array(chosen)].sum(axis=0)
-    info_reference = info_r.sum(axis=0)
+    unique = np.flatnonzero(counts)
+    cov_design = covariance(jac_c, scatter_c, counts)
+    cov_reference = covariance(jac_r, scatter_r, np.ones(len(reference)))
 
-    def stderr(matrix):
-        cov = np.linalg.inv(matrix)
+    def stderr(cov):
         return {p: float(math.sqrt(cov[i, i])) for i, p in enumerate(params)}
 
-    return Design(params=params, conditions=candidates[unique], runs=counts * runs,
-                  stderr_reference=stderr(info_reference), stderr_design=stderr(info_design),
-                  log_det_reference=_log_det(info_reference * scaling),
-                  log_det_design=_log_det(info_design * scaling))
+    def log_det_precision(cov):
+        return float(-np.linalg.slogdet(cov / np.outer(scale, scale))[1])
+
+    return Design(params=params, conditions=candidates[unique],
+                  runs=(counts[unique] * runs).astype(int),
+                  stderr_reference=stderr(cov_reference), stderr_design=stderr(cov_design),
+                  log_det_reference=log_det_precision(cov_reference),
+                  log_det_design=log_det_precision(cov_design))

@@ -564,6 +564,83 @@ def cmd_optimize_roll(args):
     return 0
 
 
+def cmd_optimize_gains(args):
+    if args.train < 1 or args.heldout < 1 or args.iterations < 1:
+        raise UsageError("--train, --heldout and --iterations must be at least 1.")
+    _use_all_cpus()
+    _setup_jax()
+    import json
+
+    import jax.numpy as jnp
+    import numpy as np
+
+    import terrajax as tj
+    from terrajax import plots
+    from terrajax._control import TABLE5_C_R, TABLE5_K_P, TABLE5_PSI_EPS
+    from terrajax._io import atomic_savefig, atomic_write_text
+
+    rover = tj.Rover.el_dorado_2b()
+    table5 = dict(psi_d=0.0, c_r=TABLE5_C_R, psi_eps=TABLE5_PSI_EPS, k_p=TABLE5_K_P, k_i=0.0,
+                  k_d=0.0)
+    train_seeds = np.arange(1000, 1000 + args.train)
+    heldout_seeds = np.arange(2000, 2000 + args.heldout)
+    start = time.perf_counter()
+
+    def progress(it, total, loss):
+        sys.stderr.write(f"\rtune gains: iteration {it}/{total}, training loss {loss:.4g} m² "
+                         f"({time.perf_counter() - start:.0f} s)")
+        sys.stderr.flush()
+
+    result = tj.tune_gains(rover, tj.dunes(jnp.asarray(train_seeds)), table5, steps=args.steps,
+                           dt=args.dt, goal_x=args.goal, iterations=args.iterations,
+                           progress=progress)
+    sys.stderr.write("\n")
+    heldout = tj.dunes(jnp.asarray(heldout_seeds))
+    pose = tj.Pose(0.0, 0.0, 0.0)
+    deviations, statuses = {}, {}
+    bar = ProgressBar("held-out traverses (steps)", min_seconds=0.0)
+    for k, (label, gains) in enumerate((("Table 5", table5), ("tuned", result.gains))):
+        def prog(done, total, k=k):
+            bar(k * total + done, 2 * total)
+
+        tr = tj.traverse(rover, heldout, tj.gains_controller(gains, rover), pose, 220,
+                         1.0, goal_x=args.goal, progress=prog)
+        deviations[label] = np.abs(np.asarray(tj.downhill_deviation(tr, pose)))
+        names, counts = np.unique(tr.status_names(), return_counts=True)
+        statuses[label] = dict(zip(names.tolist(), counts.tolist(), strict=True))
+    reduction = 1 - deviations["tuned"].mean() / deviations["Table 5"].mean()
+    units = {"psi_d": ("deg", 180 / math.pi), "c_r": ("mm/deg", 1e3 * math.pi / 180),
+             "psi_eps": ("deg", 180 / math.pi), "k_p": ("1/s", 1.0), "k_i": ("1/s²", 1.0),
+             "k_d": ("-", 1.0)}
+    print(f"trained on {args.train} dunes (seeds {train_seeds[0]}..{train_seeds[-1]}), "
+          f"{result.iterations} iterations ({result.stopped}); training loss "
+          f"{result.loss_history[0]:.4g} → {result.best_loss:.4g} m²")
+    print(f"{'gain':8s} {'Table 5':>10s} {'tuned':>10s}  unit")
+    for name in tj.GAIN_NAMES:
+        unit, f = units[name]
+        print(f"{name:8s} {table5[name] * f:10.4g} {result.gains[name] * f:10.4g}  {unit}")
+    print(f"held-out ({args.heldout} dunes, seeds {heldout_seeds[0]}..{heldout_seeds[-1]}, "
+          f"exact dead band): mean |deviation| Table 5 {deviations['Table 5'].mean():.3f} m, "
+          f"tuned {deviations['tuned'].mean():.3f} m: {100 * reduction:.1f} % lower")
+    for label in deviations:
+        print(f"  {label}: " + ", ".join(f"{s} {c}" for s, c in statuses[label].items()))
+    out = Path(args.out)
+    fig = plots.tuning_figure(result.loss_history, deviations,
+                              title="Roll and yaw gains tuned through batched rollouts")
+    payload = {"train_seeds": train_seeds.tolist(), "heldout_seeds": heldout_seeds.tolist(),
+               "table5": table5, "tuned": result.gains, "loss_history_m2":
+               result.loss_history.tolist(), "iterations": result.iterations,
+               "stopped": result.stopped,
+               "heldout_mean_abs_deviation_m": {k: float(v.mean())
+                                                for k, v in deviations.items()},
+               "heldout_reduction": float(reduction), "heldout_status": statuses}
+    atomic_write_text(out / "gains.json", json.dumps(payload, indent=2) + "\n")
+    atomic_savefig(fig, out / "gains.png", dpi=110)
+    for f in ("gains.json", "gains.png"):
+        print(f"wrote {out / f}")
+    return 0
+
+
 def cmd_design(args):
     from terrajax._logs import LogError, read_campaign
 
@@ -580,7 +657,7 @@ def cmd_design(args):
 
     import terrajax as tj
     from terrajax import plots
-    from terrajax._design import RIG_LIMITS
+    from terrajax._design import RIG_LIMITS, soil_scatter
     from terrajax._fit import FITTABLE
     from terrajax._io import atomic_savefig, atomic_write_text, csv_text
     from terrajax._synthetic import simulate_campaign
@@ -600,17 +677,31 @@ def cmd_design(args):
     base = tj.Soil.toyoura()
     current = tj.fit(campaign, base, params, starts=2, progress=fit_progress("fit the logs"))
     sys.stderr.write("\n")
-    # the fit's per-run weights: standard error and replicate scatter combined (RMS over runs)
-    sigma_s = math.sqrt(float(np.mean(campaign.slip_se**2)) + current.sigma_replicate[0] ** 2)
-    sigma_b = math.sqrt(float(np.mean(campaign.slip_angle_se**2)) +
-                        current.sigma_replicate[1] ** 2)
+    # The fit's own weights: each run's standard error with the replicates' pooled scatter
+    # (RMS over the runs). With --heteroscedastic the scatter is modelled per condition
+    # instead: a relative soil variation v of k and kφ, estimated from the replicates.
     keys = sorted({(round(float(m), 6), round(float(a), 8), round(float(p), 8))
                    for m, a, p in zip(campaign.mass, campaign.slope, campaign.roll, strict=True)})
     reference = np.array(keys)
     runs = max(1, round(len(campaign.runs) / len(reference)))
+    se_s = math.sqrt(float(np.mean(campaign.slip_se**2)))
+    se_b = math.sqrt(float(np.mean(campaign.slip_angle_se**2)))
+    if args.heteroscedastic:
+        scatter = np.mean(soil_scatter(tj.Rover.el_dorado_2a(), current.soil, reference), axis=0)
+        observed = np.array(current.sigma_replicate) ** 2
+        variation = math.sqrt(max(float(np.mean(observed / scatter)), 0.0))
+        sigma_s, sigma_b = se_s, se_b
+    else:
+        variation = None
+        sigma_s = math.sqrt(se_s**2 + current.sigma_replicate[0] ** 2)
+        sigma_b = math.sqrt(se_b**2 + current.sigma_replicate[1] ** 2)
+    focus = params if args.focus is None else tuple(
+        f.strip() for f in args.focus.split(",") if f.strip())
+    if not set(focus) <= set(params):
+        raise UsageError(f"--focus: {', '.join(focus)} must be among --params.")
     bar = ProgressBar("design (selection steps)", min_seconds=0.0)
     design = tj.design_experiment(current.soil, params, reference, sigma_s, sigma_b, runs=runs,
-                                  progress=bar)
+                                  soil_variation=variation, focus=focus, progress=bar)
     # Check by simulation: the same generator, fresh noise, both campaigns, fitted alike.
     degrees = [(float(m), math.degrees(a), math.degrees(p)) for m, a, p in reference]
     proposed = [(float(m), math.degrees(a), math.degrees(p)) for m, a, p in design.conditions]
@@ -630,7 +721,10 @@ def cmd_design(args):
     print(f"current estimates from {len(campaign.runs)} runs: " + ", ".join(
         f"{p} = {current.estimate[p] * units.get(p, ('', 1.0))[1]:.4g} "
         f"{units.get(p, ('', 1.0))[0]}" for p in params))
-    print(f"per-run σ: slip {sigma_s:.4f}, slip angle {math.degrees(sigma_b):.3f}°; "
+    noise = ("" if variation is None else
+             f"; run-to-run soil variation (k, kφ) estimated {100 * variation:.1f} %")
+    print(f"per-run σ: slip {sigma_s:.4f}, slip angle {math.degrees(sigma_b):.3f}°{noise}; "
+          f"criterion: log det of the covariance of {', '.join(focus)}; "
           f"{len(design.conditions)} distinct conditions, {int(design.runs.sum())} runs "
           f"(the reference: {len(reference)} × {runs})")
     print("proposed runs (mass, slope, roll, runs):")
@@ -658,6 +752,7 @@ def cmd_design(args):
         title="D-optimal sandbox campaign against the reference grid")
     payload = {"params": list(params), "current_estimate": current.estimate,
                "sigma_slip": sigma_s, "sigma_slip_angle_rad": sigma_b,
+               "soil_variation": variation, "focus": list(focus),
                "rig_limits": RIG_LIMITS,
                "criterion": "D-optimal (log det of the information), greedy then Fedorov "
                             "exchange until no swap improves it",
@@ -740,6 +835,18 @@ def build_parser():
     q.add_argument("--rover", default="el_dorado_2b", choices=["el_dorado_2b", "el_dorado_2a"])
     q.add_argument("--out", default="out/optimize", help="output folder")
     q.set_defaults(func=cmd_optimize_roll)
+    q = opt.add_parser("gains", help="tune the roll and yaw gains through batched rollouts",
+                       description="Gradient descent (Adam) on the mean squared final "
+                                   "downhill deviation over training dunes, then the tuned "
+                                   "and Table 5's gains on held-out dunes.")
+    q.add_argument("--train", type=int, default=8, help="training dunes (default 8)")
+    q.add_argument("--heldout", type=int, default=32, help="held-out dunes (default 32)")
+    q.add_argument("--iterations", type=int, default=12, help="Adam steps at most")
+    q.add_argument("--steps", type=int, default=110, help="training rollout steps")
+    q.add_argument("--dt", type=float, default=2.0, help="training time step [s]")
+    q.add_argument("--goal", type=float, default=8.0, help="traverse length [m]")
+    q.add_argument("--out", default="out/optimize", help="output folder")
+    q.set_defaults(func=cmd_optimize_gains)
 
     p = sub.add_parser("design", help="propose the sandbox runs that best pin down the fit",
                        description="Fits the logs, then proposes a campaign of the same size "
@@ -749,6 +856,11 @@ def build_parser():
     p.add_argument("folder", help="folder of sandbox logs, e.g. data/sandbox")
     p.add_argument("--params", default="k,delta,ca", help="Soil fields to fit (comma list)")
     p.add_argument("--seed", type=int, default=7, help="seed of the simulated check")
+    p.add_argument("--focus", default=None,
+                   help="parameters whose uncertainty to shrink (Ds-optimal), e.g. delta,ca; "
+                        "default all of --params (D-optimal)")
+    p.add_argument("--heteroscedastic", action="store_true",
+                   help="model the replicate scatter per condition (soil variation)")
     p.add_argument("--skip-bad", action="store_true", help="leave malformed logs out")
     p.add_argument("--out", default="out/design", help="output folder")
     p.set_defaults(func=cmd_design)

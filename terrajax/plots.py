@@ -10,7 +10,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 __all__ = ["fig11_forces", "fig16_slip", "fig10_lateral_load", "fig23_traverse",
-           "traverse_summary", "optimal_roll_figure", "design_figure"]
+           "traverse_summary", "optimal_roll_figure", "design_figure", "tuning_figure"]
 
 
 def fig11_forces(slips, slip_angles_deg, drawbar_pull, side_force, title=""):
@@ -256,6 +256,32 @@ def design_figure(params, labels, stderrs, reference, design, runs, title=""):
     ax.set(xlabel="slope [deg]", ylabel="roll [deg]", title="Conditions")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="best")
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def tuning_figure(loss_history, heldout, title=""):
+    """Training loss per iteration, and the held-out final deviations per gain set.
+
+    `loss_history`: (n,) [m²]; `heldout`: dict label → (n_dunes,) final |deviation| [m].
+    """
+    fig, axes = plt.subplots(1, 2, figsize=(10.5, 4.0), constrained_layout=True)
+    axes[0].plot(np.arange(1, len(loss_history) + 1), loss_history, "o-", color="C1")
+    axes[0].set(xlabel="iteration", ylabel="mean squared final deviation [m²]",
+                title="Training (smooth dead band)", yscale="log")
+    axes[0].grid(alpha=0.3)
+    labels = list(heldout)
+    rng = np.random.default_rng(0)
+    for i, label in enumerate(labels):
+        v = np.asarray(heldout[label])
+        axes[1].plot(i + rng.uniform(-0.15, 0.15, len(v)), v, "o", ms=3, alpha=0.6)
+    axes[1].boxplot([np.asarray(heldout[k]) for k in labels], positions=range(len(labels)),
+                    widths=0.5, showfliers=False)
+    axes[1].set_xticks(range(len(labels)), labels)
+    axes[1].set(ylabel="|final downhill deviation| [m]",
+                title=f"Held-out dunes ({len(next(iter(heldout.values())))}, exact dead band)")
+    axes[1].grid(alpha=0.3, axis="y")
     if title:
         fig.suptitle(title)
     return fig

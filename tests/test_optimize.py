@@ -1,0 +1,97 @@
+"""Optimal roll, experiment design and gain tuning."""
+
+import itertools
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import terrajax as tj
+from terrajax._design import information
+from terrajax._fit import FITTABLE
+from terrajax._tuning import _from_gains, _to_gains
+
+DEG = math.pi / 180.0
+ROVER = tj.Rover.el_dorado_2b()
+SOIL = tj.Soil.toyoura()
+
+
+def test_configured_rover_moves_the_cog_with_the_legs():
+    same = tj.configured_rover(ROVER, 0.0)
+    for f in ("lu", "ld", "lh"):
+        assert float(getattr(same, f)) == pytest.approx(float(getattr(ROVER, f)), abs=1e-15)
+    roll = 20 * DEG
+    body = float(ROVER.lh) - float(ROVER.wheel.radius)
+    r = tj.configured_rover(ROVER, roll)
+    assert float(r.lu) == pytest.approx(float(ROVER.lu) - body * math.sin(roll))
+    assert float(r.ld) == pytest.approx(float(ROVER.ld) + body * math.sin(roll))
+    assert float(r.lh) == pytest.approx(float(ROVER.wheel.radius) + body * math.cos(roll))
+    # levelled on a 20° slope, the COG is above the wheel-centre midpoint: only the wheel
+    # radius offsets it from the contact midpoint
+    up, down = r.wheel_loads(roll)
+    expected = (float(ROVER.ld) * math.cos(roll) - float(ROVER.wheel.radius) *
+                math.sin(roll)) / (2 * 0.55 * math.cos(roll)) * float(ROVER.mass) * 9.81
+    assert float(up) == pytest.approx(expected, rel=1e-12)
+
+
+def test_rollover_risk_limits():
+    assert float(tj.rollover_risk(ROVER, 0.0)) == pytest.approx(0.0, abs=1e-15)
+    # the uphill wheels lift where Ld·cosα = Lh·sinα
+    tip = math.atan(float(ROVER.ld) / float(ROVER.lh))
+    assert float(tj.rollover_risk(ROVER, tip)) == pytest.approx(1.0, rel=1e-12)
+    risks = [float(tj.rollover_risk(tj.configured_rover(ROVER, p * DEG), 20 * DEG))
+             for p in (0, 10, 20, 30)]
+    assert all(b < a for a, b in itertools.pairwise(risks))
+
+
+def test_optimal_roll_matches_a_dense_grid_and_beats_the_heuristics():
+    slopes = jnp.radians(jnp.array([10.0, 25.0]))
+    opt = tj.optimal_roll(ROVER, SOIL, slopes, 35.0)
+    assert np.all(np.asarray(opt.converged)) and not np.any(np.asarray(opt.at_bound))
+    for i, a in enumerate(np.asarray(slopes)):
+        grid = a + np.radians(np.linspace(-1.0, 4.0, 501))  # every 0.01°
+        values = np.asarray(tj.evaluate_roll(ROVER, SOIL, a, grid, 35.0).cost)
+        best = grid[int(np.nanargmin(values))]
+        assert abs(math.degrees(float(opt.roll[i]) - best)) < 0.02
+        assert float(opt.cost[i]) <= np.nanmin(values) + 1e-12
+        assert abs(float(opt.gradient[i])) < 1e-6  # stationary inside the range
+        level = tj.evaluate_roll(ROVER, SOIL, a, a, 35.0)
+        assert float(opt.cost[i]) < float(level.cost)
+
+
+def test_optimal_roll_rejects_bad_range():
+    with pytest.raises(ValueError, match="roll range"):
+        tj.optimal_roll(ROVER, SOIL, 0.2, roll_range=(0.3, 0.1))
+
+
+def test_design_information_and_exchange_finds_the_best_pair():
+    soil = tj.Soil.toyoura(k=0.025, delta=15 * DEG, ca=250.0)
+    rover = tj.Rover.el_dorado_2a()
+    candidates = np.array([(m, a * DEG, p * DEG) for m in (23.8, 33.8)
+                           for a in (10.0, 20.0) for p in (0.0, 15.0)])
+    params = ("k", "delta")
+    info = information(rover, soil, params, candidates, 0.004, 0.3 * DEG)
+    # information is JᵀΣ⁻¹J: symmetric, positive semi-definite, rank ≤ 2 per condition
+    for m in info:
+        np.testing.assert_allclose(m, m.T, rtol=1e-12)
+        assert np.all(np.linalg.eigvalsh(m) > -1e-9 * np.abs(m).max())
+    # against the brute-force best pair (with replicates allowed) of the candidates
+    design = tj.design_experiment(soil, params, candidates[:2], 0.004, 0.3 * DEG,
+                                  rover=rover, runs=1, candidates=candidates)
+    best = max(np.linalg.slogdet(info[i] + info[j])[1]
+               for i, j in itertools.combinations_with_replacement(range(len(info)), 2))
+    assert design.runs.sum() == 2
+    scale = np.array([FITTABLE[p][1] for p in params])  # log det is of the scaled precision
+    assert design.log_det_design == pytest.approx(best + np.log(np.prod(scale**2)), rel=1e-9)
+
+
+def test_tuning_coordinates_round_trip_and_one_step_is_finite():
+    gains = dict(psi_d=-0.02, c_r=0.25, psi_eps=0.04, k_p=0.1, k_i=0.01, k_d=0.3)
+    back = {k: float(v) for k, v in _to_gains(jnp.asarray(_from_gains(gains))).items()}
+    for k in gains:
+        assert back[k] == pytest.approx(gains[k], rel=1e-12)
+    result = tj.tune_gains(ROVER, tj.dunes(jnp.arange(2)), gains, steps=4, dt=1.0,
+                           start=tj.Pose(4.0, -0.5, 0.0), iterations=2, patience=5)
+    assert result.iterations == 2 and np.all(np.isfinite(result.loss_history))
+    assert set(result.gains) == set(tj.GAIN_NAMES)
