@@ -1,11 +1,11 @@
 """Closed-loop traverses per second: one batched, sharded `traverse` against one-at-a-time
 rollouts, in one process.
 
-    python benchmarks/rollout.py [--seeds 64]
+    python benchmarks/rollout.py [--seeds 64] [--controllers none,roll,roll+yaw]
 
 El-Dorado-II-B, 8 m at 50 mm/s (dt = 1 s, 220 steps at most; stops early once every rover has
 arrived or stopped), the real equilibrium solve at every step for both axles. For each
-controller: the first batch (compilation included; JAX's persistent cache is off) and a second
+controller: the first batch (compilation included; no persistent cache is set) and a second
 identical batch (compiled). Baseline: the jitted single `rollout` called once per dune in a
 Python loop (as a user without vmap would), timed on 8 dunes after its compilation.
 The CPU cores are exposed as JAX devices (as `terrajax traverse` does) so the batch is sharded.
@@ -37,6 +37,8 @@ def block(tree):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=64)
+    parser.add_argument("--controllers", default="roll+yaw",
+                        help="comma list of none, roll, roll+yaw (default roll+yaw)")
     args = parser.parse_args()
     rover = tj.Rover.el_dorado_2b()
     controllers = {
@@ -50,7 +52,8 @@ def main():
           f"{args.seeds} dunes, {STEPS} steps of {DT:g} s at most, goal {GOAL:g} m")
     print(f"{'controller':10s} {'first batch':>12s} {'compiled':>10s} {'steps run':>10s} "
           f"{'per traverse':>13s} {'one at a time':>14s} {'ratio':>6s}")
-    for name, ctrl in controllers.items():
+    for name in args.controllers.split(","):
+        ctrl = controllers[name]
         t0 = time.perf_counter()
         tr = block(tj.traverse(rover, terrains, ctrl, start, STEPS, DT, goal_x=GOAL))
         first = time.perf_counter() - t0

@@ -1,9 +1,13 @@
 """Controller tuning by gradient descent through batched closed-loop rollouts (§5.4, §6).
 
 The parameters of the combined roll and yaw controller (ψd, Cr, ψε, K_P, K_I, K_D) are tuned
-on training dunes to minimise the mean squared final downhill deviation,
+on training dunes to minimise the mean squared final downhill deviation plus the squared
+distance short of the goal,
 
-    L(θ) = mean over dunes of (y0 − y_end)²   [m²],
+    L(θ) = mean over dunes of (y0 − y_end)² + max(goal_x − x_end, 0)²   [m²],
+
+(without the second term a rover that gets stuck early "deviates" little, and the descent
+learns to get stuck),
 
 with gradients through `rollout` (the implicit equilibrium at every step, `lax.scan`,
 `vmap` over dunes) and optax's Adam on unconstrained coordinates (Cr, ψε, K_P by log; K_I, K_D
@@ -107,9 +111,13 @@ def tune_gains(rover: Rover, terrains: Terrain, initial: dict, *, steps: int, dt
     def loss(u):
         ctrl = gains_controller(_to_gains(u), rover, speed=speed,
                                 dead_band_width=dead_band_width)
-        final_y = jax.vmap(lambda t: rollout(rover, t, ctrl, start, steps, dt,
-                                             goal_x=goal_x).y[-1])(terrains)
-        return jnp.mean((start.y - final_y) ** 2)
+        def ends(t):
+            tr = rollout(rover, t, ctrl, start, steps, dt, goal_x=goal_x)
+            return tr.x[-1], tr.y[-1]
+
+        final_x, final_y = jax.vmap(ends)(terrains)
+        short = jnp.maximum(goal_x - final_x, 0.0)
+        return jnp.mean((start.y - final_y) ** 2 + short**2)
 
     value_and_grad = eqx.filter_jit(jax.value_and_grad(loss))
     optimiser = optax.adam(learning_rate)

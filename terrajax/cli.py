@@ -597,7 +597,7 @@ def cmd_optimize_gains(args):
     sys.stderr.write("\n")
     heldout = tj.dunes(jnp.asarray(heldout_seeds))
     pose = tj.Pose(0.0, 0.0, 0.0)
-    deviations, statuses = {}, {}
+    deviations, statuses, arrived = {}, {}, {}
     bar = ProgressBar("held-out traverses (steps)", min_seconds=0.0)
     for k, (label, gains) in enumerate((("Table 5", table5), ("tuned", result.gains))):
         def prog(done, total, k=k):
@@ -606,9 +606,13 @@ def cmd_optimize_gains(args):
         tr = tj.traverse(rover, heldout, tj.gains_controller(gains, rover), pose, 220,
                          1.0, goal_x=args.goal, progress=prog)
         deviations[label] = np.abs(np.asarray(tj.downhill_deviation(tr, pose)))
+        arrived[label] = tr.status_names() == "arrived"
         names, counts = np.unique(tr.status_names(), return_counts=True)
         statuses[label] = dict(zip(names.tolist(), counts.tolist(), strict=True))
     reduction = 1 - deviations["tuned"].mean() / deviations["Table 5"].mean()
+    both = arrived["Table 5"] & arrived["tuned"]
+    reduction_both = (1 - deviations["tuned"][both].mean() / deviations["Table 5"][both].mean()
+                      if both.any() else float("nan"))
     units = {"psi_d": ("deg", 180 / math.pi), "c_r": ("mm/deg", 1e3 * math.pi / 180),
              "psi_eps": ("deg", 180 / math.pi), "k_p": ("1/s", 1.0), "k_i": ("1/s²", 1.0),
              "k_d": ("-", 1.0)}
@@ -622,6 +626,8 @@ def cmd_optimize_gains(args):
     print(f"held-out ({args.heldout} dunes, seeds {heldout_seeds[0]}..{heldout_seeds[-1]}, "
           f"exact dead band): mean |deviation| Table 5 {deviations['Table 5'].mean():.3f} m, "
           f"tuned {deviations['tuned'].mean():.3f} m: {100 * reduction:.1f} % lower")
+    print(f"  on the {int(both.sum())} dunes where both arrived: "
+          f"{100 * reduction_both:.1f} % lower")
     for label in deviations:
         print(f"  {label}: " + ", ".join(f"{s} {c}" for s, c in statuses[label].items()))
     out = Path(args.out)
@@ -633,7 +639,10 @@ def cmd_optimize_gains(args):
                "stopped": result.stopped,
                "heldout_mean_abs_deviation_m": {k: float(v.mean())
                                                 for k, v in deviations.items()},
-               "heldout_reduction": float(reduction), "heldout_status": statuses}
+               "heldout_reduction": float(reduction),
+               "heldout_reduction_both_arrived": float(reduction_both),
+               "heldout_both_arrived": int(both.sum()), "heldout_status": statuses,
+               "heldout_abs_deviation_m": {k: v.tolist() for k, v in deviations.items()}}
     atomic_write_text(out / "gains.json", json.dumps(payload, indent=2) + "\n")
     atomic_savefig(fig, out / "gains.png", dpi=110)
     for f in ("gains.json", "gains.png"):
