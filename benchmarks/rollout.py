@@ -1,5 +1,5 @@
-"""Closed-loop traverses per second: one batched, sharded `traverse` against one-at-a-time
-rollouts, in one process.
+"""Closed-loop traverses per second: `traverse` (one rover at a time on CPU, the default; and
+the whole batch vmapped and sharded) against one-at-a-time `rollout` calls, in one process.
 
     python benchmarks/rollout.py [--seeds 64] [--controllers none,roll,roll+yaw]
 
@@ -50,18 +50,10 @@ def main():
     terrains = tj.dunes(jnp.arange(args.seeds))
     print(f"jax {jax.__version__}, {len(jax.devices())} CPU devices, {os.cpu_count()} cores; "
           f"{args.seeds} dunes, {STEPS} steps of {DT:g} s at most, goal {GOAL:g} m")
-    print(f"{'controller':10s} {'first batch':>12s} {'compiled':>10s} {'steps run':>10s} "
-          f"{'per traverse':>13s} {'one at a time':>14s} {'ratio':>6s}")
+    print(f"{'controller':10s} {'group':>6s} {'first batch':>12s} {'compiled':>10s} "
+          f"{'steps run':>10s} {'per traverse':>13s} {'rollout loop':>13s} {'ratio':>6s}")
     for name in args.controllers.split(","):
         ctrl = controllers[name]
-        t0 = time.perf_counter()
-        tr = block(tj.traverse(rover, terrains, ctrl, start, STEPS, DT, goal_x=GOAL))
-        first = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        tr = block(tj.traverse(rover, terrains, ctrl, start, STEPS, DT, goal_x=GOAL))
-        compiled = time.perf_counter() - t0
-        driving = np.asarray(tr.status) == 0
-        steps_run = int(np.max(np.sum(driving, axis=1))) + 1
         block(tj.rollout(rover, tj.dune(0), ctrl, start, STEPS, DT, goal_x=GOAL))  # compile
         n_seq = min(8, args.seeds)
         t0 = time.perf_counter()
@@ -69,9 +61,20 @@ def main():
             block(tj.rollout(rover, jax.tree_util.tree_map(lambda a, s=seed: a[s], terrains),
                              ctrl, start, STEPS, DT, goal_x=GOAL))
         sequential = (time.perf_counter() - t0) / n_seq
-        per = compiled / args.seeds
-        print(f"{name:10s} {first:10.1f} s {compiled:8.1f} s {steps_run:10d} {per:11.3f} s "
-              f"{sequential:12.3f} s {sequential / per:5.1f}×", flush=True)
+        for group in (1, args.seeds):
+            t0 = time.perf_counter()
+            tr = block(tj.traverse(rover, terrains, ctrl, start, STEPS, DT, goal_x=GOAL,
+                                   group_size=group))
+            first = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            tr = block(tj.traverse(rover, terrains, ctrl, start, STEPS, DT, goal_x=GOAL,
+                                   group_size=group))
+            compiled = time.perf_counter() - t0
+            driving = np.asarray(tr.status) == 0
+            steps_run = int(np.max(np.sum(driving, axis=1))) + 1
+            per = compiled / args.seeds
+            print(f"{name:10s} {group:6d} {first:10.1f} s {compiled:8.1f} s {steps_run:10d} "
+                  f"{per:11.3f} s {sequential:11.3f} s {sequential / per:5.1f}×", flush=True)
 
 
 if __name__ == "__main__":

@@ -330,16 +330,22 @@ def rollout(rover: Rover, terrain: Terrain, controller, initial_state: Pose, ste
 
 
 def traverse(rover: Rover, terrains: Terrain, controller, initial_state: Pose, steps: int,
-             dt=1.0, *, goal_x=None, chunk_steps: int = 20, devices=None, progress=None,
-             quadrature: Quadrature = DEFAULT_QUADRATURE, max_steps: int = 40,
-             tol: float | None = None) -> Trajectory:
+             dt=1.0, *, goal_x=None, chunk_steps: int = 20, group_size: int | None = None,
+             devices=None, progress=None, quadrature: Quadrature = DEFAULT_QUADRATURE,
+             max_steps: int = 40, tol: float | None = None) -> Trajectory:
     """`rollout` over a batch of terrains (one controller, one start), sharded over devices.
 
-    The batch (the leading axis of `terrains`' leaves, e.g. from `dunes(seeds)`) is laid out
-    over `devices` (default all of `jax.devices()`) with a `NamedSharding`; the steps run in
-    chunks of `chunk_steps` (one compilation), calling `progress(done_steps, steps)` after
-    each, and stop early once no rover is driving (the remaining entries repeat the final
-    state with the clock running on).
+    The batch (the leading axis of `terrains`' leaves, e.g. from `dunes(seeds)`) runs in
+    groups of `group_size` rovers; each group is vmapped and laid out over `devices` (default
+    all of `jax.devices()`) with a `NamedSharding`, its steps run in chunks of `chunk_steps`
+    (one compilation), and it stops early once none of its rovers is driving (the remaining
+    entries repeat the final state with the clock running on). `progress(done, total)` is
+    called after each chunk, counting steps over all groups.
+
+    `group_size` defaults to the whole batch on accelerators and to 1 on CPUs: under `vmap`
+    every Newton iteration waits for the slowest rover of the batch, and on a CPU, which has
+    no spare lanes to hide that, one rover at a time is faster (measured in
+    `benchmarks/rollout.py`).
 
     Returns a `Trajectory` with leading shape (batch, steps).
     """
@@ -350,18 +356,42 @@ def traverse(rover: Rover, terrains: Terrain, controller, initial_state: Pose, s
         raise ValueError(f"chunk_steps must be a positive integer, got {chunk_steps!r}.")
     _validate(rover, jax.tree_util.tree_map(lambda a: a[0], terrains), controller,
               initial_state, steps, dt, max_steps)
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
     batch = terrains.height.shape[0]
     devices = list(jax.devices() if devices is None else devices)
-    while batch % len(devices):
-        devices = devices[:-1]  # the largest device count that divides the batch
-    sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
-    terrains = jax.device_put(terrains, sharding)
+    if group_size is None:
+        group_size = 1 if devices[0].platform == "cpu" else batch
+    if not isinstance(group_size, int) or group_size < 1:
+        raise ValueError(f"group_size must be a positive integer, got {group_size!r}.")
+    group_size = min(group_size, batch)
     dt = as_float_array(dt)
     if tol is None:
         tol = 1e-8 if dt.dtype == jnp.float64 else 1e-5
     goal = None if goal_x is None else as_float_array(goal_x)
+    groups = [(i, min(i + group_size, batch)) for i in range(0, batch, group_size)]
+    total = steps * len(groups)
+    results = []
+    for g, (lo, hi) in enumerate(groups):
+        part = jax.tree_util.tree_map(lambda a, lo=lo, hi=hi: a[lo:hi], terrains)
+
+        def report(done, g=g):
+            if progress is not None:
+                progress(g * steps + done, total)
+
+        results.append(_traverse_group(rover, part, controller, initial_state, steps, dt,
+                                       goal, chunk_steps, devices, quadrature, max_steps, tol,
+                                       report))
+    return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a, axis=0), *results)
+
+
+def _traverse_group(rover, terrains, controller, initial_state, steps, dt, goal, chunk_steps,
+                    devices, quadrature, max_steps, tol, report):
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    batch = terrains.height.shape[0]
+    while batch % len(devices):
+        devices = devices[:-1]  # the largest device count that divides the group
+    sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
+    terrains = jax.device_put(terrains, sharding)
     # The carry has the terrains' layout from the start, as the chunks return it (else the
     # second chunk would compile again for the new input sharding).
     carry = jax.device_put(_batched_start(controller, initial_state, batch), sharding)
@@ -372,8 +402,7 @@ def traverse(rover: Rover, terrains: Terrain, controller, initial_state: Pose, s
                                       quadrature, max_steps, tol)
         pieces.append(piece)
         done += n
-        if progress is not None:
-            progress(done, steps)
+        report(done)
         if not np.any(np.asarray(piece.status[:, -1]) == DRIVING):
             break
     trajectory = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a, axis=1), *pieces)
@@ -387,8 +416,7 @@ def traverse(rover: Rover, terrains: Terrain, controller, initial_state: Pose, s
                           (jnp.zeros_like(pad.yaw_rate), pad.yaw_rate_command))
         trajectory = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b], axis=1),
                                             trajectory, pad)
-        if progress is not None:
-            progress(steps, steps)
+        report(steps)
     return trajectory
 
 

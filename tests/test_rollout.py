@@ -128,12 +128,15 @@ def test_traverse_batch_on_dunes_has_no_nan_and_equals_single_rollouts():
     terrains = tj.dunes(jnp.arange(4))
     ctrl = tj.open_loop(rover=ROVER)
     start = tj.Pose(4.0, -1.0, 0.0)
-    tr = tj.traverse(ROVER, terrains, ctrl, start, 30, 1.0, chunk_steps=10)
+    tr = tj.traverse(ROVER, terrains, ctrl, start, 30, 1.0, chunk_steps=10)  # one by one
+    vmapped = tj.traverse(ROVER, terrains, ctrl, start, 30, 1.0, chunk_steps=10, group_size=4)
     for leaf in jax.tree_util.tree_leaves(tr):
         assert np.all(np.isfinite(np.asarray(leaf)))
     assert set(tr.status_names()) <= set(tj.STATUS_CODES.values())
     single = tj.rollout(ROVER, tj.dune(3), ctrl, start, 30, 1.0)
     np.testing.assert_allclose(np.asarray(tr.y[3]), np.asarray(single.y), rtol=0, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(vmapped.y), np.asarray(tr.y), rtol=0, atol=1e-10)
+    np.testing.assert_array_equal(np.asarray(vmapped.status), np.asarray(tr.status))
 
 
 def test_gradients_of_deviation_match_finite_differences():
