@@ -593,7 +593,7 @@ def cmd_optimize_gains(args):
 
     result = tj.tune_gains(rover, tj.dunes(jnp.asarray(train_seeds)), table5, steps=args.steps,
                            dt=args.dt, goal_x=args.goal, iterations=args.iterations,
-                           progress=progress)
+                           learning_rate=args.learning_rate, progress=progress)
     sys.stderr.write("\n")
     heldout = tj.dunes(jnp.asarray(heldout_seeds))
     pose = tj.Pose(0.0, 0.0, 0.0)
@@ -851,6 +851,8 @@ def build_parser():
     q.add_argument("--train", type=int, default=8, help="training dunes (default 8)")
     q.add_argument("--heldout", type=int, default=32, help="held-out dunes (default 32)")
     q.add_argument("--iterations", type=int, default=12, help="Adam steps at most")
+    q.add_argument("--learning-rate", type=float, default=0.05,
+                   help="Adam's step in the unconstrained coordinates (default 0.05)")
     q.add_argument("--steps", type=int, default=110, help="training rollout steps")
     q.add_argument("--dt", type=float, default=2.0, help="training time step [s]")
     q.add_argument("--goal", type=float, default=8.0, help="traverse length [m]")
