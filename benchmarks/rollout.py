@@ -41,11 +41,7 @@ def main():
                         help="comma list of none, roll, roll+yaw (default roll+yaw)")
     args = parser.parse_args()
     rover = tj.Rover.el_dorado_2b()
-    controllers = {
-        "none": tj.open_loop(rover=rover),
-        "roll": tj.roll_controller(rover=rover),
-        "roll+yaw": tj.combine(tj.roll_controller(rover=rover), tj.yaw_controller(rover=rover)),
-    }
+    controllers = tj.table5_controllers(rover)
     start = tj.Pose(0.0, 0.0, 0.0)
     terrains = tj.dunes(jnp.arange(args.seeds))
     print(f"jax {jax.__version__}, {len(jax.devices())} CPU devices, {os.cpu_count()} cores; "

@@ -8,13 +8,8 @@ every time step is finite, and prints the final statuses and the deviation summa
 """
 
 import argparse
-import os
 import sys
 import time
-
-if "force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
-                               f" --xla_force_host_platform_device_count={os.cpu_count()}")
 
 import jax  # noqa: E402
 
@@ -30,16 +25,13 @@ def main():
     parser.add_argument("--seeds", type=int, default=256)
     args = parser.parse_args()
     rover = tj.Rover.el_dorado_2b()
-    controllers = {
-        "none": tj.open_loop(rover=rover),
-        "roll": tj.roll_controller(rover=rover),
-        "roll+yaw": tj.combine(tj.roll_controller(rover=rover), tj.yaw_controller(rover=rover)),
-    }
+    controllers = tj.table5_controllers(rover)
     terrains = tj.dunes(jnp.arange(args.seeds))
     start = tj.Pose(0.0, 0.0, 0.0)
     deviations = {}
     bad = 0
-    for name, ctrl in controllers.items():
+    for name in ("none", "roll", "roll+yaw"):
+        ctrl = controllers[name]
         t0 = time.perf_counter()
         tr = tj.traverse(rover, terrains, ctrl, start, 220, 1.0, goal_x=8.0)
         elapsed = time.perf_counter() - t0

@@ -24,6 +24,7 @@ from ._control import combine as combine
 from ._control import open_loop as open_loop
 from ._control import roll_controller as roll_controller
 from ._control import steering_geometry as steering_geometry
+from ._control import table5_controllers as table5_controllers
 from ._control import yaw_controller as yaw_controller
 from ._design import Design as Design
 from ._design import design_experiment as design_experiment

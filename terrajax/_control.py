@@ -36,7 +36,7 @@ from ._params import as_float_array, check_range
 
 __all__ = ["Measurement", "Command", "RollController", "YawController", "OpenLoop",
            "Combined", "roll_controller", "yaw_controller", "open_loop", "combine",
-           "steering_geometry"]
+           "steering_geometry", "table5_controllers"]
 
 # Table 5 and El-Dorado-II-B (Table 4).
 _DEG = math.pi / 180.0
@@ -338,3 +338,16 @@ def combine(roll: RollController, yaw: YawController) -> Combined:
         raise ValueError("combine(roll, yaw) takes a RollController and a YawController, got "
                          f"{type(roll).__name__} and {type(yaw).__name__}.")
     return Combined(roll, yaw)
+
+
+def table5_controllers(rover=None, speed=0.05) -> dict:
+    """The paper's three traverse patterns and yaw control alone, with Table 5's values:
+    {"none": open_loop, "roll": roll, "yaw": yaw, "roll+yaw": combined}, at `speed` [m/s],
+    geometry from `rover` (default El-Dorado-II-B)."""
+    return {
+        "none": open_loop(speed, rover=rover),
+        "roll": roll_controller(speed=speed, rover=rover),
+        "yaw": yaw_controller(speed=speed, rover=rover),
+        "roll+yaw": combine(roll_controller(speed=speed, rover=rover),
+                            yaw_controller(speed=speed, rover=rover)),
+    }

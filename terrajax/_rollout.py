@@ -40,7 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._control import Combined, Measurement, RollController
+from ._control import Measurement
 from ._equilibrium import NO_EQUILIBRIUM, TIPPED, _init_vector, _solve_scalar
 from ._params import Rover, as_float_array
 from ._quadrature import Quadrature
@@ -166,7 +166,7 @@ def _step_fn(rover, terrain, controller, dt, goal_x, quadrature, max_steps, tol)
         return eq, side
 
     def step(carry, _):
-        pose, ctrl_state, warm, warm_ok, status, last_slip, last_angle, time = carry
+        pose, ctrl_state, legs, warm, warm_ok, status, last_slip, last_angle, time = carry
         forward_xy = jnp.stack([jnp.cos(pose.heading), jnp.sin(pose.heading)])
         centre = jnp.stack([pose.x, pose.y])
         axles = jnp.stack([centre + half_base * forward_xy, centre - half_base * forward_xy])
@@ -178,8 +178,7 @@ def _step_fn(rover, terrain, controller, dt, goal_x, quadrature, max_steps, tol)
                                                                      pose.heading)
 
         # The IMU reads the roll with the legs as they are; the controller answers.
-        legs_before = _legs(ctrl_state, controller)
-        roll_before = centre_cross - jnp.arctan((legs_before[0] - legs_before[1]) / rover.tread)
+        roll_before = centre_cross - jnp.arctan((legs[0] - legs[1]) / rover.tread)
         measurement = Measurement(roll=roll_before, heading_error=pose.heading, dt=dt)
         command, new_ctrl_state = controller.step(ctrl_state, measurement)
         roll_relative = jnp.arctan((command.leg_right - command.leg_left) / rover.tread)
@@ -222,6 +221,8 @@ def _step_fn(rover, terrain, controller, dt, goal_x, quadrature, max_steps, tol)
         # A stopped rover keeps its legs and controller state (it is not driving any more).
         new_ctrl_state = jax.tree_util.tree_map(
             lambda new, old: jnp.where(status == DRIVING, new, old), new_ctrl_state, ctrl_state)
+        commanded_legs = jnp.stack([command.leg_right, command.leg_left])
+        new_legs = jnp.where(status == DRIVING, commanded_legs, legs)
         new_warm = jnp.where(converged[:, None],
                              jax.vmap(_init_vector, in_axes=(0, None, 0))(
                                  eqs, rover, sides * roll_relative), warm)
@@ -232,31 +233,23 @@ def _step_fn(rover, terrain, controller, dt, goal_x, quadrature, max_steps, tol)
             time=time + dt, x=new_pose.x, y=new_pose.y, heading=new_pose.heading,
             roll=centre_cross - roll_relative, roll_relative=roll_relative, slope=inclination,
             cross_slope=crosses, grade=grades, slip=slip, slip_angle=slip_angle,
-            looseness=samples.looseness, legs=jnp.stack([command.leg_right, command.leg_left]),
+            looseness=samples.looseness, legs=commanded_legs,
             steering=command.steering, wheel_speed=command.wheel_speed,
             yaw_rate_command=command.yaw_rate,
             yaw_rate=jnp.where(moving, yaw_rate, 0.0), iterations=eqs.iterations.astype(int),
             status=new_status)
-        carry = (new_pose, new_ctrl_state, new_warm, warm_ok | converged, new_status, slip,
-                 slip_angle, time + dt)
+        carry = (new_pose, new_ctrl_state, new_legs, new_warm, warm_ok | converged, new_status,
+                 slip, slip_angle, time + dt)
         return carry, record
 
     return step
 
 
-def _legs(ctrl_state, controller):
-    """Current (right, left) leg displacements from a controller's state (0 without legs)."""
-    if isinstance(controller, RollController):
-        return ctrl_state
-    if isinstance(controller, Combined):
-        return ctrl_state[0]
-    return (0.0, 0.0)
-
-
 def _initial_carry(controller, initial):
     dtype = jnp.result_type(initial.x)
     zeros2 = jnp.zeros(2, dtype)
-    carry = (initial, controller.init(), jnp.zeros((2, 4), dtype), jnp.zeros(2, bool),
+    # The legs (right, left) [m] start at nominal; the plant keeps the last commanded ones.
+    carry = (initial, controller.init(), zeros2, jnp.zeros((2, 4), dtype), jnp.zeros(2, bool),
              jnp.asarray(DRIVING), zeros2, zeros2, jnp.zeros((), dtype))
     # Strong types, as the scan returns them, so that a chunk's output carry feeds the next
     # chunk without a recompilation.

@@ -207,16 +207,22 @@ def cmd_sweep(args):
     return 0
 
 
-def cmd_fit(args):
+def _read_logs(args):
+    """The campaign in `args.folder` (a bad log is a UsageError; skipped ones are listed)."""
     from terrajax._logs import LogError, read_campaign
 
-    params = tuple(p.strip() for p in args.params.split(",") if p.strip())
     try:
         campaign = read_campaign(args.folder, skip_bad=args.skip_bad)
     except LogError as exc:
         raise UsageError(str(exc)) from None
     for _path, reason in campaign.skipped:
         print(f"skipped {reason}", file=sys.stderr)
+    return campaign
+
+
+def cmd_fit(args):
+    params = tuple(p.strip() for p in args.params.split(",") if p.strip())
+    campaign = _read_logs(args)
     _setup_jax()
     import json
 
@@ -313,18 +319,6 @@ CONTROLLERS = ("none", "roll", "yaw", "roll+yaw")
 PAPER_RATIOS = {"roll": 0.37, "roll+yaw": 0.45}  # §5.3, one run each
 
 
-def _use_all_cpus():
-    """Expose every CPU core as a JAX device (before JAX starts) so that a batch of rollouts
-    is sharded over them; a user's own XLA_FLAGS win."""
-    import os
-
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "jax" not in sys.modules and "force_host_platform_device_count" not in flags:
-        count = max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-                    else (os.cpu_count() or 1))
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}"
-
-
 def cmd_traverse(args):
     names = [c.strip() for c in args.controller.split(",") if c.strip()]
     for name in names:
@@ -342,7 +336,6 @@ def cmd_traverse(args):
         raise UsageError("--dt must be positive and --steps at least 1.")
     if not args.goal > 0:
         raise UsageError(f"--goal: the traverse length must be positive, got {args.goal:g}.")
-    _use_all_cpus()
     _setup_jax()
     import json
 
@@ -355,13 +348,7 @@ def cmd_traverse(args):
 
     rover = tj.Rover.el_dorado_2b()
     speed = args.speed
-    factories = {
-        "none": lambda: tj.open_loop(speed, rover=rover),
-        "roll": lambda: tj.roll_controller(speed=speed, rover=rover),
-        "yaw": lambda: tj.yaw_controller(speed=speed, rover=rover),
-        "roll+yaw": lambda: tj.combine(tj.roll_controller(speed=speed, rover=rover),
-                                       tj.yaw_controller(speed=speed, rover=rover)),
-    }
+    controllers = tj.table5_controllers(rover, speed)
     seeds = np.arange(args.first_seed, args.first_seed + args.seeds)
     terrains = tj.dunes(jnp.asarray(seeds))
     start = tj.Pose(0.0, 0.0, 0.0)
@@ -371,7 +358,7 @@ def cmd_traverse(args):
         def progress(done, total, k=k):
             bar(k * total + done, len(names) * total)
 
-        results[name] = tj.traverse(rover, terrains, factories[name](), start, args.steps,
+        results[name] = tj.traverse(rover, terrains, controllers[name], start, args.steps,
                                     args.dt, goal_x=args.goal, progress=progress)
     elapsed = time.perf_counter() - bar.start
 
@@ -567,7 +554,6 @@ def cmd_optimize_roll(args):
 def cmd_optimize_gains(args):
     if args.train < 1 or args.heldout < 1 or args.iterations < 1:
         raise UsageError("--train, --heldout and --iterations must be at least 1.")
-    _use_all_cpus()
     _setup_jax()
     import json
 
@@ -651,13 +637,10 @@ def cmd_optimize_gains(args):
 
 
 def cmd_design(args):
-    from terrajax._logs import LogError, read_campaign
+    from terrajax._logs import read_campaign
 
     params = tuple(p.strip() for p in args.params.split(",") if p.strip())
-    try:
-        campaign = read_campaign(args.folder, skip_bad=args.skip_bad)
-    except LogError as exc:
-        raise UsageError(str(exc)) from None
+    campaign = _read_logs(args)
     _setup_jax()
     import json
     import tempfile
