@@ -7,13 +7,15 @@ estimator will have. With J_c = ∂(s, β)/∂θ the Jacobian of the equilibrium
 slip angle with respect to the fitted parameters θ at the current estimates (through the
 implicit equilibrium, `jax.jacfwd`):
 
-- each run's true variance at condition c is σ²_j,c = σ_j² + v²·Σ_f (∂y_j/∂ log f)²: the
-  measurement's standard error plus the run-to-run scatter that a relative variation v of the
-  soil's k and kφ propagates there (a rover sliding far downhill scatters more);
-- `fit` weights every run with the pooled variance (σ_j² plus the replicates' pooled scatter),
-  W_j = 1/(σ_j² + v²·mean_c Σ_f (∂y_j/∂ log f)²);
+- each run's true covariance at condition c is Σ_c = diag(σ_s², σ_β²) + v²·G_cG_cᵀ: the
+  measurement's standard errors plus the run-to-run scatter that a relative variation v of
+  the soil's k and kφ propagates there, G_c = ∂(s, β)/∂(log k, log kφ) (a rover sliding far
+  downhill scatters more, and a run's s and β scatter together, since they share its soil);
+- `fit` weights every run with the pooled variances (the diagonal of Σ_c averaged over the
+  campaign's runs: σ² plus the replicates' pooled scatter), W = diag(1/σ̄_s², 1/σ̄_β²);
 - so its covariance is the sandwich A⁻¹BA⁻¹, A = Σ n_c J_cᵀWJ_c, B = Σ n_c J_cᵀWΣ_cWJ_c
-  (with v = 0 this is the textbook (ΣJ_cᵀΣ⁻¹J_c)⁻¹).
+  (the cluster-robust covariance `fit` reports estimates the same; with v = 0 this is the
+  textbook (ΣJ_cᵀΣ⁻¹J_c)⁻¹).
 
 Greedy selection, then Fedorov exchange passes until no single swap improves the criterion.
 With `focus`, the criterion is the log det of that block of the covariance (Ds-optimality:
@@ -35,7 +37,8 @@ from ._fit import FITTABLE
 from ._params import Rover, Soil
 from ._wheel import DEFAULT_QUADRATURE
 
-__all__ = ["Design", "design_experiment", "information", "soil_scatter", "RIG_LIMITS"]
+__all__ = ["Design", "design_experiment", "information", "soil_jacobian", "soil_scatter",
+           "RIG_LIMITS"]
 
 #: Candidate grid within the sandbox rig's limits (assumed; the paper gives Table 2 only):
 #: El-Dorado-II-A with 0–20 kg of payload, the sandbox tilted 5–30°, roll 0–20° (Table 2's).
@@ -83,27 +86,40 @@ def _columns(conditions):
     return tuple(jnp.asarray(conditions[:, i]) for i in range(3))
 
 
+def soil_jacobian(rover: Rover, soil: Soil, conditions, *, quadrature=DEFAULT_QUADRATURE):
+    """G_c = ∂(s, β)/∂(log k, log kφ) at each condition, shape (n, 2, 2): how a run's slip ratio
+    and slip angle move with a relative change of the soil's k and kφ. A relative run-to-run
+    variation v of both gives the run's (s, β) the covariance v²·G_cG_cᵀ (s and β of one run
+    share its soil, so their scatter is correlated)."""
+    jac = np.asarray(_jacobians(rover, soil, ("k", "kphi"), *_columns(conditions), quadrature))
+    return jac * np.array([float(soil.k), float(soil.kphi)])[None, None, :]
+
+
 def soil_scatter(rover: Rover, soil: Soil, conditions, *, quadrature=DEFAULT_QUADRATURE):
     """Σ_f (∂y/∂ log f)² over f ∈ {k, kφ} for y = (s, β) at each condition, shape (n, 2):
-    the run-to-run variance per unit relative soil variation squared."""
-    jac = np.asarray(_jacobians(rover, soil, ("k", "kphi"), *_columns(conditions), quadrature))
-    values = np.array([float(soil.k), float(soil.kphi)])
-    return np.sum((jac * values[None, None, :]) ** 2, axis=2)
+    the run-to-run variance per unit relative soil variation squared (the diagonal of
+    G_cG_cᵀ, `soil_jacobian`)."""
+    return np.sum(soil_jacobian(rover, soil, conditions, quadrature=quadrature) ** 2, axis=2)
+
+
+def _run_covariance(base_variance, soil_jac, soil_variation):
+    """Each run's 2 × 2 covariance of (s, β), shape (n, 2, 2): diag(base) + v²·G_cG_cᵀ."""
+    cov = np.einsum("nif,njf->nij", soil_jac, soil_jac) * float(soil_variation or 0.0) ** 2
+    return cov + np.diag(base_variance)[None]
 
 
 def information(rover: Rover, soil: Soil, params, conditions, sigma_slip, sigma_slip_angle, *,
                 soil_variation=None, quadrature=DEFAULT_QUADRATURE):
     """Per-run information matrices J_cᵀΣ_c⁻¹J_c, shape (n, p, p), in the natural units of
     `params`, for `conditions` (n, 3) = (mass [kg], slope [rad], roll [rad]); NaN rows where
-    the equilibrium does not converge. `soil_variation` v [-] adds the propagated run-to-run
-    scatter (module docstring)."""
+    the equilibrium does not converge. Σ_c = diag(σ_s², σ_β²), plus v²·G_cG_cᵀ with
+    `soil_variation` v [-] (the run-to-run scatter, `soil_jacobian`)."""
     jac = np.asarray(_jacobians(rover, soil, tuple(params), *_columns(conditions), quadrature))
-    variance = np.array([sigma_slip, sigma_slip_angle])[None, :] ** 2
-    if soil_variation is not None:
-        variance = variance + soil_variation**2 * soil_scatter(rover, soil, conditions,
-                                                               quadrature=quadrature)
-    weighted = jac / np.sqrt(variance)[:, :, None]
-    return np.einsum("nij,nik->njk", weighted, weighted)
+    base = np.array([sigma_slip, sigma_slip_angle]) ** 2
+    soil_jac = (soil_jacobian(rover, soil, conditions, quadrature=quadrature)
+                if soil_variation is not None else np.zeros((len(jac), 2, 2)))
+    cov = _run_covariance(base, soil_jac, soil_variation)
+    return np.einsum("nji,njk,nkl->nil", jac, np.linalg.inv(cov), jac)
 
 
 def design_experiment(soil: Soil, params, reference_conditions, sigma_slip, sigma_slip_angle,
@@ -151,31 +167,32 @@ def design_experiment(soil: Soil, params, reference_conditions, sigma_slip, sigm
     candidates = np.asarray(candidates, dtype=float).reshape(-1, 3)
     params_t = tuple(params)
     base = np.array([sigma_slip, sigma_slip_angle]) ** 2
-    v2 = 0.0 if soil_variation is None else float(soil_variation) ** 2
 
     def model(conds):
         jac = np.asarray(_jacobians(rover, soil, params_t, *_columns(conds),
                                     DEFAULT_QUADRATURE))
-        scatter = (soil_scatter(rover, soil, conds) if soil_variation is not None
-                   else np.zeros((len(conds), 2)))
-        return jac, scatter
+        soil_jac = (soil_jacobian(rover, soil, conds) if soil_variation is not None
+                    else np.zeros((len(conds), 2, 2)))
+        return jac, soil_jac
 
-    jac_c, scatter_c = model(candidates)
+    jac_c, soil_jac_c = model(candidates)
     usable = np.all(np.isfinite(jac_c.reshape(len(candidates), -1)), axis=1) & \
-        np.all(np.isfinite(scatter_c), axis=1)
+        np.all(np.isfinite(soil_jac_c.reshape(len(candidates), -1)), axis=1)
     jac_c = np.where(usable[:, None, None], jac_c, 0.0)
-    scatter_c = np.where(usable[:, None], scatter_c, 0.0)
-    jac_r, scatter_r = model(reference)
+    soil_jac_c = np.where(usable[:, None, None], soil_jac_c, 0.0)
+    jac_r, soil_jac_r = model(reference)
     scale = np.array([FITTABLE[p][1] for p in params])
 
-    def covariance(jac, scatter, counts):
+    def covariance(jac, soil_jac, counts):
         """The covariance of the fit (natural units) for `counts` runs at each condition:
-        pooled weights as `fit` uses them, the true per-condition variance (sandwich)."""
+        pooled diagonal weights as `fit` uses them, each run's true 2 × 2 covariance
+        (the sandwich; `fit`'s is cluster-robust per run, so it sees the s–β correlation)."""
         n = counts * runs
-        pooled = base + v2 * (n @ scatter) / n.sum()
-        true = base[None, :] + v2 * scatter
-        a = np.einsum("c,cji,j,cjk->ik", n, jac, 1.0 / pooled, jac)
-        b = np.einsum("c,cji,cj,cjk->ik", n, jac, true / pooled**2, jac)
+        true = _run_covariance(base, soil_jac, soil_variation)
+        pooled = np.einsum("c,cjj->j", n, true) / n.sum()
+        weighted = jac / pooled[None, :, None]  # W J_c
+        a = np.einsum("c,cji,cjk->ik", n, jac, weighted)
+        b = np.einsum("c,cji,cjl,clk->ik", n, weighted, true, weighted)
         a_inv = np.linalg.inv(a + 1e-12 * np.diag(1.0 / scale**2))
         return a_inv @ b @ a_inv
 
@@ -185,7 +202,7 @@ def design_experiment(soil: Soil, params, reference_conditions, sigma_slip, sigm
     def score(counts):
         if counts.sum() == 0:
             return -np.inf
-        cov = covariance(jac_c, scatter_c, counts) / np.outer(scale, scale)
+        cov = covariance(jac_c, soil_jac_c, counts) / np.outer(scale, scale)
         cov = cov[np.ix_(focus_index, focus_index)]
         sign, logdet = np.linalg.slogdet(cov)
         return -logdet if sign > 0 else -np.inf
@@ -226,8 +243,8 @@ def design_experiment(soil: Soil, params, reference_conditions, sigma_slip, sigm
     if progress is not None:
         progress(steps, steps)
     unique = np.flatnonzero(counts)
-    cov_design = covariance(jac_c, scatter_c, counts)
-    cov_reference = covariance(jac_r, scatter_r, np.ones(len(reference)))
+    cov_design = covariance(jac_c, soil_jac_c, counts)
+    cov_reference = covariance(jac_r, soil_jac_r, np.ones(len(reference)))
 
     def stderr(cov):
         return {p: float(math.sqrt(cov[i, i])) for i, p in enumerate(params)}

@@ -159,15 +159,22 @@ _STALL_PATIENCE = 6  # iterations without a 10 % drop of ‖F‖₂ before givin
 _LINE_SEARCH_STEPS = 8
 
 
-def _newton(fn, x0, max_steps, tol, active=True):
+_STEP_LIMITS = (1.0, 1.0, 0.3, 0.3)  # log sinkage, log sinkage, s, β
+
+
+def _newton(fn, x0, max_steps, tol, active=True, project=None, step_limits=_STEP_LIMITS):
     """Damped Newton with backtracking on ‖F‖₂ and projection onto the bounds.
 
     Stops when ‖F‖₂ < tol, or when ‖F‖₂ has not dropped by 10 % in `_STALL_PATIENCE`
     iterations (no root nearby: the caller classifies it), or after `max_steps`. Under `vmap`
     every element pays for the slowest, so giving up early on hopeless elements matters.
     `active` False returns x0 without iterating (a batched retry where only some elements
-    need it then costs nothing for the others). Returns (x, iterations).
+    need it then costs nothing for the others). `project` (default: the bounds of
+    (log h_up, log h_down, s, β)) and `step_limits` (the largest step of each unknown) serve
+    other layouts of the unknowns. Returns (x, iterations).
     """
+    project = _project if project is None else project
+    limits = jnp.asarray(step_limits, x0.dtype)
 
     def norm(r):
         # The 2-norm merit: the Newton direction is always a descent direction for it.
@@ -187,7 +194,7 @@ def _newton(fn, x0, max_steps, tol, active=True):
         step = jnp.linalg.solve(jac, f)
         step = jnp.where(jnp.all(jnp.isfinite(step)), step, jnp.zeros_like(step))
         # Keep steps physical: at most a factor e in sinkage, 0.3 in slip, 0.3 rad in β.
-        scale = jnp.max(jnp.abs(step) / jnp.array([1.0, 1.0, 0.3, 0.3]))
+        scale = jnp.max(jnp.abs(step) / limits)
         step = step / jnp.maximum(scale, 1.0)
         f_norm = norm(f)
 
@@ -199,7 +206,7 @@ def _newton(fn, x0, max_steps, tol, active=True):
         def ls_body(ls):
             t, _, _, k = ls
             t = jnp.where(k == 0, 1.0, 0.5 * t)
-            x_new = _project(x - t * step)
+            x_new = project(x - t * step)
             return t, x_new, fn(x_new), k + 1
 
         _, x_new, f_new, _ = jax.lax.while_loop(
@@ -218,28 +225,31 @@ def _newton(fn, x0, max_steps, tol, active=True):
     return x, it
 
 
-def _solve_scalar(rover, soil, slope, roll, init_x, has_init, quadrature, max_steps, tol,
-                  grade=0.0, active=True):
-    w_up, w_down = rover.wheel_loads(slope, soil.gravity)
-    tipped = w_up <= 0
-
-    def fn(x):
-        return residual(rover, soil, slope, roll, x, quadrature, grade)
-
-    guess = jax.lax.stop_gradient(
-        jnp.where(has_init & jnp.all(jnp.isfinite(init_x)), init_x,
-                  _initial_guess(rover, soil, slope, roll)))
+def _custom_root_solve(fn, guess, max_steps, tol, active, project=None,
+                       step_limits=_STEP_LIMITS):
+    """Newton for the forward pass; `jax.lax.custom_root` for the implicit gradients.
+    Returns (x, iterations as a float)."""
 
     def solve(f, x0):
-        x, it = _newton(f, x0, max_steps, tol, active)
+        x, it = _newton(f, x0, max_steps, tol, active, project, step_limits)
         # custom_root's JVP rule wants a floating auxiliary output (no float0 tangents).
         return x, it.astype(x.dtype)
 
     def tangent_solve(g, y):
         return jnp.linalg.solve(jax.jacfwd(g)(y), y)
 
-    x, iterations = jax.lax.custom_root(fn, guess, solve, tangent_solve, has_aux=True)
-    res, pair = _evaluate(rover, soil, slope, roll, x, quadrature, grade)
+    return jax.lax.custom_root(fn, guess, solve, tangent_solve, has_aux=True)
+
+
+def _finish(rover, soil, slope, roll, x, iterations, quadrature, max_steps, tol, grade=0.0,
+            res=None):
+    """The `Equilibrium` at the solver's final x = (log h_up, log h_down, s, β): forces,
+    result code, outputs masked to NaN where it did not converge. `res` [-] (4,) replaces
+    the residual of Eq. 8 in the convergence test (a coupled solve's own equations)."""
+    w_up, w_down = rover.wheel_loads(slope, soil.gravity)
+    tipped = w_up <= 0
+    own_res, pair = _evaluate(rover, soil, slope, roll, x, quadrature, grade)
+    res = own_res if res is None else res
     h_up, h_down, slip, slip_angle = _unpack(x, _half_tilt(rover, roll))
     finite = jnp.all(jnp.isfinite(res)) & jnp.all(jnp.isfinite(x))
     ok = finite & (jnp.max(jnp.abs(res)) < tol)
@@ -266,6 +276,75 @@ def _solve_scalar(rover, soil, slope, roll, init_x, has_init, quadrature, max_st
         forces_downhill=mask(pair.total[1]), load_uphill=w_up, load_downhill=w_down,
         residual=jnp.where(finite, res, jnp.nan), iterations=iterations, code=code,
         converged=converged, wall_valid=wall_valid)
+
+
+def _guess(rover, soil, slope, roll, init_x, has_init):
+    return jax.lax.stop_gradient(
+        jnp.where(has_init & jnp.all(jnp.isfinite(init_x)), init_x,
+                  _initial_guess(rover, soil, slope, roll)))
+
+
+def _solve_scalar(rover, soil, slope, roll, init_x, has_init, quadrature, max_steps, tol,
+                  grade=0.0, active=True):
+    def fn(x):
+        return residual(rover, soil, slope, roll, x, quadrature, grade)
+
+    guess = _guess(rover, soil, slope, roll, init_x, has_init)
+    x, iterations = _custom_root_solve(fn, guess, max_steps, tol, active)
+    return _finish(rover, soil, slope, roll, x, iterations, quadrature, max_steps, tol, grade)
+
+
+def _project_axles(z):
+    """Bounds of the coupled unknowns (log h_up, log h_down, β) per axle, then s."""
+    log_h = jnp.clip(z[jnp.array([0, 1, 3, 4])], _LOG_H_MIN, _LOG_H_MAX)
+    beta = jnp.clip(z[jnp.array([2, 5])], -_BETA_MAX, _BETA_MAX)
+    slip = jnp.clip(z[6], _SLIP_MIN, _SLIP_MAX)
+    return jnp.stack([log_h[0], log_h[1], beta[0], log_h[2], log_h[3], beta[1], slip])
+
+
+def _axle_unknowns(z):
+    """(2, 4): each axle's (log h_up, log h_down, s, β) from the coupled unknowns."""
+    return jnp.stack([jnp.stack([z[0], z[1], z[6], z[2]]), jnp.stack([z[3], z[4], z[6], z[5]])])
+
+
+def _solve_axles(rover, soils, slopes, rolls, grades, init_x, has_init, quadrature, max_steps,
+                 tol, active=True):
+    """Front and rear axle in one equilibrium with a common slip ratio.
+
+    The chassis is rigid and its wheels turn alike, so both axles move forward at one speed:
+    one slip ratio s. Each axle carries half the weight on its own terrain (leading axis 2 of
+    `soils`, `slopes`, `rolls`, `grades`: cross slope, roll relative to it, grade, soil) and
+    balances its own vertical loads and side force (Eq. 8 per axle, each with its own β);
+    the drawbar pull balances for the whole rover, Σ_axles (Fx_up + Fx_down) =
+    (W/2)·Σ_axles sin(grade), so an axle on firm soil pulls one on loose soil along.
+    Unknowns (7): (log h_up, log h_down, β) per axle and s. `init_x` (2, 4) are per-axle
+    starts as `_init_vector` gives them; `has_init` (2,) whether each is usable.
+
+    Returns an `Equilibrium` with leading axis 2 (front, rear); each axle's residual is its
+    own (vertical up, vertical down, the rover's longitudinal balance, lateral) [-], so the
+    coupled solve converged where both axles did.
+    """
+    def axle_residuals(z):
+        return jax.vmap(lambda so, a, p, g, x: residual(rover, so, a, p, x, quadrature, g))(
+            soils, slopes, rolls, grades, _axle_unknowns(z))
+
+    def fn(z):
+        r = axle_residuals(z)
+        return jnp.stack([r[0, 0], r[0, 1], r[0, 3], r[1, 0], r[1, 1], r[1, 3],
+                          0.5 * (r[0, 2] + r[1, 2])])
+
+    starts = jax.vmap(lambda so, a, p, x0, has: _guess(rover, so, a, p, x0, has))(
+        soils, slopes, rolls, init_x, has_init)
+    guess = jnp.stack([starts[0, 0], starts[0, 1], starts[0, 3], starts[1, 0], starts[1, 1],
+                       starts[1, 3], 0.5 * (starts[0, 2] + starts[1, 2])])
+    z, iterations = _custom_root_solve(fn, guess, max_steps, tol, active, _project_axles,
+                                       (1.0, 1.0, 0.3, 1.0, 1.0, 0.3, 0.3))
+    r = axle_residuals(z)
+    longitudinal = 0.5 * (r[0, 2] + r[1, 2])
+    res = r.at[:, 2].set(longitudinal)
+    return jax.vmap(lambda so, a, p, g, x, rr: _finish(rover, so, a, p, x, iterations,
+                                                       quadrature, max_steps, tol, g, rr))(
+        soils, slopes, rolls, grades, _axle_unknowns(z), res)
 
 
 def _init_vector(init: Equilibrium, rover, roll):

@@ -7,10 +7,15 @@ static model the paper validates, and nothing it does not:
    under 0.1 % of the work the soil does over one wheel radius), so at each step every axle is
    in the static equilibrium of Eq. 3–8 for the terrain under it; the time step only
    integrates the pose.
-2. **Per axle.** The front and the rear axle each carry half the rover (the paper's equal
-   front/rear loads) and are solved separately, each with the slope, the grade and the soil
-   under its own centre (warm-started from the previous step), so uneven soil or slope gives
-   different sideslip front and rear and turns the rover.
+2. **Two axles, one chassis.** The front and the rear axle each carry half the rover (the
+   paper's equal front/rear loads), each on the slope, grade and soil under its own centre,
+   with its own vertical and lateral balance and its own slip angle, so uneven soil or slope
+   gives different sideslip front and rear and turns the rover. The chassis is rigid and the
+   wheels turn alike, so both axles share one slip ratio, and the drawbar pull balances for
+   the whole rover: an axle on firm soil pulls one on a loose patch along (solved as one
+   7-unknown Newton system, warm-started from the previous step). An earlier version solved
+   the axles separately, each with its own slip ratio, and flagged a rover `stuck` as soon as
+   one axle alone could not climb its half of the grade.
 3. **Local frame.** From the height map's gradient under an axle and the heading θ: the grade
    along the heading (positive climbing; the drawbar pull must carry W·sin(grade), see
    `solve_equilibrium`) and the cross slope about the heading (positive when the left side is
@@ -41,7 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._control import Measurement
-from ._equilibrium import NO_EQUILIBRIUM, TIPPED, _init_vector, _solve_scalar
+from ._equilibrium import NO_EQUILIBRIUM, TIPPED, _init_vector, _solve_axles
 from ._params import Rover, as_float_array
 from ._quadrature import Quadrature
 from ._terrain import Terrain
@@ -87,10 +92,10 @@ class Trajectory(eqx.Module):
     - `legs`: (right, left) displacements [m], (T, 2).
     - `steering`: δ1..δ4 [rad], (T, 4); `wheel_speed`: ω1..ω4 [rad/s], (T, 4).
     - `yaw_rate_command`: ω0 [rad/s], (T,); `yaw_rate`: the rover's yaw rate [rad/s], (T,).
-    - `iterations`: Newton iterations of the two axle solves, (T, 2) (int).
-    - `status`: see `STATUS_CODES`; a solve that ran out of Newton steps counts as
-      `solver_failed`.
-    - `status`: (T,) int, see `STATUS_CODES`; once not `driving` it stays.
+    - `iterations`: Newton iterations of the coupled axle solve (the same for both), (T, 2)
+      (int).
+    - `status`: (T,) int, see `STATUS_CODES`; once not `driving` it stays; a solve that ran
+      out of Newton steps counts as `solver_failed`.
     """
 
     time: jax.Array
@@ -143,27 +148,27 @@ def _local_frame(gradient, heading):
 def _step_fn(rover, terrain, controller, dt, goal_x, quadrature, max_steps, tol):
     half_base = 0.5 * rover.wheelbase
 
-    def solve_axle(soil, cross, grade, roll_relative, x0, has_init):
-        side = jnp.where(cross >= 0, 1.0, -1.0)  # mirror when the right side is uphill
-        args = (rover, soil, side * cross, side * roll_relative)
+    def solve_axles(soils, crosses, grades, roll_relative, x0, has_init):
+        sides = jnp.where(crosses >= 0, 1.0, -1.0)  # mirror where the right side is uphill
+        args = (rover, soils, sides * crosses, sides * roll_relative, grades)
 
         # Attempt 0 starts from the previous step's solution. The branch followed from there
         # can end (a fold: e.g. a tilted uphill wheel barely touching); attempt 1 then starts
-        # from the default guess, and the rover jumps to that equilibrium. Only the elements
-        # that still need it iterate (`active`); one traced solve serves both attempts.
+        # from the default guess, and the rover jumps to that equilibrium. Only a rover that
+        # still needs it iterates (`active`); one traced solve serves both attempts.
         def attempt(best, warm):
-            eq = _solve_scalar(*args, x0, warm & has_init, quadrature, max_steps, tol, grade,
-                               active=~best.converged)
-            best = jax.tree_util.tree_map(lambda a, b: jnp.where(best.converged, a, b),
-                                          best, eq)
+            done = jnp.all(best.converged)
+            eq = _solve_axles(*args, x0, warm & has_init, quadrature, max_steps, tol,
+                              active=~done)
+            best = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), best, eq)
             return best, None
 
         # The scan starts from an unconverged placeholder of the solution's structure.
-        shapes = jax.eval_shape(lambda: _solve_scalar(*args, x0, has_init, quadrature,
-                                                      max_steps, tol, grade))
+        shapes = jax.eval_shape(lambda: _solve_axles(*args, x0, has_init, quadrature,
+                                                     max_steps, tol))
         placeholder = jax.tree_util.tree_map(lambda v: jnp.zeros(v.shape, v.dtype), shapes)
         eq, _ = jax.lax.scan(attempt, placeholder, jnp.array([True, False]))
-        return eq, side
+        return eq, sides
 
     def step(carry, _):
         pose, ctrl_state, legs, warm, warm_ok, status, last_slip, last_angle, time = carry
@@ -183,8 +188,7 @@ def _step_fn(rover, terrain, controller, dt, goal_x, quadrature, max_steps, tol)
         command, new_ctrl_state = controller.step(ctrl_state, measurement)
         roll_relative = jnp.arctan((command.leg_right - command.leg_left) / rover.tread)
 
-        eqs, sides = jax.vmap(solve_axle, in_axes=(0, 0, 0, None, 0, 0))(
-            samples.soil, crosses, grades, roll_relative, warm, warm_ok)
+        eqs, sides = solve_axles(samples.soil, crosses, grades, roll_relative, warm, warm_ok)
         converged = eqs.converged
         all_ok = jnp.all(converged)
         slip = jnp.where(converged, eqs.slip, last_slip)

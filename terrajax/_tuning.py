@@ -1,17 +1,30 @@
 """Controller tuning by gradient descent through batched closed-loop rollouts (§5.4, §6).
 
 The parameters of the combined roll and yaw controller (ψd, Cr, ψε, K_P, K_I, K_D) are tuned
-on training dunes to minimise the mean squared final downhill deviation plus the squared
-distance short of the goal,
+on training dunes to minimise the mean squared final downhill deviation rate, scaled to the
+traverse length, plus a traction penalty,
 
-    L(θ) = mean over dunes of (y0 − y_end)² + max(goal_x − x_end, 0)²   [m²],
+    L(θ) = mean over dunes of ((y_end − y0) · D / max(x_end − x0, d_min))²
+           + w · mean over dunes, steps not yet arrived and axles of
+                 (max(s − s_lim, 0) / (1 − s_lim))²                                 [m²],
 
-(without the second term a rover that gets stuck early "deviates" little, and the descent
-learns to get stuck),
+D = goal_x − x0 the traverse length, d_min = 0.1·D, s the axles' slip ratios, s_lim = 0.3 and
+w = `traction_weight` (0.2 m²). The first term is, for a rover that arrives, its squared final
+deviation; a rover that gets stuck counts with the deviation it was heading for, so the term
+neither rewards getting stuck (a rover stopped early "deviates" little) nor jumps by the
+square of the missing distance when a training rover gets stuck or frees itself (an earlier
+objective, deviation² + distance short², did both: its descent traded deviation for not
+getting stuck, and ended worse than Table 5). The second term is the smooth warning of
+traction running out: slip climbs towards 1 before a rover stalls, and a stalled rover keeps
+its slip for the rest of the rollout, so a rover stuck 40 % short of the goal costs about as
+much as 0.2 m of deviation. Neither term sees a rover that loses its equilibrium abruptly,
+with little slip before (as levelled rovers near ψh = α can, where the sidewall forces jump
+with the sign of β); such stops are reported with the held-out results.
 
-with gradients through `rollout` (the implicit equilibrium at every step, `lax.scan`,
-`vmap` over dunes) and optax's Adam on unconstrained coordinates (Cr, ψε, K_P by log; K_I, K_D
-by softplus; ψd free). The dead band is relaxed to a logistic of width `dead_band_width` while
+Gradients flow through `rollout` (the implicit equilibrium at every step, `lax.scan`, `vmap`
+over dunes); optax's Adam steps in scaled coordinates (ψd in degrees; Cr, ψε, K_P by log; K_I,
+K_D scaled and projected onto ≥ 0, so a gain that starts at zero can move).
+The dead band is relaxed to a logistic of width `dead_band_width` while
 training (the exact dead band has no gradient in ψε); held-out evaluation uses the exact one.
 Stopping: `iterations` steps at most, or when the loss has not improved by `rtol` (relative)
 over `patience` steps; the best iterate is returned.
@@ -29,7 +42,7 @@ import optax
 
 from ._control import combine, roll_controller, yaw_controller
 from ._params import Rover
-from ._rollout import Pose, rollout
+from ._rollout import ARRIVED, Pose, rollout
 from ._terrain import Terrain
 
 __all__ = ["GAIN_NAMES", "TuningResult", "gains_controller", "tune_gains"]
@@ -37,7 +50,12 @@ __all__ = ["GAIN_NAMES", "TuningResult", "gains_controller", "tune_gains"]
 #: The tuned parameters, in this order: ψd [rad], Cr [m/rad], ψε [rad], K_P [1/s],
 #: K_I [1/s²], K_D [-].
 GAIN_NAMES = ("psi_d", "c_r", "psi_eps", "k_p", "k_i", "k_d")
-_KINDS = ("free", "log", "log", "log", "softplus", "softplus")
+# Optimisation coordinates: (kind, scale). "linear": u = gain/scale, free; "log": u = log gain;
+# "nonnegative": u = gain/scale, projected onto u ≥ 0 after each step (a softplus would start
+# an integral or derivative gain of 0 where its slope vanishes, and it would never move).
+# The scales make one Adam step of size `learning_rate` comparable across the gains.
+_COORDINATES = (("linear", math.radians(1.0)), ("log", 1.0), ("log", 1.0), ("log", 1.0),
+                ("nonnegative", 0.02), ("nonnegative", 0.2))
 
 
 def gains_controller(gains, rover: Rover, *, speed=0.05, dead_band_width=None):
@@ -50,28 +68,22 @@ def gains_controller(gains, rover: Rover, *, speed=0.05, dead_band_width=None):
 
 def _to_gains(u):
     out = {}
-    for i, (name, kind) in enumerate(zip(GAIN_NAMES, _KINDS, strict=True)):
-        if kind == "free":
-            out[name] = u[i]
-        elif kind == "log":
-            out[name] = jnp.exp(u[i])
-        else:
-            out[name] = jax.nn.softplus(u[i])
+    for i, (name, (kind, scale)) in enumerate(zip(GAIN_NAMES, _COORDINATES, strict=True)):
+        out[name] = jnp.exp(u[i]) if kind == "log" else scale * u[i]
     return out
 
 
 def _from_gains(gains):
     u = []
-    for name, kind in zip(GAIN_NAMES, _KINDS, strict=True):
+    for name, (kind, scale) in zip(GAIN_NAMES, _COORDINATES, strict=True):
         v = float(gains[name])
-        if kind == "free":
-            u.append(v)
-        elif kind == "log":
-            u.append(math.log(v))
-        else:
-            v = max(v, 1e-4)  # softplus⁻¹(0) = −∞: start just above zero
-            u.append(math.log(math.expm1(v)))
+        u.append(math.log(v) if kind == "log" else v / scale)
     return np.array(u)
+
+
+def _project(u):
+    nonnegative = np.array([kind == "nonnegative" for kind, _ in _COORDINATES])
+    return jnp.where(nonnegative, jnp.maximum(u, 0.0), u)
 
 
 class TuningResult(eqx.Module):
@@ -87,18 +99,21 @@ class TuningResult(eqx.Module):
 
 
 def tune_gains(rover: Rover, terrains: Terrain, initial: dict, *, steps: int, dt=1.0,
-               goal_x=8.0, start: Pose | None = None, speed=0.05, learning_rate=0.05,
+               goal_x=8.0, start: Pose | None = None, speed=0.05, learning_rate=0.1,
                iterations: int = 20, patience: int = 4, rtol: float = 1e-3,
-               dead_band_width=0.5 * math.pi / 180, progress=None) -> TuningResult:
+               dead_band_width=0.5 * math.pi / 180, traction_weight=0.2,
+               slip_limit=0.3, progress=None) -> TuningResult:
     """Tune the combined controller's gains on a batch of training terrains (module docstring).
 
     Args:
         rover: the rover; terrains: a batched `Terrain` (e.g. `dunes(seeds)`).
         initial: starting gains (dict of GAIN_NAMES), e.g. Table 5's.
         steps, dt, goal_x, start, speed: the rollouts (as in `rollout`).
-        learning_rate: Adam's step in the unconstrained coordinates.
+        learning_rate: Adam's step in the scaled coordinates (0.1: 0.1° of ψd, 10 % of Cr, ψε
+            and K_P, 0.002 of K_I, 0.02 of K_D per step at most, roughly).
         iterations, patience, rtol: the stopping rule.
         dead_band_width: the logistic relaxation of the dead band while training [rad].
+        traction_weight, slip_limit: w [m²] and s_lim [-] of the traction penalty.
         progress: optional callback(iteration, iterations, loss).
     """
     start = Pose(0.0, 0.0, 0.0) if start is None else start
@@ -113,11 +128,15 @@ def tune_gains(rover: Rover, terrains: Terrain, initial: dict, *, steps: int, dt
                                 dead_band_width=dead_band_width)
         def ends(t):
             tr = rollout(rover, t, ctrl, start, steps, dt, goal_x=goal_x)
-            return tr.x[-1], tr.y[-1]
+            excess = jnp.maximum(tr.slip - slip_limit, 0.0) / (1.0 - slip_limit)
+            not_arrived = (tr.status != ARRIVED)[:, None]
+            return tr.x[-1], tr.y[-1], jnp.mean(jnp.where(not_arrived, excess**2, 0.0))
 
-        final_x, final_y = jax.vmap(ends)(terrains)
-        short = jnp.maximum(goal_x - final_x, 0.0)
-        return jnp.mean((start.y - final_y) ** 2 + short**2)
+        final_x, final_y, slip_penalty = jax.vmap(ends)(terrains)
+        length = goal_x - start.x
+        travelled = jnp.maximum(final_x - start.x, 0.1 * length)
+        deviation = ((final_y - start.y) * length / travelled) ** 2
+        return jnp.mean(deviation + traction_weight * slip_penalty)
 
     value_and_grad = eqx.filter_jit(jax.value_and_grad(loss))
     optimiser = optax.adam(learning_rate)
@@ -142,7 +161,7 @@ def tune_gains(rover: Rover, terrains: Terrain, initial: dict, *, steps: int, dt
                 stopped = f"no {rtol:.0e} relative improvement in {patience} iterations"
                 break
         updates, state = optimiser.update(grad, state, u)
-        u = optax.apply_updates(u, updates)
+        u = _project(optax.apply_updates(u, updates))
     gains = {k: float(v) for k, v in _to_gains(best_u).items()}
     return TuningResult(gains=gains, initial={k: float(v) for k, v in initial.items()},
                         loss_history=np.array(history), best_loss=best_loss,

@@ -639,6 +639,9 @@ def cmd_optimize_gains(args):
 def cmd_design(args):
     from terrajax._logs import read_campaign
 
+    if args.campaigns < 1:
+        raise UsageError("--campaigns must be at least 1.")
+
     params = tuple(p.strip() for p in args.params.split(",") if p.strip())
     campaign = _read_logs(args)
     _setup_jax()
@@ -652,7 +655,7 @@ def cmd_design(args):
     from terrajax._design import RIG_LIMITS, soil_scatter
     from terrajax._fit import FITTABLE
     from terrajax._io import atomic_savefig, atomic_write_text, csv_text
-    from terrajax._synthetic import simulate_campaign
+    from terrajax._synthetic import simulate_campaign, true_soil
 
     for p in params:
         if p not in FITTABLE:
@@ -669,16 +672,18 @@ def cmd_design(args):
     base = tj.Soil.toyoura()
     current = tj.fit(campaign, base, params, starts=2, progress=fit_progress("fit the logs"))
     sys.stderr.write("\n")
-    # The fit's own weights: each run's standard error with the replicates' pooled scatter
-    # (RMS over the runs). With --heteroscedastic the scatter is modelled per condition
-    # instead: a relative soil variation v of k and kφ, estimated from the replicates.
+    # The replicates' scatter is modelled per condition: a relative run-to-run variation v of
+    # the soil's k and kφ, estimated from the replicates, scatters each condition's slip and
+    # slip angle by its own sensitivity (correlated within a run). --homoscedastic instead
+    # takes one pooled σ (each run's standard error with the replicates' RMS scatter) for
+    # every condition, which misjudges conditions unlike the reference's.
     keys = sorted({(round(float(m), 6), round(float(a), 8), round(float(p), 8))
                    for m, a, p in zip(campaign.mass, campaign.slope, campaign.roll, strict=True)})
     reference = np.array(keys)
     runs = max(1, round(len(campaign.runs) / len(reference)))
     se_s = math.sqrt(float(np.mean(campaign.slip_se**2)))
     se_b = math.sqrt(float(np.mean(campaign.slip_angle_se**2)))
-    if args.heteroscedastic:
+    if not args.homoscedastic:
         scatter = np.mean(soil_scatter(tj.Rover.el_dorado_2a(), current.soil, reference), axis=0)
         observed = np.array(current.sigma_replicate) ** 2
         variation = math.sqrt(max(float(np.mean(observed / scatter)), 0.0))
@@ -694,18 +699,21 @@ def cmd_design(args):
     bar = ProgressBar("design (selection steps)", min_seconds=0.0)
     design = tj.design_experiment(current.soil, params, reference, sigma_s, sigma_b, runs=runs,
                                   soil_variation=variation, focus=focus, progress=bar)
-    # Check by simulation: the same generator, fresh noise, both campaigns, fitted alike.
+    # Check by simulation: the same generator, fresh noise and soil, both campaigns, fitted
+    # alike, `--campaigns` times each (one campaign's standard error is itself uncertain).
     degrees = [(float(m), math.degrees(a), math.degrees(p)) for m, a, p in reference]
     proposed = [(float(m), math.degrees(a), math.degrees(p)) for m, a, p in design.conditions]
-    fits = {}
-    for label, conds, counts, seed in (
-            ("reference", degrees, [runs] * len(degrees), args.seed),
-            ("design", proposed, [int(n) for n in design.runs], args.seed + 1)):
-        with tempfile.TemporaryDirectory() as tmp:
-            simulate_campaign(seed, tmp, conds, counts)
-            simulated = read_campaign(tmp)
-        fits[label] = tj.fit(simulated, base, params, starts=2,
-                             progress=fit_progress(f"simulate and fit the {label}"))
+    truth = true_soil()
+    fits = {"reference": [], "design": []}
+    for label, conds, counts, offset in (
+            ("reference", degrees, [runs] * len(degrees), 0),
+            ("design", proposed, [int(n) for n in design.runs], 1)):
+        for r in range(args.campaigns):
+            with tempfile.TemporaryDirectory() as tmp:
+                simulate_campaign(args.seed + 2 * r + offset, tmp, conds, counts)
+                simulated = read_campaign(tmp)
+            fits[label].append(tj.fit(simulated, base, params, starts=2, progress=fit_progress(
+                f"simulate and fit the {label} ({r + 1}/{args.campaigns})")))
         sys.stderr.write("\n")
     units = {"k": ("mm", 1e3), "delta": ("deg", 180 / math.pi), "ca": ("Pa", 1.0),
              "c": ("Pa", 1.0), "phi": ("deg", 180 / math.pi), "kphi": ("", 1.0),
@@ -722,32 +730,53 @@ def cmd_design(args):
     print("proposed runs (mass, slope, roll, runs):")
     for (m, a, p), n in zip(design.conditions, design.runs, strict=True):
         print(f"  {m:5.1f} kg  {math.degrees(a):5.1f}°  {math.degrees(p):5.1f}°  × {int(n)}")
-    print(f"{'parameter':10s} {'predicted: reference':>21s} {'design':>9s} "
-          f"{'simulated: reference':>21s} {'design':>9s} {'ratio':>6s}")
+    print(f"standard errors: predicted; simulated and fitted over {args.campaigns} campaigns "
+          f"each (mean reported standard error; spread = SD of the estimates)")
+    print(f"{'parameter':10s} {'predicted: ref':>14s} {'design':>9s} {'reported: ref':>14s} "
+          f"{'design':>9s} {'ratio':>6s} {'spread: ref':>12s} {'design':>9s} {'ratio':>6s}")
     table = {}
     for p in params:
         unit, f = units.get(p, ("", 1.0))
         pr, pd = design.stderr_reference[p] * f, design.stderr_design[p] * f
-        sr, sd = fits["reference"].stderr[p] * f, fits["design"].stderr[p] * f
+        sr, sd = (float(np.mean([ft.stderr[p] for ft in fits[k]])) * f
+                  for k in ("reference", "design"))
+        spread = {k: float(np.std([ft.estimate[p] for ft in fits[k]], ddof=1)) * f
+                  if args.campaigns > 1 else float("nan") for k in fits}
+        true_value = float(getattr(truth, p))
+        covered = {k: sum(abs(ft.estimate[p] - true_value) <= 1.96 * ft.stderr[p]
+                          for ft in fits[k]) for k in fits}
         table[p] = dict(unit=unit, predicted_reference=pr, predicted_design=pd,
-                        simulated_reference=sr, simulated_design=sd, simulated_ratio=sr / sd)
-        print(f"{p + ' [' + unit + ']':10s} {pr:21.4g} {pd:9.4g} {sr:21.4g} {sd:9.4g} "
-              f"{sr / sd:5.2f}×")
+                        simulated_reference=sr, simulated_design=sd, simulated_ratio=sr / sd,
+                        spread_reference=spread["reference"], spread_design=spread["design"],
+                        spread_ratio=spread["reference"] / spread["design"],
+                        truth=true_value * f, campaigns=args.campaigns,
+                        covered_reference=int(covered["reference"]),
+                        covered_design=int(covered["design"]))
+        print(f"{p + ' [' + unit + ']':10s} {pr:14.4g} {pd:9.4g} {sr:14.4g} {sd:9.4g} "
+              f"{sr / sd:5.2f}× {spread['reference']:12.4g} {spread['design']:9.4g} "
+              f"{spread['reference'] / spread['design']:5.2f}×")
+    print("95 % intervals covering the generator's truth: " + "; ".join(
+        f"{p} reference {table[p]['covered_reference']}/{args.campaigns}, design "
+        f"{table[p]['covered_design']}/{args.campaigns}" for p in params))
     out = Path(args.out)
     fig = plots.design_figure(
         params, {p: f"[{units.get(p, ('', 1.0))[0]}]" for p in params},
         {"predicted, reference": {p: table[p]["predicted_reference"] for p in params},
          "predicted, design": {p: table[p]["predicted_design"] for p in params},
-         "simulated, reference": {p: table[p]["simulated_reference"] for p in params},
-         "simulated, design": {p: table[p]["simulated_design"] for p in params}},
+         "reported, reference": {p: table[p]["simulated_reference"] for p in params},
+         "reported, design": {p: table[p]["simulated_design"] for p in params},
+         "spread, reference": {p: table[p]["spread_reference"] for p in params},
+         "spread, design": {p: table[p]["spread_design"] for p in params}},
         np.array(degrees), np.array(proposed), design.runs,
-        title="D-optimal sandbox campaign against the reference grid")
+        title=f"{'D' if set(focus) == set(params) else 'Ds'}-optimal sandbox campaign "
+              f"(for {', '.join(focus)}) against the reference grid")
     payload = {"params": list(params), "current_estimate": current.estimate,
                "sigma_slip": sigma_s, "sigma_slip_angle_rad": sigma_b,
                "soil_variation": variation, "focus": list(focus),
                "rig_limits": RIG_LIMITS,
-               "criterion": "D-optimal (log det of the information), greedy then Fedorov "
-                            "exchange until no swap improves it",
+               "criterion": f"log det of the predicted covariance of {', '.join(focus)} "
+                            "(D-optimal, Ds with a focus), greedy then Fedorov exchange until "
+                            "no swap improves it",
                "proposed": [{"mass_kg": c[0], "slope_deg": c[1], "roll_deg": c[2],
                              "runs": int(n)} for c, n in zip(proposed, design.runs,
                                                               strict=True)],
@@ -833,11 +862,11 @@ def build_parser():
                                    "and Table 5's gains on held-out dunes.")
     q.add_argument("--train", type=int, default=8, help="training dunes (default 8)")
     q.add_argument("--heldout", type=int, default=32, help="held-out dunes (default 32)")
-    q.add_argument("--iterations", type=int, default=12, help="Adam steps at most")
-    q.add_argument("--learning-rate", type=float, default=0.05,
-                   help="Adam's step in the unconstrained coordinates (default 0.05)")
-    q.add_argument("--steps", type=int, default=110, help="training rollout steps")
-    q.add_argument("--dt", type=float, default=2.0, help="training time step [s]")
+    q.add_argument("--iterations", type=int, default=20, help="Adam steps at most")
+    q.add_argument("--learning-rate", type=float, default=0.1,
+                   help="Adam's step in the scaled coordinates (default 0.1)")
+    q.add_argument("--steps", type=int, default=220, help="training rollout steps")
+    q.add_argument("--dt", type=float, default=1.0, help="training time step [s]")
     q.add_argument("--goal", type=float, default=8.0, help="traverse length [m]")
     q.add_argument("--out", default="out/optimize", help="output folder")
     q.set_defaults(func=cmd_optimize_gains)
@@ -849,12 +878,15 @@ def build_parser():
                                    "both campaigns and fitting them.")
     p.add_argument("folder", help="folder of sandbox logs, e.g. data/sandbox")
     p.add_argument("--params", default="k,delta,ca", help="Soil fields to fit (comma list)")
-    p.add_argument("--seed", type=int, default=7, help="seed of the simulated check")
+    p.add_argument("--seed", type=int, default=7, help="first seed of the simulated check")
+    p.add_argument("--campaigns", type=int, default=5,
+                   help="simulated campaigns of each kind in the check (default 5)")
     p.add_argument("--focus", default=None,
                    help="parameters whose uncertainty to shrink (Ds-optimal), e.g. delta,ca; "
                         "default all of --params (D-optimal)")
-    p.add_argument("--heteroscedastic", action="store_true",
-                   help="model the replicate scatter per condition (soil variation)")
+    p.add_argument("--homoscedastic", action="store_true",
+                   help="one pooled scatter for every condition instead of the default model "
+                        "of run-to-run soil variation (per condition, s and beta correlated)")
     p.add_argument("--skip-bad", action="store_true", help="leave malformed logs out")
     p.add_argument("--out", default="out/design", help="output folder")
     p.set_defaults(func=cmd_design)

@@ -239,7 +239,7 @@ def design_figure(params, labels, stderrs, reference, design, runs, title=""):
     fig, axes = plt.subplots(1, len(params) + 1, figsize=(4.0 * (len(params) + 1), 4.0),
                              constrained_layout=True)
     series = list(stderrs)
-    colors = ["0.55", "C0", "0.3", "C1"]
+    colors = ["0.55", "C0", "0.3", "C1", "0.75", "C2"]
     for k, p in enumerate(params):
         ax = axes[k]
         values = [stderrs[s][p] for s in series]
@@ -250,12 +250,23 @@ def design_figure(params, labels, stderrs, reference, design, runs, title=""):
     ax = axes[-1]
     ax.scatter(reference[:, 1], reference[:, 2], s=30 * reference[:, 0] / 23.8, marker="s",
                facecolors="none", edgecolors="0.4", label="reference (Table 2)")
-    sc = ax.scatter(design[:, 1], design[:, 2], s=25 * np.asarray(runs), c=design[:, 0],
-                    cmap="viridis", label="designed (size: runs)")
+    runs = np.asarray(runs)
+    masses = np.concatenate([reference[:, 0], design[:, 0]])
+    sc = ax.scatter(design[:, 1], design[:, 2], s=40 + 8 * runs, c=design[:, 0],
+                    cmap="viridis", vmin=masses.min(), vmax=max(masses.max(), masses.min() + 1),
+                    edgecolors="k", linewidths=0.5, label="designed", zorder=3)
+    for (m, a, p), n in zip(design, runs, strict=True):
+        ax.annotate(f"{int(n)} runs, {m:g} kg", (a, p), textcoords="offset points",
+                    xytext=(0, 9), ha="center", fontsize=7)
     fig.colorbar(sc, ax=ax, label="mass [kg]")
+    span_a = np.concatenate([reference[:, 1], design[:, 1]])
+    span_p = np.concatenate([reference[:, 2], design[:, 2]])
+    ax.set_xlim(span_a.min() - 3, span_a.max() + 3)
+    ax.set_ylim(span_p.min() - 2.5, span_p.max() + 4)
     ax.set(xlabel="slope [deg]", ylabel="roll [deg]", title="Conditions")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2,
+              markerscale=0.5)
     if title:
         fig.suptitle(title)
     return fig
@@ -268,7 +279,7 @@ def tuning_figure(loss_history, heldout, title=""):
     """
     fig, axes = plt.subplots(1, 2, figsize=(10.5, 4.0), constrained_layout=True)
     axes[0].plot(np.arange(1, len(loss_history) + 1), loss_history, "o-", color="C1")
-    axes[0].set(xlabel="iteration", ylabel="mean squared final deviation [m²]",
+    axes[0].set(xlabel="iteration", ylabel="training loss (deviation² + traction) [m²]",
                 title="Training (smooth dead band)", yscale="log")
     axes[0].grid(alpha=0.3)
     labels = list(heldout)

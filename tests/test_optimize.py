@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import terrajax as tj
-from terrajax._design import information
+from terrajax._design import information, soil_jacobian
 from terrajax._fit import FITTABLE
 from terrajax._tuning import _from_gains, _to_gains
 
@@ -84,6 +84,28 @@ def test_design_information_and_exchange_finds_the_best_pair():
     assert design.runs.sum() == 2
     scale = np.array([FITTABLE[p][1] for p in params])  # log det is of the scaled precision
     assert design.log_det_design == pytest.approx(best + np.log(np.prod(scale**2)), rel=1e-9)
+
+
+def test_design_sandwich_is_never_better_than_the_gls_bound():
+    # With run-to-run soil scatter the fit's pooled diagonal weights are not the optimal
+    # ones, so the predicted (sandwich) covariance must be at least the generalised least
+    # squares bound (Σ n J_cᵀΣ_c⁻¹J_c)⁻¹ (Gauss–Markov), with Σ_c the full 2 × 2 covariance.
+    soil = tj.Soil.toyoura(k=0.025, delta=15 * DEG, ca=250.0)
+    rover = tj.Rover.el_dorado_2a()
+    conditions = np.array([(23.8, 10 * DEG, 0.0), (23.8, 20 * DEG, 15 * DEG),
+                           (33.8, 25 * DEG, 5 * DEG)])
+    params = ("k", "delta")
+    design = tj.design_experiment(soil, params, conditions, 0.004, 0.3 * DEG, rover=rover,
+                                  runs=2, candidates=conditions, soil_variation=0.03)
+    info = information(rover, soil, params, conditions, 0.004, 0.3 * DEG,
+                       soil_variation=0.03)
+    bound = np.linalg.inv(2 * info.sum(axis=0))  # 2 runs at each reference condition
+    for i, p in enumerate(params):
+        assert design.stderr_reference[p] ** 2 >= bound[i, i] * (1 - 1e-9)
+    # and the scatter is correlated within a run: G Gᵀ has off-diagonal terms
+    g = soil_jacobian(rover, soil, conditions)
+    cov = np.einsum("nif,njf->nij", g, g)
+    assert np.all(np.abs(cov[:, 0, 1]) > 1e-3 * np.sqrt(cov[:, 0, 0] * cov[:, 1, 1]))
 
 
 def test_tuning_coordinates_round_trip_and_one_step_is_finite():
