@@ -99,7 +99,7 @@ class TuningResult(eqx.Module):
 
 
 def tune_gains(rover: Rover, terrains: Terrain, initial: dict, *, steps: int, dt=1.0,
-               goal_x=8.0, start: Pose | None = None, speed=0.05, learning_rate=0.1,
+               goal_x=8.0, start: Pose | None = None, speed=0.05, learning_rate=0.05,
                iterations: int = 20, patience: int = 4, rtol: float = 1e-3,
                dead_band_width=0.5 * math.pi / 180, traction_weight=0.2,
                slip_limit=0.3, progress=None) -> TuningResult:
@@ -109,8 +109,8 @@ def tune_gains(rover: Rover, terrains: Terrain, initial: dict, *, steps: int, dt
         rover: the rover; terrains: a batched `Terrain` (e.g. `dunes(seeds)`).
         initial: starting gains (dict of GAIN_NAMES), e.g. Table 5's.
         steps, dt, goal_x, start, speed: the rollouts (as in `rollout`).
-        learning_rate: Adam's step in the scaled coordinates (0.1: 0.1° of ψd, 10 % of Cr, ψε
-            and K_P, 0.002 of K_I, 0.02 of K_D per step at most, roughly).
+        learning_rate: Adam's step in the scaled coordinates (0.05: about 0.05° of ψd, 5 % of
+            Cr, ψε and K_P, 0.001 of K_I and 0.01 of K_D per step at most).
         iterations, patience, rtol: the stopping rule.
         dead_band_width: the logistic relaxation of the dead band while training [rad].
         traction_weight, slip_limit: w [m²] and s_lim [-] of the traction penalty.

@@ -863,8 +863,8 @@ def build_parser():
     q.add_argument("--train", type=int, default=8, help="training dunes (default 8)")
     q.add_argument("--heldout", type=int, default=32, help="held-out dunes (default 32)")
     q.add_argument("--iterations", type=int, default=20, help="Adam steps at most")
-    q.add_argument("--learning-rate", type=float, default=0.1,
-                   help="Adam's step in the scaled coordinates (default 0.1)")
+    q.add_argument("--learning-rate", type=float, default=0.05,
+                   help="Adam's step in the scaled coordinates (default 0.05)")
     q.add_argument("--steps", type=int, default=220, help="training rollout steps")
     q.add_argument("--dt", type=float, default=1.0, help="training time step [s]")
     q.add_argument("--goal", type=float, default=8.0, help="traverse length [m]")
