@@ -750,6 +750,8 @@ def cmd_design(args):
                         spread_reference=spread["reference"], spread_design=spread["design"],
                         spread_ratio=spread["reference"] / spread["design"],
                         truth=true_value * f, campaigns=args.campaigns,
+                        estimates_reference=[ft.estimate[p] * f for ft in fits["reference"]],
+                        estimates_design=[ft.estimate[p] * f for ft in fits["design"]],
                         covered_reference=int(covered["reference"]),
                         covered_design=int(covered["design"]))
         print(f"{p + ' [' + unit + ']':10s} {pr:14.4g} {pd:9.4g} {sr:14.4g} {sd:9.4g} "

@@ -70,7 +70,7 @@ def test_design_information_and_exchange_finds_the_best_pair():
     rover = tj.Rover.el_dorado_2a()
     candidates = np.array([(m, a * DEG, p * DEG) for m in (23.8, 33.8)
                            for a in (10.0, 20.0) for p in (0.0, 15.0)])
-    params = ("k", "delta")
+    params = ("k", "kphi")  # as the scatter model's Jacobian: one compilation for both tests
     info = information(rover, soil, params, candidates, 0.004, 0.3 * DEG)
     # information is JᵀΣ⁻¹J: symmetric, positive semi-definite, rank ≤ 2 per condition
     for m in info:
@@ -92,9 +92,10 @@ def test_design_sandwich_is_never_better_than_the_gls_bound():
     # squares bound (Σ n J_cᵀΣ_c⁻¹J_c)⁻¹ (Gauss–Markov), with Σ_c the full 2 × 2 covariance.
     soil = tj.Soil.toyoura(k=0.025, delta=15 * DEG, ca=250.0)
     rover = tj.Rover.el_dorado_2a()
-    conditions = np.array([(23.8, 10 * DEG, 0.0), (23.8, 20 * DEG, 15 * DEG),
-                           (33.8, 25 * DEG, 5 * DEG)])
-    params = ("k", "delta")
+    # the conditions and parameters of the test above (already compiled)
+    conditions = np.array([(m, a * DEG, p * DEG) for m in (23.8, 33.8)
+                           for a in (10.0, 20.0) for p in (0.0, 15.0)])
+    params = ("k", "kphi")
     design = tj.design_experiment(soil, params, conditions, 0.004, 0.3 * DEG, rover=rover,
                                   runs=2, candidates=conditions, soil_variation=0.03)
     info = information(rover, soil, params, conditions, 0.004, 0.3 * DEG,
@@ -117,3 +118,18 @@ def test_tuning_coordinates_round_trip_and_one_step_is_finite():
                            start=tj.Pose(4.0, -0.5, 0.0), iterations=2, patience=5)
     assert result.iterations == 2 and np.all(np.isfinite(result.loss_history))
     assert set(result.gains) == set(tj.GAIN_NAMES)
+
+
+def test_cli_design_rejects_zero_campaigns_before_any_work(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    data = Path(__file__).parents[1] / "data" / "sandbox"
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "terrajax.cli", "design", str(data),
+                           "--campaigns", "0", "--out", str(out)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "--campaigns must be at least 1" in proc.stderr and "Traceback" not in proc.stderr
+    assert not out.exists()
