@@ -220,8 +220,18 @@ def _read_logs(args):
     return campaign
 
 
-def cmd_fit(args):
+def _fit_params(args):
+    """The fields named by --params, checked against what `fit` can fit (after _setup_jax)."""
+    from terrajax._fit import FITTABLE
+
     params = tuple(p.strip() for p in args.params.split(",") if p.strip())
+    for p in params:
+        if p not in FITTABLE:
+            raise UsageError(f"--params: cannot fit '{p}'; choose from {', '.join(FITTABLE)}.")
+    return params
+
+
+def cmd_fit(args):
     campaign = _read_logs(args)
     _setup_jax()
     import json
@@ -230,12 +240,9 @@ def cmd_fit(args):
 
     import terrajax as tj
     from terrajax import plots
-    from terrajax._fit import FITTABLE
     from terrajax._io import atomic_savefig, atomic_write_text
 
-    for p in params:
-        if p not in FITTABLE:
-            raise UsageError(f"--params: cannot fit '{p}'; choose from {', '.join(FITTABLE)}.")
+    params = _fit_params(args)
     start = time.perf_counter()
 
     def progress(it, total, loss):
@@ -642,7 +649,6 @@ def cmd_design(args):
     if args.campaigns < 1:
         raise UsageError("--campaigns must be at least 1.")
 
-    params = tuple(p.strip() for p in args.params.split(",") if p.strip())
     campaign = _read_logs(args)
     _setup_jax()
     import json
@@ -653,13 +659,10 @@ def cmd_design(args):
     import terrajax as tj
     from terrajax import plots
     from terrajax._design import RIG_LIMITS, soil_scatter
-    from terrajax._fit import FITTABLE
     from terrajax._io import atomic_savefig, atomic_write_text, csv_text
     from terrajax._synthetic import simulate_campaign, true_soil
 
-    for p in params:
-        if p not in FITTABLE:
-            raise UsageError(f"--params: cannot fit '{p}'; choose from {', '.join(FITTABLE)}.")
+    params = _fit_params(args)
     start = time.perf_counter()
 
     def fit_progress(label):
