@@ -205,3 +205,47 @@ def test_sweep_on_two_forced_host_devices_matches_one_device():
                          text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     assert "OK (2, 3, 1)" in out.stdout
+
+
+def test_coupled_axles_share_slip_and_balance_the_whole_rover():
+    """`_solve_axles` (the traverses' plant): with the same terrain under both axles each
+    axle satisfies Eq. 8 on its own (the single-rover equilibrium); with a loose patch under
+    the rear axle the firm front axle pulls more than its half, and every per-axle equation
+    and the whole-rover drawbar balance hold."""
+    import equinox as eqx
+
+    from terrajax._equilibrium import _solve_axles, residual
+
+    rover = tj.Rover.el_dorado_2b()
+    firm = tj.Soil.toyoura()
+    loose = firm.replace(kphi=0.5 * float(firm.kphi), k=1.5 * float(firm.k))
+    slope, roll, grade = math.radians(20.0), math.radians(5.0), math.radians(4.0)
+    soils = jax.tree_util.tree_map(lambda *v: jnp.stack([jnp.stack(v[:2]), jnp.stack(v[2:])]),
+                                   firm, firm, firm, loose)  # (case, axle)
+    two = jnp.full(2, 1.0)
+
+    @jax.jit
+    def solve(soil_pair):
+        return _solve_axles(rover, soil_pair, slope * two, roll * two, grade * two,
+                            jnp.zeros((2, 4)), jnp.zeros(2, bool), tj.Quadrature(), 40, 1e-10)
+
+    eq = jax.vmap(solve)(soils)
+    assert np.all(np.asarray(eq.converged))
+    np.testing.assert_array_equal(np.asarray(eq.slip[:, 0]), np.asarray(eq.slip[:, 1]))
+    axle_residual = eqx.filter_jit(lambda soil, x: residual(rover, soil, slope, roll, x,
+                                                            grade=grade))
+    half_tilt = 0.5 * rover.wheel.width * abs(math.tan(roll))
+
+    def residuals(case, axle, soil):
+        x = jnp.array([jnp.log(eq.sinkage_uphill[case, axle] + half_tilt),
+                       jnp.log(eq.sinkage_downhill[case, axle] + half_tilt),
+                       eq.slip[case, axle], eq.slip_angle[case, axle]])
+        return np.asarray(axle_residual(soil, x))
+
+    for axle in range(2):  # the same terrain: each axle is the single-rover equilibrium
+        assert np.max(np.abs(residuals(0, axle, firm))) < 1e-9
+    front, rear = residuals(1, 0, firm), residuals(1, 1, loose)
+    assert np.max(np.abs(front[[0, 1, 3]])) < 1e-9 and np.max(np.abs(rear[[0, 1, 3]])) < 1e-9
+    assert front[2] > 1e-3 > -1e-3 > rear[2]  # the firm axle pulls more than its half ...
+    assert abs(0.5 * (front[2] + rear[2])) < 1e-9  # ... and the rover as a whole balances
+    assert float(eq.slip[1, 0]) > float(eq.slip[0, 0])  # the loose patch costs slip
