@@ -850,7 +850,8 @@ def build_parser():
     p.add_argument("--out", default="out/traverse", help="output folder")
     p.set_defaults(func=cmd_traverse)
 
-    p = sub.add_parser("optimize", help="gradient-based optimisation (optimize roll)")
+    p = sub.add_parser("optimize", help="gradient-based optimisation (optimize roll, "
+                                        "optimize gains)")
     opt = p.add_subparsers(dest="target", required=True)
     q = opt.add_parser("roll", help="the roll that minimises slip, sideslip and rollover risk",
                        description="Minimises J = (s/0.05)^2 + (beta/2deg)^2 + (risk/0.5)^2 "
@@ -863,8 +864,9 @@ def build_parser():
     q.set_defaults(func=cmd_optimize_roll)
     q = opt.add_parser("gains", help="tune the roll and yaw gains through batched rollouts",
                        description="Gradient descent (Adam) on the mean squared final "
-                                   "downhill deviation over training dunes, then the tuned "
-                                   "and Table 5's gains on held-out dunes.")
+                                   "downhill deviation rate plus a traction penalty over "
+                                   "training dunes, then the tuned and Table 5's gains on "
+                                   "held-out dunes.")
     q.add_argument("--train", type=int, default=8, help="training dunes (default 8)")
     q.add_argument("--heldout", type=int, default=32, help="held-out dunes (default 32)")
     q.add_argument("--iterations", type=int, default=20, help="Adam steps at most")
