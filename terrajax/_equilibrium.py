@@ -156,6 +156,7 @@ def _initial_guess(rover, soil, slope, roll):
 
 
 _STALL_PATIENCE = 6  # iterations without a 10 % drop of ‖F‖₂ before giving up
+_PIN_PATIENCE = 4  # consecutive iterations whose step the bounds cut before giving up
 _LINE_SEARCH_STEPS = 8
 
 
@@ -166,7 +167,9 @@ def _newton(fn, x0, max_steps, tol, active=True, project=None, step_limits=_STEP
     """Damped Newton with backtracking on ‖F‖₂ and projection onto the bounds.
 
     Stops when ‖F‖₂ < tol, or when ‖F‖₂ has not dropped by 10 % in `_STALL_PATIENCE`
-    iterations (no root nearby: the caller classifies it), or after `max_steps`. Under `vmap`
+    iterations, or when the bounds have cut the accepted step `_PIN_PATIENCE` times in a row
+    (the iterate creeps along a bound, e.g. s = 0.999, toward a root outside: no root inside;
+    the caller classifies it), or after `max_steps`. Under `vmap`
     every element pays for the slowest, so giving up early on hopeless elements matters.
     `active` False returns x0 without iterating (a batched retry where only some elements
     need it then costs nothing for the others). `project` (default: the bounds of
@@ -185,11 +188,11 @@ def _newton(fn, x0, max_steps, tol, active=True, project=None, step_limits=_STEP
         return r, r
 
     def cond(state):
-        _, it, done, _, _ = state
+        _, it, done, _, _, _ = state
         return (~done) & (it < max_steps)
 
     def body(state):
-        x, it, _, best, stall = state
+        x, it, _, best, stall, pinned = state
         jac, f = jax.jacfwd(with_value, has_aux=True)(x)
         step = jnp.linalg.solve(jac, f)
         step = jnp.where(jnp.all(jnp.isfinite(step)), step, jnp.zeros_like(step))
@@ -199,29 +202,32 @@ def _newton(fn, x0, max_steps, tol, active=True, project=None, step_limits=_STEP
         f_norm = norm(f)
 
         def ls_cond(ls):
-            t, _, f_new, k = ls
+            t, _, f_new, k, _ = ls
             accepted = norm(f_new) <= (1.0 - 1e-4 * t) * f_norm
             return (k == 0) | ((k < _LINE_SEARCH_STEPS) & ~accepted)
 
         def ls_body(ls):
-            t, _, _, k = ls
+            t, _, _, k, _ = ls
             t = jnp.where(k == 0, 1.0, 0.5 * t)
-            x_new = project(x - t * step)
-            return t, x_new, fn(x_new), k + 1
+            trial = x - t * step
+            x_new = project(trial)
+            return t, x_new, fn(x_new), k + 1, jnp.any(x_new != trial)
 
-        _, x_new, f_new, _ = jax.lax.while_loop(
-            ls_cond, ls_body, (jnp.asarray(1.0, x.dtype), x, f, jnp.asarray(0)))
+        _, x_new, f_new, _, clipped = jax.lax.while_loop(
+            ls_cond, ls_body,
+            (jnp.asarray(1.0, x.dtype), x, f, jnp.asarray(0), jnp.asarray(False)))
         new_norm = norm(f_new)
         improved = new_norm < 0.9 * best
         best = jnp.where(improved, new_norm, best)
         stall = jnp.where(improved, 0, stall + 1)
+        pinned = jnp.where(clipped, pinned + 1, 0)
         done = (new_norm < tol) | (jnp.max(jnp.abs(x_new - x)) < 1e-15) | \
-            (stall >= _STALL_PATIENCE)
-        return x_new, it + 1, done, best, stall
+            (stall >= _STALL_PATIENCE) | (pinned >= _PIN_PATIENCE)
+        return x_new, it + 1, done, best, stall, pinned
 
     init = (x0, jnp.asarray(0), ~jnp.asarray(active), jnp.asarray(jnp.inf, x0.dtype),
-            jnp.asarray(0))
-    x, it, _, _, _ = jax.lax.while_loop(cond, body, init)
+            jnp.asarray(0), jnp.asarray(0))
+    x, it, _, _, _, _ = jax.lax.while_loop(cond, body, init)
     return x, it
 
 

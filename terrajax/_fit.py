@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ._equilibrium import _solve_scalar
+from ._equilibrium import _init_vector, _solve_scalar
 from ._logs import Campaign
 from ._params import Rover, Soil
 from ._wheel import DEFAULT_QUADRATURE
@@ -138,53 +138,60 @@ def _soil_of(u, soil, params, kinds):
     return eqx.tree_at(lambda s: tuple(getattr(s, p) for p in params), soil, values)
 
 
-def _residuals(u, soil, rover, data, params, kinds, quadrature):
-    """Whitened residuals (slip, then slip angle) of every run, shape (2·n_runs,)."""
+def _residuals(u, soil, rover, data, params, kinds, quadrature, init_x, has_init):
+    """Whitened residuals (slip, then slip angle) of every run, shape (2·n_runs,), and each
+    condition's solver unknowns (n_conditions, 4) to warm-start the next evaluation from
+    (`init_x`, `has_init` (n_conditions,): the previous ones, and whether they are usable)."""
     s = _soil_of(u, soil, params, kinds)
     mass, slope, roll, index, slip, slip_angle, sigma_s, sigma_b = data
 
-    def one(mi, ai, pi):
+    def one(mi, ai, pi, x0, has):
         r = eqx.tree_at(lambda rv: rv.mass, rover, mi)
-        return _solve_scalar(r, s, ai, pi, jnp.zeros(4, ai.dtype), jnp.asarray(False),
-                             quadrature, 40, 1e-10)
+        eq = _solve_scalar(r, s, ai, pi, x0, has, quadrature, 40, 1e-10)
+        return eq, jax.lax.stop_gradient(_init_vector(eq, r, pi))
 
-    eq = jax.vmap(one)(mass, slope, roll)
-    return jnp.concatenate([(eq.slip[index] - slip) / sigma_s,
-                            (eq.slip_angle[index] - slip_angle) / sigma_b])
+    eq, x = jax.vmap(one)(mass, slope, roll, init_x, has_init)
+    residuals = jnp.concatenate([(eq.slip[index] - slip) / sigma_s,
+                                 (eq.slip_angle[index] - slip_angle) / sigma_b])
+    return residuals, x
 
 
-def _objective(u, soil, rover, data, params, kinds, robust, quadrature):
-    """(loss, gradient, residuals, Jacobian of the residuals) of one start, all from one
-    forward-mode pass: with a handful of parameters this is cheaper than reverse mode through
-    the implicit solve, and the Jacobian also gives the covariance (one compilation)."""
+def _objective(u, soil, rover, data, params, kinds, robust, quadrature, init_x, has_init):
+    """(loss, gradient, residuals, Jacobian of the residuals, solver unknowns) of one start,
+    all from one forward-mode pass: with a handful of parameters this is cheaper than reverse
+    mode through the implicit solve, and the Jacobian also gives the covariance (one
+    compilation). The equilibria start from `init_x` where `has_init` (a previous evaluation
+    nearby: fewer Newton iterations, the same root)."""
 
-    def with_value(x):
-        r = _residuals(x, soil, rover, data, params, kinds, quadrature)
-        return r, r
+    def with_value(v):
+        r, x = _residuals(v, soil, rover, data, params, kinds, quadrature, init_x, has_init)
+        return r, (r, x)
 
-    jac, r = jax.jacfwd(with_value, has_aux=True)(u)
+    jac, (r, x) = jax.jacfwd(with_value, has_aux=True)(u)
     # NaN residuals (a condition without equilibrium at these parameters) make the loss large
     # but finite, so the line search backs off instead of failing.
     finite = jnp.isfinite(r) & jnp.all(jnp.isfinite(jac), axis=1)
     r = jnp.where(finite, r, 1e3)
     jac = jnp.where(finite[:, None], jac, 0.0)
     if robust:
-        return jnp.sum(jnp.log1p(r * r)), jac.T @ (2.0 * r / (1.0 + r * r)), r, jac
-    return 0.5 * jnp.sum(r * r), jac.T @ r, r, jac
+        return jnp.sum(jnp.log1p(r * r)), jac.T @ (2.0 * r / (1.0 + r * r)), r, jac, x
+    return 0.5 * jnp.sum(r * r), jac.T @ r, r, jac, x
 
 
 @eqx.filter_jit
-def _evaluate_starts(u, soil, rover, data, params, kinds, robust, quadrature):
-    """`_objective` for every start (rows of `u`); compiled once per problem shape, so
-    repeated fits (coverage studies, design checks) reuse it."""
-    return jax.vmap(lambda x: _objective(x, soil, rover, data, params, kinds, robust,
-                                         quadrature))(u)
+def _evaluate_starts(u, soil, rover, data, params, kinds, robust, quadrature, init_x):
+    """`_objective` for every start (rows of `u`), warm-started from `init_x` (starts,
+    n_conditions, 4) where finite; compiled once per problem shape, so repeated fits
+    (coverage studies, design checks) reuse it."""
+    has_init = jnp.all(jnp.isfinite(init_x), axis=-1)
+    return jax.vmap(lambda v, x0, has: _objective(v, soil, rover, data, params, kinds, robust,
+                                                  quadrature, x0, has))(u, init_x, has_init)
 
 
 def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rover | None = None,
         *, robust: bool = False, starts: int = 3, method: str = "gauss-newton",
         max_steps: int = 200, gtol: float = 1e-6,
-        xtol: float = 1e-9, seed: int = 0, quadrature=DEFAULT_QUADRATURE,
+        xtol: float = 1e-9, ftol: float = 1e-10, seed: int = 0, quadrature=DEFAULT_QUADRATURE,
         progress=None) -> FitResult:
     """Fit `params` (fields of `soil`) to the measured slip ratio and slip angle of `campaign`.
 
@@ -200,7 +207,9 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
             coming through the implicit equilibrium) or "lbfgs" (optax's L-BFGS directions).
             Both use a backtracking line search on the loss.
         max_steps: iterations at most; stops when the gradient's max norm (in the
-            unconstrained coordinates) is below `gtol` or the step below `xtol`.
+            unconstrained coordinates) is below `gtol`, the step below `xtol`, or the decrease
+            the step's quadratic model predicts below `ftol` times the loss (there the loss's
+            own numerical noise, from the equilibrium's tolerance, is as large as the gain).
         progress: optional callback(iteration, max_steps, best_loss).
 
     Returns:
@@ -270,12 +279,15 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
     # default, or optax's L-BFGS; the step length by backtracking on the loss, done here so
     # that one compiled function (loss, gradient and Jacobian of every start) serves the fit.
     optimizer = optax.lbfgs(learning_rate=1.0, linesearch=None)
-    def evaluate(x):
-        return _evaluate_starts(x, soil, rover, data, params, kinds, robust, quadrature)
+    def evaluate(v, init_x):
+        # A trial point starts its equilibria from those of the point it steps from.
+        return _evaluate_starts(v, soil, rover, data, params, kinds, robust, quadrature,
+                                jnp.asarray(init_x))
 
     direction = jax.jit(jax.vmap(lambda g, st, x: optimizer.update(g, st, x)))
     state = jax.vmap(optimizer.init)(u)
-    value, grad, r_now, j_now = (np.array(v) for v in evaluate(u))
+    x_now = np.full((len(u), len(cond), 4), np.nan)
+    value, grad, r_now, j_now, x_now = (np.array(v) for v in evaluate(u, x_now))
     u = np.array(u)
     damping = np.full(len(u), 1e-3)
     history, code, it = [], MAX_STEPS_REACHED, 0
@@ -300,16 +312,18 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         bad = ~(slope_dir < 0)
         updates[bad] = -grad[bad] / np.maximum(np.abs(grad[bad]).max(axis=1, keepdims=True), 1.0)
         slope_dir = np.sum(updates * grad, axis=1)
+        predicted_gain = -0.5 * slope_dir  # of the quadratic model, at the full step
         t = np.ones(len(u))
         accepted = np.zeros(len(u), bool)
         cand_value, cand_grad, cand = value.copy(), grad.copy(), u.copy()
-        cand_r, cand_j = r_now.copy(), j_now.copy()
+        cand_r, cand_j, cand_x = r_now.copy(), j_now.copy(), x_now.copy()
         for _ in range(12):
             trial = u + t[:, None] * updates
-            v_t, g_t, r_t, j_t = (np.array(x) for x in evaluate(jnp.asarray(trial)))
+            v_t, g_t, r_t, j_t, x_t = (np.array(x) for x in evaluate(jnp.asarray(trial),
+                                                                     x_now))
             ok = np.isfinite(v_t) & (v_t <= value + 1e-4 * t * slope_dir) & ~accepted & active
             cand[ok], cand_value[ok], cand_grad[ok] = trial[ok], v_t[ok], g_t[ok]
-            cand_r[ok], cand_j[ok] = r_t[ok], j_t[ok]
+            cand_r[ok], cand_j[ok], cand_x[ok] = r_t[ok], j_t[ok], x_t[ok]
             accepted |= ok
             if np.all(accepted | ~active):
                 break
@@ -322,6 +336,7 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
             lambda new, old, keep=accepted: jnp.where(
                 keep.reshape((-1,) + (1,) * (new.ndim - 1)), new, old), new_state, state)
         u, value, grad, r_now, j_now = cand, cand_value, cand_grad, cand_r, cand_j
+        x_now = cand_x
         best = int(np.nanargmin(np.where(np.isfinite(value), value, np.inf)))
         history.append(float(value[best]))
         if progress is not None:
@@ -330,13 +345,13 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         # tries again; it ends the start only once the damping is at its ceiling.
         stuck = ~accepted & ((damping >= 1e6) | (method == "lbfgs"))
         converged = (np.max(np.abs(grad), axis=1) < gtol) | (accepted & (step_size < xtol)) | \
-            stuck
+            stuck | (predicted_gain < ftol * np.maximum(np.abs(value), 1e-300))
         active &= ~converged
         if not np.any(active):
             code = CONVERGED
             break
     u = jnp.asarray(u)
-    final, _, res_all, jac_all = (np.asarray(x) for x in evaluate(u))
+    final, res_all, jac_all = value, r_now, j_now  # of the accepted points
     best = int(np.nanargmin(np.where(np.isfinite(final), final, np.inf)))
     u_best = u[best]
     fitted_soil = _soil_of(u_best, soil, params, kinds)
