@@ -18,6 +18,7 @@ import jax.numpy as jnp
 
 from ._params import Soil, Wheel
 from ._quadrature import Quadrature, map_nodes
+from ._trig import sincos
 
 #: Regularisation of the slip-velocity magnitude |v|/(rω) in the shear direction (Eq. 20–23):
 #: the direction is (vjt, vjl)/√(vjt² + vjl² + eps²).
@@ -99,16 +100,19 @@ def stresses(soil: Soil, wheel: Wheel, theta, local_sinkage, slip, slip_angle, p
                          theta)
     safe_plate = jnp.where(plate_width > 0, plate_width, 1.0)
     modulus = soil.c * soil.kc + soil.rho * soil.gravity * safe_plate * soil.kphi
-    sigma = modulus * safe_power(r / safe_plate, soil.n) * safe_power(
-        jnp.cos(theta_eq) - jnp.cos(theta_f), soil.n)
+    # sincos: fusible polynomials, several times faster than XLA's sin and cos (_trig.py).
+    sin_f, cos_f = sincos(theta_f)
+    sin_t, cos_t = sincos(theta)
+    cos_eq = jnp.where(rear, sincos(theta_eq)[1], cos_t)
+    sigma = modulus * safe_power(r / safe_plate, soil.n) * safe_power(cos_eq - cos_f, soil.n)
     # Janosi shear with the Wong–Chiang direction (Eq. 19–25).
     one_minus_s = 1.0 - slip
     tan_b = jnp.tan(slip_angle)
-    j_t = r * ((theta_f - theta) - one_minus_s * (jnp.sin(theta_f) - jnp.sin(theta)))
+    j_t = r * ((theta_f - theta) - one_minus_s * (sin_f - sin_t))
     j_l = -r * one_minus_s * (theta_f - theta) * tan_b
     j = safe_norm(j_t, j_l)
     tau = (soil.c + sigma * jnp.tan(soil.phi)) * (1.0 - jnp.exp(-j / soil.k))
-    v_t = 1.0 - one_minus_s * jnp.cos(theta)
+    v_t = 1.0 - one_minus_s * cos_t
     v_l = -one_minus_s * tan_b * jnp.ones_like(theta)
     # Regularised direction: where the slip velocity vanishes (s ≤ 0, β = 0) the Wong–Chiang
     # direction is a sign function, Fy jumps at β = 0 and Fx grows like √(−s) below s = 0, so
@@ -143,7 +147,7 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
     theta = jnp.concatenate([back, middle, front], axis=-1)
     w_theta = jnp.concatenate([w_back, w_middle, w_front], axis=-1)
     sigma, tau_t, tau_l = stresses(soil, wheel, theta, h[:, None], slip, slip_angle, plate)
-    cos_t, sin_t = jnp.cos(theta), jnp.sin(theta)
+    sin_t, cos_t = sincos(theta)  # the same as inside `stresses`: XLA computes it once
     weights = r * w_y[:, None] * w_theta
     # Materialise the stresses once: without the barrier XLA fuses the whole stress computation
     # into each of the three reductions and evaluates it three times.

@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from ._params import Soil, as_float_array
+from ._trig import sincos
 
 __all__ = ["wall_resistance", "wedge_factors", "wedge_validity", "VALIDITY_LIMIT"]
 
@@ -44,20 +45,54 @@ def wedge_factors(mu, wall_angle, surface_angle, phi, delta, sign, pile):
     at the repose angle φ rising from the failure plane's exit back to the wall).
     Returns dimensionless factors: `P = ρ·g·H²·Nρ + c·H·Nc + ca·H·Nca`.
     """
-    wall, surf = wall_angle, surface_angle
-    cos_w = jnp.cos(wall)
-    sin_gap = jnp.sin(mu - surf)  # > 0 on the admissible interval
-    psi = mu + sign * phi
-    denom = jnp.cos(psi - wall + sign * delta)
-    wall_len = 1.0 / cos_w  # per unit H
-    plane_len = jnp.cos(wall - surf) / (cos_w * sin_gap)  # per unit H
-    area = 0.5 * jnp.cos(wall - surf) * jnp.cos(mu - wall) / (cos_w**2 * sin_gap)
-    pile_ratio = jnp.cos(mu - wall) * jnp.sin(surf + phi) / (jnp.cos(wall + phi) * sin_gap)
-    area = area * (1.0 + pile * pile_ratio)
-    n_rho = area * jnp.sin(psi) / denom
-    n_c = sign * jnp.cos(phi) * plane_len / denom
-    n_ca = sign * jnp.sin(psi - wall) * wall_len / denom
-    return n_rho, n_c, n_ca
+    face = _WedgeFace.of(wall_angle, surface_angle, phi, delta, sign, pile)
+    sin_mu, cos_mu = sincos(mu)
+    return face.factors(cos_mu, sin_mu)
+
+
+class _WedgeFace:
+    """The µ-independent part of `wedge_factors` for one face.
+
+    Every angle of the wedge is µ plus a constant of the face (µ − β, µ − θw, µ + sign·φ,
+    ...), so by the angle-addition formulas the factors at any µ need only cos µ and sin µ:
+    the grid search and the polishing stencils (µ ± h from cos h, sin h) then cost two
+    transcendentals per trial µ instead of five.
+    """
+
+    def __init__(self, cos_wall, cos_wall_surf, sin_phi_signed, cos_phi, pile_coefficient,
+                 gap, denom, lever, wall_lever, sign):
+        self.cos_wall, self.cos_wall_surf = cos_wall, cos_wall_surf
+        self.sin_phi_signed, self.cos_phi = sin_phi_signed, cos_phi
+        self.pile_coefficient, self.sign = pile_coefficient, sign
+        # (cos a, sin a) of the offsets a: sin(µ − β), cos(µ + sign·(φ + δ) − θw),
+        # cos(µ − θw), sin(µ + sign·φ − θw)
+        self.gap, self.denom, self.lever, self.wall_lever = gap, denom, lever, wall_lever
+
+    @classmethod
+    def of(cls, wall, surf, phi, delta, sign, pile):
+        def cs(a):
+            return jnp.cos(a), jnp.sin(a)
+
+        pile_coefficient = pile * jnp.sin(surf + phi) / jnp.cos(wall + phi)
+        return cls(jnp.cos(wall), jnp.cos(wall - surf), sign * jnp.sin(phi), jnp.cos(phi),
+                   pile_coefficient, cs(surf), cs(sign * (phi + delta) - wall), cs(wall),
+                   cs(sign * phi - wall), sign)
+
+    def factors(self, cos_mu, sin_mu):
+        """(Nρ, Nc, Nca) at the µ whose cosine and sine are given (broadcasting)."""
+        sin_gap = sin_mu * self.gap[0] - cos_mu * self.gap[1]  # sin(µ − β) > 0
+        denom = cos_mu * self.denom[0] - sin_mu * self.denom[1]  # cos(ψ − θw + sign·δ)
+        cos_mu_wall = cos_mu * self.lever[0] + sin_mu * self.lever[1]  # cos(µ − θw)
+        sin_psi = sin_mu * self.cos_phi + cos_mu * self.sin_phi_signed  # sin ψ, ψ = µ + sign·φ
+        sin_psi_wall = sin_mu * self.wall_lever[0] + cos_mu * self.wall_lever[1]  # sin(ψ − θw)
+        inv_gap, inv_denom = 1.0 / sin_gap, 1.0 / denom
+        plane_len = self.cos_wall_surf * inv_gap / self.cos_wall  # per unit H
+        area = 0.5 * self.cos_wall_surf * cos_mu_wall * inv_gap / self.cos_wall**2
+        area = area * (1.0 + self.pile_coefficient * cos_mu_wall * inv_gap)
+        n_rho = area * sin_psi * inv_denom
+        n_c = self.sign * self.cos_phi * plane_len * inv_denom
+        n_ca = self.sign * sin_psi_wall * inv_denom / self.cos_wall
+        return n_rho, n_c, n_ca
 
 
 def _mu_interval(wall, surf, phi, delta, sign):
@@ -102,11 +137,12 @@ def _face_delta(wall, surf, soil, sign):
     return jnp.where(sign > 0, _saturated_delta(wall, surf, soil.phi, soil.delta), soil.delta)
 
 
-def _objective(mu, depth, wall, surf, soil, delta, sign, pile):
-    """sign·P at failure-plane angle `mu`: minimised for passive, maximised P for active."""
-    n_rho, n_c, n_ca = wedge_factors(mu, wall, surf, soil.phi, delta, sign, pile)
+def _objective(face, cos_mu, sin_mu, depth, soil):
+    """sign·P at the failure-plane angle of (cos µ, sin µ): minimised for passive, maximised
+    P for active."""
+    n_rho, n_c, n_ca = face.factors(cos_mu, sin_mu)
     total = soil.rho * soil.gravity * depth**2 * n_rho + depth * (soil.c * n_c + soil.ca * n_ca)
-    return sign * total
+    return face.sign * total
 
 
 def _optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
@@ -125,11 +161,13 @@ def _optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
     lo, hi, degenerate = _mu_interval(wall_sg, surf_sg, soil_sg.phi, delta_eff, sign)
     step = (hi - lo) / n_mu
     grid = lo + step * (jnp.arange(n_mu) + 0.5)
+    face_sg = _WedgeFace.of(wall_sg, surf_sg, soil_sg.phi, delta_eff, sign, pile)
 
-    def search_objective(mu, h):
-        return _objective(mu, h, wall_sg, surf_sg, soil_sg, delta_eff, sign, pile)
+    def search_objective(cos_mu, sin_mu, h):
+        return _objective(face_sg, cos_mu, sin_mu, h, soil_sg)
 
-    values = search_objective(grid[None, :], depth_sg[:, None])
+    sin_grid, cos_grid = sincos(grid)
+    values = search_objective(cos_grid[None, :], sin_grid[None, :], depth_sg[:, None])
     best = jnp.clip(jnp.argmin(values, axis=1), 1, n_mu - 2)
     f_prev, f_mid, f_next = (jnp.take_along_axis(values, (best + k)[:, None], axis=1)[:, 0]
                              for k in (-1, 0, 1))
@@ -142,19 +180,25 @@ def _optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
 
     # Polish: parabolic steps on ever finer three-point stencils (no nested autodiff, so the
     # compiled model stays small); each shrinks the µ error by about the stencil ratio cubed.
+    # The stencil's outer points come from cos µ, sin µ by angle addition.
     spacing = step
     for _ in range(n_refine):
         spacing = 0.25 * spacing
-        f_lo = search_objective(mu - spacing, depth_sg)
-        f_0 = search_objective(mu, depth_sg)
-        f_hi = search_objective(mu + spacing, depth_sg)
+        sin_mu, cos_mu = sincos(mu)
+        sin_h, cos_h = jnp.sin(spacing), jnp.cos(spacing)
+        f_lo = search_objective(cos_mu * cos_h + sin_mu * sin_h, sin_mu * cos_h - cos_mu * sin_h,
+                                depth_sg)
+        f_0 = search_objective(cos_mu, sin_mu, depth_sg)
+        f_hi = search_objective(cos_mu * cos_h - sin_mu * sin_h, sin_mu * cos_h + cos_mu * sin_h,
+                                depth_sg)
         curvature = f_lo - 2.0 * f_0 + f_hi
         convex = curvature > 0
         shift = jnp.where(convex, 0.5 * (f_lo - f_hi) / jnp.where(convex, curvature, 1.0), 0.0)
         mu = jnp.clip(mu + jnp.clip(shift, -2.0, 2.0) * spacing, bracket_lo, bracket_hi)
     mu = sg(mu)
-    resistance = sign * _objective(mu, depth, wall, surf, soil,
-                                   _face_delta(wall, surf, soil, sign), sign, pile)
+    face = _WedgeFace.of(wall, surf, soil.phi, _face_delta(wall, surf, soil, sign), sign, pile)
+    sin_mu, cos_mu = sincos(mu)
+    resistance = sign * _objective(face, cos_mu, sin_mu, depth, soil)
     # Active pressure never pulls on the wall (cohesion can make the formula negative).
     resistance = jnp.where(sign > 0, resistance, jnp.maximum(resistance, 0.0))
     return resistance, mu, degenerate

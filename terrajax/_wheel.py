@@ -17,6 +17,7 @@ from ._contact import bottom_forces_scalar, contact_geometry, entry_angle, stres
 from ._params import Soil, Wheel, _concrete, as_float_array
 from ._quadrature import Quadrature, map_nodes
 from ._sidewall import VALIDITY_LIMIT, _optimal_resistance, wedge_validity
+from ._trig import cos
 
 __all__ = ["ContactForces", "contact_forces", "wheel_forces", "bottom_forces",
            "sidewall_forces", "stress_field", "StressField", "sinkage_for_load"]
@@ -54,12 +55,13 @@ def _face_force(soil, wheel, edge_sinkage, wall_angle, surface_angle, sign, quad
     r = wheel.radius
     theta_face = entry_angle(edge_sinkage, r)
     theta, weights = map_nodes(quadrature.n_wall, -theta_face, theta_face)
-    depth = r * (jnp.cos(theta) - jnp.cos(theta_face)) * jnp.cos(wall_angle)
+    cos_theta = cos(theta)
+    depth = r * (cos_theta - jnp.cos(theta_face)) * jnp.cos(wall_angle)
     depth = jnp.maximum(depth, 0.0)
     pile = jnp.where(sign > 0, 1.0, 0.0)
     pressure, _, degenerate = _optimal_resistance(depth, wall_angle, surface_angle, soil, sign,
                                                   pile, quadrature.n_mu, quadrature.n_refine)
-    force = jnp.sum(weights * pressure * r * jnp.cos(theta))
+    force = jnp.sum(weights * pressure * r * cos_theta)
     return force, degenerate & (edge_sinkage > 0)
 
 
