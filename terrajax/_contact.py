@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from ._params import Soil, Wheel
-from ._quadrature import Quadrature, map_nodes
+from ._quadrature import Quadrature, map_nodes, map_nodes_piecewise
 from ._trig import sincos
 
 #: Regularisation of the slip-velocity magnitude |v|/(rω) in the shear direction (Eq. 20–23):
@@ -29,18 +29,22 @@ __all__ = ["SLIP_SPEED_EPS", "contact_geometry", "stresses", "bottom_forces_scal
            "entry_angle", "slice_angles"]
 
 
+# The guards below clamp instead of selecting: a select after a transcendental costs XLA's CPU
+# loops several ns per element (measured), a clamp almost nothing.
+
+
 def safe_norm(a, b):
-    """√(a² + b²) with a finite (zero) gradient where a = b = 0."""
+    """√(a² + b²), clamped below at √tiny (1.5e-154 in float64, where it is 0) so that the
+    gradient is finite (zero) where a = b = 0."""
     sq = a * a + b * b
-    positive = sq > 0
-    return jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1.0)), 0.0)
+    return jnp.sqrt(jnp.maximum(sq, jnp.finfo(sq.dtype).tiny))
 
 
 def safe_power(x, n):
-    """x**n for x ≥ 0 (clamped), with finite gradients at x = 0."""
-    positive = x > 0
-    safe = jnp.where(positive, x, 1.0)
-    return jnp.where(positive, jnp.exp(n * jnp.log(safe)), 0.0)
+    """x**n for x ≥ 0, with x clamped below at the smallest normal number (so x ≤ 0 gives
+    tiny**n, below 1e-150 in float64 for n ≥ 0.5) and finite (zero) gradients there."""
+    x = jnp.asarray(x)
+    return jnp.exp(n * jnp.log(jnp.maximum(x, jnp.finfo(x.dtype).tiny)))
 
 
 def entry_angle(sinkage, radius):
@@ -91,6 +95,17 @@ def stresses(soil: Soil, wheel: Wheel, theta, local_sinkage, slip, slip_angle, p
     `local_sinkage` is h'(y) of the slice [m]; `plate_width` is lw [m]. Arguments broadcast.
     Outside [θr, θf] of the slice the stresses are zero.
     """
+    sigma, shear_per_speed, v_t, v_l = _stress_parts(soil, wheel, theta, local_sinkage, slip,
+                                                     slip_angle, plate_width)
+    return sigma, shear_per_speed * v_t, shear_per_speed * v_l
+
+
+def _stress_parts(soil, wheel, theta, local_sinkage, slip, slip_angle, plate_width,
+                  mask_outside=True):
+    """(σ [Pa], τ/|v| [Pa], v_t, v_l [-]): τt = τ/|v|·v_t and τl = τ/|v|·v_l, with v_l a
+    constant of the wheel state (the integrals use it so). `mask_outside` False skips zeroing
+    the stresses outside [θr, θf]: for quadrature nodes, which lie inside by construction
+    (and carry zero weight where the slice has no contact), the select is wasted time."""
     r = wheel.radius
     theta_f, theta_r, theta_m = slice_angles(soil, wheel, local_sinkage, slip)
     span = theta_m - theta_r
@@ -103,7 +118,7 @@ def stresses(soil: Soil, wheel: Wheel, theta, local_sinkage, slip, slip_angle, p
     # sincos: fusible polynomials, several times faster than XLA's sin and cos (_trig.py).
     sin_f, cos_f = sincos(theta_f)
     sin_t, cos_t = sincos(theta)
-    cos_eq = jnp.where(rear, sincos(theta_eq)[1], cos_t)
+    cos_eq = sincos(theta_eq)[1]
     sigma = modulus * safe_power(r / safe_plate, soil.n) * safe_power(cos_eq - cos_f, soil.n)
     # Janosi shear with the Wong–Chiang direction (Eq. 19–25).
     one_minus_s = 1.0 - slip
@@ -113,18 +128,21 @@ def stresses(soil: Soil, wheel: Wheel, theta, local_sinkage, slip, slip_angle, p
     j = safe_norm(j_t, j_l)
     tau = (soil.c + sigma * jnp.tan(soil.phi)) * (1.0 - jnp.exp(-j / soil.k))
     v_t = 1.0 - one_minus_s * cos_t
-    v_l = -one_minus_s * tan_b * jnp.ones_like(theta)
+    v_l = -one_minus_s * tan_b
     # Regularised direction: where the slip velocity vanishes (s ≤ 0, β = 0) the Wong–Chiang
     # direction is a sign function, Fy jumps at β = 0 and Fx grows like √(−s) below s = 0, so
     # the equilibrium at ψh = α (s ≈ 0, β = 0) has no smooth root. SLIP_SPEED_EPS (a slip
     # speed of 1 % of rω) smooths it; it changes forces only where |v|/(rω) ≲ 0.05
     # (README, "Deviations from MODEL.md").
     inv_speed = jax.lax.rsqrt(v_t * v_t + v_l * v_l + SLIP_SPEED_EPS**2)
-    in_contact = (theta > theta_r) & (theta < theta_f) & (local_sinkage > 0) & (plate_width > 0)
-    zero = jnp.zeros_like(sigma)
-    sigma = jnp.where(in_contact, sigma, zero)
-    tau = jnp.where(in_contact, tau, zero)
-    return sigma, tau * v_t * inv_speed, tau * v_l * inv_speed
+    shear_per_speed = tau * inv_speed
+    if mask_outside:
+        in_contact = (theta > theta_r) & (theta < theta_f) & (local_sinkage > 0) & \
+            (plate_width > 0)
+        zero = jnp.zeros_like(sigma)
+        sigma = jnp.where(in_contact, sigma, zero)
+        shear_per_speed = jnp.where(in_contact, shear_per_speed, zero)
+    return sigma, shear_per_speed, v_t, v_l
 
 
 def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_angle,
@@ -141,19 +159,18 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
     # Three smooth pieces: [θr, 0], [0, θm], [θm, θf]. σ has a kink at θm; at low slip the
     # tangential slip velocity 1 − (1 − s)·cosθ is smallest at θ = 0, where the shear
     # direction ramps sharply, so θ = 0 is a piece boundary too (Gauss nodes cluster there).
-    front, w_front = map_nodes(quadrature.n_theta, theta_m, theta_f)  # (n_y, n_theta)
-    middle, w_middle = map_nodes(quadrature.n_theta, jnp.zeros_like(theta_m), theta_m)
-    back, w_back = map_nodes(quadrature.n_theta, theta_r, jnp.zeros_like(theta_r))
-    theta = jnp.concatenate([back, middle, front], axis=-1)
-    w_theta = jnp.concatenate([w_back, w_middle, w_front], axis=-1)
-    sigma, tau_t, tau_l = stresses(soil, wheel, theta, h[:, None], slip, slip_angle, plate)
-    sin_t, cos_t = sincos(theta)  # the same as inside `stresses`: XLA computes it once
+    theta, w_theta = map_nodes_piecewise(  # (n_y, 3·n_theta)
+        quadrature.n_theta, (theta_r, jnp.zeros_like(theta_r), theta_m, theta_f))
+    sigma, shear_per_speed, _, v_l = _stress_parts(soil, wheel, theta, h[:, None], slip,
+                                                   slip_angle, plate, mask_outside=False)
     weights = r * w_y[:, None] * w_theta
-    # Materialise the stresses once: without the barrier XLA fuses the whole stress computation
-    # into each of the three reductions and evaluates it three times.
-    sigma, tau_t, tau_l, cos_t, sin_t = jax.lax.optimization_barrier(
-        (sigma, tau_t, tau_l, cos_t, sin_t))
-    fx = jnp.sum(weights * (tau_t * cos_t - sigma * sin_t))
-    fy = jnp.sum(weights * tau_l)
-    fz = jnp.sum(weights * (tau_t * sin_t + sigma * cos_t))
-    return jnp.stack([fx, fy, fz]), y_hi - y_lo, plate
+    # Materialise the two expensive fields once: without the barrier XLA fuses the whole
+    # stress computation into each reduction and evaluates it again for each. The rest
+    # (sin, cos, v_t) is cheap to recompute, and Fx + i·Fz = Σ w·(τt + i·σ)·e^{iθ} is one
+    # complex reduction, so the fields are read twice, not three times.
+    sigma, shear_per_speed = jax.lax.optimization_barrier((sigma, shear_per_speed))
+    sin_t, cos_t = sincos(theta)
+    tau_t = shear_per_speed * (1.0 - (1.0 - slip) * cos_t)
+    fx_fz = jnp.sum(jnp.ravel(weights * (tau_t + 1j * sigma) * (cos_t + 1j * sin_t)))
+    fy = v_l * jnp.sum(jnp.ravel(weights * shear_per_speed))
+    return jnp.stack([jnp.real(fx_fz), fy, jnp.imag(fx_fz)]), y_hi - y_lo, plate
