@@ -157,7 +157,7 @@ def _initial_guess(rover, soil, slope, roll):
 
 _STALL_PATIENCE = 6  # iterations without a 10 % drop of ‖F‖₂ before giving up
 _PIN_PATIENCE = 4  # consecutive iterations whose step the bounds cut before giving up
-_LINE_SEARCH_STEPS = 8
+_LINE_SEARCH_STEPS = 4  # trial steps 1, 1/2, 1/4, 1/8; under vmap every element pays the most any needs
 
 
 _STEP_LIMITS = (1.0, 1.0, 0.3, 0.3)  # log sinkage, log sinkage, s, β
