@@ -157,27 +157,39 @@ def _initial_guess(rover, soil, slope, roll):
 
 _STALL_PATIENCE = 6  # iterations without a 10 % drop of ‖F‖₂ before giving up
 _PIN_PATIENCE = 4  # consecutive iterations whose step the bounds cut before giving up
-_LINE_SEARCH_STEPS = 4  # trial steps 1, 1/2, 1/4, 1/8; under vmap every element pays the most any needs
+# Trial steps 1, 1/2, 1/4, 1/8: converging conditions need no more, and under vmap every
+# element pays for the most that any element takes.
+_LINE_SEARCH_STEPS = 4
 
 
 _STEP_LIMITS = (1.0, 1.0, 0.3, 0.3)  # log sinkage, log sinkage, s, β
 
 
-def _newton(fn, x0, max_steps, tol, active=True, project=None, step_limits=_STEP_LIMITS):
-    """Damped Newton with backtracking on ‖F‖₂ and projection onto the bounds.
+def _newton_init(x0, active=True):
+    """The state of `_newton_run` before its first iteration: (x, iterations, done, best
+    ‖F‖₂, iterations without progress, iterations cut by the bounds)."""
+    return (x0, jnp.asarray(0), ~jnp.asarray(active), jnp.asarray(jnp.inf, x0.dtype),
+            jnp.asarray(0), jnp.asarray(0))
+
+
+def _newton_run(fn, state, max_steps, tol, budget=None, project=None,
+                step_limits=_STEP_LIMITS):
+    """Damped Newton with backtracking on ‖F‖₂ and projection onto the bounds, from `state`
+    (`_newton_init`) for at most `budget` more iterations (None: no limit); returns the state,
+    so that a batch can resume its unfinished elements (`_newton_batch`).
 
     Stops when ‖F‖₂ < tol, or when ‖F‖₂ has not dropped by 10 % in `_STALL_PATIENCE`
     iterations, or when the bounds have cut the accepted step `_PIN_PATIENCE` times in a row
     (the iterate creeps along a bound, e.g. s = 0.999, toward a root outside: no root inside;
-    the caller classifies it), or after `max_steps`. Under `vmap`
-    every element pays for the slowest, so giving up early on hopeless elements matters.
-    `active` False returns x0 without iterating (a batched retry where only some elements
-    need it then costs nothing for the others). `project` (default: the bounds of
-    (log h_up, log h_down, s, β)) and `step_limits` (the largest step of each unknown) serve
-    other layouts of the unknowns. Returns (x, iterations).
+    the caller classifies it), or after `max_steps`. Under `vmap` every element pays for the
+    slowest, so giving up early on hopeless elements matters. `project` (default: the bounds
+    of (log h_up, log h_down, s, β)) and `step_limits` (the largest step of each unknown)
+    serve other layouts of the unknowns.
     """
     project = _project if project is None else project
+    x0 = state[0]
     limits = jnp.asarray(step_limits, x0.dtype)
+    first = state[1]
 
     def norm(r):
         # The 2-norm merit: the Newton direction is always a descent direction for it.
@@ -189,7 +201,8 @@ def _newton(fn, x0, max_steps, tol, active=True, project=None, step_limits=_STEP
 
     def cond(state):
         _, it, done, _, _, _ = state
-        return (~done) & (it < max_steps)
+        going = (~done) & (it < max_steps)
+        return going if budget is None else going & (it - first < budget)
 
     def body(state):
         x, it, _, best, stall, pinned = state
@@ -225,10 +238,70 @@ def _newton(fn, x0, max_steps, tol, active=True, project=None, step_limits=_STEP
             (stall >= _STALL_PATIENCE) | (pinned >= _PIN_PATIENCE)
         return x_new, it + 1, done, best, stall, pinned
 
-    init = (x0, jnp.asarray(0), ~jnp.asarray(active), jnp.asarray(jnp.inf, x0.dtype),
-            jnp.asarray(0), jnp.asarray(0))
-    x, it, _, _, _, _ = jax.lax.while_loop(cond, body, init)
-    return x, it
+    return jax.lax.while_loop(cond, body, state)
+
+
+def _newton(fn, x0, max_steps, tol, active=True, project=None, step_limits=_STEP_LIMITS):
+    """`_newton_run` from x0 to the end. `active` False returns x0 without iterating (a
+    batched retry where only some elements need it then costs nothing for the others).
+    Returns (x, iterations)."""
+    state = _newton_run(fn, _newton_init(x0, active), max_steps, tol, None, project,
+                        step_limits)
+    return state[0], state[1]
+
+
+#: Batches up to this size run one vmapped Newton loop; larger ones are compacted (small ones
+#: would gain little and pay a second compiled copy of the loop: cold starts matter there).
+_COMPACT_ABOVE = 256
+#: Iterations every element of a large batch gets before the unfinished ones are compacted
+#: (most conditions converge in 4–6; the mean is 5.5 over the Table-2 range).
+_FIRST_ROUND = 5
+
+
+def _newton_batch(fn, params, guesses, max_steps, tol):
+    """Newton on N independent systems fn(p, x) = 0, p an element of the pytree `params`
+    (leading axis N), from `guesses` (N, d). Returns (x (N, d), iterations (N,)).
+
+    Under `vmap` a while loop runs until its slowest element is done, and every element pays
+    for every iteration. So a large batch gets `_FIRST_ROUND` iterations for all, then rounds
+    in which the (at most N/4) unfinished elements are gathered into a quarter-size batch
+    and iterated to the end, until none is left. Each element follows exactly the iterations
+    it would alone.
+    """
+    n = guesses.shape[0]
+
+    def run(budget):
+        return jax.vmap(lambda p, st: _newton_run(lambda x: fn(p, x), st, max_steps, tol,
+                                                  budget))
+
+    state = jax.vmap(_newton_init)(guesses)
+    if n <= _COMPACT_ABOVE:
+        state = run(None)(params, state)
+        return state[0], state[1]
+    state = run(_FIRST_ROUND)(params, state)
+    size = -(-n // 4)
+
+    def pending(st):
+        return ~st[2] & (st[1] < max_steps)
+
+    def body(st):
+        picked = jnp.argsort(~pending(st), stable=True)[:size]  # unfinished first
+        sub = run(None)(jax.tree_util.tree_map(lambda a: a[picked], params),
+                        jax.tree_util.tree_map(lambda a: a[picked], st))
+        return jax.tree_util.tree_map(lambda a, b: a.at[picked].set(b), st, sub)
+
+    state = jax.lax.while_loop(lambda st: jnp.any(pending(st)), body, state)
+    return state[0], state[1]
+
+
+def _implicit_root(fn, x):
+    """x, a root of fn found elsewhere, with the gradients of the implicit function
+    (`jax.lax.custom_root`; the forward pass returns x as it is)."""
+
+    def tangent_solve(g, y):
+        return jnp.linalg.solve(jax.jacfwd(g)(y), y)
+
+    return jax.lax.custom_root(fn, jax.lax.stop_gradient(x), lambda f, x0: x0, tangent_solve)
 
 
 def _custom_root_solve(fn, guess, max_steps, tol, active, project=None,
@@ -298,6 +371,39 @@ def _solve_scalar(rover, soil, slope, roll, init_x, has_init, quadrature, max_st
     guess = _guess(rover, soil, slope, roll, init_x, has_init)
     x, iterations = _custom_root_solve(fn, guess, max_steps, tol, active)
     return _finish(rover, soil, slope, roll, x, iterations, quadrature, max_steps, tol, grade)
+
+
+def _solve_many(make, shared, batched, init_x, has_init, quadrature, max_steps, tol):
+    """Equilibria of N conditions in one batch; the batched counterpart of `_solve_scalar`.
+
+    `make(shared, b)` gives (rover, soil, slope, roll, grade) of one condition, `b` an element
+    of the pytree `batched` (leading axis N; masses, slopes, rolls, ...) and `shared` what all
+    conditions share (rover, soil, ...). `init_x` (N, 4) and `has_init` (N,) are warm starts.
+    The Newton iterations (`_newton_batch`, compacting the unfinished elements of a large
+    batch) see neither gradient; `_implicit_root` then attaches the implicit gradients with
+    respect to everything in `shared` and `batched`. Returns an `Equilibrium` of leading
+    shape (N,).
+    """
+    shared_sg, batched_sg = jax.lax.stop_gradient((shared, batched))
+
+    def fn(b, x):
+        rover, soil, slope, roll, grade = make(shared_sg, b)
+        return residual(rover, soil, slope, roll, x, quadrature, grade)
+
+    def guess(b, x0, has):
+        rover, soil, slope, roll, _ = make(shared_sg, b)
+        return _guess(rover, soil, slope, roll, x0, has)
+
+    guesses = jax.vmap(guess)(batched_sg, init_x, has_init)
+    x, iterations = _newton_batch(fn, batched_sg, guesses, max_steps, tol)
+
+    def finish(b, x, it):
+        rover, soil, slope, roll, grade = make(shared, b)
+        x = _implicit_root(lambda z: residual(rover, soil, slope, roll, z, quadrature, grade), x)
+        return _finish(rover, soil, slope, roll, x, it.astype(x.dtype), quadrature, max_steps,
+                       tol, grade)
+
+    return jax.vmap(finish)(batched, x, iterations)
 
 
 def _project_axles(z):
@@ -428,13 +534,11 @@ def solve_equilibrium(rover: Rover, soil: Soil, slope, roll, *, grade=None,
 @eqx.filter_jit
 def _solve_batch(rover, soil, slope, roll, init_x, has_init, quadrature, max_steps, tol,
                  grade=None):
-    if grade is None:
-        def one(a, p, x0, has):
-            return _solve_scalar(rover, soil, a, p, x0, has, quadrature, max_steps, tol)
+    def make(shared, b):
+        rv, so = shared
+        a, p, g = b
+        return rv, so, a, p, 0.0 if grade is None else g
 
-        return jax.vmap(one)(slope, roll, init_x, has_init)
-
-    def one_graded(a, p, x0, has, g):
-        return _solve_scalar(rover, soil, a, p, x0, has, quadrature, max_steps, tol, g)
-
-    return jax.vmap(one_graded)(slope, roll, init_x, has_init, grade)
+    grades = jnp.zeros_like(slope) if grade is None else grade
+    return _solve_many(make, (rover, soil), (slope, roll, grades), init_x, has_init,
+                       quadrature, max_steps, tol)

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ._equilibrium import _init_vector, _solve_scalar
+from ._equilibrium import _init_vector, _solve_many
 from ._logs import Campaign
 from ._params import Rover, Soil
 from ._wheel import DEFAULT_QUADRATURE
@@ -145,12 +145,14 @@ def _residuals(u, soil, rover, data, params, kinds, quadrature, init_x, has_init
     s = _soil_of(u, soil, params, kinds)
     mass, slope, roll, index, slip, slip_angle, sigma_s, sigma_b = data
 
-    def one(mi, ai, pi, x0, has):
-        r = eqx.tree_at(lambda rv: rv.mass, rover, mi)
-        eq = _solve_scalar(r, s, ai, pi, x0, has, quadrature, 40, 1e-10)
-        return eq, jax.lax.stop_gradient(_init_vector(eq, r, pi))
+    def make(shared, b):
+        rv, so = shared
+        mi, ai, pi = b
+        return eqx.tree_at(lambda r: r.mass, rv, mi), so, ai, pi, 0.0
 
-    eq, x = jax.vmap(one)(mass, slope, roll, init_x, has_init)
+    eq = _solve_many(make, (rover, s), (mass, slope, roll), init_x, has_init, quadrature, 40,
+                     1e-10)
+    x = jax.lax.stop_gradient(_init_vector(eq, rover, roll))
     residuals = jnp.concatenate([(eq.slip[index] - slip) / sigma_s,
                                  (eq.slip_angle[index] - slip_angle) / sigma_b])
     return residuals, x

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ._equilibrium import Equilibrium, _solve_scalar
+from ._equilibrium import Equilibrium, _solve_many
 from ._params import Rover, Soil
 from ._quadrature import Quadrature
 from ._wheel import DEFAULT_QUADRATURE
@@ -40,12 +40,15 @@ class Sweep(eqx.Module):
 
 @eqx.filter_jit
 def _solve_chunk(rover, soil, slope, roll, mass, quadrature, max_steps, tol):
-    def one(a, p, m):
-        r = eqx.tree_at(lambda rv: rv.mass, rover, m)
-        return _solve_scalar(r, soil, a, p, jnp.zeros(4, a.dtype), jnp.asarray(False),
-                             quadrature, max_steps, tol)
+    def make(shared, b):
+        rv, so = shared
+        a, p, m = b
+        return eqx.tree_at(lambda r: r.mass, rv, m), so, a, p, 0.0
 
-    return jax.vmap(one)(slope, roll, mass)
+    n = slope.shape[0]
+    return _solve_many(make, (rover, soil), (slope, roll, mass),
+                       jnp.zeros((n, 4), slope.dtype), jnp.zeros(n, bool), quadrature,
+                       max_steps, tol)
 
 
 def solve_conditions(rover: Rover, soil: Soil, slope, roll, mass, *,
