@@ -145,6 +145,7 @@ def _stress_parts(soil, wheel, theta, local_sinkage, slip, slip_angle, plate_wid
     return sigma, shear_per_speed, v_t, v_l
 
 
+@jax.jit  # one traced copy for all its uses (see _equilibrium._contact_pair)
 def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_angle,
                          quadrature: Quadrature):
     """Bottom forces (Fxb, Fyb, Fzb) [N] for one scalar wheel state (Eq. 10–13).

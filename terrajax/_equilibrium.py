@@ -99,8 +99,8 @@ def _evaluate(rover, soil, slope, roll, x, quadrature, grade=0.0):
     must then be carried by the drawbar pull, and the rest, W·cos(grade), acts as the weight
     of Eq. 3–8 with cross slope `slope`. With the default 0.0 this is exactly Eq. 8."""
     h_up, h_down, slip, slip_angle = _unpack(x, _half_tilt(rover, roll))
-    pair = jax.vmap(lambda h: _contact_scalar(soil, rover.wheel, h, slip, slip_angle, roll,
-                                              slope, quadrature))(jnp.stack([h_up, h_down]))
+    pair = _contact_pair(soil, rover.wheel, jnp.stack([h_up, h_down]), slip, slip_angle, roll,
+                         slope, quadrature)
     fx, fy, fz = pair.total[:, 0], pair.total[:, 1], pair.total[:, 2]
     weight = rover.mass * soil.gravity
     w_up, w_down = rover.wheel_loads(slope, soil.gravity)
@@ -116,6 +116,15 @@ def _evaluate(rover, soil, slope, roll, x, quadrature, grade=0.0):
         (2.0 * (fy[0] + fy[1]) - across * weight * jnp.sin(eff)) / weight,
     ])
     return res, pair
+
+
+@jax.jit
+def _contact_pair(soil, wheel, sinkages, slip, slip_angle, roll, slope, quadrature):
+    """Both wheels of a side (sinkages (2,)) through one vmapped model. Jitted: every use
+    (the Newton step's Jacobian, the line search, the final forces) then shares one traced
+    model instead of tracing it anew (tracing took 4 s of the CLI sweep's cold start)."""
+    return jax.vmap(lambda h: _contact_scalar(soil, wheel, h, slip, slip_angle, roll, slope,
+                                              quadrature))(sinkages)
 
 
 def _half_tilt(rover, roll):

@@ -36,7 +36,7 @@ def _horner(coefficients, r2):
 
 
 @jax.custom_jvp
-def sincos(x):
+def _sincos(x):
     """(sin x, cos x) for a real array x [rad], as fusible polynomials."""
     x = jnp.asarray(x)
     if x.dtype == jnp.float32:
@@ -57,11 +57,16 @@ def sincos(x):
     return sin_x, cos_x
 
 
-@sincos.defjvp
+@_sincos.defjvp
 def _sincos_jvp(primals, tangents):
     (x,), (dx,) = primals, tangents
-    s, c = sincos(x)
+    s, c = _sincos(x)
     return (s, c), (c * dx, -s * dx)
+
+
+#: Jitted, so that a model tracing it many times (and transforming it: jvp, vmap) handles one
+#: cached equation per use instead of the polynomials' forty (XLA inlines it when compiling).
+sincos = jax.jit(_sincos)
 
 
 def sin(x):

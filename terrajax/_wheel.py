@@ -50,6 +50,7 @@ class ContactForces(eqx.Module):
     wall_valid: jax.Array
 
 
+@jax.jit  # one traced copy for all its uses (see _equilibrium._contact_pair)
 def _face_force(soil, wheel, edge_sinkage, wall_angle, surface_angle, sign, quadrature):
     """Force of one sidewall face [N]: ∫ P(H(θ))·r·cosθ dθ over the submerged chord (Eq. 28)."""
     r = wheel.radius
