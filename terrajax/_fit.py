@@ -315,19 +315,23 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         updates[bad] = -grad[bad] / np.maximum(np.abs(grad[bad]).max(axis=1, keepdims=True), 1.0)
         slope_dir = np.sum(updates * grad, axis=1)
         predicted_gain = -0.5 * slope_dir  # of the quadratic model, at the full step
+        # Where the model predicts less gain than the loss's noise, stop without searching.
+        settled = active & (predicted_gain < ftol * np.maximum(np.abs(value), 1e-300))
+        searching = active & ~settled
         t = np.ones(len(u))
         accepted = np.zeros(len(u), bool)
         cand_value, cand_grad, cand = value.copy(), grad.copy(), u.copy()
         cand_r, cand_j, cand_x = r_now.copy(), j_now.copy(), x_now.copy()
-        for _ in range(12):
+        for _ in range(12 if np.any(searching) else 0):
             trial = u + t[:, None] * updates
             v_t, g_t, r_t, j_t, x_t = (np.array(x) for x in evaluate(jnp.asarray(trial),
                                                                      x_now))
-            ok = np.isfinite(v_t) & (v_t <= value + 1e-4 * t * slope_dir) & ~accepted & active
+            ok = np.isfinite(v_t) & (v_t <= value + 1e-4 * t * slope_dir) & ~accepted & \
+                searching
             cand[ok], cand_value[ok], cand_grad[ok] = trial[ok], v_t[ok], g_t[ok]
             cand_r[ok], cand_j[ok], cand_x[ok] = r_t[ok], j_t[ok], x_t[ok]
             accepted |= ok
-            if np.all(accepted | ~active):
+            if np.all(accepted | ~searching):
                 break
             t = np.where(accepted, t, 0.5 * t)
         # Marquardt's rule: trust the Gauss–Newton model more after a full step, less after a cut.
@@ -347,7 +351,7 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         # tries again; it ends the start only once the damping is at its ceiling.
         stuck = ~accepted & ((damping >= 1e6) | (method == "lbfgs"))
         converged = (np.max(np.abs(grad), axis=1) < gtol) | (accepted & (step_size < xtol)) | \
-            stuck | (predicted_gain < ftol * np.maximum(np.abs(value), 1e-300))
+            stuck | settled
         active &= ~converged
         if not np.any(active):
             code = CONVERGED
