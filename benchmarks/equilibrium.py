@@ -65,7 +65,24 @@ def scipy_baseline(conditions, guess_fn):
     return results
 
 
+def cold_start():
+    """`terrajax sweep` in a fresh process, first with an empty compilation cache, then with
+    it filled; run before this process imports JAX, so that nothing else runs beside it."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as out:
+        env = dict(os.environ, TERRAJAX_CACHE_DIR=cache)
+        times = []
+        for _ in range(2):
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "terrajax.cli", "sweep", "--out", out],
+                           check=True, capture_output=True, env=env)
+            times.append(time.perf_counter() - t0)
+    return times
+
+
 def main():
+    times = cold_start()
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -139,28 +156,12 @@ def main():
           f"fields {t_grad * 1000:.1f} ms = {t_grad / t_fwd:.2f}x forward; full Jacobian of the "
           f"20 slips {t_jac * 1000:.1f} ms = {t_jac / t_fwd:.2f}x")
 
-    # cold start of the CLI (fresh process), first with an empty compilation cache, then again
-    import tempfile
-
-    with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as out:
-        env = dict(os.environ, TERRAJAX_CACHE_DIR=cache)
-        times = []
-        for _ in range(2):
-            t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "terrajax.cli", "sweep", "--out", out],
-                           check=True, capture_output=True, env=env)
-            times.append(time.perf_counter() - t0)
-    print(f"cold start `terrajax sweep` (Table 2 at 1°, import + compile + run + plots): "
-          f"{times[0]:.1f} s with an empty compilation cache, {times[1]:.1f} s with it filled")
-
     # SciPy baseline on the Table-2 conditions and 30 of the random ones
     def guess(slope, roll):
         return [math.log(0.022), math.log(0.025), 0.1, -0.5 * (slope - roll)]
 
     conds = list(zip(*table2, strict=False))
-    t0 = time.perf_counter()
-    base = scipy_baseline(conds, guess)
-    dt_sp = time.perf_counter() - t0
+    dt_sp, base = timed(lambda: scipy_baseline(conds, guess), repeats=2)
     ours = tj.solve_conditions(rover, soil, *table2, chunk_size=20)
     ok = [r for r in base if r[1] < 1e-9]
     diff = max(abs(z[2] - float(s))
@@ -169,6 +170,9 @@ def main():
     print(f"scipy fsolve baseline: {len(conds)} conditions in {dt_sp:.2f} s = {rate_sp:.1f} "
           f"solves/s ({len(ok)}/{len(conds)} to 1e-9, mean {np.mean([r[2] for r in base]):.0f} "
           f"evaluations; max |s_scipy - s_terrajax| = {diff:.1e})")
+    print(f"cold start `terrajax sweep` (Table 2 at 1°, import + compile + run + plots, measured "
+          f"first): {times[0]:.1f} s with an empty compilation cache, {times[1]:.1f} s with it "
+          "filled")
     ratio = rates[("float64", str(n_big))] / rate_sp
     print(f"terrajax float64 (batch {n_big}) / scipy: {ratio:.0f}x;"
           f" Table-2 batch / scipy: {rates[('float64', '20 (Table 2)')] / rate_sp:.0f}x")
