@@ -101,7 +101,12 @@ def _evaluate(rover, soil, slope, roll, x, quadrature, grade=0.0):
     h_up, h_down, slip, slip_angle = _unpack(x, _half_tilt(rover, roll))
     pair = _contact_pair(soil, rover.wheel, jnp.stack([h_up, h_down]), slip, slip_angle, roll,
                          slope, quadrature)
-    fx, fy, fz = pair.total[:, 0], pair.total[:, 1], pair.total[:, 2]
+    return _assemble(rover, soil, slope, roll, pair.total, grade), pair
+
+
+def _assemble(rover, soil, slope, roll, forces, grade):
+    """Eq. 8 / W from the (Fx, Fy, Fz) of the uphill and downhill wheel, `forces` (2, 3)."""
+    fx, fy, fz = forces[:, 0], forces[:, 1], forces[:, 2]
     weight = rover.mass * soil.gravity
     w_up, w_down = rover.wheel_loads(slope, soil.gravity)
     eff = slope - roll
@@ -109,13 +114,53 @@ def _evaluate(rover, soil, slope, roll, x, quadrature, grade=0.0):
         along, across = 0.0, 1.0  # the paper's case, without extra operations
     else:
         along, across = jnp.sin(grade), jnp.cos(grade)
-    res = jnp.stack([
+    return jnp.stack([
         (fz[0] - across * w_up * jnp.cos(eff)) / weight,
         (fz[1] - across * w_down * jnp.cos(eff)) / weight,
         (2.0 * (fx[0] + fx[1]) - along * weight) / weight,
         (2.0 * (fy[0] + fy[1]) - across * weight * jnp.sin(eff)) / weight,
     ])
-    return res, pair
+
+
+#: How each residual of Eq. 8 (rows) sums the wheels' forces (wheel, component): the
+#: vertical balance of each wheel, the drawbar pull and the side force of both (× 2 wheels).
+_FORCE_SUMS = np.zeros((4, 2, 3))
+_FORCE_SUMS[0, 0, 2] = _FORCE_SUMS[1, 1, 2] = 1.0
+_FORCE_SUMS[2, :, 0] = _FORCE_SUMS[3, :, 1] = 2.0
+
+
+@jax.jit
+def _pair_jacobian(soil, wheel, sinkages, slip, slip_angle, roll, slope, quadrature):
+    """Forces (2, 3) [N] of both wheels and their derivatives (2, 3, 3) with respect to each
+    wheel's own (sinkage, s, β): three tangents per wheel, where `jacfwd` of the residual
+    would push four (each wheel's forces do not depend on the other wheel's sinkage)."""
+    def one(h):
+        def total(v):
+            t = _contact_scalar(soil, wheel, v[0], v[1], v[2], roll, slope, quadrature).total
+            return t, t
+
+        return jax.jacfwd(total, has_aux=True)(jnp.stack([h, slip, slip_angle]))
+
+    derivatives, forces = jax.vmap(one)(sinkages)
+    return forces, derivatives
+
+
+def _residual_and_jacobian(rover, soil, slope, roll, x, quadrature, grade=0.0):
+    """(∂residual/∂x (4, 4), residual (4,)) of Eq. 8 / W at x, as `jax.jacfwd` of
+    `residual` would give them, from `_pair_jacobian` and the chain rule."""
+    h_up, h_down, slip, slip_angle = _unpack(x, _half_tilt(rover, roll))
+    forces, d = _pair_jacobian(soil, rover.wheel, jnp.stack([h_up, h_down]), slip, slip_angle,
+                               roll, slope, quadrature)
+    res = _assemble(rover, soil, slope, roll, forces, grade)
+    dh_dx = jnp.exp(x[:2])  # h = exp(x) − b/2·|tanγ|
+    zero = jnp.zeros_like(d[0, :, 0])
+    # dF[wheel, component] / d(x0, x1, s, β)
+    d_forces = jnp.stack([
+        jnp.stack([d[0, :, 0] * dh_dx[0], zero, d[0, :, 1], d[0, :, 2]], axis=-1),
+        jnp.stack([zero, d[1, :, 0] * dh_dx[1], d[1, :, 1], d[1, :, 2]], axis=-1)])
+    weight = rover.mass * soil.gravity
+    jac = jnp.einsum("kwc,wcj->kj", jnp.asarray(_FORCE_SUMS, res.dtype), d_forces) / weight
+    return jac, res
 
 
 @jax.jit
@@ -182,7 +227,7 @@ def _newton_init(x0, active=True):
 
 
 def _newton_run(fn, state, max_steps, tol, budget=None, project=None,
-                step_limits=_STEP_LIMITS):
+                step_limits=_STEP_LIMITS, jacobian=None):
     """Damped Newton with backtracking on ‖F‖₂ and projection onto the bounds, from `state`
     (`_newton_init`) for at most `budget` more iterations (None: no limit); returns the state,
     so that a batch can resume its unfinished elements (`_newton_batch`).
@@ -193,7 +238,8 @@ def _newton_run(fn, state, max_steps, tol, budget=None, project=None,
     the caller classifies it), or after `max_steps`. Under `vmap` every element pays for the
     slowest, so giving up early on hopeless elements matters. `project` (default: the bounds
     of (log h_up, log h_down, s, β)) and `step_limits` (the largest step of each unknown)
-    serve other layouts of the unknowns.
+    serve other layouts of the unknowns. `jacobian(x)` gives (∂fn/∂x, fn(x)) (default:
+    `jax.jacfwd` of fn).
     """
     project = _project if project is None else project
     x0 = state[0]
@@ -215,7 +261,10 @@ def _newton_run(fn, state, max_steps, tol, budget=None, project=None,
 
     def body(state):
         x, it, _, best, stall, pinned = state
-        jac, f = jax.jacfwd(with_value, has_aux=True)(x)
+        if jacobian is None:
+            jac, f = jax.jacfwd(with_value, has_aux=True)(x)
+        else:
+            jac, f = jacobian(x)
         step = jnp.linalg.solve(jac, f)
         step = jnp.where(jnp.all(jnp.isfinite(step)), step, jnp.zeros_like(step))
         # Keep steps physical: at most a factor e in sinkage, 0.3 in slip, 0.3 rad in β.
@@ -250,12 +299,13 @@ def _newton_run(fn, state, max_steps, tol, budget=None, project=None,
     return jax.lax.while_loop(cond, body, state)
 
 
-def _newton(fn, x0, max_steps, tol, active=True, project=None, step_limits=_STEP_LIMITS):
+def _newton(fn, x0, max_steps, tol, active=True, project=None, step_limits=_STEP_LIMITS,
+            jacobian=None):
     """`_newton_run` from x0 to the end. `active` False returns x0 without iterating (a
     batched retry where only some elements need it then costs nothing for the others).
     Returns (x, iterations)."""
     state = _newton_run(fn, _newton_init(x0, active), max_steps, tol, None, project,
-                        step_limits)
+                        step_limits, jacobian)
     return state[0], state[1]
 
 
@@ -267,9 +317,10 @@ _COMPACT_ABOVE = 256
 _FIRST_ROUND = 5
 
 
-def _newton_batch(fn, params, guesses, max_steps, tol):
+def _newton_batch(fn, params, guesses, max_steps, tol, jacobian=None):
     """Newton on N independent systems fn(p, x) = 0, p an element of the pytree `params`
-    (leading axis N), from `guesses` (N, d). Returns (x (N, d), iterations (N,)).
+    (leading axis N), from `guesses` (N, d); `jacobian(p, x)` as in `_newton_run`. Returns
+    (x (N, d), iterations (N,)).
 
     Under `vmap` a while loop runs until its slowest element is done, and every element pays
     for every iteration. So a large batch gets `_FIRST_ROUND` iterations for all, then rounds
@@ -280,8 +331,11 @@ def _newton_batch(fn, params, guesses, max_steps, tol):
     n = guesses.shape[0]
 
     def run(budget):
-        return jax.vmap(lambda p, st: _newton_run(lambda x: fn(p, x), st, max_steps, tol,
-                                                  budget))
+        def one(p, st):
+            jac = None if jacobian is None else (lambda x: jacobian(p, x))
+            return _newton_run(lambda x: fn(p, x), st, max_steps, tol, budget, jacobian=jac)
+
+        return jax.vmap(one)
 
     state = jax.vmap(_newton_init)(guesses)
     if n <= _COMPACT_ABOVE:
@@ -314,12 +368,12 @@ def _implicit_root(fn, x):
 
 
 def _custom_root_solve(fn, guess, max_steps, tol, active, project=None,
-                       step_limits=_STEP_LIMITS):
+                       step_limits=_STEP_LIMITS, jacobian=None):
     """Newton for the forward pass; `jax.lax.custom_root` for the implicit gradients.
     Returns (x, iterations as a float)."""
 
     def solve(f, x0):
-        x, it = _newton(f, x0, max_steps, tol, active, project, step_limits)
+        x, it = _newton(f, x0, max_steps, tol, active, project, step_limits, jacobian)
         # custom_root's JVP rule wants a floating auxiliary output (no float0 tangents).
         return x, it.astype(x.dtype)
 
@@ -377,8 +431,11 @@ def _solve_scalar(rover, soil, slope, roll, init_x, has_init, quadrature, max_st
     def fn(x):
         return residual(rover, soil, slope, roll, x, quadrature, grade)
 
+    def jacobian(x):
+        return _residual_and_jacobian(rover, soil, slope, roll, x, quadrature, grade)
+
     guess = _guess(rover, soil, slope, roll, init_x, has_init)
-    x, iterations = _custom_root_solve(fn, guess, max_steps, tol, active)
+    x, iterations = _custom_root_solve(fn, guess, max_steps, tol, active, jacobian=jacobian)
     return _finish(rover, soil, slope, roll, x, iterations, quadrature, max_steps, tol, grade)
 
 
@@ -403,8 +460,12 @@ def _solve_many(make, shared, batched, init_x, has_init, quadrature, max_steps, 
         rover, soil, slope, roll, _ = make(shared_sg, b)
         return _guess(rover, soil, slope, roll, x0, has)
 
+    def jacobian(b, x):
+        rover, soil, slope, roll, grade = make(shared_sg, b)
+        return _residual_and_jacobian(rover, soil, slope, roll, x, quadrature, grade)
+
     guesses = jax.vmap(guess)(batched_sg, init_x, has_init)
-    x, iterations = _newton_batch(fn, batched_sg, guesses, max_steps, tol)
+    x, iterations = _newton_batch(fn, batched_sg, guesses, max_steps, tol, jacobian)
 
     def finish(b, x, it):
         rover, soil, slope, roll, grade = make(shared, b)

@@ -249,3 +249,42 @@ def test_coupled_axles_share_slip_and_balance_the_whole_rover():
     assert front[2] > 1e-3 > -1e-3 > rear[2]  # the firm axle pulls more than its half ...
     assert abs(0.5 * (front[2] + rear[2])) < 1e-9  # ... and the rover as a whole balances
     assert float(eq.slip[1, 0]) > float(eq.slip[0, 0])  # the loose patch costs slip
+
+
+def test_structured_jacobian_equals_jacfwd_of_the_residual():
+    from terrajax._equilibrium import _residual_and_jacobian, residual
+
+    soil = tj.Soil.regolith_simulant()
+    x = jnp.array([math.log(0.02), math.log(0.025), 0.2, -0.05])
+    for slope, roll, grade in ((0.3, 0.1, 0.0), (0.2, 0.3, 0.05), (0.1, -0.1, 0.0)):
+        reference = jax.jacfwd(lambda z, a=slope, p=roll, g=grade: residual(
+            ROVER, soil, a, p, z, grade=g))(x)
+        jac, res = _residual_and_jacobian(ROVER, soil, slope, roll, x, tj.Quadrature(), grade)
+        np.testing.assert_allclose(jac, reference, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(res, residual(ROVER, soil, slope, roll, x, grade=grade),
+                                   rtol=0, atol=0)
+
+
+def test_compacted_batch_follows_each_condition_alone():
+    """A batch above the compaction threshold: every condition takes the iterations and
+    reaches the root it would in a plain vmapped loop."""
+    from terrajax._equilibrium import _COMPACT_ABOVE
+
+    rng = np.random.default_rng(3)
+    n = _COMPACT_ABOVE + 44
+    slope, roll = np.radians(rng.uniform(0, 30, n)), np.radians(rng.uniform(-10, 31, n))
+    mass = rng.uniform(15, 45, n)
+    batch = tj.solve_conditions(ROVER, SOIL, slope, roll, mass)
+    assert np.mean(np.asarray(batch.iterations)) < 8  # most converge in the first round
+
+    def alone(a, p, m):
+        rover = tj.Rover.el_dorado_2a(mass=m)
+        return tj.solve_equilibrium(rover, SOIL, a, p)
+
+    single = jax.jit(jax.vmap(alone))(jnp.asarray(slope[:64]), jnp.asarray(roll[:64]),
+                                      jnp.asarray(mass[:64]))
+    np.testing.assert_array_equal(np.asarray(batch.code)[:64], np.asarray(single.code))
+    np.testing.assert_array_equal(np.asarray(batch.iterations)[:64],
+                                  np.asarray(single.iterations))
+    np.testing.assert_allclose(np.asarray(batch.slip)[:64], np.asarray(single.slip),
+                               rtol=0, atol=1e-12, equal_nan=True)
