@@ -6,9 +6,9 @@ Each slice y has entry angle θf = acos(1 − h'/r), exit angle θr = −acos(1 
 maximum-stress angle θm = (a0 + a1·s)·θf.
 
 Integration runs over the true contact region: Gauss–Legendre in y over [y_lo, y_hi], and in θ
-over the two smooth pieces [θr, θm] and [θm, θf] of every slice, so the forces are smooth in
-sinkage, contact angle and slip. Singular points (|v| = 0, j = 0, cosθ − cosθf = 0, h' = 0)
-are guarded with the double-`where` pattern so no gradient is NaN.
+over the three smooth pieces [θr, 0], [0, θm] and [θm, θf] of every slice, so the forces are
+smooth in sinkage, contact angle and slip. Singular points (|v| = 0, j = 0, cosθ − cosθf = 0,
+h' = 0) are guarded by clamping (`safe_norm`, `safe_power`) so no value or gradient is NaN.
 """
 
 from __future__ import annotations
