@@ -172,6 +172,6 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
     sigma, shear_per_speed = jax.lax.optimization_barrier((sigma, shear_per_speed))
     sin_t, cos_t = sincos(theta)
     tau_t = shear_per_speed * (1.0 - (1.0 - slip) * cos_t)
-    fx_fz = jnp.sum(jnp.ravel(weights * (tau_t + 1j * sigma) * (cos_t + 1j * sin_t)))
-    fy = v_l * jnp.sum(jnp.ravel(weights * shear_per_speed))
+    fx_fz = jnp.sum(weights * (tau_t + 1j * sigma) * (cos_t + 1j * sin_t))
+    fy = v_l * jnp.sum(weights * shear_per_speed)
     return jnp.stack([jnp.real(fx_fz), fy, jnp.imag(fx_fz)]), y_hi - y_lo, plate
