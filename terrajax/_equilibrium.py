@@ -313,8 +313,11 @@ def _newton(fn, x0, max_steps, tol, active=True, project=None, step_limits=_STEP
 #: would gain little and pay a second compiled copy of the loop: cold starts matter there).
 _COMPACT_ABOVE = 256
 #: Iterations every element of a large batch gets before the unfinished ones are compacted
-#: (most conditions converge in 4–6; the mean is 5.5 over the Table-2 range).
-_FIRST_ROUND = 5
+#: (most conditions converge in 4–6; the mean is 5.5 over the Table-2 range), and the later
+#: rounds' batch size, N / _LATER_SHARE. Chosen by timing 4,000 random conditions: (6, 8)
+#: ran 2,400 solves/s against 2,100–2,200 for (5, 4) and 1,400–1,600 for (4, 4) or (4, 2).
+_FIRST_ROUND = 6
+_LATER_SHARE = 8
 
 
 def _newton_batch(fn, params, guesses, max_steps, tol, jacobian=None):
@@ -324,8 +327,8 @@ def _newton_batch(fn, params, guesses, max_steps, tol, jacobian=None):
 
     Under `vmap` a while loop runs until its slowest element is done, and every element pays
     for every iteration. So a large batch gets `_FIRST_ROUND` iterations for all, then rounds
-    in which the (at most N/4) unfinished elements are gathered into a quarter-size batch
-    and iterated to the end, until none is left. Each element follows exactly the iterations
+    in which (at most N / `_LATER_SHARE`) unfinished elements are gathered into a smaller
+    batch and iterated to the end, until none is left. Each element follows exactly the iterations
     it would alone.
     """
     n = guesses.shape[0]
@@ -342,7 +345,7 @@ def _newton_batch(fn, params, guesses, max_steps, tol, jacobian=None):
         state = run(None)(params, state)
         return state[0], state[1]
     state = run(_FIRST_ROUND)(params, state)
-    size = -(-n // 4)
+    size = -(-n // _LATER_SHARE)
 
     def pending(st):
         return ~st[2] & (st[1] < max_steps)
