@@ -13,12 +13,17 @@ h' = 0) are guarded by clamping (`safe_norm`, `safe_power`) so no value or gradi
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from . import _trig
+from ._fusion import materialise
 from ._params import Soil, Wheel
-from ._quadrature import Quadrature, map_nodes, map_nodes_piecewise
-from ._trig import sincos
+from ._quadrature import Quadrature, gauss_legendre, map_nodes
+from ._trig import cos_half_turn, sincos, sincos_half_turn
 
 #: Regularisation of the slip-velocity magnitude |v|/(rω) in the shear direction (Eq. 20–23):
 #: the direction is (vjt, vjl)/√(vjt² + vjl² + eps²).
@@ -62,7 +67,7 @@ def contact_geometry(soil: Soil, wheel: Wheel, sinkage, slip, contact_angle):
     lw = min(lc, be), lc = r·(sin θf* + sin|θr*|) the chord of the deepest slice.
     """
     half = 0.5 * wheel.width
-    tan_g = jnp.tan(contact_angle)
+    tan_g = _trig.tan(contact_angle)
     # Below this tilt the crossing point lies far outside the wheel: treat as level, which also
     # keeps the gradient of −hc/tanγ from overflowing.
     nonzero = jnp.abs(tan_g) > 1e-9
@@ -76,7 +81,7 @@ def contact_geometry(soil: Soil, wheel: Wheel, sinkage, slip, contact_angle):
     lam = soil.exit_angle_coefficient(slip)
     theta_f = entry_angle(deepest, wheel.radius)
     theta_r = entry_angle(lam * deepest, wheel.radius)
-    chord = wheel.radius * (jnp.sin(theta_f) + jnp.sin(theta_r))
+    chord = wheel.radius * (_trig.sin(theta_f) + _trig.sin(theta_r))
     plate = jnp.minimum(chord, effective_width)
     return y_lo, y_hi, plate
 
@@ -89,60 +94,88 @@ def slice_angles(soil: Soil, wheel: Wheel, local_sinkage, slip):
     return theta_f, theta_r, theta_m
 
 
+class _SliceConstants(NamedTuple):
+    """What the stresses of a slice need besides θ, computed once per slice (`materialise`).
+
+    Fields broadcast against θ: the slice's angles θf, θr, θm [rad], sin θf, cos θf, the rear
+    region's map ratio (θf − θm)/(θm − θr), the pressure–sinkage modulus
+    (c·kc + ρ·g·lw·kφ)·(r/lw)^n [Pa], 1 − s, tan β and the lateral slip velocity v_l [-].
+    """
+
+    theta_f: jax.Array
+    theta_r: jax.Array
+    theta_m: jax.Array
+    sin_f: jax.Array
+    cos_f: jax.Array
+    rear_ratio: jax.Array
+    modulus: jax.Array
+    one_minus_s: jax.Array
+    tan_b: jax.Array
+    v_l: jax.Array
+
+
+def _slice_constants(soil, wheel, local_sinkage, slip, slip_angle, plate_width):
+    r = wheel.radius
+    theta_f, theta_r, theta_m = slice_angles(soil, wheel, local_sinkage, slip)
+    span = theta_m - theta_r
+    rear_ratio = (theta_f - theta_m) / jnp.where(span > 0, span, 1.0)
+    safe_plate = jnp.where(plate_width > 0, plate_width, 1.0)
+    modulus = (soil.c * soil.kc + soil.rho * soil.gravity * safe_plate * soil.kphi) * \
+        safe_power(r / safe_plate, soil.n)
+    sin_f, cos_f = sincos(theta_f)
+    one_minus_s = 1.0 - slip
+    tan_b = _trig.tan(slip_angle)
+    return _SliceConstants(theta_f, theta_r, theta_m, sin_f, cos_f, rear_ratio, modulus,
+                           one_minus_s, tan_b, -one_minus_s * tan_b)
+
+
 def stresses(soil: Soil, wheel: Wheel, theta, local_sinkage, slip, slip_angle, plate_width):
     """Normal and shear stresses (σ, τt, τl) in Pa at wheel angle `theta` [rad] (Eq. 17–25).
 
     `local_sinkage` is h'(y) of the slice [m]; `plate_width` is lw [m]. Arguments broadcast.
     Outside [θr, θf] of the slice the stresses are zero.
     """
-    sigma, shear_per_speed, v_t, v_l = _stress_parts(soil, wheel, theta, local_sinkage, slip,
-                                                     slip_angle, plate_width)
-    return sigma, shear_per_speed * v_t, shear_per_speed * v_l
+    slice_ = _slice_constants(soil, wheel, local_sinkage, slip, slip_angle, plate_width)
+    sin_t, cos_t = sincos_half_turn(theta)
+    sigma, shear_per_speed, v_t = _node_stresses(
+        soil, wheel, slice_, theta, _equivalent_angle(slice_, theta), sin_t, cos_t)
+    in_contact = (theta > slice_.theta_r) & (theta < slice_.theta_f) & (local_sinkage > 0) & \
+        (plate_width > 0)
+    zero = jnp.zeros_like(sigma)
+    sigma = jnp.where(in_contact, sigma, zero)
+    shear_per_speed = jnp.where(in_contact, shear_per_speed, zero)
+    return sigma, shear_per_speed * v_t, shear_per_speed * slice_.v_l
 
 
-def _stress_parts(soil, wheel, theta, local_sinkage, slip, slip_angle, plate_width,
-                  mask_outside=True):
-    """(σ [Pa], τ/|v| [Pa], v_t, v_l [-]): τt = τ/|v|·v_t and τl = τ/|v|·v_l, with v_l a
-    constant of the wheel state (the integrals use it so). `mask_outside` False skips zeroing
-    the stresses outside [θr, θf]: for quadrature nodes, which lie inside by construction
-    (and carry zero weight where the slice has no contact), the select is wasted time."""
+def _equivalent_angle(slice_: _SliceConstants, theta):
+    """θeq [rad] of Eq. 17: the rear region [θr, θm] mapped linearly onto [θm, θf]."""
+    rear = theta < slice_.theta_m
+    return jnp.where(rear, slice_.theta_f - (theta - slice_.theta_r) * slice_.rear_ratio, theta)
+
+
+def _node_stresses(soil, wheel, slice_: _SliceConstants, theta, theta_eq, sin_t, cos_t):
+    """(σ [Pa], τ/|v| [Pa], v_t [-]) at wheel angles `theta` of slices `slice_` (broadcast),
+    given θeq (`_equivalent_angle`) and sin θ, cos θ: τt = τ/|v|·v_t and τl = τ/|v|·v_l.
+    Not masked outside [θr, θf]: quadrature nodes lie inside by construction (and carry zero
+    weight where a slice has no contact)."""
     r = wheel.radius
-    theta_f, theta_r, theta_m = slice_angles(soil, wheel, local_sinkage, slip)
-    span = theta_m - theta_r
-    safe_span = jnp.where(span > 0, span, 1.0)
-    rear = theta < theta_m
-    theta_eq = jnp.where(rear, theta_f - (theta - theta_r) * (theta_f - theta_m) / safe_span,
-                         theta)
-    safe_plate = jnp.where(plate_width > 0, plate_width, 1.0)
-    modulus = soil.c * soil.kc + soil.rho * soil.gravity * safe_plate * soil.kphi
-    # sincos: fusible polynomials, several times faster than XLA's sin and cos (_trig.py).
-    sin_f, cos_f = sincos(theta_f)
-    sin_t, cos_t = sincos(theta)
-    cos_eq = sincos(theta_eq)[1]
-    sigma = modulus * safe_power(r / safe_plate, soil.n) * safe_power(cos_eq - cos_f, soil.n)
+    cos_eq = cos_half_turn(theta_eq)
+    sigma = slice_.modulus * safe_power(cos_eq - slice_.cos_f, soil.n)
     # Janosi shear with the Wong–Chiang direction (Eq. 19–25).
-    one_minus_s = 1.0 - slip
-    tan_b = jnp.tan(slip_angle)
-    j_t = r * ((theta_f - theta) - one_minus_s * (sin_f - sin_t))
-    j_l = -r * one_minus_s * (theta_f - theta) * tan_b
+    one_minus_s = slice_.one_minus_s
+    j_t = r * ((slice_.theta_f - theta) - one_minus_s * (slice_.sin_f - sin_t))
+    j_l = -r * one_minus_s * (slice_.theta_f - theta) * slice_.tan_b
     j = safe_norm(j_t, j_l)
-    tau = (soil.c + sigma * jnp.tan(soil.phi)) * (1.0 - jnp.exp(-j / soil.k))
+    tau = (soil.c + sigma * _trig.tan(soil.phi)) * (1.0 - jnp.exp(-j / soil.k))
     v_t = 1.0 - one_minus_s * cos_t
-    v_l = -one_minus_s * tan_b
+    v_l = slice_.v_l
     # Regularised direction: where the slip velocity vanishes (s ≤ 0, β = 0) the Wong–Chiang
     # direction is a sign function, Fy jumps at β = 0 and Fx grows like √(−s) below s = 0, so
     # the equilibrium at ψh = α (s ≈ 0, β = 0) has no smooth root. SLIP_SPEED_EPS (a slip
     # speed of 1 % of rω) smooths it; it changes forces only where |v|/(rω) ≲ 0.05
     # (README, "Deviations from MODEL.md").
     inv_speed = jax.lax.rsqrt(v_t * v_t + v_l * v_l + SLIP_SPEED_EPS**2)
-    shear_per_speed = tau * inv_speed
-    if mask_outside:
-        in_contact = (theta > theta_r) & (theta < theta_f) & (local_sinkage > 0) & \
-            (plate_width > 0)
-        zero = jnp.zeros_like(sigma)
-        sigma = jnp.where(in_contact, sigma, zero)
-        shear_per_speed = jnp.where(in_contact, shear_per_speed, zero)
-    return sigma, shear_per_speed, v_t, v_l
+    return sigma, tau * inv_speed, v_t
 
 
 @jax.jit  # one traced copy for all its uses (see _equilibrium._contact_pair)
@@ -155,23 +188,37 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
     r = wheel.radius
     y_lo, y_hi, plate = contact_geometry(soil, wheel, sinkage, slip, contact_angle)
     y, w_y = map_nodes(quadrature.n_y, y_lo, y_hi)  # (n_y,)
-    h = sinkage + y * jnp.tan(contact_angle)
-    theta_f, theta_r, theta_m = slice_angles(soil, wheel, h, slip)
+    h = sinkage + y * _trig.tan(contact_angle)
+    # Per-slice constants once, in memory: XLA would otherwise evaluate them (acos, tan,
+    # powers) again at every node of the slice (`_fusion.materialise`).
+    slice_, y_weights = materialise((
+        _slice_constants(soil, wheel, h, slip, slip_angle, plate), r * w_y))
     # Three smooth pieces: [θr, 0], [0, θm], [θm, θf]. σ has a kink at θm; at low slip the
     # tangential slip velocity 1 − (1 − s)·cosθ is smallest at θ = 0, where the shear
     # direction ramps sharply, so θ = 0 is a piece boundary too (Gauss nodes cluster there).
-    theta, w_theta = map_nodes_piecewise(  # (n_y, 3·n_theta)
-        quadrature.n_theta, (theta_r, jnp.zeros_like(theta_r), theta_m, theta_f))
-    sigma, shear_per_speed, _, v_l = _stress_parts(soil, wheel, theta, h[:, None], slip,
-                                                   slip_angle, plate, mask_outside=False)
-    weights = r * w_y[:, None] * w_theta
-    # Materialise the two expensive fields once: without the barrier XLA fuses the whole
-    # stress computation into each reduction and evaluates it again for each. The rest
-    # (sin, cos, v_t) is cheap to recompute, and Fx + i·Fz = Σ w·(τt + i·σ)·e^{iθ} is one
-    # complex reduction, so the fields are read twice, not three times.
-    sigma, shear_per_speed = jax.lax.optimization_barrier((sigma, shear_per_speed))
-    sin_t, cos_t = sincos(theta)
-    tau_t = shear_per_speed * (1.0 - (1.0 - slip) * cos_t)
+    # On each piece the node angle and θeq are affine in the Gauss abscissa u ∈ [0, 2]
+    # (θeq = θ on [θm, θf]); each node's piece is a constant of its position along the
+    # slice's node axis (3·n_theta nodes, minor, so XLA vectorises along it).
+    abscissa, node_weight = gauss_legendre(quadrature.n_theta)
+    piece = np.repeat(np.arange(3), quadrature.n_theta)
+    dtype = slice_.theta_f.dtype
+    u = jnp.asarray(np.tile(abscissa + 1.0, 3), dtype)
+    theta_f, theta_r, theta_m = (a[:, None] for a in (slice_.theta_f, slice_.theta_r,
+                                                      slice_.theta_m))
+    lower = jnp.where(piece == 0, theta_r, jnp.where(piece == 1, 0.0, theta_m))
+    half = 0.5 * jnp.where(piece == 0, -theta_r,
+                           jnp.where(piece == 1, theta_m, theta_f - theta_m))
+    theta = lower + half * u  # (n_y, 3·n_theta)
+    ratio = slice_.rear_ratio[:, None]
+    theta_eq = jnp.where(piece == 2, theta, theta_f - (theta - theta_r) * ratio)
+    weights = y_weights[:, None] * half * jnp.asarray(np.tile(node_weight, 3), dtype)
+    # In memory once: three fields read by each of the three loops below.
+    theta, theta_eq, weights, sin_t, cos_t = materialise(
+        (theta, theta_eq, weights) + sincos_half_turn(theta))
+    column = jax.tree_util.tree_map(lambda a: a[..., None] if jnp.ndim(a) else a, slice_)
+    sigma, shear_per_speed, v_t = _node_stresses(soil, wheel, column, theta, theta_eq, sin_t,
+                                                 cos_t)
+    tau_t = shear_per_speed * v_t
     fx_fz = jnp.sum(weights * (tau_t + 1j * sigma) * (cos_t + 1j * sin_t))
-    fy = v_l * jnp.sum(weights * shear_per_speed)
+    fy = slice_.v_l * jnp.sum(weights * shear_per_speed)
     return jnp.stack([jnp.real(fx_fz), fy, jnp.imag(fx_fz)]), y_hi - y_lo, plate

@@ -24,6 +24,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from . import _trig
+from ._fusion import materialise
 from ._params import Soil, as_float_array
 from ._trig import sincos
 
@@ -68,13 +70,24 @@ class _WedgeFace:
         # cos(µ − θw), sin(µ + sign·φ − θw)
         self.gap, self.denom, self.lever, self.wall_lever = gap, denom, lever, wall_lever
 
+    def _fields(self):
+        return (self.cos_wall, self.cos_wall_surf, self.sin_phi_signed, self.cos_phi,
+                self.pile_coefficient, self.gap, self.denom, self.lever, self.wall_lever,
+                self.sign)
+
+    def materialised(self):
+        """The same face with its constants computed once (`_fusion.materialise`): XLA
+        otherwise fuses their computation (cos, sin, divisions of the face angles) into
+        every trial wedge's loop and evaluates it again for each depth and µ."""
+        return _WedgeFace(*materialise(self._fields()))
+
     @classmethod
     def of(cls, wall, surf, phi, delta, sign, pile):
         def cs(a):
-            return jnp.cos(a), jnp.sin(a)
+            return _trig.cos(a), _trig.sin(a)
 
-        pile_coefficient = pile * jnp.sin(surf + phi) / jnp.cos(wall + phi)
-        return cls(jnp.cos(wall), jnp.cos(wall - surf), sign * jnp.sin(phi), jnp.cos(phi),
+        pile_coefficient = pile * _trig.sin(surf + phi) / _trig.cos(wall + phi)
+        return cls(_trig.cos(wall), _trig.cos(wall - surf), sign * _trig.sin(phi), _trig.cos(phi),
                    pile_coefficient, cs(surf), cs(sign * (phi + delta) - wall), cs(wall),
                    cs(sign * phi - wall), sign)
 
@@ -115,8 +128,8 @@ def _mu_interval(wall, surf, phi, delta, sign):
 
 def wedge_validity(wall_angle, surface_angle, phi, delta):
     """The square-root argument of Coulomb's Kp: the passive wedge is unbounded as it nears 1."""
-    return (jnp.sin(phi + delta) * jnp.sin(phi + surface_angle)
-            / (jnp.cos(delta - wall_angle) * jnp.cos(wall_angle - surface_angle)))
+    return (_trig.sin(phi + delta) * _trig.sin(phi + surface_angle)
+            / (_trig.cos(delta - wall_angle) * _trig.cos(wall_angle - surface_angle)))
 
 
 def _saturated_delta(wall, surf, phi, delta):
@@ -125,9 +138,9 @@ def _saturated_delta(wall, surf, phi, delta):
     Solves sin(φ + δ)/cos(δ − θw) = L·cos(θw − β)/sin(φ + β) for δ. Beyond the limit the planar
     passive wedge diverges; this keeps the model finite (the face is flagged by the caller).
     """
-    target = VALIDITY_LIMIT * jnp.cos(wall - surf) / jnp.sin(phi + surf)
-    delta_limit = jnp.arctan2(target * jnp.cos(wall) - jnp.sin(phi),
-                              jnp.cos(phi) - target * jnp.sin(wall))
+    target = VALIDITY_LIMIT * _trig.cos(wall - surf) / _trig.sin(phi + surf)
+    delta_limit = jnp.arctan2(target * _trig.cos(wall) - _trig.sin(phi),
+                              _trig.cos(phi) - target * _trig.sin(wall))
     exceeded = wedge_validity(wall, surf, phi, delta) > VALIDITY_LIMIT
     return jnp.where(exceeded, jnp.clip(delta_limit, 0.0, delta), delta)
 
@@ -161,13 +174,21 @@ def _optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
     lo, hi, degenerate = _mu_interval(wall_sg, surf_sg, soil_sg.phi, delta_eff, sign)
     step = (hi - lo) / n_mu
     grid = lo + step * (jnp.arange(n_mu) + 0.5)
-    face_sg = _WedgeFace.of(wall_sg, surf_sg, soil_sg.phi, delta_eff, sign, pile)
+    face_sg = _WedgeFace.of(wall_sg, surf_sg, soil_sg.phi, delta_eff, sign, pile).materialised()
 
     def search_objective(cos_mu, sin_mu, h):
         return _objective(face_sg, cos_mu, sin_mu, h, soil_sg)
 
+    # The factors do not depend on the depth: evaluate them once per face on the grid, and
+    # the objective of every depth from them (a few flops per depth and µ).
     sin_grid, cos_grid = sincos(grid)
-    values = search_objective(cos_grid[None, :], sin_grid[None, :], depth_sg[:, None])
+    n_rho, n_c, n_ca = face_sg.factors(cos_grid, sin_grid)  # (n_mu,)
+    weight_term = soil_sg.rho * soil_sg.gravity * n_rho
+    strength_term = soil_sg.c * n_c + soil_sg.ca * n_ca
+    weight_term, strength_term, grid, step, depth_sg = materialise(
+        (weight_term, strength_term, grid, step, depth_sg))
+    depth_col = depth_sg[:, None]
+    values = sign * depth_col * (depth_col * weight_term + strength_term)  # (m, n_mu)
     best = jnp.clip(jnp.argmin(values, axis=1), 1, n_mu - 2)
     f_prev, f_mid, f_next = (jnp.take_along_axis(values, (best + k)[:, None], axis=1)[:, 0]
                              for k in (-1, 0, 1))
@@ -185,7 +206,7 @@ def _optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
     for _ in range(n_refine):
         spacing = 0.25 * spacing
         sin_mu, cos_mu = sincos(mu)
-        sin_h, cos_h = jnp.sin(spacing), jnp.cos(spacing)
+        sin_h, cos_h = _trig.sin(spacing), _trig.cos(spacing)
         f_lo = search_objective(cos_mu * cos_h + sin_mu * sin_h, sin_mu * cos_h - cos_mu * sin_h,
                                 depth_sg)
         f_0 = search_objective(cos_mu, sin_mu, depth_sg)

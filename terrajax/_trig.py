@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["sincos", "sin", "cos"]
+__all__ = ["sincos", "sin", "cos", "tan", "sincos_half_turn", "cos_half_turn"]
 
 # π/2 split in two, so that x − k·π/2 stays accurate (k·_PIO2_HI is exact for |k| ≤ 2).
 _PIO2_HI = float(np.float64(np.pi / 2))
@@ -77,3 +77,51 @@ def sin(x):
 def cos(x):
     """cos x [rad] through `sincos` (fusible)."""
     return sincos(x)[1]
+
+
+def tan(x):
+    """tan x [rad] through `sincos` (fusible)."""
+    sin_x, cos_x = sincos(x)
+    return sin_x / cos_x
+
+
+# Wheel angles lie in [−π, π] (entry_angle ≤ π; in the model's domain within ±π/2). There the
+# quarter angle needs no range reduction: two polynomials at x/4 and two double-angle steps
+# give sin x and cos x without the quadrant selects (absolute error ≤ 4e-16).
+
+
+@jax.custom_jvp
+def _sincos_half_turn(x):
+    quarter = 0.25 * jnp.asarray(x)
+    q2 = quarter * quarter
+    s4, c4 = quarter * _horner(_SIN, q2), _horner(_COS, q2)
+    s2, c2 = 2.0 * s4 * c4, 1.0 - 2.0 * s4 * s4
+    return 2.0 * s2 * c2, 2.0 * c2 * c2 - 1.0
+
+
+@_sincos_half_turn.defjvp
+def _sincos_half_turn_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    s, c = _sincos_half_turn(x)
+    return (s, c), (c * dx, -s * dx)
+
+
+@jax.custom_jvp
+def _cos_half_turn(x):
+    quarter = 0.25 * jnp.asarray(x)
+    s4 = quarter * _horner(_SIN, quarter * quarter)
+    c2 = 1.0 - 2.0 * s4 * s4
+    return 2.0 * c2 * c2 - 1.0
+
+
+@_cos_half_turn.defjvp
+def _cos_half_turn_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    s, c = _sincos_half_turn(x)
+    return c, -s * dx
+
+
+#: (sin x, cos x) for |x| ≤ π [rad], cheaper than `sincos` (no range reduction).
+sincos_half_turn = jax.jit(_sincos_half_turn)
+#: cos x for |x| ≤ π [rad]: one polynomial and three double-angle steps.
+cos_half_turn = jax.jit(_cos_half_turn)
