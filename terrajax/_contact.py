@@ -19,7 +19,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _trig
 from ._fusion import materialise
 from ._params import Soil, Wheel
 from ._quadrature import Quadrature, gauss_legendre, map_nodes
@@ -67,7 +66,7 @@ def contact_geometry(soil: Soil, wheel: Wheel, sinkage, slip, contact_angle):
     lw = min(lc, be), lc = r·(sin θf* + sin|θr*|) the chord of the deepest slice.
     """
     half = 0.5 * wheel.width
-    tan_g = _trig.tan(contact_angle)
+    tan_g = jnp.tan(contact_angle)
     # Below this tilt the crossing point lies far outside the wheel: treat as level, which also
     # keeps the gradient of −hc/tanγ from overflowing.
     nonzero = jnp.abs(tan_g) > 1e-9
@@ -81,7 +80,7 @@ def contact_geometry(soil: Soil, wheel: Wheel, sinkage, slip, contact_angle):
     lam = soil.exit_angle_coefficient(slip)
     theta_f = entry_angle(deepest, wheel.radius)
     theta_r = entry_angle(lam * deepest, wheel.radius)
-    chord = wheel.radius * (_trig.sin(theta_f) + _trig.sin(theta_r))
+    chord = wheel.radius * (jnp.sin(theta_f) + jnp.sin(theta_r))
     plate = jnp.minimum(chord, effective_width)
     return y_lo, y_hi, plate
 
@@ -124,7 +123,7 @@ def _slice_constants(soil, wheel, local_sinkage, slip, slip_angle, plate_width):
         safe_power(r / safe_plate, soil.n)
     sin_f, cos_f = sincos(theta_f)
     one_minus_s = 1.0 - slip
-    tan_b = _trig.tan(slip_angle)
+    tan_b = jnp.tan(slip_angle)
     return _SliceConstants(theta_f, theta_r, theta_m, sin_f, cos_f, rear_ratio, modulus,
                            one_minus_s, tan_b, -one_minus_s * tan_b)
 
@@ -166,7 +165,7 @@ def _node_stresses(soil, wheel, slice_: _SliceConstants, theta, theta_eq, sin_t,
     j_t = r * ((slice_.theta_f - theta) - one_minus_s * (slice_.sin_f - sin_t))
     j_l = -r * one_minus_s * (slice_.theta_f - theta) * slice_.tan_b
     j = safe_norm(j_t, j_l)
-    tau = (soil.c + sigma * _trig.tan(soil.phi)) * (1.0 - jnp.exp(-j / soil.k))
+    tau = (soil.c + sigma * jnp.tan(soil.phi)) * (1.0 - jnp.exp(-j / soil.k))
     v_t = 1.0 - one_minus_s * cos_t
     v_l = slice_.v_l
     # Regularised direction: where the slip velocity vanishes (s ≤ 0, β = 0) the Wong–Chiang
@@ -188,7 +187,7 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
     r = wheel.radius
     y_lo, y_hi, plate = contact_geometry(soil, wheel, sinkage, slip, contact_angle)
     y, w_y = map_nodes(quadrature.n_y, y_lo, y_hi)  # (n_y,)
-    h = sinkage + y * _trig.tan(contact_angle)
+    h = sinkage + y * jnp.tan(contact_angle)
     # Per-slice constants once, in memory: XLA would otherwise evaluate them (acos, tan,
     # powers) again at every node of the slice (`_fusion.materialise`).
     slice_, y_weights = materialise((

@@ -30,7 +30,8 @@ def materialise(values):
 @materialise.defjvp
 def _materialise_jvp(primals, tangents):
     (values,), (values_dot,) = primals, tangents
-    return _loop_identity(values), values_dot
+    # materialise, not the loop itself: higher derivatives differentiate this line again.
+    return materialise(values), values_dot
 
 
 @jax.custom_batching.custom_vmap
@@ -50,10 +51,14 @@ def _loop_identity(values):
         count, carried = state
         # Never true (count ≥ 0), but XLA cannot prove it, so the loop is not simplified away
         # (a loop that only counts is removed, and its values forwarded into the fusions).
-        # This costs one pass over the values: use it for small arrays (per face, per slice).
         flip = count < 0
-        carried = jax.tree_util.tree_map(lambda a: jnp.where(flip, -a, a), carried)
-        return count + 1, carried
+
+        def touch(a):  # one element, updated in place: no pass over the array
+            a = jnp.asarray(a)
+            corner = (0,) * a.ndim
+            return a.at[corner].set(jnp.where(flip, -a[corner], a[corner]))
+
+        return count + 1, jax.tree_util.tree_map(touch, carried)
 
     return jax.lax.while_loop(keep_going, step, (jnp.zeros((), jnp.int32), values))[1]
 

@@ -12,7 +12,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["Quadrature", "gauss_legendre", "map_nodes", "map_nodes_piecewise"]
+__all__ = ["Quadrature", "gauss_legendre", "map_nodes"]
 
 
 class Quadrature(eqx.Module):
@@ -74,24 +74,3 @@ def map_nodes(n: int, lower, upper):
     weights = half * jnp.asarray(w, dtype=half.dtype)
     return nodes, weights
 
-
-def map_nodes_piecewise(n: int, breakpoints):
-    """n Gauss–Legendre nodes on each piece [b0, b1], [b1, b2], ... of consecutive breakpoints.
-
-    `breakpoints` is a sequence of k + 1 arrays of a common shape S; returns `(nodes, weights)`
-    of shape S + (k·n,), the pieces in order. The same rule as `map_nodes` per piece, built
-    by selecting each node's piece (elementwise) instead of concatenating: XLA then fuses the
-    nodes into their consumers instead of writing them to memory.
-    """
-    x, w = gauss_legendre(n)
-    k = len(breakpoints) - 1
-    piece = np.repeat(np.arange(k), n)
-    lower = breakpoints[0][..., None]
-    upper = breakpoints[1][..., None]
-    for i in range(1, k):  # the piece of each node, by where (no gather, no concatenate)
-        lower = jnp.where(piece >= i, breakpoints[i][..., None], lower)
-        upper = jnp.where(piece >= i, breakpoints[i + 1][..., None], upper)
-    half = 0.5 * (upper - lower)
-    nodes = lower + half * (jnp.asarray(np.tile(x, k), dtype=half.dtype) + 1.0)
-    weights = half * jnp.asarray(np.tile(w, k), dtype=half.dtype)
-    return nodes, weights

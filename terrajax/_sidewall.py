@@ -24,7 +24,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from . import _trig
 from ._fusion import materialise
 from ._params import Soil, as_float_array
 from ._trig import sincos
@@ -84,10 +83,10 @@ class _WedgeFace:
     @classmethod
     def of(cls, wall, surf, phi, delta, sign, pile):
         def cs(a):
-            return _trig.cos(a), _trig.sin(a)
+            return jnp.cos(a), jnp.sin(a)
 
-        pile_coefficient = pile * _trig.sin(surf + phi) / _trig.cos(wall + phi)
-        return cls(_trig.cos(wall), _trig.cos(wall - surf), sign * _trig.sin(phi), _trig.cos(phi),
+        pile_coefficient = pile * jnp.sin(surf + phi) / jnp.cos(wall + phi)
+        return cls(jnp.cos(wall), jnp.cos(wall - surf), sign * jnp.sin(phi), jnp.cos(phi),
                    pile_coefficient, cs(surf), cs(sign * (phi + delta) - wall), cs(wall),
                    cs(sign * phi - wall), sign)
 
@@ -128,8 +127,8 @@ def _mu_interval(wall, surf, phi, delta, sign):
 
 def wedge_validity(wall_angle, surface_angle, phi, delta):
     """The square-root argument of Coulomb's Kp: the passive wedge is unbounded as it nears 1."""
-    return (_trig.sin(phi + delta) * _trig.sin(phi + surface_angle)
-            / (_trig.cos(delta - wall_angle) * _trig.cos(wall_angle - surface_angle)))
+    return (jnp.sin(phi + delta) * jnp.sin(phi + surface_angle)
+            / (jnp.cos(delta - wall_angle) * jnp.cos(wall_angle - surface_angle)))
 
 
 def _saturated_delta(wall, surf, phi, delta):
@@ -138,9 +137,9 @@ def _saturated_delta(wall, surf, phi, delta):
     Solves sin(φ + δ)/cos(δ − θw) = L·cos(θw − β)/sin(φ + β) for δ. Beyond the limit the planar
     passive wedge diverges; this keeps the model finite (the face is flagged by the caller).
     """
-    target = VALIDITY_LIMIT * _trig.cos(wall - surf) / _trig.sin(phi + surf)
-    delta_limit = jnp.arctan2(target * _trig.cos(wall) - _trig.sin(phi),
-                              _trig.cos(phi) - target * _trig.sin(wall))
+    target = VALIDITY_LIMIT * jnp.cos(wall - surf) / jnp.sin(phi + surf)
+    delta_limit = jnp.arctan2(target * jnp.cos(wall) - jnp.sin(phi),
+                              jnp.cos(phi) - target * jnp.sin(wall))
     exceeded = wedge_validity(wall, surf, phi, delta) > VALIDITY_LIMIT
     return jnp.where(exceeded, jnp.clip(delta_limit, 0.0, delta), delta)
 
@@ -206,7 +205,7 @@ def _optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
     for _ in range(n_refine):
         spacing = 0.25 * spacing
         sin_mu, cos_mu = sincos(mu)
-        sin_h, cos_h = _trig.sin(spacing), _trig.cos(spacing)
+        sin_h, cos_h = jnp.sin(spacing), jnp.cos(spacing)
         f_lo = search_objective(cos_mu * cos_h + sin_mu * sin_h, sin_mu * cos_h - cos_mu * sin_h,
                                 depth_sg)
         f_0 = search_objective(cos_mu, sin_mu, depth_sg)

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["sincos", "sin", "cos", "tan", "sincos_half_turn", "cos_half_turn"]
+__all__ = ["sincos", "sin", "cos", "sincos_half_turn", "cos_half_turn"]
 
 # π/2 split in two, so that x − k·π/2 stays accurate (k·_PIO2_HI is exact for |k| ≤ 2).
 _PIO2_HI = float(np.float64(np.pi / 2))
@@ -77,12 +77,6 @@ def sin(x):
 def cos(x):
     """cos x [rad] through `sincos` (fusible)."""
     return sincos(x)[1]
-
-
-def tan(x):
-    """tan x [rad] through `sincos` (fusible)."""
-    sin_x, cos_x = sincos(x)
-    return sin_x / cos_x
 
 
 # Wheel angles lie in [−π, π] (entry_angle ≤ π; in the model's domain within ±π/2). There the

@@ -13,7 +13,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _trig
 from ._contact import bottom_forces_scalar, contact_geometry, entry_angle, stresses
 from ._params import Soil, Wheel, _concrete, as_float_array
 from ._quadrature import Quadrature, map_nodes
@@ -58,7 +57,7 @@ def _face_force(soil, wheel, edge_sinkage, wall_angle, surface_angle, sign, quad
     theta_face = entry_angle(edge_sinkage, r)
     theta, weights = map_nodes(quadrature.n_wall, -theta_face, theta_face)
     cos_theta = cos(theta)
-    depth = r * (cos_theta - _trig.cos(theta_face)) * _trig.cos(wall_angle)
+    depth = r * (cos_theta - jnp.cos(theta_face)) * jnp.cos(wall_angle)
     depth = jnp.maximum(depth, 0.0)
     pile = jnp.where(sign > 0, 1.0, 0.0)
     pressure, _, degenerate = _optimal_resistance(depth, wall_angle, surface_angle, soil, sign,
@@ -70,22 +69,25 @@ def _face_force(soil, wheel, edge_sinkage, wall_angle, surface_angle, sign, quad
 def _contact_scalar(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope, quadrature):
     bottom, effective_width, plate = bottom_forces_scalar(
         soil, wheel, sinkage, slip, slip_angle, contact_angle, quadrature)
-    half_tan = 0.5 * wheel.width * _trig.tan(contact_angle)
+    half_tan = 0.5 * wheel.width * jnp.tan(contact_angle)
     wall_tilt = contact_angle - slope  # γ' = γ − α; the downhill face's wall angle
     # Sliding downhill (β < 0) bulldozes the downhill face: it is passive, the uphill one active.
     downhill_passive = slip_angle < 0
     sign_down = jnp.where(downhill_passive, 1.0, -1.0)
     # Both faces through one vmapped call (half the compiled code of two calls):
     # index 0 is the downhill face (y = −b/2), index 1 the uphill face (y = +b/2).
-    force_down, degen_down = _face_force(soil, wheel, sinkage - half_tan, wall_tilt, -slope,
-                                         sign_down, quadrature)
-    force_up, degen_up = _face_force(soil, wheel, sinkage + half_tan, -wall_tilt, slope,
-                                     -sign_down, quadrature)
+    forces, degens = jax.vmap(
+        lambda edge, wall, surf, sign: _face_force(soil, wheel, edge, wall, surf, sign,
+                                                   quadrature))(
+        jnp.stack([sinkage - half_tan, sinkage + half_tan]), jnp.stack([wall_tilt, -wall_tilt]),
+        jnp.stack([-slope, slope]), jnp.stack([sign_down, -sign_down]))
+    force_down, force_up = forces[0], forces[1]
+    degen_down, degen_up = degens[0], degens[1]
     passive = jnp.where(downhill_passive, force_down, force_up)
     active = jnp.where(downhill_passive, force_up, force_down)
     resultant = passive - active  # Eq. 30 with consistent signs (MODEL.md)
-    sin_d, cos_d = _trig.sin(soil.delta), _trig.cos(soil.delta)
-    sin_b = _trig.sin(slip_angle)
+    sin_d, cos_d = jnp.sin(soil.delta), jnp.cos(soil.delta)
+    sin_b = jnp.sin(slip_angle)
     sidewall = jnp.stack([-resultant * sin_d * jnp.abs(sin_b),
                           -resultant * cos_d * sin_b,
                           resultant * sin_d])
@@ -160,10 +162,11 @@ def contact_forces(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_
     return jax.tree_util.tree_map(lambda x: x.reshape(shape + x.shape[1:]), result)
 
 
-#: Wheel states evaluated together in a batch: larger batches go through `lax.map` in chunks
-#: of this size, whose temporaries (a few per quadrature node) stay in the CPU's cache and are
-#: reused from chunk to chunk (1.2–1.3× faster on 10,000 states than one vmap over all).
-_CHUNK = 512
+#: Wheel states evaluated together in a batch: larger batches go through `lax.map` in equal
+#: chunks of at most this size, whose temporaries (a few per quadrature node) are reused from
+#: chunk to chunk instead of allocated afresh for the whole batch (1.7x faster on 10,000
+#: states than one vmap over all; 512 and 4096 measured 1.15x slower and the same).
+_CHUNK = 2048
 
 
 @jax.jit
@@ -242,7 +245,7 @@ def stress_field(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_an
     _, _, plate = contact_geometry(soil, wheel, sinkage, slip, contact_angle)
     half = 0.5 * wheel.width
     y = jnp.linspace(-half, half, n_y)
-    h = sinkage + y * _trig.tan(contact_angle)
+    h = sinkage + y * jnp.tan(contact_angle)
     deepest = jnp.max(h)
     theta_max = entry_angle(deepest, wheel.radius)
     theta_min = -entry_angle(soil.exit_angle_coefficient(slip) * deepest, wheel.radius)

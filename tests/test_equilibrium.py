@@ -261,8 +261,10 @@ def test_structured_jacobian_equals_jacfwd_of_the_residual():
             ROVER, soil, a, p, z, grade=g))(x)
         jac, res = _residual_and_jacobian(ROVER, soil, slope, roll, x, tj.Quadrature(), grade)
         np.testing.assert_allclose(jac, reference, rtol=0, atol=1e-12)
+        # The same residual, compiled as another program (inside the tangent computation):
+        # XLA may order its sums differently there, so equal to a few ulp, not bit for bit.
         np.testing.assert_allclose(res, residual(ROVER, soil, slope, roll, x, grade=grade),
-                                   rtol=0, atol=0)
+                                   rtol=0, atol=1e-15)
 
 
 def test_compacted_batch_follows_each_condition_alone():

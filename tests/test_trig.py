@@ -1,11 +1,12 @@
-"""The fusible sine and cosine against NumPy's, and their derivatives."""
+"""The fusible sine and cosine against NumPy's, their derivatives, and `materialise`."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.test_util import check_grads
 
-from terrajax._trig import sincos
+from terrajax._fusion import materialise
+from terrajax._trig import cos_half_turn, sincos, sincos_half_turn
 
 
 def test_sincos_matches_numpy_to_a_few_ulp():
@@ -32,3 +33,61 @@ def test_sincos_derivatives():
     dc = jax.vmap(jax.grad(lambda v: sincos(v)[1]))(x)
     np.testing.assert_allclose(ds, np.cos(np.asarray(x)), rtol=0, atol=5e-16)
     np.testing.assert_allclose(dc, -np.sin(np.asarray(x)), rtol=0, atol=5e-16)
+
+
+def test_quarter_angle_sincos_and_cos_on_a_half_turn():
+    x = np.concatenate([np.random.default_rng(2).uniform(-np.pi, np.pi, 200_000),
+                        np.pi / 4 * np.arange(-4, 5), [0.0, 1e-300, 1e-8]])
+    s, c = (np.asarray(v) for v in sincos_half_turn(jnp.asarray(x)))
+    c_only = np.asarray(cos_half_turn(jnp.asarray(x)))
+    # Within the wheel's angles (|x| ≤ π/2) both are within 4e-16; up to π within 8e-16.
+    inner = np.abs(x) <= np.pi / 2
+    assert np.max(np.abs(s - np.sin(x))[inner]) < 4e-16
+    assert np.max(np.abs(c - np.cos(x))[inner]) < 4e-16
+    assert np.max(np.abs(s - np.sin(x))) < 8e-16
+    assert np.max(np.abs(c - np.cos(x))) < 8e-16
+    assert np.max(np.abs(c_only - np.cos(x))) < 5e-16
+    s32, c32 = sincos_half_turn(jnp.asarray(x, jnp.float32))
+    assert s32.dtype == jnp.float32
+    assert np.max(np.abs(np.asarray(c32) - np.cos(x))) < 1e-6
+
+
+def test_quarter_angle_derivatives():
+    x = jnp.asarray([-3.0, -1.2, 0.0, 0.4, 1.5, 2.9])
+    check_grads(lambda v: sincos_half_turn(v)[0] * (2.0 + cos_half_turn(v)), (x,), order=2,
+                modes=("fwd", "rev"))
+    dc = jax.vmap(jax.grad(cos_half_turn))(x)
+    np.testing.assert_allclose(dc, -np.sin(np.asarray(x)), rtol=0, atol=1e-15)
+
+
+def test_materialise_is_the_identity_under_every_transformation():
+    x = jnp.linspace(-1.0, 2.0, 7)
+
+    def f(v):
+        a, b = materialise((jnp.sin(v) * v, v**2))
+        return jnp.sum(a * b)
+
+    def g(v):
+        return jnp.sum(jnp.sin(v) * v * v**2)
+
+    np.testing.assert_array_equal(jax.jit(f)(x), g(x))
+    check_grads(f, (x,), order=2, modes=("fwd", "rev"))
+    np.testing.assert_allclose(jax.grad(f)(x), jax.grad(g)(x), rtol=1e-14)
+    batch = jnp.stack([x, 2 * x, -x])
+    np.testing.assert_allclose(jax.vmap(jax.grad(f))(batch), jax.vmap(jax.grad(g))(batch),
+                               rtol=1e-14)
+    np.testing.assert_allclose(jax.jacfwd(jax.vmap(f))(batch), jax.jacfwd(jax.vmap(g))(batch),
+                               rtol=1e-14)
+    # NaN and infinite values pass through unchanged (the loop then runs zero times or once).
+    odd = jnp.asarray([jnp.nan, jnp.inf, 1.0])
+    np.testing.assert_array_equal(materialise(odd), odd)
+    np.testing.assert_array_equal(jax.vmap(materialise)(odd[::-1]), odd[::-1])
+
+
+def test_materialise_survives_compilation_as_a_loop():
+    # The point of materialise: XLA keeps the loop (a fusion boundary), also under vmap.
+    def f(v):
+        return jnp.sum(materialise(jnp.cos(v))[:, None] * jnp.arange(4.0))
+
+    text = jax.jit(jax.vmap(f)).lower(jnp.ones((3, 5))).compile().as_text()
+    assert "while" in text
