@@ -4,8 +4,8 @@ XLA fuses a value's computation into each loop that reads it, and where that loo
 the value (a per-wheel or per-face constant read at every quadrature node or trial angle) it
 evaluates it again for every element. XLA's CPU backend removes `lax.optimization_barrier`
 before fusion, so the barrier does not prevent this. A loop is a fusion boundary XLA keeps:
-`materialise` passes its values through a `while_loop` whose trip count (one) XLA cannot
-determine at compile time.
+`materialise` passes its values through a two-trip `while_loop` whose body XLA cannot prove to
+be the identity (a loop of one trip, or one that only counts, is removed).
 """
 
 from __future__ import annotations
@@ -22,7 +22,8 @@ def materialise(values):
 
     The identity for values and derivatives (forward and reverse mode): the loop runs on the
     primal values only, and tangents pass straight through. Under `vmap` the loop runs once
-    over the whole batch (a batched loop would test its condition per element).
+    over the whole batch, and it never reads across the batch (so a batch sharded over
+    devices needs no communication).
     """
     return _loop_identity(values)
 
@@ -34,36 +35,33 @@ def _materialise_jvp(primals, tangents):
     return materialise(values), values_dot
 
 
+def _loop(values):
+    """The identity through a two-trip loop whose body XLA cannot prove to be one."""
+
+    def step(count, carried):
+        # Never true (count ≥ 0), but XLA cannot prove it, so the loop is not simplified away.
+        bump = jnp.where(count < 0, 1, 0)
+
+        def touch(a):
+            # Adds −0 to one element (the exact identity, also for −0 and NaN): O(1), in
+            # place, and it reads nothing, so a batch sharded over devices needs no
+            # communication (adding a replicated scalar is local to the owning device).
+            a = jnp.asarray(a)
+            if a.dtype == jnp.bool_:
+                return a
+            return a.at[(0,) * a.ndim].add(-bump.astype(a.dtype))
+
+        return jax.tree_util.tree_map(touch, carried)
+
+    return jax.lax.fori_loop(0, 2, step, values)
+
+
 @jax.custom_batching.custom_vmap
 def _loop_identity(values):
-    leaves = jax.tree_util.tree_leaves(values)
-    if not leaves:
-        return values
-    # A trip count XLA cannot fold: 1 for every finite or infinite first element, 0 for NaN
-    # (either way the output equals the input).
-    first = jnp.ravel(leaves[0])[0]
-    trips = jnp.where(first == first, 1, 0)
-
-    def keep_going(state):
-        return state[0] < trips
-
-    def step(state):
-        count, carried = state
-        # Never true (count ≥ 0), but XLA cannot prove it, so the loop is not simplified away
-        # (a loop that only counts is removed, and its values forwarded into the fusions).
-        flip = count < 0
-
-        def touch(a):  # one element, updated in place: no pass over the array
-            a = jnp.asarray(a)
-            corner = (0,) * a.ndim
-            return a.at[corner].set(jnp.where(flip, -a[corner], a[corner]))
-
-        return count + 1, jax.tree_util.tree_map(touch, carried)
-
-    return jax.lax.while_loop(keep_going, step, (jnp.zeros((), jnp.int32), values))[1]
+    return _loop(values)
 
 
 @_loop_identity.def_vmap
 def _loop_identity_vmap(axis_size, in_batched, values):
-    # The batched values are plain arrays here: one loop, with an unbatched trip count.
-    return _loop_identity(values), in_batched[0]
+    # The batched values are plain arrays here: one loop for the whole batch.
+    return _loop(values), in_batched[0]

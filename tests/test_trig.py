@@ -1,5 +1,8 @@
 """The fusible sine and cosine against NumPy's, their derivatives, and `materialise`."""
 
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -78,10 +81,12 @@ def test_materialise_is_the_identity_under_every_transformation():
                                rtol=1e-14)
     np.testing.assert_allclose(jax.jacfwd(jax.vmap(f))(batch), jax.jacfwd(jax.vmap(g))(batch),
                                rtol=1e-14)
-    # NaN and infinite values pass through unchanged (the loop then runs zero times or once).
-    odd = jnp.asarray([jnp.nan, jnp.inf, 1.0])
-    np.testing.assert_array_equal(materialise(odd), odd)
-    np.testing.assert_array_equal(jax.vmap(materialise)(odd[::-1]), odd[::-1])
+    # NaN, infinite values and negative zero pass through unchanged, bit for bit.
+    odd = jnp.asarray([-0.0, jnp.nan, jnp.inf, 1.0])
+    for out, expected in ((jax.jit(materialise)(odd), odd),
+                          (jax.vmap(materialise)(odd[::-1]), odd[::-1])):
+        np.testing.assert_array_equal(np.asarray(out).view(np.int64),
+                                      np.asarray(expected).view(np.int64))
 
 
 def test_materialise_survives_compilation_as_a_loop():
@@ -91,3 +96,23 @@ def test_materialise_survives_compilation_as_a_loop():
 
     text = jax.jit(jax.vmap(f)).lower(jnp.ones((3, 5))).compile().as_text()
     assert "while" in text
+
+
+def test_materialise_on_a_sharded_batch_needs_no_communication():
+    # A batch split over devices: the loop must not read across the batch (every collective
+    # would run once per call, inside every solver iteration).
+    script = (
+        "import os\n"
+        "os.environ['XLA_FLAGS'] = '--xla_force_host_platform_device_count=2'\n"
+        "import jax, jax.numpy as jnp, numpy as np\n"
+        "from jax.sharding import Mesh, NamedSharding, PartitionSpec\n"
+        "from terrajax._fusion import materialise\n"
+        "mesh = Mesh(np.array(jax.devices()), ('b',))\n"
+        "x = jax.device_put(jnp.ones((8, 5)), NamedSharding(mesh, PartitionSpec('b')))\n"
+        "f = jax.jit(jax.vmap(lambda v: jnp.sum(materialise(jnp.cos(v)) * 2.0)))\n"
+        "text = f.lower(x).compile().as_text()\n"
+        "print('while' in text, sum(text.count(k) for k in ('all-reduce', 'all-gather',"
+        " 'collective-permute', 'all-to-all')))\n")
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out == ["True", "0"]
