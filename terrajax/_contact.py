@@ -132,7 +132,8 @@ def stresses(soil: Soil, wheel: Wheel, theta, local_sinkage, slip, slip_angle, p
     """Normal and shear stresses (σ, τt, τl) in Pa at wheel angle `theta` [rad] (Eq. 17–25).
 
     `local_sinkage` is h'(y) of the slice [m]; `plate_width` is lw [m]. Arguments broadcast.
-    Outside [θr, θf] of the slice the stresses are zero.
+    Outside [θr, θf] of the slice the stresses are zero. Wheel angles lie within [−π, π]
+    (`sincos_half_turn`).
     """
     slice_ = _slice_constants(soil, wheel, local_sinkage, slip, slip_angle, plate_width)
     sin_t, cos_t = sincos_half_turn(theta)
@@ -211,7 +212,8 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
     ratio = slice_.rear_ratio[:, None]
     theta_eq = jnp.where(piece == 2, theta, theta_f - (theta - theta_r) * ratio)
     weights = y_weights[:, None] * half * jnp.asarray(np.tile(node_weight, 3), dtype)
-    # In memory once: three fields read by each of the three loops below.
+    # θ, θeq, the weights, sin θ and cos θ in memory once: each of the loops XLA makes of the
+    # stresses and sums below reads them instead of recomputing them.
     theta, theta_eq, weights, sin_t, cos_t = materialise(
         (theta, theta_eq, weights) + sincos_half_turn(theta))
     column = jax.tree_util.tree_map(lambda a: a[..., None] if jnp.ndim(a) else a, slice_)
