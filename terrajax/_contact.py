@@ -147,9 +147,13 @@ def stresses(soil: Soil, wheel: Wheel, theta, local_sinkage, slip, slip_angle, p
     return sigma, shear_per_speed * v_t, shear_per_speed * slice_.v_l
 
 
-def _equivalent_angle(slice_: _SliceConstants, theta):
-    """θeq [rad] of Eq. 17: the rear region [θr, θm] mapped linearly onto [θm, θf]."""
-    rear = theta < slice_.theta_m
+def _equivalent_angle(slice_: _SliceConstants, theta, rear=None):
+    """θeq [rad] of Eq. 17: the rear region [θr, θm] mapped linearly onto [θm, θf].
+
+    `rear` (default θ < θm) marks the angles in the rear region; quadrature nodes know it
+    from their piece."""
+    if rear is None:
+        rear = theta < slice_.theta_m
     return jnp.where(rear, slice_.theta_f - (theta - slice_.theta_r) * slice_.rear_ratio, theta)
 
 
@@ -203,20 +207,18 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
     piece = np.repeat(np.arange(3), quadrature.n_theta)
     dtype = slice_.theta_f.dtype
     u = jnp.asarray(np.tile(abscissa + 1.0, 3), dtype)
-    theta_f, theta_r, theta_m = (a[:, None] for a in (slice_.theta_f, slice_.theta_r,
-                                                      slice_.theta_m))
+    column = jax.tree_util.tree_map(lambda a: a[..., None] if jnp.ndim(a) else a, slice_)
+    theta_f, theta_r, theta_m = column.theta_f, column.theta_r, column.theta_m
     lower = jnp.where(piece == 0, theta_r, jnp.where(piece == 1, 0.0, theta_m))
     half = 0.5 * jnp.where(piece == 0, -theta_r,
                            jnp.where(piece == 1, theta_m, theta_f - theta_m))
     theta = lower + half * u  # (n_y, 3·n_theta)
-    ratio = slice_.rear_ratio[:, None]
-    theta_eq = jnp.where(piece == 2, theta, theta_f - (theta - theta_r) * ratio)
+    theta_eq = _equivalent_angle(column, theta, rear=piece < 2)
     weights = y_weights[:, None] * half * jnp.asarray(np.tile(node_weight, 3), dtype)
     # θ, θeq, the weights, sin θ and cos θ in memory once: each of the loops XLA makes of the
     # stresses and sums below reads them instead of recomputing them.
     theta, theta_eq, weights, sin_t, cos_t = materialise(
         (theta, theta_eq, weights) + sincos_half_turn(theta))
-    column = jax.tree_util.tree_map(lambda a: a[..., None] if jnp.ndim(a) else a, slice_)
     sigma, shear_per_speed, v_t = _node_stresses(soil, wheel, column, theta, theta_eq, sin_t,
                                                  cos_t)
     tau_t = shear_per_speed * v_t

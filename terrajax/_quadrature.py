@@ -1,7 +1,7 @@
 """The one quadrature module: Gauss–Legendre rules and the discretisation sizes.
 
 Every integral in terrajax (bottom stresses over θ and y, sidewall pressure along the chord)
-goes through `gauss_legendre` and `integrate`, so a change of rule is made in one place.
+goes through `gauss_legendre` and `map_nodes`, so a change of rule is made in one place.
 """
 
 from __future__ import annotations
