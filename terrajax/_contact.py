@@ -24,11 +24,7 @@ from ._params import Soil, Wheel
 from ._quadrature import Quadrature, gauss_legendre, map_nodes
 from ._trig import cos_half_turn, sincos, sincos_half_turn
 
-#: Regularisation of the slip-velocity magnitude |v|/(rω) in the shear direction (Eq. 20–23):
-#: the direction is (vjt, vjl)/√(vjt² + vjl² + eps²).
-SLIP_SPEED_EPS = 1e-2
-
-__all__ = ["SLIP_SPEED_EPS", "contact_geometry", "stresses", "bottom_forces_scalar", "safe_norm",
+__all__ = ["contact_geometry", "stresses", "bottom_forces_scalar", "safe_norm",
            "safe_power",
            "entry_angle", "slice_angles"]
 
@@ -128,17 +124,20 @@ def _slice_constants(soil, wheel, local_sinkage, slip, slip_angle, plate_width):
                            one_minus_s, tan_b, -one_minus_s * tan_b)
 
 
-def stresses(soil: Soil, wheel: Wheel, theta, local_sinkage, slip, slip_angle, plate_width):
+def stresses(soil: Soil, wheel: Wheel, theta, local_sinkage, slip, slip_angle, plate_width,
+             slip_speed_eps):
     """Normal and shear stresses (σ, τt, τl) in Pa at wheel angle `theta` [rad] (Eq. 17–25).
 
-    `local_sinkage` is h'(y) of the slice [m]; `plate_width` is lw [m]. Arguments broadcast.
+    `local_sinkage` is h'(y) of the slice [m]; `plate_width` is lw [m]; `slip_speed_eps` the
+    shear direction's regularisation ε [-] (`Quadrature.slip_speed_eps`). Arguments broadcast.
     Outside [θr, θf] of the slice the stresses are zero. Wheel angles lie within [−π, π]
     (`sincos_half_turn`).
     """
     slice_ = _slice_constants(soil, wheel, local_sinkage, slip, slip_angle, plate_width)
     sin_t, cos_t = sincos_half_turn(theta)
     sigma, shear_per_speed, v_t = _node_stresses(
-        soil, wheel, slice_, theta, _equivalent_angle(slice_, theta), sin_t, cos_t)
+        soil, wheel, slice_, theta, _equivalent_angle(slice_, theta), sin_t, cos_t,
+        slip_speed_eps)
     in_contact = (theta > slice_.theta_r) & (theta < slice_.theta_f) & (local_sinkage > 0) & \
         (plate_width > 0)
     zero = jnp.zeros_like(sigma)
@@ -157,7 +156,8 @@ def _equivalent_angle(slice_: _SliceConstants, theta, rear=None):
     return jnp.where(rear, slice_.theta_f - (theta - slice_.theta_r) * slice_.rear_ratio, theta)
 
 
-def _node_stresses(soil, wheel, slice_: _SliceConstants, theta, theta_eq, sin_t, cos_t):
+def _node_stresses(soil, wheel, slice_: _SliceConstants, theta, theta_eq, sin_t, cos_t,
+                   slip_speed_eps):
     """(σ [Pa], τ/|v| [Pa], v_t [-]) at wheel angles `theta` of slices `slice_` (broadcast),
     given θeq (`_equivalent_angle`) and sin θ, cos θ: τt = τ/|v|·v_t and τl = τ/|v|·v_l.
     Not masked outside [θr, θf]: quadrature nodes lie inside by construction (and carry zero
@@ -175,10 +175,9 @@ def _node_stresses(soil, wheel, slice_: _SliceConstants, theta, theta_eq, sin_t,
     v_l = slice_.v_l
     # Regularised direction: where the slip velocity vanishes (s ≤ 0, β = 0) the Wong–Chiang
     # direction is a sign function, Fy jumps at β = 0 and Fx grows like √(−s) below s = 0, so
-    # the equilibrium at ψh = α (s ≈ 0, β = 0) has no smooth root. SLIP_SPEED_EPS (a slip
-    # speed of 1 % of rω) smooths it; it changes forces only where |v|/(rω) ≲ 0.05
-    # (README, "Deviations from MODEL.md").
-    inv_speed = jax.lax.rsqrt(v_t * v_t + v_l * v_l + SLIP_SPEED_EPS**2)
+    # the equilibrium at ψh = α (s ≈ 0, β = 0) has no smooth root. ε smooths it; it changes
+    # forces only where |v|/(rω) is within a few ε (`Quadrature.slip_speed_eps`).
+    inv_speed = jax.lax.rsqrt(v_t * v_t + v_l * v_l + slip_speed_eps * slip_speed_eps)
     return sigma, tau * inv_speed, v_t
 
 
@@ -220,7 +219,7 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
     theta, theta_eq, weights, sin_t, cos_t = materialise(
         (theta, theta_eq, weights) + sincos_half_turn(theta))
     sigma, shear_per_speed, v_t = _node_stresses(soil, wheel, column, theta, theta_eq, sin_t,
-                                                 cos_t)
+                                                 cos_t, quadrature.slip_speed_eps)
     tau_t = shear_per_speed * v_t
     fx_fz = jnp.sum(weights * (tau_t + 1j * sigma) * (cos_t + 1j * sin_t))
     fy = slice_.v_l * jnp.sum(weights * shear_per_speed)

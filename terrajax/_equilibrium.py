@@ -19,8 +19,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._newton import implicit_root, newton_batch, root_solve
 from ._params import Rover, Soil, _concrete, as_float_array
-from ._quadrature import Quadrature
+from ._quadrature import SLIP_SPEED_CONTINUATION, Quadrature
 from ._wheel import DEFAULT_QUADRATURE, _contact_scalar
 
 __all__ = ["Equilibrium", "solve_equilibrium", "RESULT_CODES", "residual"]
@@ -209,181 +210,24 @@ def _initial_guess(rover, soil, slope, roll):
     return jnp.stack([log_h(w_up), log_h(w_down), 0.1 + 0.0 * eff, -0.5 * eff])
 
 
-_STALL_PATIENCE = 6  # iterations without a 10 % drop of ‖F‖₂ before giving up
-_PIN_PATIENCE = 4  # consecutive iterations whose step the bounds cut before giving up
-# Trial steps 1, 1/2, 1/4, 1/8: converging conditions need no more, and under vmap every
-# element pays for the most that any element takes.
-_LINE_SEARCH_STEPS = 4
-
-
 _STEP_LIMITS = (1.0, 1.0, 0.3, 0.3)  # log sinkage, log sinkage, s, β
 
 
-def _newton_init(x0, active=True):
-    """The state of `_newton_run` before its first iteration: (x, iterations, done, best
-    ‖F‖₂, iterations without progress, iterations cut by the bounds)."""
-    return (x0, jnp.asarray(0), ~jnp.asarray(active), jnp.asarray(jnp.inf, x0.dtype),
-            jnp.asarray(0), jnp.asarray(0))
+def _schedule(quadrature):
+    """The continuation stages of the shear direction's regularisation ε: the smoother ones
+    of `SLIP_SPEED_CONTINUATION` (never below the rule's own ε), then the rule's ε."""
+    eps = jnp.asarray(quadrature.slip_speed_eps)
+    return jnp.concatenate([jnp.maximum(jnp.asarray(SLIP_SPEED_CONTINUATION, eps.dtype), eps),
+                            eps[None]])
 
 
-def _newton_run(fn, state, max_steps, tol, budget=None, project=None,
-                step_limits=_STEP_LIMITS, jacobian=None):
-    """Damped Newton with backtracking on ‖F‖₂ and projection onto the bounds, from `state`
-    (`_newton_init`) for at most `budget` more iterations (None: no limit); returns the state,
-    so that a batch can resume its unfinished elements (`_newton_batch`).
-
-    Stops when ‖F‖₂ < tol, or when ‖F‖₂ has not dropped by 10 % in `_STALL_PATIENCE`
-    iterations, or when the bounds have cut the accepted step `_PIN_PATIENCE` times in a row
-    (the iterate creeps along a bound, e.g. s = 0.999, toward a root outside: no root inside;
-    the caller classifies it), or after `max_steps`. Under `vmap` every element pays for the
-    slowest, so giving up early on hopeless elements matters. `project` (default: the bounds
-    of (log h_up, log h_down, s, β)) and `step_limits` (the largest step of each unknown)
-    serve other layouts of the unknowns. `jacobian(x)` gives (∂fn/∂x, fn(x)) (default:
-    `jax.jacfwd` of fn).
-    """
-    project = _project if project is None else project
-    x0 = state[0]
-    limits = jnp.asarray(step_limits, x0.dtype)
-    first = state[1]
-
-    def norm(r):
-        # The 2-norm merit: the Newton direction is always a descent direction for it.
-        return jnp.sqrt(jnp.sum(r * r))
-
-    def with_value(x):
-        r = fn(x)
-        return r, r
-
-    def cond(state):
-        _, it, done, _, _, _ = state
-        going = (~done) & (it < max_steps)
-        return going if budget is None else going & (it - first < budget)
-
-    def body(state):
-        x, it, _, best, stall, pinned = state
-        if jacobian is None:
-            jac, f = jax.jacfwd(with_value, has_aux=True)(x)
-        else:
-            jac, f = jacobian(x)
-        step = jnp.linalg.solve(jac, f)
-        step = jnp.where(jnp.all(jnp.isfinite(step)), step, jnp.zeros_like(step))
-        # Keep steps physical: at most a factor e in sinkage, 0.3 in slip, 0.3 rad in β.
-        scale = jnp.max(jnp.abs(step) / limits)
-        step = step / jnp.maximum(scale, 1.0)
-        f_norm = norm(f)
-
-        def ls_cond(ls):
-            t, _, f_new, k, _ = ls
-            accepted = norm(f_new) <= (1.0 - 1e-4 * t) * f_norm
-            return (k == 0) | ((k < _LINE_SEARCH_STEPS) & ~accepted)
-
-        def ls_body(ls):
-            t, _, _, k, _ = ls
-            t = jnp.where(k == 0, 1.0, 0.5 * t)
-            trial = x - t * step
-            x_new = project(trial)
-            return t, x_new, fn(x_new), k + 1, jnp.any(x_new != trial)
-
-        _, x_new, f_new, _, clipped = jax.lax.while_loop(
-            ls_cond, ls_body,
-            (jnp.asarray(1.0, x.dtype), x, f, jnp.asarray(0), jnp.asarray(False)))
-        new_norm = norm(f_new)
-        improved = new_norm < 0.9 * best
-        best = jnp.where(improved, new_norm, best)
-        stall = jnp.where(improved, 0, stall + 1)
-        pinned = jnp.where(clipped, pinned + 1, 0)
-        done = (new_norm < tol) | (jnp.max(jnp.abs(x_new - x)) < 1e-15) | \
-            (stall >= _STALL_PATIENCE) | (pinned >= _PIN_PATIENCE)
-        return x_new, it + 1, done, best, stall, pinned
-
-    return jax.lax.while_loop(cond, body, state)
+def _first_stage(quadrature, warm):
+    """A warm start (near a root of the rule's own ε) skips the smoother stages."""
+    return jnp.where(warm, len(SLIP_SPEED_CONTINUATION), 0)
 
 
-def _newton(fn, x0, max_steps, tol, active=True, project=None, step_limits=_STEP_LIMITS,
-            jacobian=None):
-    """`_newton_run` from x0 to the end. `active` False returns x0 without iterating (a
-    batched retry where only some elements need it then costs nothing for the others).
-    Returns (x, iterations)."""
-    state = _newton_run(fn, _newton_init(x0, active), max_steps, tol, None, project,
-                        step_limits, jacobian)
-    return state[0], state[1]
-
-
-#: Batches up to this size run one vmapped Newton loop; larger ones are compacted (small ones
-#: would gain little and pay a second compiled copy of the loop: cold starts matter there).
-_COMPACT_ABOVE = 256
-#: Iterations every element of a large batch gets before the unfinished ones are compacted
-#: (most conditions converge in 4–6; the mean is 5.5 over the Table-2 range), and the later
-#: rounds' batch size, N / _LATER_SHARE. Chosen by timing 4,000 random conditions: (6, 8)
-#: ran 2,400 solves/s against 2,100–2,200 for (5, 4) and 1,400–1,600 for (4, 4) or (4, 2).
-_FIRST_ROUND = 6
-_LATER_SHARE = 8
-
-
-def _newton_batch(fn, params, guesses, max_steps, tol, jacobian=None):
-    """Newton on N independent systems fn(p, x) = 0, p an element of the pytree `params`
-    (leading axis N), from `guesses` (N, d); `jacobian(p, x)` as in `_newton_run`. Returns
-    (x (N, d), iterations (N,)).
-
-    Under `vmap` a while loop runs until its slowest element is done, and every element pays
-    for every iteration. So a large batch gets `_FIRST_ROUND` iterations for all, then rounds
-    in which (at most N / `_LATER_SHARE`) unfinished elements are gathered into a smaller
-    batch and iterated to the end, until none is left. Each element follows exactly the iterations
-    it would alone.
-    """
-    n = guesses.shape[0]
-
-    def run(budget):
-        def one(p, st):
-            jac = None if jacobian is None else (lambda x: jacobian(p, x))
-            return _newton_run(lambda x: fn(p, x), st, max_steps, tol, budget, jacobian=jac)
-
-        return jax.vmap(one)
-
-    state = jax.vmap(_newton_init)(guesses)
-    if n <= _COMPACT_ABOVE:
-        state = run(None)(params, state)
-        return state[0], state[1]
-    state = run(_FIRST_ROUND)(params, state)
-    size = -(-n // _LATER_SHARE)
-
-    def pending(st):
-        return ~st[2] & (st[1] < max_steps)
-
-    def body(st):
-        picked = jnp.argsort(~pending(st), stable=True)[:size]  # unfinished first
-        sub = run(None)(jax.tree_util.tree_map(lambda a: a[picked], params),
-                        jax.tree_util.tree_map(lambda a: a[picked], st))
-        return jax.tree_util.tree_map(lambda a, b: a.at[picked].set(b), st, sub)
-
-    state = jax.lax.while_loop(lambda st: jnp.any(pending(st)), body, state)
-    return state[0], state[1]
-
-
-def _implicit_root(fn, x):
-    """x, a root of fn found elsewhere, with the gradients of the implicit function
-    (`jax.lax.custom_root`; the forward pass returns x as it is)."""
-
-    def tangent_solve(g, y):
-        return jnp.linalg.solve(jax.jacfwd(g)(y), y)
-
-    return jax.lax.custom_root(fn, jax.lax.stop_gradient(x), lambda f, x0: x0, tangent_solve)
-
-
-def _custom_root_solve(fn, guess, max_steps, tol, active, project=None,
-                       step_limits=_STEP_LIMITS, jacobian=None):
-    """Newton for the forward pass; `jax.lax.custom_root` for the implicit gradients.
-    Returns (x, iterations as a float)."""
-
-    def solve(f, x0):
-        x, it = _newton(f, x0, max_steps, tol, active, project, step_limits, jacobian)
-        # custom_root's JVP rule wants a floating auxiliary output (no float0 tangents).
-        return x, it.astype(x.dtype)
-
-    def tangent_solve(g, y):
-        return jnp.linalg.solve(jax.jacfwd(g)(y), y)
-
-    return jax.lax.custom_root(fn, guess, solve, tangent_solve, has_aux=True)
+def _at(quadrature, eps):
+    return quadrature.with_slip_speed_eps(eps)
 
 
 def _finish(rover, soil, slope, roll, x, iterations, quadrature, max_steps, tol, grade=0.0,
@@ -431,14 +275,16 @@ def _guess(rover, soil, slope, roll, init_x, has_init):
 
 def _solve_scalar(rover, soil, slope, roll, init_x, has_init, quadrature, max_steps, tol,
                   grade=0.0, active=True):
-    def fn(x):
-        return residual(rover, soil, slope, roll, x, quadrature, grade)
+    def fn(x, eps):
+        return residual(rover, soil, slope, roll, x, _at(quadrature, eps), grade)
 
-    def jacobian(x):
-        return _residual_and_jacobian(rover, soil, slope, roll, x, quadrature, grade)
+    def jacobian(x, eps):
+        return _residual_and_jacobian(rover, soil, slope, roll, x, _at(quadrature, eps), grade)
 
     guess = _guess(rover, soil, slope, roll, init_x, has_init)
-    x, iterations = _custom_root_solve(fn, guess, max_steps, tol, active, jacobian=jacobian)
+    warm = has_init & jnp.all(jnp.isfinite(init_x))
+    x, iterations = root_solve(fn, guess, _schedule(quadrature), max_steps, tol, _project,
+                               _STEP_LIMITS, active, _first_stage(quadrature, warm), jacobian)
     return _finish(rover, soil, slope, roll, x, iterations, quadrature, max_steps, tol, grade)
 
 
@@ -448,31 +294,34 @@ def _solve_many(make, shared, batched, init_x, has_init, quadrature, max_steps, 
     `make(shared, b)` gives (rover, soil, slope, roll, grade) of one condition, `b` an element
     of the pytree `batched` (leading axis N; masses, slopes, rolls, ...) and `shared` what all
     conditions share (rover, soil, ...). `init_x` (N, 4) and `has_init` (N,) are warm starts.
-    The Newton iterations (`_newton_batch`, compacting the unfinished elements of a large
-    batch) see neither gradient; `_implicit_root` then attaches the implicit gradients with
+    The Newton iterations (`newton_batch`, compacting the unfinished elements of a large
+    batch) see neither gradient; `implicit_root` then attaches the implicit gradients with
     respect to everything in `shared` and `batched`. Returns an `Equilibrium` of leading
     shape (N,).
     """
     shared_sg, batched_sg = jax.lax.stop_gradient((shared, batched))
 
-    def fn(b, x):
+    def fn(b, x, eps):
         rover, soil, slope, roll, grade = make(shared_sg, b)
-        return residual(rover, soil, slope, roll, x, quadrature, grade)
+        return residual(rover, soil, slope, roll, x, _at(quadrature, eps), grade)
 
     def guess(b, x0, has):
         rover, soil, slope, roll, _ = make(shared_sg, b)
         return _guess(rover, soil, slope, roll, x0, has)
 
-    def jacobian(b, x):
+    def jacobian(b, x, eps):
         rover, soil, slope, roll, grade = make(shared_sg, b)
-        return _residual_and_jacobian(rover, soil, slope, roll, x, quadrature, grade)
+        return _residual_and_jacobian(rover, soil, slope, roll, x, _at(quadrature, eps), grade)
 
     guesses = jax.vmap(guess)(batched_sg, init_x, has_init)
-    x, iterations = _newton_batch(fn, batched_sg, guesses, max_steps, tol, jacobian)
+    warm = has_init & jnp.all(jnp.isfinite(init_x), axis=-1)
+    x, iterations = newton_batch(fn, batched_sg, guesses, _first_stage(quadrature, warm),
+                                 _schedule(quadrature), max_steps, tol, _project, _STEP_LIMITS,
+                                 jacobian)
 
     def finish(b, x, it):
         rover, soil, slope, roll, grade = make(shared, b)
-        x = _implicit_root(lambda z: residual(rover, soil, slope, roll, z, quadrature, grade), x)
+        x = implicit_root(lambda z: residual(rover, soil, slope, roll, z, quadrature, grade), x)
         return _finish(rover, soil, slope, roll, x, it.astype(x.dtype), quadrature, max_steps,
                        tol, grade)
 
@@ -509,12 +358,13 @@ def _solve_axles(rover, soils, slopes, rolls, grades, init_x, has_init, quadratu
     own (vertical up, vertical down, the rover's longitudinal balance, lateral) [-], so the
     coupled solve converged where both axles did.
     """
-    def axle_residuals(z):
-        return jax.vmap(lambda so, a, p, g, x: residual(rover, so, a, p, x, quadrature, g))(
+    def axle_residuals(z, eps):
+        rule = _at(quadrature, eps)
+        return jax.vmap(lambda so, a, p, g, x: residual(rover, so, a, p, x, rule, g))(
             soils, slopes, rolls, grades, _axle_unknowns(z))
 
-    def fn(z):
-        r = axle_residuals(z)
+    def fn(z, eps):
+        r = axle_residuals(z, eps)
         return jnp.stack([r[0, 0], r[0, 1], r[0, 3], r[1, 0], r[1, 1], r[1, 3],
                           0.5 * (r[0, 2] + r[1, 2])])
 
@@ -522,9 +372,11 @@ def _solve_axles(rover, soils, slopes, rolls, grades, init_x, has_init, quadratu
         soils, slopes, rolls, init_x, has_init)
     guess = jnp.stack([starts[0, 0], starts[0, 1], starts[0, 3], starts[1, 0], starts[1, 1],
                        starts[1, 3], 0.5 * (starts[0, 2] + starts[1, 2])])
-    z, iterations = _custom_root_solve(fn, guess, max_steps, tol, active, _project_axles,
-                                       (1.0, 1.0, 0.3, 1.0, 1.0, 0.3, 0.3))
-    r = axle_residuals(z)
+    warm = jnp.all(has_init & jnp.all(jnp.isfinite(init_x), axis=-1))
+    z, iterations = root_solve(fn, guess, _schedule(quadrature), max_steps, tol, _project_axles,
+                               (1.0, 1.0, 0.3, 1.0, 1.0, 0.3, 0.3), active,
+                               _first_stage(quadrature, warm))
+    r = axle_residuals(z, quadrature.slip_speed_eps)
     longitudinal = 0.5 * (r[0, 2] + r[1, 2])
     res = r.at[:, 2].set(longitudinal)
     return jax.vmap(lambda so, a, p, g, x, rr: _finish(rover, so, a, p, x, iterations,

@@ -9,12 +9,19 @@ when replicates exist. Bounds are kept by reparameterisation (log for positive f
 come through the implicit equilibrium; the descent is Levenberg–Marquardt by default (or optax's
 L-BFGS, `method="lbfgs"`) with a backtracking line search. Uncertainty: the Gauss–Newton
 covariance (JᵀJ)⁻¹ of the whitened residuals or, with enough runs, the cluster-robust
-sandwich (a run's slip and slip angle share its soil, so their errors are correlated).
+sandwich (a run's slip and slip angle share its soil, so their errors are correlated),
+widened where χ² says the model misfits; 95 % intervals from the profile of the loss.
+
+Steps: `_prepare` (conditions, weights), `_start_points`, `_descend` (the batched descent,
+which also re-fits the others at a fixed value of one for the profile), `_uncertainty`
+(covariance, misfit test), `_profile` (profile-likelihood intervals), `_verdicts`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -27,7 +34,8 @@ from ._logs import Campaign
 from ._params import Rover, Soil
 from ._wheel import DEFAULT_QUADRATURE
 
-__all__ = ["fit", "FitResult", "FITTABLE", "CONVERGED", "MAX_STEPS_REACHED", "MODEL_FAILED"]
+__all__ = ["fit", "FitResult", "FITTABLE", "CONVERGED", "MAX_STEPS_REACHED", "MODEL_FAILED",
+           "MISFIT_P_VALUE"]
 
 #: Fields that can be fitted, their bound transform and a typical scale for the verdict.
 FITTABLE = {
@@ -48,37 +56,51 @@ CONVERGED, MAX_STEPS_REACHED, MODEL_FAILED = 0, 1, 2
 _CODES = {CONVERGED: "converged", MAX_STEPS_REACHED: "max_steps", MODEL_FAILED: "model_failed"}
 
 
-class FitResult(eqx.Module):
+@dataclasses.dataclass(frozen=True)
+class FitResult:
     """The result of `fit`.
 
     - `params`: names of the fitted fields, tuple.
     - `estimate`: dict name → value (SI units, radians); `stderr`: dict name → standard error.
     - `covariance`: (p, p) array, `correlation`: (p, p) array.
-    - `interval95`: dict name → (low, high), estimate ± 1.96·stderr cut to the admissible
-      range of the parameter (c_a ≥ 0, 0 ≤ δ ≤ φ, ...).
+    - `interval95`: dict name → (low, high), the 95 % interval of `interval_kind`: the profile
+      likelihood (default; ±inf on a side the data do not bound) or, with `profile=False`,
+      Wald. `wald_interval95`: estimate ± 1.96·stderr cut to the admissible range (c_a ≥ 0,
+      0 ≤ δ ≤ φ, ...). `profile`: dict name → (grid values, Δχ²/c) of the profile, or None.
     - `soil`: the fitted `Soil`.
     - `loss_history`: loss (½χ²) per iteration of the best start; `loss`: its final value.
-    - `chi2_per_dof`: χ² / (2·n_runs − p).
+    - `chi2`, `dof` (2·n_runs − p), `chi2_per_dof`, `p_value` (of χ² for its dof) and `misfit`:
+      True where p < `MISFIT_P_VALUE`: the model does not describe the data, the covariance
+      is widened by χ²/dof and the estimates may be biased.
+    - `profile_found_lower_loss`: a profile fit found a lower loss than the fit (a sign that
+      the fit stopped short of the minimum).
     - `predicted_slip`, `predicted_slip_angle`: model at each run [-, rad], shape (n_runs,).
     - `code`: convergence code (`converged`, `max_steps`, `model_failed`); `iterations`.
     - `information_eigenvalues`: eigenvalues of the scaled information matrix DJᵀJD, with
       D the typical scales of FITTABLE; `verdict`: dict name → 'determined', 'weakly determined'
       or 'not determined'; `reason`: dict name → a sentence.
     - `sigma_replicate`: pooled run-to-run scatter of (slip, slip angle) used in the weights.
-    - `covariance_kind`: which estimate `covariance` is: the cluster-robust sandwich (one
-      cluster per run) when there are at least 5 runs per parameter, else Gauss–Newton.
+    - `covariance_kind`: which estimate `covariance` is (see `_uncertainty`).
     """
 
-    params: tuple = eqx.field(static=True)
+    params: tuple
     estimate: dict
     stderr: dict
     covariance: np.ndarray
     correlation: np.ndarray
     interval95: dict
+    wald_interval95: dict
+    interval_kind: str
+    profile: dict | None
     soil: Soil
     loss_history: np.ndarray
     loss: float
     chi2_per_dof: float
+    chi2: float
+    dof: int
+    p_value: float
+    misfit: bool
+    profile_found_lower_loss: bool
     predicted_slip: np.ndarray
     predicted_slip_angle: np.ndarray
     code: str
@@ -101,6 +123,18 @@ def _to_natural(kind, u, soil):
     if kind == "delta":
         return soil.phi * jax.nn.sigmoid(u)
     return u
+
+
+#: Bounds of the unconstrained coordinates: beyond ±30 the sigmoid and softplus saturate (c_a
+#: below 1e-13 Pa, δ within 1e-13·φ of its bounds) and their derivatives underflow, which
+#: would leave the Jacobian in the natural parameters undefined at a boundary estimate.
+_U_BOUNDS = {"nonnegative": (-30.0, math.inf), "delta": (-30.0, 30.0), "angle": (-30.0, 30.0),
+             "positive": (-math.inf, math.inf), "free": (-math.inf, math.inf)}
+
+
+def _u_bounds(kinds):
+    """(lower (p,), upper (p,)) bounds of the unconstrained coordinates."""
+    return tuple(np.array([_U_BOUNDS[k][i] for k in kinds]) for i in (0, 1))
 
 
 def _to_unconstrained(kind, value, soil):
@@ -190,11 +224,358 @@ def _evaluate_starts(u, soil, rover, data, params, kinds, robust, quadrature, in
                                                   quadrature, x0, has))(u, init_x, has_init)
 
 
+#: p-value of χ² below which the fit reports that the model does not describe the data.
+MISFIT_P_VALUE = 0.01
+#: χ²(1) quantile of a 95 % interval.
+CHI2_95 = 3.841458820694124
+#: Profile grid offsets from the estimate, in standard errors (first round, then wider where
+#: the profile has not crossed the threshold yet).
+_PROFILE_OFFSETS = (np.array([1.0, 2.0, 3.0, 4.5]), np.array([7.0, 11.0, 17.0, 26.0]))
+
+
+class _Problem(NamedTuple):
+    """What every evaluation of a fit needs (built once by `_prepare`)."""
+
+    soil: Soil
+    rover: Rover
+    params: tuple
+    kinds: tuple
+    scales: np.ndarray  # typical scale per parameter (FITTABLE)
+    data: tuple  # condition masses, slopes, rolls; run → condition index; measurements, σ
+    sigma: np.ndarray  # (2·n_runs,) the residuals' σ (slip, then slip angle)
+    measured: np.ndarray  # (2·n_runs,) the measurements (slip, then slip angle [rad])
+    n_conditions: int
+    n_runs: int
+    sigma_replicate: tuple
+    robust: bool
+    quadrature: object
+
+
+class _Descent(NamedTuple):
+    """The end of a batch of descents (leading axis: the batch)."""
+
+    u: np.ndarray  # unconstrained coordinates (B, p)
+    value: np.ndarray  # loss (B,)
+    residuals: np.ndarray  # whitened residuals (B, 2·n_runs)
+    jacobian: np.ndarray  # ∂residuals/∂u (B, 2·n_runs, p)
+    unknowns: np.ndarray  # the equilibria's solver unknowns (B, n_conditions, 4)
+    history: list  # best loss per iteration
+    iterations: int
+    converged: bool
+
+
+def _prepare(campaign, soil, params, rover, robust, quadrature) -> _Problem:
+    """Conditions, the run → condition index, and the weights σ² = SE² + σ²_rep."""
+    mass, slope, roll = campaign.mass, campaign.slope, campaign.roll
+    keys = list(zip(np.round(mass, 6), np.round(slope, 8), np.round(roll, 8), strict=True))
+    unique = sorted(set(keys))
+    index = np.array([unique.index(k) for k in keys])
+    cond = np.array(unique)
+    sig_rep = (_replicate_sigma(keys, campaign.slip), _replicate_sigma(keys, campaign.slip_angle))
+    sigma_s = np.sqrt(campaign.slip_se**2 + sig_rep[0] ** 2)
+    sigma_b = np.sqrt(campaign.slip_angle_se**2 + sig_rep[1] ** 2)
+    data = tuple(jnp.asarray(v) for v in (cond[:, 0], cond[:, 1], cond[:, 2], index,
+                                          campaign.slip, campaign.slip_angle, sigma_s, sigma_b))
+    return _Problem(
+        soil=soil, rover=rover, params=params, kinds=tuple(FITTABLE[p][0] for p in params),
+        scales=np.array([FITTABLE[p][1] for p in params]), data=data,
+        sigma=np.concatenate([sigma_s, sigma_b]),
+        measured=np.concatenate([campaign.slip, campaign.slip_angle]),
+        n_conditions=len(cond), n_runs=len(campaign.runs), sigma_replicate=sig_rep,
+        robust=robust, quadrature=quadrature)
+
+
+def _start_points(problem: _Problem, starts, seed):
+    """The unconstrained starts (starts, p): the soil's own values first, then perturbations by
+    factors drawn in [1/3, 3], kept away from the bounds (where sigmoid and softplus flatten
+    the gradient)."""
+    soil, params, kinds = problem.soil, problem.params, problem.kinds
+    rng = np.random.default_rng(seed)
+
+    def start_value(p, value):
+        kind, scale = FITTABLE[p]
+        if kind == "delta":
+            return min(max(value, 0.1 * float(soil.phi)), 0.9 * float(soil.phi))
+        if kind == "nonnegative":
+            return max(value, 0.2 * scale)
+        return value
+
+    points = [np.array([_to_unconstrained(k, start_value(p, float(getattr(soil, p))), soil)
+                        for p, k in zip(params, kinds, strict=True)])]
+    for _ in range(starts - 1):
+        factors = np.exp(rng.uniform(math.log(1 / 3), math.log(3), len(params)))
+        natural = [float(getattr(soil, p)) * f if FITTABLE[p][0] != "delta" else
+                   min(float(getattr(soil, p)) * f + 0.05 * f, 0.95 * float(soil.phi))
+                   for p, f in zip(params, factors, strict=True)]
+        natural = [start_value(p, max(v, 1e-3 * FITTABLE[p][1]))
+                   for v, p in zip(natural, params, strict=True)]
+        points.append(np.array([_to_unconstrained(k, v, soil)
+                                for v, k in zip(natural, kinds, strict=True)]))
+    return np.stack(points)
+
+
+def _descend(problem: _Problem, u, init_x, *, fixed=None, method="gauss-newton",
+             max_steps=200, gtol=1e-6, xtol=1e-9, ftol=1e-10, progress=None) -> _Descent:
+    """Minimise the loss from every row of `u` (B, p) at once, the equilibria warm-started from
+    `init_x` (B, n_conditions, 4; NaN rows: cold). `fixed` (p,) bool marks coordinates held at
+    their starting value (a profile).
+
+    Directions: Levenberg–Marquardt (Gauss–Newton on the whitened residuals, damped) or optax's
+    L-BFGS; the step length by backtracking on the loss, done here so that one compiled
+    function (loss, gradient and Jacobian of every row: `_evaluate_starts`) serves the fit and
+    its profiles. Stops when the gradient's max norm is below `gtol`, the step below `xtol`, or
+    the decrease the quadratic model predicts below `ftol` times the loss (there the loss's
+    own numerical noise, from the equilibrium's tolerance, is as large as the gain).
+    """
+    p = problem
+    free = np.ones(u.shape[1], bool) if fixed is None else ~np.asarray(fixed)
+    u_bounds = _u_bounds(p.kinds)
+    optimizer = optax.lbfgs(learning_rate=1.0, linesearch=None)
+
+    def evaluate(v, x0):
+        out = _evaluate_starts(jnp.asarray(v), p.soil, p.rover, p.data, p.params, p.kinds,
+                               p.robust, p.quadrature, jnp.asarray(x0))
+        value, grad, r, jac, x = (np.array(a) for a in out)
+        return value, grad * free, r, jac * free, x
+
+    direction = jax.jit(jax.vmap(lambda g, st, x: optimizer.update(g, st, x)))
+    state = jax.vmap(optimizer.init)(jnp.asarray(u))
+    value, grad, r_now, j_now, x_now = evaluate(u, init_x)
+    u = np.array(u, dtype=float)
+    damping = np.full(len(u), 1e-3)
+    history, converged_all, it = [], False, 0
+    active = np.isfinite(value)
+    for it in range(1, max_steps + 1):
+        if method == "lbfgs":
+            updates, new_state = direction(jnp.asarray(grad), state, jnp.asarray(u))
+            updates = np.array(updates) * free
+        else:
+            new_state = state
+            updates = np.zeros_like(u)
+            for i in range(len(u)):
+                weights = 2.0 / (1.0 + r_now[i] ** 2) if p.robust else np.ones_like(r_now[i])
+                hess = j_now[i].T @ (weights[:, None] * j_now[i])
+                # A held coordinate gets a unit diagonal and no coupling: its update is zero.
+                hess[~free, :] = 0.0
+                hess[:, ~free] = 0.0
+                hess[~free, ~free] = 1.0
+                scale = np.diag(hess) + 1e-12 * max(np.max(np.diag(hess)), 1e-300)
+                try:
+                    updates[i] = -np.linalg.solve(hess + damping[i] * np.diag(scale), grad[i])
+                except np.linalg.LinAlgError:
+                    updates[i] = -grad[i]
+        slope_dir = np.sum(updates * grad, axis=1)
+        # fall back to steepest descent where the direction is not a descent direction
+        bad = ~(slope_dir < 0)
+        updates[bad] = -grad[bad] / np.maximum(np.abs(grad[bad]).max(axis=1, keepdims=True), 1.0)
+        slope_dir = np.sum(updates * grad, axis=1)
+        predicted_gain = -0.5 * slope_dir  # of the quadratic model, at the full step
+        # Where the model predicts less gain than the loss's noise, stop without searching.
+        settled = active & (predicted_gain < ftol * np.maximum(np.abs(value), 1e-300))
+        searching = active & ~settled
+        t = np.ones(len(u))
+        accepted = np.zeros(len(u), bool)
+        cand_value, cand_grad, cand = value.copy(), grad.copy(), u.copy()
+        cand_r, cand_j, cand_x = r_now.copy(), j_now.copy(), x_now.copy()
+        for _ in range(12 if np.any(searching) else 0):
+            trial = np.clip(u + t[:, None] * updates, *u_bounds)
+            v_t, g_t, r_t, j_t, x_t = evaluate(trial, x_now)
+            ok = np.isfinite(v_t) & (v_t <= value + 1e-4 * t * slope_dir) & ~accepted & \
+                searching
+            cand[ok], cand_value[ok], cand_grad[ok] = trial[ok], v_t[ok], g_t[ok]
+            cand_r[ok], cand_j[ok], cand_x[ok] = r_t[ok], j_t[ok], x_t[ok]
+            accepted |= ok
+            if np.all(accepted | ~searching):
+                break
+            t = np.where(accepted, t, 0.5 * t)
+        # Marquardt's rule: trust the Gauss–Newton model more after a full step, less after a cut.
+        damping = np.where(accepted & (t == 1.0), np.maximum(damping / 3.0, 1e-9),
+                           np.minimum(damping * 4.0, 1e6))
+        step_size = np.max(np.abs(cand - u), axis=1)
+        state = jax.tree_util.tree_map(
+            lambda new, old, keep=accepted: jnp.where(
+                keep.reshape((-1,) + (1,) * (new.ndim - 1)), new, old), new_state, state)
+        u, value, grad, r_now, j_now, x_now = cand, cand_value, cand_grad, cand_r, cand_j, cand_x
+        history.append(float(np.nanmin(np.where(np.isfinite(value), value, np.inf))))
+        if progress is not None:
+            progress(it, max_steps, history[-1])
+        # A failed line search raises the damping (a shorter, more gradient-like step) and
+        # tries again; it ends the start only once the damping is at its ceiling.
+        stuck = ~accepted & ((damping >= 1e6) | (method == "lbfgs"))
+        done = (np.max(np.abs(grad), axis=1) < gtol) | (accepted & (step_size < xtol)) | \
+            stuck | settled
+        active &= ~done
+        if not np.any(active):
+            converged_all = True
+            break
+    return _Descent(u=u, value=value, residuals=r_now, jacobian=j_now, unknowns=x_now,
+                    history=history, iterations=it, converged=converged_all)
+
+
+class _Uncertainty(NamedTuple):
+    covariance: np.ndarray  # (p, p) in natural units
+    model_covariance: np.ndarray  # (p, p): (JᵀJ)⁻¹, unscaled
+    stderr: np.ndarray  # (p,)
+    correlation: np.ndarray  # (p, p)
+    kind: str
+    chi2: float
+    dof: int
+    p_value: float
+    misfit: bool
+    information_eigenvalues: np.ndarray
+
+
+def _uncertainty(problem: _Problem, residuals, jacobian) -> _Uncertainty:
+    """Covariance of the estimate from the whitened residuals (2·n_runs,) and their Jacobian
+    in the natural parameters (2·n_runs, p), and the misfit test.
+
+    The cluster-robust sandwich with one cluster per run (a run's slip and slip angle share
+    that run's soil, so their errors are correlated, which (JᵀJ)⁻¹ ignores: it came out 1.5×
+    too narrow over repeated synthetic campaigns) where there are at least 5 runs per
+    parameter, else Gauss–Newton (JᵀJ)⁻¹ scaled by max(1, χ²/dof). **Misfit**: where χ² is
+    improbably large for its degrees of freedom (p < `MISFIT_P_VALUE`), the model does not
+    describe the data; a misfit cannot be told from noise by the covariance alone, so the
+    covariance is then also multiplied by χ²/dof (intervals √(χ²/dof) wider: deliberately
+    conservative, since part of a misfit is bias).
+    """
+    n_runs, n_par = problem.n_runs, len(problem.params)
+    dof = max(len(residuals) - n_par, 1)
+    chi2 = float(np.sum(residuals**2))
+    p_value = float(jax.scipy.special.gammaincc(0.5 * dof, 0.5 * chi2))
+    misfit = bool(p_value < MISFIT_P_VALUE)
+    info = jacobian.T @ jacobian
+    bread = np.linalg.pinv(info)
+    scores = jacobian[:n_runs] * residuals[:n_runs, None] + \
+        jacobian[n_runs:] * residuals[n_runs:, None]
+    meat = scores.T @ scores * n_runs / max(n_runs - n_par, 1)
+    if n_runs >= 5 * n_par:
+        cov, kind = bread @ meat @ bread, "cluster-robust sandwich (per run)"
+    else:
+        cov, kind = bread * max(1.0, chi2 / dof), "Gauss-Newton (J'J)^-1, scaled by chi2/dof " \
+            "when above 1"
+    if misfit:
+        cov = cov * (chi2 / dof)
+        kind += ", widened by chi2/dof for the misfit"
+    se = np.sqrt(np.clip(np.diag(cov), 0, None))
+    corr = cov / np.outer(se, se) if np.all(se > 0) else np.full_like(cov, np.nan)
+    scaled = np.diag(problem.scales) @ info @ np.diag(problem.scales)
+    return _Uncertainty(covariance=cov, model_covariance=bread, stderr=se, correlation=corr,
+                        kind=kind, chi2=chi2, dof=dof, p_value=p_value, misfit=misfit,
+                        information_eigenvalues=np.linalg.eigvalsh(scaled))
+
+
+class _Profile(NamedTuple):
+    interval: dict  # name → (low, high), ±inf where the profile never crossed the threshold
+    values: dict  # name → (grid values, Δχ²/c) with the estimate included
+    lower_loss: bool  # a profile point found a lower loss than the fit: not the minimum
+
+
+def _domain(name, soil):
+    kind = FITTABLE[name][0]
+    if kind in ("positive", "nonnegative"):
+        return 0.0, math.inf
+    if kind == "delta":
+        return 0.0, float(soil.phi)
+    if kind == "angle":
+        return 0.0, 0.5 * math.pi
+    return -math.inf, math.inf
+
+
+def _profile(problem: _Problem, u_best, x_best, theta, stderr, threshold_scale, loss_best,
+             width, ftol):
+    """95 % profile-likelihood intervals: for each parameter, the loss minimised over the
+    others at a grid of fixed values; the interval is where Δχ²/c ≤ χ²₁(0.95), c the ratio
+    of the reported variance to the model-based one (so a sandwich or misfit-widened variance
+    widens the profile's threshold alike). The grid runs ±1–4.5 standard errors, then
+    7–26 on a side not yet crossed, clipped to the domain (a bound is itself a grid point);
+    crossings by linear interpolation of the signed root √(Δχ²/c). A side never crossed
+    within the domain extends to the domain's bound (a boundary estimate such as c_a = 0 then
+    gets [0, high]); one never crossed within 26 standard errors is open (±inf). The grid's
+    fits are independent: they run batched, `width` at a time, warm-started at the estimate."""
+    soil, params = problem.soil, problem.params
+    intervals, values, lower = {}, {}, False
+    for i, name in enumerate(params):
+        low_bound, high_bound = _domain(name, soil)
+        spread = stderr[i] if np.isfinite(stderr[i]) and stderr[i] > 0 else \
+            0.1 * max(abs(theta[i]), FITTABLE[name][1])
+        grid_values, grid_d = [theta[i]], [0.0]
+        ends = {}
+        for offsets in _PROFILE_OFFSETS:
+            sides = [sd for sd in (-1.0, 1.0) if sd not in ends]
+            if not sides:
+                break
+            points = []
+            for sd in sides:
+                bound = low_bound if sd < 0 else high_bound
+                for off in offsets:
+                    v = theta[i] + sd * off * spread
+                    if (sd < 0 and v <= bound) or (sd > 0 and v >= bound):
+                        points.append(bound)
+                        break
+                    points.append(v)
+            points = np.array(points)
+            d = _profile_points(problem, i, points, u_best, x_best, threshold_scale[i],
+                                loss_best, width, ftol)
+            lower |= bool(np.any(d < -1e-6 * max(loss_best, 1.0)))
+            grid_values += points.tolist()
+            grid_d += np.maximum(d, 0.0).tolist()
+            order = np.argsort(grid_values)
+            gv, gd = np.array(grid_values)[order], np.array(grid_d)[order]
+            for sd in sides:
+                ends_here = _crossing(gv, gd, theta[i], sd)
+                if ends_here is not None:
+                    ends[sd] = ends_here
+                else:
+                    reached = np.any(gv == (low_bound if sd < 0 else high_bound))
+                    if reached:
+                        ends[sd] = low_bound if sd < 0 else high_bound
+        intervals[name] = (ends.get(-1.0, -math.inf), ends.get(1.0, math.inf))
+        order = np.argsort(grid_values)
+        values[name] = (np.array(grid_values)[order], np.array(grid_d)[order])
+    return _Profile(interval=intervals, values=values, lower_loss=lower)
+
+
+def _crossing(grid, d, centre, side):
+    """Where the signed root √d crosses 1.96 on `side` of `centre`, or None (not crossed)."""
+    level = math.sqrt(CHI2_95)
+    if side > 0:
+        idx = np.nonzero(grid > centre)[0]
+    else:
+        idx = np.nonzero(grid < centre)[0][::-1]
+    prev_v, prev_r = centre, 0.0
+    for j in idx:
+        if not np.isfinite(d[j]):
+            continue
+        r = math.sqrt(d[j])
+        if r >= level:
+            return prev_v + (level - prev_r) / (r - prev_r) * (grid[j] - prev_v)
+        prev_v, prev_r = grid[j], r
+    return None
+
+
+def _profile_points(problem, i, points, u_best, x_best, scale, loss_best, width, ftol):
+    """Δχ²/c at fixed values `points` of parameter i (the others re-fitted), batched."""
+    kind = problem.kinds[i]
+    fixed = np.zeros(len(problem.params), bool)
+    fixed[i] = True
+    out = np.full(len(points), np.nan)
+    for start in range(0, len(points), width):
+        chunk = points[start:start + width]
+        u = np.repeat(u_best[None, :], width, axis=0)
+        natural = np.concatenate([chunk, np.full(width - len(chunk), chunk[0])])
+        u[:, i] = [_to_unconstrained(kind, v, problem.soil) for v in natural]
+        x0 = np.repeat(x_best[None], width, axis=0)
+        run = _descend(problem, u, x0, fixed=fixed, ftol=ftol)
+        # 2ΔL is Δχ² for the squared loss (for the Cauchy loss, its analogue)
+        out[start:start + len(chunk)] = 2.0 * (run.value[:len(chunk)] - loss_best) / scale
+    return out
+
+
 def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rover | None = None,
         *, robust: bool = False, starts: int = 3, method: str = "gauss-newton",
         max_steps: int = 200, gtol: float = 1e-6,
         xtol: float = 1e-9, ftol: float = 1e-10, seed: int = 0, quadrature=DEFAULT_QUADRATURE,
-        progress=None) -> FitResult:
+        profile: bool = True, progress=None) -> FitResult:
     """Fit `params` (fields of `soil`) to the measured slip ratio and slip angle of `campaign`.
 
     Args:
@@ -210,8 +591,9 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
             Both use a backtracking line search on the loss.
         max_steps: iterations at most; stops when the gradient's max norm (in the
             unconstrained coordinates) is below `gtol`, the step below `xtol`, or the decrease
-            the step's quadratic model predicts below `ftol` times the loss (there the loss's
-            own numerical noise, from the equilibrium's tolerance, is as large as the gain).
+            the step's quadratic model predicts below `ftol` times the loss.
+        profile: compute profile-likelihood intervals (`interval95`; without it they are the
+            Wald intervals).
         progress: optional callback(iteration, max_steps, best_loss).
 
     Returns:
@@ -239,191 +621,95 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
     if 2 * n_runs <= len(params):
         raise ValueError(f"{n_runs} runs cannot determine {len(params)} parameters.")
 
-    mass, slope, roll = campaign.mass, campaign.slope, campaign.roll
-    keys = list(zip(np.round(mass, 6), np.round(slope, 8), np.round(roll, 8), strict=True))
-    unique = sorted(set(keys))
-    index = np.array([unique.index(k) for k in keys])
-    cond = np.array(unique)
-    sig_rep = (_replicate_sigma(keys, campaign.slip), _replicate_sigma(keys, campaign.slip_angle))
-    sigma_s = np.sqrt(campaign.slip_se**2 + sig_rep[0] ** 2)
-    sigma_b = np.sqrt(campaign.slip_angle_se**2 + sig_rep[1] ** 2)
-    kinds = tuple(FITTABLE[p][0] for p in params)
-    scales = np.array([FITTABLE[p][1] for p in params])
-    data = tuple(jnp.asarray(v) for v in (cond[:, 0], cond[:, 1], cond[:, 2], index,
-                                          campaign.slip, campaign.slip_angle, sigma_s, sigma_b))
-
-    # starting points
-    rng = np.random.default_rng(seed)
-    def start_value(p, value):
-        # Keep starts away from the bounds, where sigmoid and softplus flatten the gradient.
-        kind, scale = FITTABLE[p]
-        if kind == "delta":
-            return min(max(value, 0.1 * float(soil.phi)), 0.9 * float(soil.phi))
-        if kind == "nonnegative":
-            return max(value, 0.2 * scale)
-        return value
-
-    u0 = np.array([_to_unconstrained(k, start_value(p, float(getattr(soil, p))), soil)
-                   for p, k in zip(params, kinds, strict=True)])
-    starts_u = [u0]
-    for _ in range(starts - 1):
-        factors = np.exp(rng.uniform(math.log(1 / 3), math.log(3), len(params)))
-        natural = [float(getattr(soil, p)) * f if FITTABLE[p][0] != "delta" else
-                   min(float(getattr(soil, p)) * f + 0.05 * f, 0.95 * float(soil.phi))
-                   for p, f in zip(params, factors, strict=True)]
-        natural = [start_value(p, max(v, 1e-3 * FITTABLE[p][1]))
-                   for v, p in zip(natural, params, strict=True)]
-        starts_u.append(np.array([_to_unconstrained(k, v, soil) for v, k in zip(
-            natural, kinds, strict=True)]))
-    u = jnp.asarray(np.stack(starts_u))
-
-    # Directions: Levenberg–Marquardt (Gauss–Newton on the whitened residuals, damped) by
-    # default, or optax's L-BFGS; the step length by backtracking on the loss, done here so
-    # that one compiled function (loss, gradient and Jacobian of every start) serves the fit.
-    optimizer = optax.lbfgs(learning_rate=1.0, linesearch=None)
-    def evaluate(v, init_x):
-        # A trial point starts its equilibria from those of the point it steps from.
-        return _evaluate_starts(v, soil, rover, data, params, kinds, robust, quadrature,
-                                jnp.asarray(init_x))
-
-    direction = jax.jit(jax.vmap(lambda g, st, x: optimizer.update(g, st, x)))
-    state = jax.vmap(optimizer.init)(u)
-    x_now = np.full((len(u), len(cond), 4), np.nan)
-    value, grad, r_now, j_now, x_now = (np.array(v) for v in evaluate(u, x_now))
-    u = np.array(u)
-    damping = np.full(len(u), 1e-3)
-    history, code, it = [], MAX_STEPS_REACHED, 0
-    active = np.isfinite(value)
-    for it in range(1, max_steps + 1):
-        if method == "lbfgs":
-            updates, new_state = direction(jnp.asarray(grad), state, jnp.asarray(u))
-            updates = np.array(updates)
-        else:
-            new_state = state
-            updates = np.zeros_like(u)
-            for i in range(len(u)):
-                weights = 2.0 / (1.0 + r_now[i] ** 2) if robust else np.ones_like(r_now[i])
-                hess = j_now[i].T @ (weights[:, None] * j_now[i])
-                scale = np.diag(hess) + 1e-12 * max(np.max(np.diag(hess)), 1e-300)
-                try:
-                    updates[i] = -np.linalg.solve(hess + damping[i] * np.diag(scale), grad[i])
-                except np.linalg.LinAlgError:
-                    updates[i] = -grad[i]
-        slope_dir = np.sum(updates * grad, axis=1)
-        # fall back to steepest descent where the L-BFGS direction is not a descent direction
-        bad = ~(slope_dir < 0)
-        updates[bad] = -grad[bad] / np.maximum(np.abs(grad[bad]).max(axis=1, keepdims=True), 1.0)
-        slope_dir = np.sum(updates * grad, axis=1)
-        predicted_gain = -0.5 * slope_dir  # of the quadratic model, at the full step
-        # Where the model predicts less gain than the loss's noise, stop without searching.
-        settled = active & (predicted_gain < ftol * np.maximum(np.abs(value), 1e-300))
-        searching = active & ~settled
-        t = np.ones(len(u))
-        accepted = np.zeros(len(u), bool)
-        cand_value, cand_grad, cand = value.copy(), grad.copy(), u.copy()
-        cand_r, cand_j, cand_x = r_now.copy(), j_now.copy(), x_now.copy()
-        for _ in range(12 if np.any(searching) else 0):
-            trial = u + t[:, None] * updates
-            v_t, g_t, r_t, j_t, x_t = (np.array(x) for x in evaluate(jnp.asarray(trial),
-                                                                     x_now))
-            ok = np.isfinite(v_t) & (v_t <= value + 1e-4 * t * slope_dir) & ~accepted & \
-                searching
-            cand[ok], cand_value[ok], cand_grad[ok] = trial[ok], v_t[ok], g_t[ok]
-            cand_r[ok], cand_j[ok], cand_x[ok] = r_t[ok], j_t[ok], x_t[ok]
-            accepted |= ok
-            if np.all(accepted | ~searching):
-                break
-            t = np.where(accepted, t, 0.5 * t)
-        # Marquardt's rule: trust the Gauss–Newton model more after a full step, less after a cut.
-        damping = np.where(accepted & (t == 1.0), np.maximum(damping / 3.0, 1e-9),
-                           np.minimum(damping * 4.0, 1e6))
-        step_size = np.max(np.abs(cand - u), axis=1)
-        state = jax.tree_util.tree_map(
-            lambda new, old, keep=accepted: jnp.where(
-                keep.reshape((-1,) + (1,) * (new.ndim - 1)), new, old), new_state, state)
-        u, value, grad, r_now, j_now = cand, cand_value, cand_grad, cand_r, cand_j
-        x_now = cand_x
-        best = int(np.nanargmin(np.where(np.isfinite(value), value, np.inf)))
-        history.append(float(value[best]))
-        if progress is not None:
-            progress(it, max_steps, float(value[best]))
-        # A failed line search raises the damping (a shorter, more gradient-like step) and
-        # tries again; it ends the start only once the damping is at its ceiling.
-        stuck = ~accepted & ((damping >= 1e6) | (method == "lbfgs"))
-        converged = (np.max(np.abs(grad), axis=1) < gtol) | (accepted & (step_size < xtol)) | \
-            stuck | settled
-        active &= ~converged
-        if not np.any(active):
-            code = CONVERGED
-            break
-    u = jnp.asarray(u)
-    final, res_all, jac_all = value, r_now, j_now  # of the accepted points
-    best = int(np.nanargmin(np.where(np.isfinite(final), final, np.inf)))
-    u_best = u[best]
-    fitted_soil = _soil_of(u_best, soil, params, kinds)
+    problem = _prepare(campaign, soil, params, rover, robust, quadrature)
+    # One batch width for the starts and the profile's grid, so one compiled evaluation
+    # serves both (the padding repeats the first start).
+    width = max(starts, 4)
+    u0 = _start_points(problem, starts, seed)
+    u0 = np.concatenate([u0, np.repeat(u0[:1], width - starts, axis=0)])
+    cold = np.full((width, problem.n_conditions, 4), np.nan)
+    run = _descend(problem, u0, cold, method=method, max_steps=max_steps, gtol=gtol,
+                   xtol=xtol, ftol=ftol, progress=progress)
+    best = int(np.nanargmin(np.where(np.isfinite(run.value[:starts]), run.value[:starts],
+                                     np.inf)))
+    u_best = run.u[best]
+    fitted_soil = _soil_of(jnp.asarray(u_best), soil, params, problem.kinds)
     theta = np.array([float(getattr(fitted_soil, p)) for p in params])
     # Jacobian in the natural parameters: chain rule through the bound transforms.
     dtheta_du = np.array([float(jax.grad(lambda x, k=k: _to_natural(k, x, soil))(u_best[i]))
-                          for i, k in enumerate(kinds)])
-    res = res_all[best]
-    jac = jac_all[best] / dtheta_du[None, :]
+                          for i, k in enumerate(problem.kinds)])
+    res = run.residuals[best]
+    jac = run.jacobian[best] / dtheta_du[None, :]
+    code = CONVERGED if run.converged else MAX_STEPS_REACHED
     if not np.all(np.isfinite(res)) or np.any(np.abs(res) >= 1e3):
         code = MODEL_FAILED
-    predicted = res * np.concatenate([sigma_s, sigma_b]) + np.concatenate(
-        [campaign.slip, campaign.slip_angle])
-    dof = max(len(res) - len(params), 1)
-    chi2 = float(np.sum(res**2))
-    info = jac.T @ jac
-    bread = np.linalg.pinv(info)
-    cov_model = bread * max(1.0, chi2 / dof)
-    # Cluster-robust (sandwich) covariance with one cluster per run: a run's slip and slip
-    # angle share that run's soil, so their residuals are correlated, which the model-based
-    # (JᵀJ)⁻¹ ignores (it came out 1.5× too narrow over repeated synthetic campaigns). The
-    # sandwich needs enough runs (clusters); with fewer than 5 per parameter the model-based
-    # covariance is used.
-    scores = jac[:n_runs] * res[:n_runs, None] + jac[n_runs:] * res[n_runs:, None]
-    meat = scores.T @ scores * n_runs / max(n_runs - len(params), 1)
-    use_sandwich = n_runs >= 5 * len(params)
-    cov = bread @ meat @ bread if use_sandwich else cov_model
-    se = np.sqrt(np.clip(np.diag(cov), 0, None))
-    corr = cov / np.outer(se, se) if np.all(se > 0) else np.full_like(cov, np.nan)
-    scaled = np.diag(scales) @ info @ np.diag(scales)
-    eigen = np.linalg.eigvalsh(scaled)
-    estimate = {p: float(theta[i]) for i, p in enumerate(params)}
-    stderr = {p: float(se[i]) for i, p in enumerate(params)}
+    unc = _uncertainty(problem, res, jac)
+    se = unc.stderr
+    wald = {p: _clip_to_domain(p, theta[i] - 1.96 * se[i], theta[i] + 1.96 * se[i], soil)
+            for i, p in enumerate(params)}
+    profiled = None
+    if profile and code != MODEL_FAILED:
+        model_var = np.diag(unc.model_covariance)
+        scale = np.where(model_var > 0, se**2 / np.where(model_var > 0, model_var, 1.0), 1.0)
+        scale = np.maximum(scale, 1e-12)
+        profiled = _profile(problem, u_best, run.unknowns[best], theta, se, scale,
+                            float(run.value[best]), width, ftol)
+    interval = wald if profiled is None else profiled.interval
+    verdict, reason = _verdicts(params, theta, se, interval, unc.correlation, problem.scales,
+                                profiled is not None)
+    predicted = res * problem.sigma + problem.measured
+    return FitResult(
+        params=params, estimate={p: float(theta[i]) for i, p in enumerate(params)},
+        stderr={p: float(se[i]) for i, p in enumerate(params)}, covariance=unc.covariance,
+        correlation=unc.correlation, interval95=interval, wald_interval95=wald,
+        interval_kind="profile likelihood" if profiled is not None else "Wald",
+        profile=None if profiled is None else profiled.values,
+        soil=fitted_soil, loss_history=np.array(run.history), loss=float(run.value[best]),
+        chi2_per_dof=unc.chi2 / unc.dof, chi2=unc.chi2, dof=unc.dof, p_value=unc.p_value,
+        misfit=unc.misfit, profile_found_lower_loss=bool(profiled is not None and
+                                                         profiled.lower_loss),
+        predicted_slip=predicted[:n_runs], predicted_slip_angle=predicted[n_runs:],
+        code=_CODES[code], iterations=run.iterations,
+        information_eigenvalues=unc.information_eigenvalues, verdict=verdict, reason=reason,
+        sigma_replicate=problem.sigma_replicate, starts=starts, covariance_kind=unc.kind)
+
+
+def _verdicts(params, theta, se, interval, corr, scales, profiled):
+    """'determined' (the interval's half-width below 1.96 × 10 % of the parameter's scale),
+    'weakly determined' (below 1.96 × 50 %) or 'not determined' (wider, or open), with a
+    sentence each. With profile intervals the half-width is the profile's (it differs from
+    the Wald one at a bound or in a curved valley such as δ–c_a)."""
     verdict, reason = {}, {}
     for i, p in enumerate(params):
-        ref = max(abs(estimate[p]), scales[i])
-        rel = se[i] / ref
+        ref = max(abs(theta[i]), scales[i])
+        lo, hi = interval[p]
+        half = 0.5 * (hi - lo) if profiled else 1.96 * se[i]
+        rel = half / 1.96 / ref
         partner = None
         if len(params) > 1:
             others = [j for j in range(len(params)) if j != i]
-            j = max(others, key=lambda j: abs(corr[i, j]))
-            if abs(corr[i, j]) > 0.95:
+            j = max(others, key=lambda j: abs(corr[i, j]) if np.isfinite(corr[i, j]) else 0)
+            if np.isfinite(corr[i, j]) and abs(corr[i, j]) > 0.95:
                 partner = (params[j], corr[i, j])
-        if rel < 0.1:
+        what = "standard error (the 95 % interval's half-width / 1.96)" if profiled else \
+            "standard error"
+        if not np.isfinite(rel):
+            verdict[p] = "not determined"
+            reason[p] = ("the profile of the loss stays below the 95 % threshold on one side: "
+                         "the data set no limit to it there")
+        elif rel < 0.1:
             verdict[p] = "determined"
-            reason[p] = f"standard error {100 * rel:.1f} % of its scale"
+            reason[p] = f"{what} {100 * rel:.1f} % of its scale"
         elif rel < 0.5:
             verdict[p] = "weakly determined"
-            reason[p] = f"standard error {100 * rel:.0f} % of its scale"
+            reason[p] = f"{what} {100 * rel:.0f} % of its scale"
         else:
             verdict[p] = "not determined"
-            reason[p] = (f"standard error {rel:.1f}× its scale: the slips of these runs barely "
-                         "change with it")
+            reason[p] = (f"{what} {rel:.1f}× its scale: the slips of these runs barely change "
+                         "with it")
         if partner is not None and verdict[p] != "determined":
             reason[p] += f"; correlated with {partner[0]} (r = {partner[1]:+.2f})"
-    return FitResult(
-        params=params, estimate=estimate, stderr=stderr, covariance=cov, correlation=corr,
-        interval95={p: _clip_to_domain(p, estimate[p] - 1.96 * stderr[p],
-                                       estimate[p] + 1.96 * stderr[p], soil) for p in params},
-        soil=fitted_soil, loss_history=np.array(history), loss=float(final[best]),
-        chi2_per_dof=chi2 / dof, predicted_slip=predicted[:n_runs],
-        predicted_slip_angle=predicted[n_runs:], code=_CODES[code],
-        iterations=it, information_eigenvalues=eigen, verdict=verdict, reason=reason,
-        sigma_replicate=sig_rep, starts=starts,
-        covariance_kind="cluster-robust sandwich (per run)" if use_sandwich else
-        "Gauss-Newton (J'J)^-1, scaled by chi2/dof when above 1")
+    return verdict, reason
 
 
 def _clip_to_domain(name, low, high, soil):

@@ -7,12 +7,18 @@ goes through `gauss_legendre` and `map_nodes`, so a change of rule is made in on
 from __future__ import annotations
 
 import functools
+import math
 
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["Quadrature", "gauss_legendre", "map_nodes"]
+__all__ = ["Quadrature", "gauss_legendre", "map_nodes", "SLIP_SPEED_CONTINUATION"]
+
+#: The regularisations ε the equilibrium solver passes through before the rule's own
+#: `slip_speed_eps` (each stage starts from the previous one's root): at ε = 1e-2 the
+#: equilibrium is smooth enough for Newton from a cold start everywhere the model has one.
+SLIP_SPEED_CONTINUATION = (1e-2, 1e-3)
 
 
 class Quadrature(eqx.Module):
@@ -24,6 +30,13 @@ class Quadrature(eqx.Module):
     - `n_wall`: nodes along each sidewall chord, θ ∈ [−θf,face, θf,face].
     - `n_mu`: grid points of the failure-plane angle µ before the local refinement.
     - `n_refine`: parabolic polishing steps on finer stencils after the grid search.
+    - `slip_speed_eps`: the regularisation ε of the shear direction [-] (a dynamic leaf, not a
+      size): (vjt, vjl)/√(vjt² + vjl² + ε²) instead of MODEL.md's (vjt, vjl)/|v|, which is a
+      sign function where the slip velocity vanishes (s ≤ 0 with β = 0). The default 1e-4 keeps
+      the forces within 0.1 % of Fz of the unregularised model wherever s ≥ 0.005 or
+      |β| ≥ 0.5°, and the levelled rover's slip within 2.1e-4 of its limit
+      (`experiments/regularisation.py`); the equilibrium solver reaches it by continuation
+      from 1e-2 (`SLIP_SPEED_CONTINUATION`).
 
     The defaults were chosen by the convergence study in `experiments/convergence.py`
     (results in `benchmarks/README.md`): every force component agrees with a converged
@@ -35,6 +48,7 @@ class Quadrature(eqx.Module):
     n_wall: int = eqx.field(static=True, default=6)
     n_mu: int = eqx.field(static=True, default=12)
     n_refine: int = eqx.field(static=True, default=3)
+    slip_speed_eps: float = 1e-4
 
     def __check_init__(self):
         for name in ("n_y", "n_theta", "n_wall", "n_mu"):
@@ -43,6 +57,14 @@ class Quadrature(eqx.Module):
                 raise ValueError(f"Quadrature.{name} must be an integer >= 2, got {value!r}.")
         if not isinstance(self.n_refine, int) or self.n_refine < 0:
             raise ValueError(f"Quadrature.n_refine must be an integer >= 0, got {self.n_refine!r}.")
+        eps = self.slip_speed_eps
+        if isinstance(eps, (int, float)) and not (math.isfinite(eps) and 0 < eps <= 0.1):
+            raise ValueError("Quadrature.slip_speed_eps must be a number in (0, 0.1] (a slip "
+                             f"speed as a fraction of r*omega), got {eps!r}.")
+
+    def with_slip_speed_eps(self, eps) -> Quadrature:
+        """The same rule with the shear-direction regularisation ε = `eps` (may be traced)."""
+        return eqx.tree_at(lambda q: q.slip_speed_eps, self, eps)
 
     @classmethod
     def reference(cls) -> Quadrature:

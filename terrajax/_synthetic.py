@@ -42,14 +42,14 @@ def true_soil():
     return Soil.toyoura(**TRUE)
 
 
-def simulate_campaign(seed, out=None, conditions=None, runs_per_condition=None):
+def simulate_campaign(seed, out=None, conditions=None, runs_per_condition=None, truth=None):
     """Simulate a campaign: `RUNS` runs (or `runs_per_condition[i]`) of each (mass [kg],
-    slope [deg], roll [deg]) in `conditions` (default Table 2). Writes the logs into `out` if
-    given.
+    slope [deg], roll [deg]) in `conditions` (default Table 2), on the soil `truth` (default
+    `true_soil()`). Writes the logs into `out` if given.
 
     Returns (logs, true slips, true slip angles [rad]): logs as (file name, text) pairs."""
     rng = np.random.default_rng(seed)
-    base = true_soil()
+    base = true_soil() if truth is None else truth
     rover = Rover.el_dorado_2a()
     conditions = conditions or [(m, a, p) for m, a in TABLE2 for p in ROLLS_DEG]
     counts = [RUNS] * len(conditions) if runs_per_condition is None else runs_per_condition

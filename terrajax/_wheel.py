@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._contact import bottom_forces_scalar, contact_geometry, entry_angle, stresses
+from ._newton import implicit_root
 from ._params import Soil, Wheel, _concrete, as_float_array
 from ._quadrature import Quadrature, map_nodes
 from ._sidewall import VALIDITY_LIMIT, _optimal_resistance, wedge_validity
@@ -232,10 +233,12 @@ class StressField(eqx.Module):
 
 
 def stress_field(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_angle=0.0, *,
-                 n_theta: int = 121, n_y: int = 41) -> StressField:
+                 n_theta: int = 121, n_y: int = 41,
+                 slip_speed_eps: float = DEFAULT_QUADRATURE.slip_speed_eps) -> StressField:
     """σ, τt and τl on a regular (θ, y) grid covering the contact patch (Eq. 17–25).
 
-    Scalar state arguments (as in `contact_forces`). The θ range spans the deepest slice.
+    Scalar state arguments (as in `contact_forces`). The θ range spans the deepest slice;
+    `slip_speed_eps` is the shear direction's regularisation (`Quadrature.slip_speed_eps`).
     """
     arrays, shape = _prepare(soil, wheel, (sinkage, slip, slip_angle, contact_angle, 0.0),
                              DEFAULT_QUADRATURE)
@@ -251,18 +254,21 @@ def stress_field(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_an
     theta_min = -entry_angle(soil.exit_angle_coefficient(slip) * deepest, wheel.radius)
     theta = jnp.linspace(theta_min, theta_max, n_theta)
     sigma, tau_t, tau_l = stresses(soil, wheel, theta[None, :], h[:, None], slip, slip_angle,
-                                   plate)
+                                   plate, slip_speed_eps)
     return StressField(theta=theta, y=y, sigma=sigma, tau_t=tau_t, tau_l=tau_l)
 
 
 def sinkage_for_load(soil: Soil, wheel: Wheel, load, slip, slip_angle, contact_angle=0.0,
                      slope=0.0, *, quadrature: Quadrature = DEFAULT_QUADRATURE,
                      max_sinkage=None, iterations: int = 60):
-    """Central sinkage h'c [m] at which the wheel's Fz equals `load` [N] (bisection).
+    """Central sinkage h'c [m] at which the wheel's Fz equals `load` [N].
 
     Broadcasts over its arguments. Fz rises monotonically with sinkage, so bisection on
     [0, max_sinkage] (default: the wheel radius) is robust; `iterations` halvings give
     r·2^−iterations resolution. Loads beyond Fz(max_sinkage) return max_sinkage.
+    Gradients (with respect to the load, the state and every `Soil` and `Wheel` field) are
+    those of the implicit function h(load, ...) defined by Fz(h) = load
+    (`jax.lax.custom_root`), not of the bisection; zero where the sinkage is capped.
     """
     arrays, shape = _prepare(soil, wheel, (load, slip, slip_angle, contact_angle, slope),
                              quadrature, names=("load",) + STATE_NAMES[1:])
@@ -275,13 +281,26 @@ def sinkage_for_load(soil: Soil, wheel: Wheel, load, slip, slip_angle, contact_a
 def _sinkage_batch(soil, wheel, quadrature, top, iterations, load, slip, slip_angle,
                    contact_angle, slope):
     def one(w, s, b, g, a):
-        def body(_, bracket):
-            lo, hi = bracket
-            mid = 0.5 * (lo + hi)
-            fz = _contact_scalar(soil, wheel, mid, s, b, g, a, quadrature).total[2]
-            return jnp.where(fz > w, lo, mid), jnp.where(fz > w, mid, hi)
+        def vertical_imbalance(h):  # (1,) → (1,) [N]
+            return _contact_scalar(soil, wheel, h[0], s, b, g, a, quadrature).total[2:] - w
 
-        lo, hi = jax.lax.fori_loop(0, iterations, body, (jnp.zeros_like(w), jnp.full_like(w, top)))
-        return 0.5 * (lo + hi)
+        def bisect(_, h0):
+            # The bracket's bisection, blind to gradients (custom_root supplies them).
+            soil_, wheel_, w_, s_, b_, g_, a_, top_ = jax.lax.stop_gradient(
+                (soil, wheel, w, s, b, g, a, top))
+
+            def body(_, bracket):
+                lo, hi = bracket
+                mid = 0.5 * (lo + hi)
+                fz = _contact_scalar(soil_, wheel_, mid, s_, b_, g_, a_, quadrature).total[2]
+                return jnp.where(fz > w_, lo, mid), jnp.where(fz > w_, mid, hi)
+
+            lo, hi = jax.lax.fori_loop(0, iterations, body,
+                                       (jnp.zeros_like(w_), jnp.full_like(w_, top_)))
+            return (0.5 * (lo + hi))[None]
+
+        h = implicit_root(vertical_imbalance, jnp.zeros((1,), load.dtype), bisect)[0]
+        capped = jax.lax.stop_gradient(h) >= jax.lax.stop_gradient(top) * (1 - 1e-9)
+        return jnp.where(capped, jax.lax.stop_gradient(h), h)
 
     return jax.vmap(one)(load, slip, slip_angle, contact_angle, slope)

@@ -4,6 +4,12 @@ It shares no code with terrajax: the bottom integrals use `scipy.integrate.quad`
 and the sidewall earth pressure solves the trial wedge's force balance as a 2×2 linear system
 (instead of the library's closed form) and optimises µ with `scipy.optimize.minimize_scalar`.
 Soil parameters are passed as a plain dict of floats.
+
+The shear direction is MODEL.md's as written, **unregularised** (Eq. 20–23): (vjt, vjl)/|v|,
+a sign function where |v| = 0. The integrals are split where the direction jumps (vjt = 0 at
+θ = ±acos(1/(1 − s)) when s < 0 and β = 0) and at θ = 0, where |v| is smallest, so the
+quadrature sees only smooth pieces. The library regularises |v| (`Quadrature.slip_speed_eps`);
+comparing against this reference is what bounds that change of the model.
 """
 
 from __future__ import annotations
@@ -14,8 +20,23 @@ import numpy as np
 from scipy.integrate import quad
 from scipy.optimize import minimize_scalar
 
-#: The regularisation of |v| that the library documents (README, "Deviations from MODEL.md").
-SLIP_SPEED_EPS = 1e-2
+
+def _direction(vt, vl):
+    """(vt, vl)/|v| [-], MODEL.md's unregularised shear direction; (sign vt, 0) where vl = 0
+    (Eq. 20–23 as a sign function; the one point where vt = vl = 0 has measure zero)."""
+    v = np.hypot(vt, vl)
+    safe = np.where(v > 0, v, 1.0)
+    return np.where(v > 0, vt / safe, 0.0), np.where(v > 0, vl / safe, 0.0)
+
+
+def _breakpoints(s, lo, hi):
+    """Angles in (lo, hi) where the shear direction changes fastest or jumps: θ = 0 and, for
+    s < 0, the roots ±acos(1/(1 − s)) of vjt = 1 − (1 − s)cosθ."""
+    points = [0.0]
+    if s < 0:
+        root = math.acos(1.0 / (1.0 - s))
+        points += [-root, root]
+    return [t for t in points if lo < t < hi]
 
 
 def soil_dict(soil):
@@ -77,17 +98,20 @@ def _bottom(p, r, b, hc, s, beta, gamma, tol):
             tau = (p["c"] + sigma * math.tan(p["phi"])) * (1 - math.exp(-j / p["k"]))
             vt = 1 - (1 - s) * math.cos(theta)
             vl = -(1 - s) * math.tan(beta)
-            v = math.sqrt(vt * vt + vl * vl + SLIP_SPEED_EPS**2)
-            taut, taul = tau * vt / v, tau * vl / v
+            dt, dl = _direction(vt, vl)
+            taut, taul = tau * float(dt), tau * float(dl)
             if comp == 0:
                 return r * (taut * math.cos(theta) - sigma * math.sin(theta))
             if comp == 1:
                 return r * taul
             return r * (taut * math.sin(theta) + sigma * math.cos(theta))
 
-        a = quad(f, tr, tm, epsabs=tol, epsrel=tol, limit=200)[0]
-        c = quad(f, tm, tf, epsabs=tol, epsrel=tol, limit=200)[0]
-        return a + c
+        total = 0.0
+        for lo, hi in ((tr, tm), (tm, tf)):
+            points = _breakpoints(s, lo, hi)
+            total += quad(f, lo, hi, epsabs=tol, epsrel=tol, limit=200,
+                          points=points or None)[0]
+        return total
 
     return np.array([quad(slice_integrands, y_lo, y_hi, args=(comp,), epsabs=tol, epsrel=tol,
                           limit=200)[0] for comp in range(3)])
@@ -205,19 +229,27 @@ def _bottom_fast(p, r, b, hc, s, beta, gamma, n=32):
     tf = np.arccos(1 - h / r)
     tr = -np.arccos(1 - lam * h / r)
     tm = (p["a0"] + p["a1"] * s) * tf
+    # Each slice in pieces between θr, θm, θf and the direction's breakpoints (θ = 0 and the
+    # roots of vjt for s < 0), clipped to the slice: empty pieces carry zero weight.
+    extra = [0.0] + ([math.acos(1.0 / (1.0 - s))] * 2 if s < 0 else [])
+    if s < 0:
+        extra[1] = -extra[1]
+    edges = np.sort(np.column_stack([tr, tm, tf] + [np.clip(np.full_like(tf, e), tr, tf)
+                                                    for e in extra]), axis=1)
     total = np.zeros(3)
-    for lo, hi, rear in ((tr, tm, True), (tm, tf, False)):
-        th, wt = _gl(n, lo, hi)
-        tf2, tr2, tm2 = tf[:, None], tr[:, None], tm[:, None]
-        th_eq = tf2 - (th - tr2) * (tf2 - tm2) / (tm2 - tr2) if rear else th
+    tf2, tr2, tm2 = tf[:, None], tr[:, None], tm[:, None]
+    for k in range(edges.shape[1] - 1):
+        th, wt = _gl(n, edges[:, k], edges[:, k + 1])
+        rear = th < tm2
+        th_eq = np.where(rear, tf2 - (th - tr2) * (tf2 - tm2) / (tm2 - tr2), th)
         sig = big_k * (r / lw) ** p["n"] * np.maximum(np.cos(th_eq) - np.cos(tf2), 0) ** p["n"]
         jt = r * ((tf2 - th) - (1 - s) * (np.sin(tf2) - np.sin(th)))
         jl = -r * (1 - s) * (tf2 - th) * math.tan(beta)
         tau = (p["c"] + sig * math.tan(p["phi"])) * (1 - np.exp(-np.hypot(jt, jl) / p["k"]))
         vt = 1 - (1 - s) * np.cos(th)
         vl = -(1 - s) * math.tan(beta)
-        v = np.sqrt(vt**2 + vl**2 + SLIP_SPEED_EPS**2)
-        taut, taul = tau * vt / v, tau * vl / v
+        dt, dl = _direction(vt, np.full_like(vt, vl))
+        taut, taul = tau * dt, tau * dl
         w = r * wy[:, None] * wt
         total += [np.sum(w * (taut * np.cos(th) - sig * np.sin(th))), np.sum(w * taul),
                   np.sum(w * (taut * np.sin(th) + sig * np.cos(th)))]
@@ -260,19 +292,25 @@ def _pressure_fast(p, depth, wall, surf, passive, pile):
         return 0.0
     i = int(np.argmin(np.where(ok, vals, np.inf)) if passive else
             np.argmax(np.where(ok, vals, -np.inf)))
+    found = vals[i]
     i = min(max(i, 1), len(mu) - 2)
     f0, f1, f2 = vals[i - 1:i + 2]
     denom = f0 - 2 * f1 + f2
-    best = f1 - 0.125 * (f0 - f2) ** 2 / denom if np.isfinite(denom) and denom != 0 else f1
+    # the parabola through the optimum's neighbours, where all three are admissible wedges
+    best = f1 - 0.125 * (f0 - f2) ** 2 / denom if np.isfinite(denom) and denom != 0 else found
     return best if passive else max(best, 0.0)
 
 
-def wheel_forces_fast(p, r, b, hc, s, beta, gamma, alpha, n=32, n_wall=24):
-    """Like `wheel_forces`, with fixed high-order rules: for solving the equilibrium."""
+def wheel_forces_fast(p, r, b, hc, s, beta, gamma, alpha, n=32, n_wall=24,
+                      downhill_passive=None):
+    """Like `wheel_forces`, with fixed high-order rules: for solving the equilibrium.
+
+    `downhill_passive` (default β < 0) picks the passive face; at β = 0 the sidewall's Fz
+    (Fs·sinδ) depends on that choice, so the two one-sided limits β → 0∓ differ."""
     bottom = _bottom_fast(p, r, b, hc, s, beta, gamma, n)
     t = math.tan(gamma)
     eps = alpha - gamma
-    down_passive = beta < 0
+    down_passive = beta < 0 if downhill_passive is None else downhill_passive
     x, w = np.polynomial.legendre.leggauss(n_wall)
     faces = []
     for edge, wall, surf, passive in ((hc - b / 2 * t, -eps, -alpha, down_passive),
@@ -319,3 +357,41 @@ def solve_equilibrium(p, r, b, mass, lu, ld, lh, slope, roll, guess):
 
     z = fsolve(res, guess, xtol=1e-12)
     return z, res(z)
+
+
+def _wheel_loads(mass, lu, ld, lh, slope, g):
+    weight = mass * g
+    w_up = weight * (ld * math.cos(slope) - lh * math.sin(slope)) / (2 * (lu + ld) * math.cos(
+        slope))
+    w_down = weight * (lu * math.cos(slope) + lh * math.sin(slope)) / (2 * (lu + ld) * math.cos(
+        slope))
+    return weight, w_up, w_down
+
+
+def levelled_equilibrium(p, r, b, mass, lu, ld, lh, slope, downhill_passive=True,
+                         slip_bracket=(-0.02, 0.05)):
+    """The equilibrium of the levelled rover (roll ψh = α, so α' = 0) with the unregularised
+    model: β = 0 balances the side forces (the bottom's Fy is odd in β, the sidewall's vanishes
+    at β = 0), and the slip ratio s where the drawbar pulls of both sides cancel is found by
+    bisection (`brentq`), each wheel's sinkage by bisection on its vertical balance. No
+    Jacobian of the non-smooth model is needed. `downhill_passive` picks the limit β → 0−
+    (True) or 0+ (False): they differ only where δ > 0 (the sidewall's Fz = Fs·sinδ).
+
+    Returns (h_up, h_down, s) [m, m, -]."""
+    from scipy.optimize import brentq
+
+    _, w_up, w_down = _wheel_loads(mass, lu, ld, lh, slope, p["gravity"])
+    lowest = -0.5 * b * abs(math.tan(slope)) + 2e-3  # 2 mm of the deeper edge in soil
+
+    def forces(h, s):
+        return wheel_forces_fast(p, r, b, h, s, 0.0, slope, slope,
+                                 downhill_passive=downhill_passive)
+
+    def sinkage(load, s):
+        return brentq(lambda h: forces(h, s)[2] - load, lowest, 0.09, xtol=1e-12)
+
+    def drawbar(s):
+        return forces(sinkage(w_up, s), s)[0] + forces(sinkage(w_down, s), s)[0]
+
+    s = brentq(drawbar, *slip_bracket, xtol=1e-9)
+    return sinkage(w_up, s), sinkage(w_down, s), s

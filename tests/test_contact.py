@@ -112,6 +112,29 @@ def test_against_independent_numpy_reference(name):
         np.testing.assert_allclose(default, expected, atol=1e-3 * scale, rtol=0)
 
 
+# The edges of the domain where MODEL.md bounds the shear direction's regularisation:
+# s ≥ 0.005 or |β| ≥ 0.5° (h [m], s, β, γ, α).
+LOW_SLIP_STATES = [
+    (0.032, 0.006, 0.0, deg(25.7), deg(12.6)),  # the state of issue 13 (Fx 10.8 N at ε = 1e-2)
+    (0.02, 0.005, 0.0, 0.0, 0.0),
+    (0.018, 0.005, deg(0.1), deg(15), deg(15)),
+    (0.02, 0.0, deg(-0.5), deg(10), deg(20)),
+    (0.015, -0.01, deg(0.5), deg(20), deg(20)),
+]
+
+
+@pytest.mark.parametrize("state", LOW_SLIP_STATES)
+def test_low_slip_forces_match_the_unregularised_model(state):
+    """At the edge of the domain MODEL.md names (s ≥ 0.005 or |β| ≥ 0.5°) the library's
+    regularised shear direction stays within 0.1 % of Fz of MODEL.md's sign function, as the
+    independent reference (adaptive quadrature, integrals split where the direction jumps)
+    computes it."""
+    soil = SOILS["toyoura"]
+    expected = ref.wheel_forces(ref.soil_dict(soil), 0.1, 0.1, *state)
+    np.testing.assert_allclose(forces(soil, *state), expected, atol=1e-3 * abs(expected[2]),
+                               rtol=0)
+
+
 SOIL_FIELDS = ("c", "phi", "rho", "kc", "kphi", "n", "a0", "a1", "k", "ca", "delta", "lam",
                "gravity")  # every field of terrajax.Soil
 
@@ -222,3 +245,23 @@ def test_stress_field_grid():
     # the downhill edge is out of the soil at this contact angle
     assert float(jnp.max(field.sigma[0])) == 0.0
     assert np.all(np.asarray(field.tau_l) >= 0)  # β < 0 gives uphill lateral shear
+
+
+def test_sinkage_for_load_has_the_implicit_gradients():
+    """The bisection's root differentiated as the implicit function Fz(h) = load: checked
+    against float64 finite differences in the load, the state and Soil and Wheel fields."""
+    soil = SOILS["cohesive_sand"]
+
+    def sinkage(load, slip, kphi, radius):
+        wheel = WHEEL.replace(radius=radius)
+        return tj.sinkage_for_load(soil.replace(kphi=kphi), wheel, load, slip, deg(-8), deg(10),
+                                   deg(15))
+
+    args = (60.0, 0.2, float(soil.kphi), 0.1)
+    check_grads(sinkage, args, order=1, modes=("fwd", "rev"), atol=1e-6, rtol=1e-4)
+    # and they are not the bisection's zeros
+    assert abs(float(jax.grad(sinkage)(*args))) > 1e-5
+    # a capped sinkage (load beyond Fz at the limit) has zero gradient, not a wrong one
+    capped = jax.grad(lambda w: tj.sinkage_for_load(soil, WHEEL, w, 0.2, 0.0,
+                                                    max_sinkage=0.01))(1e5)
+    assert float(capped) == 0.0

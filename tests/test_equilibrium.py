@@ -42,9 +42,11 @@ def test_table2_trends(table2):
             assert abs(math.degrees(b[at])) < 0.01
             assert np.all(b[rolls > slope + 0.5] > 0)
             assert np.all(b[below] < 0)
-            # s falls with ψh up to about α, then rises
-            assert np.all(np.diff(s[below]) < 0)
-            assert int(np.argmin(s)) >= at - 1
+            # s falls with ψh up to about α, then rises. Near α the slip is within 0.0015 of
+            # zero and the unregularised model's minimum lies up to 2° before α.
+            assert np.all(np.diff(s[rolls < slope - 2.5]) < 0)
+            assert abs(int(np.argmin(s)) - at) <= 2
+            assert np.all(np.diff(s[rolls > slope + 2.5]) > 0)
 
 
 def test_residual_and_codes_on_converged(table2):
@@ -270,14 +272,15 @@ def test_structured_jacobian_equals_jacfwd_of_the_residual():
 def test_compacted_batch_follows_each_condition_alone():
     """A batch above the compaction threshold: every condition takes the iterations and
     reaches the root it would in a plain vmapped loop."""
-    from terrajax._equilibrium import _COMPACT_ABOVE
+    from terrajax._newton import COMPACT_ABOVE as _COMPACT_ABOVE
 
     rng = np.random.default_rng(3)
     n = _COMPACT_ABOVE + 44
     slope, roll = np.radians(rng.uniform(0, 30, n)), np.radians(rng.uniform(-10, 31, n))
     mass = rng.uniform(15, 45, n)
     batch = tj.solve_conditions(ROVER, SOIL, slope, roll, mass)
-    assert np.mean(np.asarray(batch.iterations)) < 8  # most converge in the first round
+    # 4–6 iterations at the smoothest regularisation, 1–3 for each later stage
+    assert np.median(np.asarray(batch.iterations)) <= 9
 
     def alone(a, p, m):
         rover = tj.Rover.el_dorado_2a(mass=m)
@@ -290,3 +293,19 @@ def test_compacted_batch_follows_each_condition_alone():
                                   np.asarray(single.iterations))
     np.testing.assert_allclose(np.asarray(batch.slip)[:64], np.asarray(single.slip),
                                rtol=0, atol=1e-12, equal_nan=True)
+
+
+@pytest.mark.parametrize("mass,slope", [(23.8, 10.0), (33.8, 20.0)])
+def test_levelled_rover_reaches_the_unregularised_limit(mass, slope):
+    """At ψh = α the paper's slip ratio "becomes zero": MODEL.md's unregularised model, solved
+    by bisection in the independent reference, gives s within 0.0013 of zero. The library's
+    regularised model must land within 5e-4 of that limit (it was 0.012 off at ε = 1e-2)."""
+    p = ref.soil_dict(SOIL)
+    # β = 0 exactly: the library (and MODEL.md's "downhill face passive when β < 0") takes the
+    # uphill face as the passive one there.
+    _, _, limit = ref.levelled_equilibrium(p, 0.1, 0.1, mass, 0.275, 0.275, 0.187, deg(slope),
+                                           downhill_passive=False)
+    eq = tj.solve_equilibrium(ROVER.replace(mass=mass), SOIL, deg(slope), deg(slope))
+    assert bool(eq.converged)
+    assert abs(float(eq.slip) - limit) < 5e-4, (float(eq.slip), limit)
+    assert abs(math.degrees(float(eq.slip_angle))) < 0.02

@@ -67,3 +67,72 @@ def test_cli_fit_writes_json_and_plot(tmp_path):
     assert (out / "fit.png").stat().st_size > 10_000
     assert "determined" in proc.stdout
     assert not list(out.glob(".*.tmp"))  # atomic writes leave no temporaries
+
+
+PANELS = [(23.8, 10.0, r) for r in (0.0, 5.0, 10.0, 15.0, 20.0)] + \
+    [(23.8, 20.0, r) for r in (0.0, 5.0, 10.0, 15.0, 20.0)]
+
+
+def simulated(tmp_path, seed, truth):
+    """A two-panel synthetic campaign (10 conditions x 3 runs) on the soil `truth`."""
+    from terrajax._synthetic import simulate_campaign
+
+    folder = tmp_path / f"campaign_{seed}"
+    simulate_campaign(seed, folder, conditions=PANELS, truth=truth)
+    return tj.read_campaign(folder)
+
+
+def test_misfit_is_flagged_for_a_different_model_and_not_for_the_same(tmp_path):
+    """A campaign whose soil has a constant exit-angle coefficient (λ = 0.82 at every slip;
+    the fitted model keeps MODEL.md's λ(s)) cannot be described by any k, δ, c_a: the fit says
+    so and widens its covariance. A campaign of the same model raises no flag."""
+    from terrajax._synthetic import true_soil
+
+    same = tj.fit(simulated(tmp_path, 7, true_soil()), tj.Soil.toyoura(), ("k", "delta", "ca"),
+                  starts=1, profile=False)
+    assert same.code == "converged"
+    assert not same.misfit and same.p_value > 0.01, (same.chi2_per_dof, same.p_value)
+    assert "misfit" not in same.covariance_kind
+
+    other = tj.fit(simulated(tmp_path, 7, true_soil().replace(lam=(0.82,))), tj.Soil.toyoura(),
+                   ("k", "delta", "ca"), starts=1, profile=False)
+    assert other.code == "converged"
+    assert other.misfit and other.p_value < 0.01, (other.chi2_per_dof, other.p_value)
+    assert "widened" in other.covariance_kind
+    # the reported covariance is the unwidened one times chi2/dof
+    assert other.chi2_per_dof > 1.5
+
+
+def test_profile_interval_of_a_boundary_estimate_covers_the_bound(tmp_path):
+    """With no adhesion at all (true c_a = 0) the estimate sits at its bound: the profile
+    interval starts at 0 and is finite above, and the Wald interval is reported beside it."""
+    from terrajax._synthetic import true_soil
+
+    campaign = simulated(tmp_path, 11, true_soil().replace(ca=0.0))
+    result = tj.fit(campaign, tj.Soil.toyoura(), ("k", "ca"), starts=1)
+    assert result.code == "converged"
+    assert result.interval_kind == "profile likelihood"
+    lo, hi = result.interval95["ca"]
+    assert lo == 0.0 and 0.0 < hi < math.inf
+    assert result.wald_interval95["ca"][0] == 0.0
+    grid, d = result.profile["ca"]
+    assert np.all(d >= 0.0) and grid[0] == 0.0
+    # k's profile re-fits c_a, which cannot go below 0: on that side the profile is steeper
+    # than the quadratic Wald approximation, so the intervals differ; both cover the truth
+    k_lo, k_hi = result.interval95["k"]
+    w_lo, w_hi = result.wald_interval95["k"]
+    assert k_lo <= TRUE["k"] <= k_hi and w_lo <= TRUE["k"] <= w_hi
+    assert w_lo <= k_lo < k_hi <= w_hi
+
+
+@pytest.mark.parametrize("options", [{"method": "lbfgs"}, {"robust": True}])
+def test_other_descents_recover_k(subset, options):
+    """The L-BFGS directions and the Cauchy loss reach the same k as the default."""
+    base = tj.fit(subset, tj.Soil.toyoura(ca=TRUE["ca"]), ("k",), starts=1, profile=False)
+    other = tj.fit(subset, tj.Soil.toyoura(ca=TRUE["ca"]), ("k",), starts=1, profile=False,
+                   **options)
+    assert other.code == "converged"
+    lo, hi = other.interval95["k"]
+    assert lo <= TRUE["k"] <= hi
+    assert other.estimate["k"] == pytest.approx(base.estimate["k"], rel=0.02 if
+                                                options.get("robust") else 1e-4)

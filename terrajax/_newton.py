@@ -1,0 +1,230 @@
+"""A damped, projected Newton solver with continuation stages, batched and differentiated
+implicitly.
+
+The solver knows nothing of wheels: it finds a root of `fn(x, eps) = 0`, where `eps` is a
+homotopy parameter that runs through a `schedule` of stages (the equilibrium uses it for the
+shear direction's regularisation, from smooth to nearly exact). An element iterates at stage k
+until its residual is below the stage tolerance, then moves on to stage k + 1 from there; only
+the last stage's residual counts as converged. Gradients come from `jax.lax.custom_root`
+(implicit function theorem) at the last stage: nothing is differentiated through the
+iterations.
+
+Interface (used by `_equilibrium` and `_rollout`): `NewtonState`, `newton_init`, `newton_run`,
+`newton_solve`, `newton_batch`, `root_solve`, `implicit_root`.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+__all__ = ["NewtonState", "newton_init", "newton_run", "newton_solve", "newton_batch",
+           "root_solve", "implicit_root"]
+
+STALL_PATIENCE = 6  # iterations without a 10 % drop of ‖F‖₂ before giving up
+PIN_PATIENCE = 4  # consecutive iterations whose step the bounds cut before giving up
+# Trial steps 1, 1/2, 1/4, 1/8: converging conditions need no more, and under vmap every
+# element pays for the most that any element takes.
+LINE_SEARCH_STEPS = 4
+#: Residual norm at which an intermediate stage hands over to the next (or `tol` if larger).
+STAGE_TOL = 1e-6
+
+
+class NewtonState(eqx.Module):
+    """The iteration state of one system (under `vmap`, every field gains the batch axis).
+
+    - `x`: the unknowns, shape (d,) (units of the caller's layout).
+    - `iterations`: Newton iterations taken, shape () int.
+    - `done`: True once converged or given up, shape () bool.
+    - `best`: the lowest ‖F‖₂ reached at the current stage [-], shape ().
+    - `stall`: iterations since ‖F‖₂ last dropped by 10 %, shape () int.
+    - `pinned`: consecutive iterations whose step the bounds cut, shape () int.
+    - `stage`: index of the current continuation stage in the schedule, shape () int.
+    """
+
+    x: jax.Array
+    iterations: jax.Array
+    done: jax.Array
+    best: jax.Array
+    stall: jax.Array
+    pinned: jax.Array
+    stage: jax.Array
+
+
+def newton_init(x0, active=True, stage=0) -> NewtonState:
+    """The state before the first iteration. `active` False marks the system done (a batched
+    retry where only some elements need it then costs nothing for the others); `stage` is the
+    first continuation stage (a warm start near a last-stage root starts at the last stage)."""
+    return NewtonState(x=x0, iterations=jnp.asarray(0), done=~jnp.asarray(active),
+                       best=jnp.asarray(jnp.inf, x0.dtype), stall=jnp.asarray(0),
+                       pinned=jnp.asarray(0), stage=jnp.asarray(stage, jnp.int32))
+
+
+def _norm(r):
+    # The 2-norm merit: the Newton direction is always a descent direction for it.
+    return jnp.sqrt(jnp.sum(r * r))
+
+
+def newton_run(fn, state: NewtonState, schedule, max_steps, tol, project, step_limits,
+               budget=None, jacobian=None) -> NewtonState:
+    """Damped Newton with backtracking on ‖F‖₂ and projection onto the bounds, from `state`,
+    for at most `budget` more iterations (None: no limit), returning the state so that a batch
+    can resume its unfinished elements (`newton_batch`).
+
+    `fn(x, eps)` is the residual at stage parameter `eps = schedule[stage]` (`schedule` a 1-D
+    array; its last entry is the problem to solve); `jacobian(x, eps)` gives (∂fn/∂x, fn)
+    (default `jax.jacfwd`). `project(x)` maps onto the bounds and `step_limits` (d,) caps each
+    unknown's step. A stage hands over at ‖F‖₂ < max(`STAGE_TOL`, tol). Stops when the last
+    stage's ‖F‖₂ < tol, when ‖F‖₂ has not dropped by 10 % in `STALL_PATIENCE` iterations,
+    when the bounds have cut the step `PIN_PATIENCE` times in a row (the iterate creeps along
+    a bound toward a root outside: the caller classifies it), or after `max_steps`. Under
+    `vmap` every element pays for the slowest, so giving up early on hopeless ones matters.
+    """
+    schedule = jnp.asarray(schedule, state.x.dtype)
+    last = schedule.shape[0] - 1
+    limits = jnp.asarray(step_limits, state.x.dtype)
+    first = state.iterations
+    stage_tol = jnp.maximum(STAGE_TOL, tol)
+
+    def with_value(x, eps):
+        r = fn(x, eps)
+        return r, r
+
+    def cond(st):
+        going = (~st.done) & (st.iterations < max_steps)
+        return going if budget is None else going & (st.iterations - first < budget)
+
+    def body(st):
+        x = st.x
+        eps = schedule[st.stage]
+        if jacobian is None:
+            jac, f = jax.jacfwd(with_value, has_aux=True)(x, eps)
+        else:
+            jac, f = jacobian(x, eps)
+        step = jnp.linalg.solve(jac, f)
+        step = jnp.where(jnp.all(jnp.isfinite(step)), step, jnp.zeros_like(step))
+        step = step / jnp.maximum(jnp.max(jnp.abs(step) / limits), 1.0)
+        f_norm = _norm(f)
+
+        def ls_cond(ls):
+            t, _, f_new, k, _ = ls
+            accepted = _norm(f_new) <= (1.0 - 1e-4 * t) * f_norm
+            return (k == 0) | ((k < LINE_SEARCH_STEPS) & ~accepted)
+
+        def ls_body(ls):
+            t, _, _, k, _ = ls
+            t = jnp.where(k == 0, 1.0, 0.5 * t)
+            trial = x - t * step
+            x_new = project(trial)
+            return t, x_new, fn(x_new, eps), k + 1, jnp.any(x_new != trial)
+
+        _, x_new, f_new, _, clipped = jax.lax.while_loop(
+            ls_cond, ls_body,
+            (jnp.asarray(1.0, x.dtype), x, f, jnp.asarray(0), jnp.asarray(False)))
+        new_norm = _norm(f_new)
+        improved = new_norm < 0.9 * st.best
+        best = jnp.where(improved, new_norm, st.best)
+        stall = jnp.where(improved, 0, st.stall + 1)
+        pinned = jnp.where(clipped, st.pinned + 1, 0)
+        final = st.stage == last
+        stuck_step = jnp.max(jnp.abs(x_new - x)) < 1e-15
+        reached = (new_norm < jnp.where(final, tol, stage_tol)) | stuck_step
+        advance = reached & ~final
+        done = (reached & final) | (stall >= STALL_PATIENCE) | (pinned >= PIN_PATIENCE)
+        done = done & ~advance
+        return NewtonState(
+            x=x_new, iterations=st.iterations + 1, done=done,
+            best=jnp.where(advance, jnp.inf, best), stall=jnp.where(advance, 0, stall),
+            pinned=jnp.where(advance, 0, pinned), stage=st.stage + advance.astype(st.stage.dtype))
+
+    return jax.lax.while_loop(cond, body, state)
+
+
+def newton_solve(fn, x0, schedule, max_steps, tol, project, step_limits, active=True,
+                 stage=0, jacobian=None):
+    """`newton_run` from x0 to the end; returns (x, iterations)."""
+    state = newton_run(fn, newton_init(x0, active, stage), schedule, max_steps, tol, project,
+                       step_limits, None, jacobian)
+    return state.x, state.iterations
+
+
+#: Batches up to this size run one vmapped Newton loop; larger ones are compacted (small ones
+#: would gain little and pay a second compiled copy of the loop: cold starts matter there).
+COMPACT_ABOVE = 256
+#: Iterations every element of a large batch gets before the unfinished ones are compacted,
+#: and the later rounds' batch size, N / LATER_SHARE (benchmarks/README.md, "Compaction").
+FIRST_ROUND = 9
+LATER_SHARE = 8
+
+
+def newton_batch(fn, params, guesses, stages, schedule, max_steps, tol, project, step_limits,
+                 jacobian=None):
+    """Newton on N independent systems fn(p, x, eps) = 0, p an element of the pytree `params`
+    (leading axis N), from `guesses` (N, d) at first stages `stages` (N,) int;
+    `jacobian(p, x, eps)` as in `newton_run`. Returns (x (N, d), iterations (N,)).
+
+    Under `vmap` a while loop runs until its slowest element is done, and every element pays
+    for every iteration. So a large batch gets `FIRST_ROUND` iterations for all, then rounds in
+    which (at most N / `LATER_SHARE`) unfinished elements are gathered into a smaller batch and
+    iterated to the end, until none is left. Each element follows exactly the iterations it
+    would alone.
+    """
+    n = guesses.shape[0]
+
+    def run(budget):
+        def one(p, st):
+            jac = None if jacobian is None else (lambda x, eps: jacobian(p, x, eps))
+            return newton_run(lambda x, eps: fn(p, x, eps), st, schedule, max_steps, tol,
+                              project, step_limits, budget, jac)
+
+        return jax.vmap(one)
+
+    state = jax.vmap(lambda x0, k: newton_init(x0, True, k))(guesses, stages)
+    if n <= COMPACT_ABOVE:
+        state = run(None)(params, state)
+        return state.x, state.iterations
+    state = run(FIRST_ROUND)(params, state)
+    size = -(-n // LATER_SHARE)
+
+    def pending(st):
+        return ~st.done & (st.iterations < max_steps)
+
+    def body(st):
+        picked = jnp.argsort(~pending(st), stable=True)[:size]  # unfinished first
+        sub = run(None)(jax.tree_util.tree_map(lambda a: a[picked], params),
+                        jax.tree_util.tree_map(lambda a: a[picked], st))
+        return jax.tree_util.tree_map(lambda a, b: a.at[picked].set(b), st, sub)
+
+    state = jax.lax.while_loop(lambda st: jnp.any(pending(st)), body, state)
+    return state.x, state.iterations
+
+
+def _tangent_solve(g, y):
+    return jnp.linalg.solve(jax.jacfwd(g)(y), y)
+
+
+def implicit_root(fn, x, solve=None):
+    """A root of fn with the gradients of the implicit function (`jax.lax.custom_root`).
+
+    Without `solve`, x is a root found elsewhere and the forward pass returns it as it is;
+    with it, the root is `solve(fn, x)` (x the start), which is never differentiated."""
+    solve = (lambda f, x0: x0) if solve is None else solve
+    return jax.lax.custom_root(fn, jax.lax.stop_gradient(x), solve, _tangent_solve)
+
+
+def root_solve(fn, guess, schedule, max_steps, tol, project, step_limits, active=True,
+               stage=0, jacobian=None):
+    """Newton (`newton_solve` on `fn(x, eps)`) for the forward pass, `jax.lax.custom_root` on
+    the last stage's `fn(x, schedule[-1])` for the implicit gradients. Returns
+    (x, iterations as a float)."""
+    target = jnp.asarray(schedule)[-1]
+
+    def solve(_, x0):
+        x, it = newton_solve(fn, x0, schedule, max_steps, tol, project, step_limits, active,
+                             stage, jacobian)
+        # custom_root's JVP rule wants a floating auxiliary output (no float0 tangents).
+        return x, it.astype(x.dtype)
+
+    return jax.lax.custom_root(lambda x: fn(x, target), guess, solve, _tangent_solve,
+                               has_aux=True)

@@ -1,0 +1,104 @@
+"""The Newton solver on toy problems of its own: convergence, bounds, stages, batches and the
+implicit gradients."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.test_util import check_grads
+
+from terrajax._newton import COMPACT_ABOVE, implicit_root, newton_batch, newton_solve, root_solve
+
+
+def no_bounds(x):
+    return x
+
+
+def test_scalar_cubic_converges_to_its_real_root():
+    # x³ − 2x − 5 = 0 (Newton's own example): root 2.0945514815423265
+    def fn(x, _):
+        return x**3 - 2 * x - 5
+
+    x, iterations = newton_solve(fn, jnp.array([2.0]), jnp.array([0.0]), 40, 1e-13, no_bounds,
+                                 (10.0,))
+    assert abs(float(x[0]) - 2.0945514815423265) < 1e-12
+    assert 2 <= int(iterations) <= 8
+
+
+def test_bounded_system_stops_on_the_bound_without_a_root_inside():
+    # (x − 3, y − 1) = 0 with x clipped to ≤ 2: the iterate creeps along the bound and the
+    # solver gives up (pinned) instead of running to max_steps.
+    def fn(x, _):
+        return jnp.stack([x[0] - 3.0, x[1] - 1.0])
+
+    def project(x):
+        return jnp.stack([jnp.minimum(x[0], 2.0), x[1]])
+
+    x, iterations = newton_solve(fn, jnp.array([0.0, 0.0]), jnp.array([0.0]), 40, 1e-12,
+                                 project, (10.0, 10.0))
+    assert float(x[0]) == 2.0
+    assert abs(float(x[1]) - 1.0) < 1e-12
+    assert int(iterations) < 40
+
+
+def test_two_dimensional_system_with_a_bound_finds_the_admissible_root():
+    # x² + y² = 4, x = y: roots ±(√2, √2); the bound x ≥ 0 selects the positive one from a
+    # start whose plain Newton step would cross to the negative side.
+    def fn(x, _):
+        return jnp.stack([x[0] ** 2 + x[1] ** 2 - 4.0, x[0] - x[1]])
+
+    def project(x):
+        return jnp.stack([jnp.maximum(x[0], 0.0), x[1]])
+
+    x, _ = newton_solve(fn, jnp.array([0.1, 0.3]), jnp.array([0.0]), 60, 1e-12, project,
+                        (1.0, 1.0))
+    np.testing.assert_allclose(np.asarray(x), [np.sqrt(2.0), np.sqrt(2.0)], atol=1e-10)
+
+
+def test_stages_hand_over_and_only_the_last_counts():
+    # fn(x, eps) = x − eps: stage roots 1, 0.5, then 0.25; the result is the last one's.
+    def fn(x, eps):
+        return x - eps
+
+    schedule = jnp.array([1.0, 0.5, 0.25])
+    x, iterations = newton_solve(fn, jnp.array([3.0]), schedule, 40, 1e-12, no_bounds, (10.0,))
+    assert float(x[0]) == 0.25
+    assert int(iterations) == 3  # one exact Newton step per stage
+    # a warm start at the last stage skips the others
+    x, iterations = newton_solve(fn, jnp.array([3.0]), schedule, 40, 1e-12, no_bounds, (10.0,),
+                                 stage=2)
+    assert float(x[0]) == 0.25 and int(iterations) == 1
+
+
+def test_batch_is_compacted_and_each_system_follows_its_own_iterations():
+    n = COMPACT_ABOVE + 40
+    targets = jnp.linspace(1.0, 50.0, n)
+
+    def fn(c, x, _):
+        return jnp.stack([x[0] ** 3 - c])
+
+    guesses = jnp.ones((n, 1))
+    x, iterations = newton_batch(fn, targets, guesses, jnp.zeros(n, jnp.int32), jnp.array([0.0]),
+                                 60, 1e-12, no_bounds, (100.0,))
+    np.testing.assert_allclose(np.asarray(x[:, 0]), np.cbrt(np.asarray(targets)), rtol=1e-12)
+    alone = [int(newton_solve(lambda z, e, c=c: fn(c, z, e), jnp.ones(1), jnp.array([0.0]), 60,
+                              1e-12, no_bounds, (100.0,))[1]) for c in targets[::37]]
+    assert np.asarray(iterations)[::37].tolist() == alone
+
+
+def test_implicit_gradients_match_the_closed_form():
+    # root of x³ − a = 0 is a^(1/3): d/da = a^(−2/3)/3
+    def root(a):
+        def fn(x, _):
+            return x**3 - a
+
+        x, _ = root_solve(fn, jnp.array([1.0]), jnp.array([0.0]), 60, 1e-14, no_bounds, (10.0,))
+        return x[0]
+
+    a = 7.0
+    assert abs(float(jax.grad(root)(a)) - a ** (-2 / 3) / 3) < 1e-12
+    check_grads(root, (a,), order=1, modes=("fwd", "rev"))
+
+    def attached(a):
+        return implicit_root(lambda x: x**3 - a, jnp.cbrt(jnp.array([a])))[0]
+
+    check_grads(attached, (a,), order=1, modes=("fwd", "rev"))
