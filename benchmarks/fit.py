@@ -3,11 +3,14 @@
     python benchmarks/fit.py
 
 Both minimise the same loss (½χ² of the whitened slip and slip-angle residuals, in the same
-unconstrained coordinates, from the same start): terrajax with `terrajax.fit` (L-BFGS with
-implicit gradients), the baseline with `scipy.optimize.minimize(method="Nelder-Mead")` on a
+unconstrained coordinates, from the same start): terrajax with `terrajax.fit` (Levenberg–
+Marquardt with the Jacobian through the implicit equilibrium; `profile=False`, the point
+estimate and its covariance only, like the baseline), the baseline with
+`scipy.optimize.minimize(method="Nelder-Mead")` on a
 jitted forward-only loss. Reported: wall time (including compilation, each in this process),
 loss evaluations, and the time the baseline needs to reach terrajax's final loss (+1e-6
-relative).
+relative). Then, separately, the cost of the profile-likelihood intervals (the default of
+`fit` and the CLI) once compiled.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ def main():
     campaign = tj.read_campaign(data)
     soil = tj.Soil.toyoura()
     t0 = time.perf_counter()
-    result = tj.fit(campaign, soil, PARAMS, starts=2)
+    result = tj.fit(campaign, soil, PARAMS, starts=2, profile=False)
     t_tj = time.perf_counter() - t0
     print(f"terrajax.fit (2 starts, as the CLI): {t_tj:.1f} s including compilation, "
           f"{result.iterations} iterations, loss {result.loss:.6f}, {result.code}")
@@ -97,7 +100,7 @@ def main():
               f"{reached[0]:.1f} s: terrajax is {reached[0] / t_tj:.1f}x faster")
     # warm: both again, compiled
     t0 = time.perf_counter()
-    tj.fit(campaign, soil, PARAMS, starts=2)
+    tj.fit(campaign, soil, PARAMS, starts=2, profile=False)
     t_tj_warm = time.perf_counter() - t0
     trace.clear()
     t0 = time.perf_counter()
@@ -107,6 +110,11 @@ def main():
     if warm is not None:
         print(f"compiled (second run of each): terrajax {t_tj_warm:.1f} s, Nelder-Mead to the "
               f"same loss {warm[0]:.1f} s ({warm[1]} evaluations): {warm[0] / t_tj_warm:.1f}x")
+    tj.fit(campaign, soil, PARAMS, starts=2)  # the profile's first run (its host-side loops)
+    t0 = time.perf_counter()
+    profiled = tj.fit(campaign, soil, PARAMS, starts=2)
+    print(f"with profile-likelihood intervals (compiled): {time.perf_counter() - t0:.1f} s; "
+          f"the same estimates: {profiled.estimate == result.estimate}")
     est = [float(_to_natural(k, res.x[i], soil)) for i, k in enumerate(KINDS)]
     print(f"Nelder-Mead estimate: k = {est[0]:.5f} m, delta = {math.degrees(est[1]):.3f} deg, "
           f"ca = {est[2]:.1f} Pa")

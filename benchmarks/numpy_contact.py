@@ -56,7 +56,7 @@ def bottom(p, r, b, hc, s, beta, gamma, n_y, n_t):
     tau = (p["c"] + sig * np.tan(p["phi"])) * (1 - np.exp(-np.hypot(jt, jl) / p["k"]))
     vt = 1 - (1 - s3) * np.cos(th)
     vl = -(1 - s3) * tb
-    inv = 1 / np.sqrt(vt**2 + vl**2 + 1e-4)  # the library's SLIP_SPEED_EPS = 1e-2
+    inv = 1 / np.sqrt(vt**2 + vl**2 + 1e-8)  # the library's Quadrature.slip_speed_eps = 1e-4
     taut, taul = tau * vt * inv, tau * vl * inv
     w = r * wy[..., None] * wt
     ct, st = np.cos(th), np.sin(th)

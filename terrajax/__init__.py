@@ -31,6 +31,7 @@ from ._design import design_experiment as design_experiment
 from ._equilibrium import RESULT_CODES as RESULT_CODES
 from ._equilibrium import Equilibrium as Equilibrium
 from ._equilibrium import solve_equilibrium as solve_equilibrium
+from ._fit import MISFIT_P_VALUE as MISFIT_P_VALUE
 from ._fit import FitResult as FitResult
 from ._fit import fit as fit
 from ._logs import Campaign as Campaign

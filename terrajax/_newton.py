@@ -28,7 +28,7 @@ PIN_PATIENCE = 4  # consecutive iterations whose step the bounds cut before givi
 # element pays for the most that any element takes.
 LINE_SEARCH_STEPS = 4
 #: Residual norm at which an intermediate stage hands over to the next (or `tol` if larger).
-STAGE_TOL = 1e-6
+STAGE_TOL = 1e-4
 
 
 class NewtonState(eqx.Module):

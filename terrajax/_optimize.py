@@ -111,13 +111,13 @@ def _optimise_one(rover, soil, slope, low, high, weights, coarse, iterations, qu
                   max_steps, tol):
     def cost(roll):
         return _cost_and_equilibrium(rover, soil, slope, roll, weights, quadrature, max_steps,
-                                     tol)[0]
+                                     tol)
 
-    grad = jax.grad(cost)
+    value_and_grad = jax.value_and_grad(cost, has_aux=True)
     # 1. A coarse grid finds the basin (the cost can have several local minima, and where an
     #    equilibrium does not exist it is NaN, treated as +inf).
     grid = low + (high - low) * jnp.linspace(0.0, 1.0, coarse)
-    values = jax.vmap(cost)(grid)
+    values = jax.vmap(lambda q: cost(q)[0])(grid)
     values = jnp.where(jnp.isfinite(values), values, jnp.inf)
     best = jnp.argmin(values)
     spacing = (high - low) / (coarse - 1)
@@ -126,23 +126,34 @@ def _optimise_one(rover, soil, slope, low, high, weights, coarse, iterations, qu
     # 2. Within [a, b], the stationary point of J by bisection on the sign of dJ/dψh (the
     #    implicit gradient): robust across the kink of β at ψh = α, and each halving is one
     #    gradient. Where dJ/dψh has the same sign at both ends the minimum is at an end.
-    g_a, g_b = grad(a), grad(b)
+    #    Every gradient (at a, at b, the halvings, at the optimum) is one step of one loop, so
+    #    the differentiated equilibrium is compiled once instead of four times.
+    placeholder = jax.eval_shape(value_and_grad, a)
+    zeros = jax.tree_util.tree_map(lambda v: jnp.zeros(v.shape, v.dtype), placeholder)
+    last = iterations + 2
 
-    def body(_, bracket):
-        lo, hi = bracket
-        mid = 0.5 * (lo + hi)
-        g = grad(mid)
+    def body(k, state):
+        lo, hi, g_a, g_b, _ = state
+        interior = 0.5 * (lo + hi)
+        final = jnp.where(g_a >= 0, a, jnp.where(g_b <= 0, b, interior))
+        x = jnp.where(k == 0, a, jnp.where(k == 1, b, jnp.where(k == last, final, interior)))
+        out = value_and_grad(x)
+        g = out[1]
+        g_a = jnp.where(k == 0, g, g_a)
+        g_b = jnp.where(k == 1, g, g_b)
+        halving = (k >= 2) & (k < last)
         go_right = g < 0  # still descending: the minimum is to the right
-        return jnp.where(go_right, mid, lo), jnp.where(go_right, hi, mid)
+        lo = jnp.where(halving & go_right, interior, lo)
+        hi = jnp.where(halving & ~go_right, interior, hi)
+        return lo, hi, g_a, g_b, out
 
-    lo, hi = jax.lax.fori_loop(0, iterations, body, (a, b))
+    lo, hi, g_a, g_b, ((value, (eq, risk)), gradient) = jax.lax.fori_loop(
+        0, last + 1, body, (a, b, jnp.zeros_like(a), jnp.zeros_like(a), zeros))
     interior = 0.5 * (lo + hi)
     roll = jnp.where(g_a >= 0, a, jnp.where(g_b <= 0, b, interior))
-    value, (eq, risk) = _cost_and_equilibrium(rover, soil, slope, roll, weights, quadrature,
-                                              max_steps, tol)
     at_bound = ((roll <= low + 1e-9) & (g_a >= 0)) | ((roll >= high - 1e-9) & (g_b <= 0))
     return RollOptimum(roll=roll, cost=value, slip=eq.slip, slip_angle=eq.slip_angle,
-                       risk=risk, gradient=grad(roll), at_bound=at_bound,
+                       risk=risk, gradient=gradient, at_bound=at_bound,
                        converged=eq.converged)
 
 

@@ -16,7 +16,7 @@ import numpy as np
 __all__ = ["Quadrature", "gauss_legendre", "map_nodes", "SLIP_SPEED_CONTINUATION"]
 
 #: The regularisations ε the equilibrium solver passes through before the rule's own
-#: `slip_speed_eps` (each stage starts from the previous one's root): at ε = 1e-2 the
+#: `slip_speed_eps` (each stage starts where the previous one reached ‖F‖ < 1e-4): at ε = 1e-2 the
 #: equilibrium is smooth enough for Newton from a cold start everywhere the model has one.
 SLIP_SPEED_CONTINUATION = (1e-2, 1e-3)
 

@@ -8,6 +8,7 @@ the arguments or the input files print one line and exit with code 2.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 import time
@@ -245,6 +246,35 @@ def _fit_params(args):
     return params
 
 
+def _strict_json(value):
+    """`value` with every non-finite float as None (JSON null: strict JSON has no NaN or
+    infinity; an interval's null end is one the data do not bound)."""
+    if isinstance(value, dict):
+        return {k: _strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict_json(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+#: Exit code of `terrajax fit` when the fit failed (not converged, or no finite covariance):
+#: fit.json is still written, marked failed, for diagnosis; no verdict says "determined".
+EXIT_FIT_FAILED = 3
+
+
+def _fit_failure(result):
+    """Why a fit is not a result (None if it is one): not converged, or no finite covariance."""
+    import numpy as np
+
+    if result.code != "converged":
+        return f"the fit ended with code '{result.code}' after {result.iterations} iterations"
+    if not np.all(np.isfinite(result.covariance)) or not all(
+            v > 0 and math.isfinite(v) for v in result.stderr.values()):
+        return "the covariance is singular or not finite (a parameter the data cannot move)"
+    return None
+
+
 def cmd_fit(args):
     campaign = _read_logs(args)
     _setup_jax()
@@ -267,33 +297,58 @@ def cmd_fit(args):
     result = tj.fit(campaign, tj.Soil.toyoura(), params, starts=args.starts,
                     robust=args.robust, progress=progress)
     sys.stderr.write("\n")
+    failed = _fit_failure(result)
+    if failed:
+        result = dataclasses.replace(result, verdict={p: "failed" for p in result.params},
+                                     reason={p: failed for p in result.params})
     units = {"k": ("m", 1.0), "delta": ("deg", 180 / math.pi), "ca": ("Pa", 1.0),
              "c": ("Pa", 1.0), "phi": ("deg", 180 / math.pi)}
     print(f"{len(campaign.runs)} runs, {len(params)} parameters, {result.code} after "
-          f"{result.iterations} iterations, chi2/dof = {result.chi2_per_dof:.2f}")
-    print(f"{'parameter':14s} {'estimate':>12s} {'std error':>12s} {'95 % interval':>24s}  "
-          "verdict")
+          f"{result.iterations} iterations, chi2/dof = {result.chi2_per_dof:.2f} "
+          f"({result.dof} dof, p = {result.p_value:.2g})")
+    if result.misfit:
+        print(f"MISFIT: chi2/dof = {result.chi2_per_dof:.2f} is improbable for {result.dof} "
+              f"degrees of freedom (p = {result.p_value:.1e} < {tj.MISFIT_P_VALUE:g}): the model "
+              "does not describe these data; intervals are widened by sqrt(chi2/dof) and the "
+              "estimates may be biased.")
+    print(f"{'parameter':14s} {'estimate':>12s} {'std error':>12s} {'95 % profile interval':>24s} "
+          f"{'95 % Wald interval':>24s}  verdict")
+
+    def bracket(lo, hi, f):
+        def one(v):
+            return f"{v * f:.4g}" if math.isfinite(v) else ("-inf" if v < 0 else "inf")
+        return f"[{one(lo)}, {one(hi)}]"
+
     for p in params:
         unit, f = units.get(p, ("", 1.0))
-        lo, hi = result.interval95[p]
         label = f"{p} [{unit}]" if unit else p
-        interval = f"[{lo * f:.4g}, {hi * f:.4g}]"
         print(f"{label:14s} {result.estimate[p] * f:12.5g} {result.stderr[p] * f:12.3g} "
-              f"{interval:>24s}  {result.verdict[p]}")
+              f"{bracket(*result.interval95[p], f):>24s} "
+              f"{bracket(*result.wald_interval95[p], f):>24s}  {result.verdict[p]}")
     for p in params:
         if result.verdict[p] != "determined":
             print(f"  {p}: {result.reason[p]}")
+    if result.profile_found_lower_loss:
+        print("  warning: a profile point reached a lower loss than the fit; the fit may have "
+              "stopped short of the minimum (try more --starts).")
     out = Path(args.out)
     payload = {
         "params": list(params),
         "estimate": result.estimate, "stderr": result.stderr,
-        "interval95": {p: list(v) for p, v in result.interval95.items()},
+        "interval95": {p: [float(x) for x in v] for p, v in result.interval95.items()},
+        "interval_kind": result.interval_kind,
+        "wald_interval95": {p: list(v) for p, v in result.wald_interval95.items()},
+        "profile": None if result.profile is None else {
+            p: {"value": np.asarray(g).tolist(), "delta_chi2_scaled": np.asarray(d).tolist()}
+            for p, (g, d) in result.profile.items()},
         "covariance": np.asarray(result.covariance).tolist(),
         "correlation": np.asarray(result.correlation).tolist(),
         "verdict": result.verdict, "reason": result.reason,
         "information_eigenvalues": np.asarray(result.information_eigenvalues).tolist(),
         "loss": result.loss, "loss_history": np.asarray(result.loss_history).tolist(),
-        "chi2_per_dof": result.chi2_per_dof, "code": result.code,
+        "chi2_per_dof": result.chi2_per_dof, "chi2": result.chi2, "dof": result.dof,
+        "p_value": result.p_value, "misfit": result.misfit,
+        "profile_found_lower_loss": result.profile_found_lower_loss, "code": result.code,
         "iterations": result.iterations, "starts": result.starts,
         "sigma_replicate": {"slip": result.sigma_replicate[0],
                             "slip_angle_rad": result.sigma_replicate[1]},
@@ -329,10 +384,16 @@ def cmd_fit(args):
                     f"{units.get(p, ('', 1.0))[0]}".rstrip() for p in params)
     fig = plots.fig16_slip(panels, title=f"Fitted model ({est}) and measured slip "
                                          "(95 % error bars), cf. Fig. 16")
-    atomic_write_text(out / "fit.json", json.dumps(payload, indent=2) + "\n")
+    payload["failed"] = failed
+    atomic_write_text(out / "fit.json",
+                      json.dumps(_strict_json(payload), indent=2, allow_nan=False) + "\n")
     atomic_savefig(fig, out / "fit.png", dpi=110)
     print(f"wrote {out / 'fit.json'}")
     print(f"wrote {out / 'fit.png'}")
+    if failed:
+        sys.stderr.write(f"terrajax fit: FAILED: {failed}; fit.json is marked failed (exit "
+                         f"{EXIT_FIT_FAILED}).\n")
+        return EXIT_FIT_FAILED
     return 0
 
 
@@ -687,7 +748,8 @@ def cmd_design(args):
         return progress
 
     base = tj.Soil.toyoura()
-    current = tj.fit(campaign, base, params, starts=2, progress=fit_progress("fit the logs"))
+    current = tj.fit(campaign, base, params, starts=2, profile=False,
+                     progress=fit_progress("fit the logs"))
     sys.stderr.write("\n")
     # The replicates' scatter is modelled per condition: a relative run-to-run variation v of
     # the soil's k and kφ, estimated from the replicates, scatters each condition's slip and
@@ -729,7 +791,8 @@ def cmd_design(args):
             with tempfile.TemporaryDirectory() as tmp:
                 simulate_campaign(args.seed + 2 * r + offset, tmp, conds, counts)
                 simulated = read_campaign(tmp)
-            fits[label].append(tj.fit(simulated, base, params, starts=2, progress=fit_progress(
+            fits[label].append(tj.fit(simulated, base, params, starts=2, profile=False,
+                                      progress=fit_progress(
                 f"simulate and fit the {label} ({r + 1}/{args.campaigns})")))
         sys.stderr.write("\n")
     units = {"k": ("mm", 1e3), "delta": ("deg", 180 / math.pi), "ca": ("Pa", 1.0),

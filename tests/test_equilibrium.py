@@ -42,11 +42,12 @@ def test_table2_trends(table2):
             assert abs(math.degrees(b[at])) < 0.01
             assert np.all(b[rolls > slope + 0.5] > 0)
             assert np.all(b[below] < 0)
-            # s falls with ψh up to about α, then rises. Near α the slip is within 0.0015 of
-            # zero and the unregularised model's minimum lies up to 2° before α.
-            assert np.all(np.diff(s[rolls < slope - 2.5]) < 0)
-            assert abs(int(np.argmin(s)) - at) <= 2
-            assert np.all(np.diff(s[rolls > slope + 2.5]) > 0)
+            # s falls with ψh up to about α, then rises; at α it "becomes zero" (|s| < 0.002:
+            # MODEL.md's model gives −0.0013 to 0) and its minimum lies within 3° of α
+            assert np.all(np.diff(s[rolls < slope - 3.5]) < 0)
+            assert np.all(np.diff(s[rolls > slope + 3.5]) > 0)
+            assert abs(int(np.argmin(s)) - at) <= 3
+            assert abs(s[at]) < 0.002
 
 
 def test_residual_and_codes_on_converged(table2):

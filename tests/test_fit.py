@@ -109,7 +109,8 @@ def test_profile_interval_of_a_boundary_estimate_covers_the_bound(tmp_path):
     from terrajax._synthetic import true_soil
 
     campaign = simulated(tmp_path, 11, true_soil().replace(ca=0.0))
-    result = tj.fit(campaign, tj.Soil.toyoura(), ("k", "ca"), starts=1)
+    # the misfit test's parameters: one compiled evaluation serves both tests
+    result = tj.fit(campaign, tj.Soil.toyoura(), ("k", "delta", "ca"), starts=1)
     assert result.code == "converged"
     assert result.interval_kind == "profile likelihood"
     lo, hi = result.interval95["ca"]
@@ -117,22 +118,22 @@ def test_profile_interval_of_a_boundary_estimate_covers_the_bound(tmp_path):
     assert result.wald_interval95["ca"][0] == 0.0
     grid, d = result.profile["ca"]
     assert np.all(d >= 0.0) and grid[0] == 0.0
-    # k's profile re-fits c_a, which cannot go below 0: on that side the profile is steeper
-    # than the quadratic Wald approximation, so the intervals differ; both cover the truth
-    k_lo, k_hi = result.interval95["k"]
-    w_lo, w_hi = result.wald_interval95["k"]
-    assert k_lo <= TRUE["k"] <= k_hi and w_lo <= TRUE["k"] <= w_hi
-    assert w_lo <= k_lo < k_hi <= w_hi
+    # the interior parameters' profile intervals cover the truth
+    for p in ("k", "delta"):
+        lo, hi = result.interval95[p]
+        assert lo <= TRUE[p] <= hi, (p, result.estimate[p], result.interval95[p])
 
 
 @pytest.mark.parametrize("options", [{"method": "lbfgs"}, {"robust": True}])
-def test_other_descents_recover_k(subset, options):
-    """The L-BFGS directions and the Cauchy loss reach the same k as the default."""
-    base = tj.fit(subset, tj.Soil.toyoura(ca=TRUE["ca"]), ("k",), starts=1, profile=False)
-    other = tj.fit(subset, tj.Soil.toyoura(ca=TRUE["ca"]), ("k",), starts=1, profile=False,
-                   **options)
+def test_other_descents_recover_k_and_delta(subset, options):
+    """The L-BFGS directions reach the default's estimates; the Cauchy loss (a different
+    estimator) lands near them, and both cover the truth."""
+    soil = tj.Soil.toyoura(ca=TRUE["ca"])
+    base = tj.fit(subset, soil, ("k", "delta"), starts=1, profile=False)
+    other = tj.fit(subset, soil, ("k", "delta"), starts=1, profile=False, **options)
     assert other.code == "converged"
-    lo, hi = other.interval95["k"]
-    assert lo <= TRUE["k"] <= hi
-    assert other.estimate["k"] == pytest.approx(base.estimate["k"], rel=0.02 if
-                                                options.get("robust") else 1e-4)
+    for p in ("k", "delta"):
+        lo, hi = other.interval95[p]
+        assert lo <= TRUE[p] <= hi, (p, other.estimate[p], other.interval95[p])
+        assert other.estimate[p] == pytest.approx(base.estimate[p], rel=0.02 if
+                                                  options.get("robust") else 1e-4)

@@ -50,7 +50,12 @@ def test_optimal_roll_matches_a_dense_grid_and_beats_the_heuristics():
     opt = tj.optimal_roll(ROVER, SOIL, slopes, 35.0)
     assert np.all(np.asarray(opt.converged)) and not np.any(np.asarray(opt.at_bound))
     for i, a in enumerate(np.asarray(slopes)):
-        grid = a + np.radians(np.linspace(-1.0, 4.0, 501))  # every 0.01°
+        # every 0.1° from α − 1° to α + 7° (the optimum lies 2–4.3° past α, where the slip is
+        # slightly negative), then every 0.01° within 0.3° of the coarse grid's best
+        coarse = a + np.radians(np.linspace(-1.0, 7.0, 81))
+        found = coarse[int(np.nanargmin(np.asarray(
+            tj.evaluate_roll(ROVER, SOIL, a, coarse, 35.0).cost)))]
+        grid = found + np.radians(np.linspace(-0.3, 0.3, 61))
         values = np.asarray(tj.evaluate_roll(ROVER, SOIL, a, grid, 35.0).cost)
         best = grid[int(np.nanargmin(values))]
         assert abs(math.degrees(float(opt.roll[i]) - best)) < 0.02
