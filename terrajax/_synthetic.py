@@ -38,6 +38,13 @@ RUNS = 3
 TABLE2_CONDITIONS = [(m, a, p) for m, a in TABLE2 for p in ROLLS_DEG]
 
 
+@jax.jit
+def _equilibria(rover, soils, mass, slope, roll):
+    """Each run's equilibrium on its own soil (compiled once per campaign size)."""
+    return jax.vmap(lambda so, m, a, p: solve_equilibrium(rover.replace(mass=m), so, a, p))(
+        soils, mass, slope, roll)
+
+
 def true_soil():
     return Soil.toyoura(**TRUE)
 
@@ -62,10 +69,7 @@ def simulate_campaign(seed, out=None, conditions=None, runs_per_condition=None, 
     slope = np.radians([r[1] for r in runs])
     roll = np.radians([r[2] for r in runs])
 
-    def one(soil, m, a, p):
-        return solve_equilibrium(rover.replace(mass=m), soil, a, p)
-
-    eq = jax.jit(jax.vmap(one))(soils, mass, slope, roll)
+    eq = _equilibria(rover, soils, mass, slope, roll)
     if not np.all(np.asarray(eq.converged)):
         raise RuntimeError("an equilibrium of the synthetic campaign did not converge")
     logs = []

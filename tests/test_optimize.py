@@ -50,9 +50,10 @@ def test_optimal_roll_matches_a_dense_grid_and_beats_the_heuristics():
     opt = tj.optimal_roll(ROVER, SOIL, slopes, 35.0)
     assert np.all(np.asarray(opt.converged)) and not np.any(np.asarray(opt.at_bound))
     for i, a in enumerate(np.asarray(slopes)):
-        # every 0.1° from α − 1° to α + 7° (the optimum lies 2–4.3° past α, where the slip is
-        # slightly negative), then every 0.01° within 0.3° of the coarse grid's best
-        coarse = a + np.radians(np.linspace(-1.0, 7.0, 81))
+        # every 0.13° from α − 1° to α + 7° (the optimum lies 2–4.3° past α, where the slip is
+        # slightly negative), then every 0.01° within 0.3° of the coarse grid's best; both
+        # grids of 61 points, so that evaluate_roll compiles once
+        coarse = a + np.radians(np.linspace(-1.0, 7.0, 61))
         found = coarse[int(np.nanargmin(np.asarray(
             tj.evaluate_roll(ROVER, SOIL, a, coarse, 35.0).cost)))]
         grid = found + np.radians(np.linspace(-0.3, 0.3, 61))
@@ -61,8 +62,8 @@ def test_optimal_roll_matches_a_dense_grid_and_beats_the_heuristics():
         assert abs(math.degrees(float(opt.roll[i]) - best)) < 0.02
         assert float(opt.cost[i]) <= np.nanmin(values) + 1e-12
         assert abs(float(opt.gradient[i])) < 1e-6  # stationary inside the range
-        level = tj.evaluate_roll(ROVER, SOIL, a, a, 35.0)
-        assert float(opt.cost[i]) < float(level.cost)
+        level = tj.evaluate_roll(ROVER, SOIL, a, np.full(61, a), 35.0)
+        assert float(opt.cost[i]) < float(level.cost[0])
 
 
 def test_optimal_roll_rejects_bad_range():
