@@ -29,7 +29,12 @@ import jax.numpy as jnp  # noqa: E402
 
 import terrajax as tj  # noqa: E402
 from terrajax._equilibrium import _solve_scalar  # noqa: E402
-from terrajax._fit import _replicate_sigma, _to_natural, _to_unconstrained  # noqa: E402
+from terrajax._fit import (  # noqa: E402
+    _replicate_sigma,
+    _to_natural,
+    _to_unconstrained,
+    _u_bounds,
+)
 
 PARAMS = ("k", "delta", "ca")
 KINDS = ("positive", "delta", "nonnegative")
@@ -57,8 +62,11 @@ def main():
     sig_b = jnp.asarray(np.sqrt(campaign.slip_angle_se**2 + rep[1] ** 2))
     slip, beta = jnp.asarray(campaign.slip), jnp.asarray(campaign.slip_angle)
 
+    lower, upper = (jnp.asarray(b) for b in _u_bounds(KINDS))
+
     @jax.jit
     def loss(u):
+        u = jnp.clip(u, lower, upper)  # the fit's bounds (c_a ≥ 0, 0 ≤ δ ≤ φ), by projection
         values = tuple(_to_natural(k, u[i], soil) for i, k in enumerate(KINDS))
         s = eqx.tree_at(lambda s: tuple(getattr(s, p) for p in PARAMS), soil, values)
 
@@ -115,7 +123,8 @@ def main():
     profiled = tj.fit(campaign, soil, PARAMS, starts=2)
     print(f"with profile-likelihood intervals (compiled): {time.perf_counter() - t0:.1f} s; "
           f"the same estimates: {profiled.estimate == result.estimate}")
-    est = [float(_to_natural(k, res.x[i], soil)) for i, k in enumerate(KINDS)]
+    x_best = np.clip(res.x, *_u_bounds(KINDS))
+    est = [float(_to_natural(k, x_best[i], soil)) for i, k in enumerate(KINDS)]
     print(f"Nelder-Mead estimate: k = {est[0]:.5f} m, delta = {math.degrees(est[1]):.3f} deg, "
           f"ca = {est[2]:.1f} Pa")
 

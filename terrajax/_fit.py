@@ -114,26 +114,28 @@ class FitResult:
 
 
 def _to_natural(kind, u, soil):
+    """The natural value of a fitted field from its descent coordinate `u`: log for fields
+    that are positive by nature (k, kφ, n, ρ), the value itself for those with a bound an
+    estimate can sit at (c, c_a ≥ 0; δ = φ·u with u ∈ [0, 1]), which the descent keeps by
+    projection (`_U_BOUNDS`). A sigmoid or softplus there would flatten the gradient toward the
+    bound, and an estimate that reached it could not come back."""
     if kind == "positive":
         return jnp.exp(u)
-    if kind == "nonnegative":
-        return jax.nn.softplus(u)
     if kind == "angle":
         return 0.5 * math.pi * jax.nn.sigmoid(u)
     if kind == "delta":
-        return soil.phi * jax.nn.sigmoid(u)
-    return u
+        return soil.phi * u
+    return u  # "nonnegative", "free"
 
 
-#: Bounds of the unconstrained coordinates: beyond ±30 the sigmoid and softplus saturate (c_a
-#: below 1e-13 Pa, δ within 1e-13·φ of its bounds) and their derivatives underflow, which
-#: would leave the Jacobian in the natural parameters undefined at a boundary estimate.
-_U_BOUNDS = {"nonnegative": (-30.0, math.inf), "delta": (-30.0, 30.0), "angle": (-30.0, 30.0),
+#: Bounds of the descent coordinates (projected): c, c_a ≥ 0; δ/φ ∈ [0, 1]; φ's sigmoid
+#: within ±30 (beyond, it saturates and its derivative underflows).
+_U_BOUNDS = {"nonnegative": (0.0, math.inf), "delta": (0.0, 1.0), "angle": (-30.0, 30.0),
              "positive": (-math.inf, math.inf), "free": (-math.inf, math.inf)}
 
 
 def _u_bounds(kinds):
-    """(lower (p,), upper (p,)) bounds of the unconstrained coordinates."""
+    """(lower (p,), upper (p,)) bounds of the descent coordinates."""
     return tuple(np.array([_U_BOUNDS[k][i] for k in kinds]) for i in (0, 1))
 
 
@@ -142,14 +144,12 @@ def _to_unconstrained(kind, value, soil):
     if kind == "positive":
         return math.log(value)
     if kind == "nonnegative":
-        value = max(value, 1e-6)
-        return value + math.log(-math.expm1(-value)) if value < 30 else value
+        return max(value, 0.0)
     if kind == "angle":
         p = min(max(value / (0.5 * math.pi), 1e-6), 1 - 1e-6)
         return math.log(p / (1 - p))
     if kind == "delta":
-        p = min(max(value / float(soil.phi), 1e-4), 1 - 1e-4)
-        return math.log(p / (1 - p))
+        return min(max(value / float(soil.phi), 0.0), 1.0)
     return value
 
 
@@ -346,9 +346,14 @@ def _descend(problem: _Problem, u, init_x, *, fixed=None, method="gauss-newton",
     history, converged_all, it = [], False, 0
     active = np.isfinite(value)
     for it in range(1, max_steps + 1):
+        # Coordinates held this iteration: those fixed by the caller, and those at a bound
+        # that the gradient pushes against (projected descent; released once it turns).
+        at_bound = ((u <= u_bounds[0]) & (grad > 0)) | ((u >= u_bounds[1]) & (grad < 0))
+        moving = free[None, :] & ~at_bound
+        grad = grad * moving
         if method == "lbfgs":
             updates, new_state = direction(jnp.asarray(grad), state, jnp.asarray(u))
-            updates = np.array(updates) * free
+            updates = np.array(updates) * moving
         else:
             new_state = state
             updates = np.zeros_like(u)
@@ -356,9 +361,10 @@ def _descend(problem: _Problem, u, init_x, *, fixed=None, method="gauss-newton",
                 weights = 2.0 / (1.0 + r_now[i] ** 2) if p.robust else np.ones_like(r_now[i])
                 hess = j_now[i].T @ (weights[:, None] * j_now[i])
                 # A held coordinate gets a unit diagonal and no coupling: its update is zero.
-                hess[~free, :] = 0.0
-                hess[:, ~free] = 0.0
-                hess[~free, ~free] = 1.0
+                held = ~moving[i]
+                hess[held, :] = 0.0
+                hess[:, held] = 0.0
+                hess[held, held] = 1.0
                 scale = np.diag(hess) + 1e-12 * max(np.max(np.diag(hess)), 1e-300)
                 try:
                     updates[i] = -np.linalg.solve(hess + damping[i] * np.diag(scale), grad[i])
@@ -482,7 +488,7 @@ def _domain(name, soil):
 
 
 def _profile(problem: _Problem, u_best, x_best, theta, stderr, threshold_scale, loss_best,
-             width, ftol):
+             width, ftol, progress=None):
     """95 % profile-likelihood intervals: for each parameter, the loss minimised over the
     others at a grid of fixed values; the interval is where Δχ²/c ≤ χ²₁(0.95), c the ratio
     of the reported variance to the model-based one (so a sandwich or misfit-widened variance
@@ -494,6 +500,8 @@ def _profile(problem: _Problem, u_best, x_best, theta, stderr, threshold_scale, 
     fits are independent: they run batched, `width` at a time, warm-started at the estimate."""
     soil, params = problem.soil, problem.params
     intervals, values, lower = {}, {}, False
+    planned = 2 * len(_PROFILE_OFFSETS[0]) * len(params)  # the first round's points
+    done = 0
     for i, name in enumerate(params):
         low_bound, high_bound = _domain(name, soil)
         spread = stderr[i] if np.isfinite(stderr[i]) and stderr[i] > 0 else \
@@ -516,6 +524,10 @@ def _profile(problem: _Problem, u_best, x_best, theta, stderr, threshold_scale, 
             points = np.array(points)
             d = _profile_points(problem, i, points, u_best, x_best, threshold_scale[i],
                                 loss_best, width, ftol)
+            done += len(points)
+            planned = max(planned, done)
+            if progress is not None:
+                progress(done, planned)
             lower |= bool(np.any(d < -1e-6 * max(loss_best, 1.0)))
             grid_values += points.tolist()
             grid_d += np.maximum(d, 0.0).tolist()
@@ -575,7 +587,7 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         *, robust: bool = False, starts: int = 3, method: str = "gauss-newton",
         max_steps: int = 200, gtol: float = 1e-6,
         xtol: float = 1e-9, ftol: float = 1e-10, seed: int = 0, quadrature=DEFAULT_QUADRATURE,
-        profile: bool = True, progress=None) -> FitResult:
+        profile: bool = True, progress=None, profile_progress=None) -> FitResult:
     """Fit `params` (fields of `soil`) to the measured slip ratio and slip angle of `campaign`.
 
     Args:
@@ -594,7 +606,8 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
             the step's quadratic model predicts below `ftol` times the loss.
         profile: compute profile-likelihood intervals (`interval95`; without it they are the
             Wald intervals).
-        progress: optional callback(iteration, max_steps, best_loss).
+        progress: optional callback(iteration, max_steps, best_loss) of the descent.
+        profile_progress: optional callback(points done, points planned) of the profiles.
 
     Returns:
         A `FitResult`.
@@ -653,7 +666,7 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         scale = np.where(model_var > 0, se**2 / np.where(model_var > 0, model_var, 1.0), 1.0)
         scale = np.maximum(scale, 1e-12)
         profiled = _profile(problem, u_best, run.unknowns[best], theta, se, scale,
-                            float(run.value[best]), width, ftol)
+                            float(run.value[best]), width, ftol, profile_progress)
     interval = wald if profiled is None else profiled.interval
     verdict, reason = _verdicts(params, theta, se, interval, unc.correlation, problem.scales,
                                 profiled is not None)

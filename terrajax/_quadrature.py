@@ -39,8 +39,9 @@ class Quadrature(eqx.Module):
       from 1e-2 (`SLIP_SPEED_CONTINUATION`).
 
     The defaults were chosen by the convergence study in `experiments/convergence.py`
-    (results in `benchmarks/README.md`): every force component agrees with a converged
-    reference to better than 0.1 % of Fz over the acceptance domain.
+    (results in the README): every force component agrees with a converged reference to
+    better than 0.1 % of Fz over the acceptance domain except at s = 0 with β = 0 exactly
+    (0.2 %: the regularised direction turns within |θ| < 0.014 rad there).
     """
 
     n_y: int = eqx.field(static=True, default=5)

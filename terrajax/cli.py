@@ -294,9 +294,17 @@ def cmd_fit(args):
         sys.stderr.write(f"\rfit: iteration {it}/{total}, loss {loss:.4g} ({elapsed:.0f} s)")
         sys.stderr.flush()
 
+    bar = ProgressBar("fit: profile intervals, fixed values", min_seconds=0.0)
+
+    def profile_progress(done, planned):
+        if not bar.shown:
+            sys.stderr.write("\n")  # end the descent's line
+        bar(done, planned)
+
     result = tj.fit(campaign, tj.Soil.toyoura(), params, starts=args.starts,
-                    robust=args.robust, progress=progress)
-    sys.stderr.write("\n")
+                    robust=args.robust, progress=progress, profile_progress=profile_progress)
+    if not bar.shown:
+        sys.stderr.write("\n")
     failed = _fit_failure(result)
     if failed:
         result = dataclasses.replace(result, verdict={p: "failed" for p in result.params},
