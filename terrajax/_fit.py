@@ -544,6 +544,8 @@ def _profile(problem: _Problem, u_best, x_best, theta, stderr, threshold_scale, 
         intervals[name] = (ends.get(-1.0, -math.inf), ends.get(1.0, math.inf))
         order = np.argsort(grid_values)
         values[name] = (np.array(grid_values)[order], np.array(grid_d)[order])
+    if progress is not None:
+        progress(done, done)  # the grids' true size (a bound cuts a side short)
     return _Profile(interval=intervals, values=values, lower_loss=lower)
 
 
