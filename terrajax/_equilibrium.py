@@ -221,13 +221,9 @@ def _schedule(quadrature):
                             eps[None]])
 
 
-def _first_stage(quadrature, warm):
+def _first_stage(warm):
     """A warm start (near a root of the rule's own ε) skips the smoother stages."""
     return jnp.where(warm, len(SLIP_SPEED_CONTINUATION), 0)
-
-
-def _at(quadrature, eps):
-    return quadrature.with_slip_speed_eps(eps)
 
 
 def _finish(rover, soil, slope, roll, x, iterations, quadrature, max_steps, tol, grade=0.0,
@@ -276,15 +272,16 @@ def _guess(rover, soil, slope, roll, init_x, has_init):
 def _solve_scalar(rover, soil, slope, roll, init_x, has_init, quadrature, max_steps, tol,
                   grade=0.0, active=True):
     def fn(x, eps):
-        return residual(rover, soil, slope, roll, x, _at(quadrature, eps), grade)
+        return residual(rover, soil, slope, roll, x, quadrature.with_slip_speed_eps(eps), grade)
 
     def jacobian(x, eps):
-        return _residual_and_jacobian(rover, soil, slope, roll, x, _at(quadrature, eps), grade)
+        return _residual_and_jacobian(rover, soil, slope, roll, x,
+                                      quadrature.with_slip_speed_eps(eps), grade)
 
     guess = _guess(rover, soil, slope, roll, init_x, has_init)
     warm = has_init & jnp.all(jnp.isfinite(init_x))
     x, iterations = root_solve(fn, guess, _schedule(quadrature), max_steps, tol, _project,
-                               _STEP_LIMITS, active, _first_stage(quadrature, warm), jacobian)
+                               _STEP_LIMITS, active, _first_stage(warm), jacobian)
     return _finish(rover, soil, slope, roll, x, iterations, quadrature, max_steps, tol, grade)
 
 
@@ -303,7 +300,7 @@ def _solve_many(make, shared, batched, init_x, has_init, quadrature, max_steps, 
 
     def fn(b, x, eps):
         rover, soil, slope, roll, grade = make(shared_sg, b)
-        return residual(rover, soil, slope, roll, x, _at(quadrature, eps), grade)
+        return residual(rover, soil, slope, roll, x, quadrature.with_slip_speed_eps(eps), grade)
 
     def guess(b, x0, has):
         rover, soil, slope, roll, _ = make(shared_sg, b)
@@ -311,11 +308,12 @@ def _solve_many(make, shared, batched, init_x, has_init, quadrature, max_steps, 
 
     def jacobian(b, x, eps):
         rover, soil, slope, roll, grade = make(shared_sg, b)
-        return _residual_and_jacobian(rover, soil, slope, roll, x, _at(quadrature, eps), grade)
+        return _residual_and_jacobian(rover, soil, slope, roll, x,
+                                      quadrature.with_slip_speed_eps(eps), grade)
 
     guesses = jax.vmap(guess)(batched_sg, init_x, has_init)
     warm = has_init & jnp.all(jnp.isfinite(init_x), axis=-1)
-    x, iterations = newton_batch(fn, batched_sg, guesses, _first_stage(quadrature, warm),
+    x, iterations = newton_batch(fn, batched_sg, guesses, _first_stage(warm),
                                  _schedule(quadrature), max_steps, tol, _project, _STEP_LIMITS,
                                  jacobian)
 
@@ -359,7 +357,7 @@ def _solve_axles(rover, soils, slopes, rolls, grades, init_x, has_init, quadratu
     coupled solve converged where both axles did.
     """
     def axle_residuals(z, eps):
-        rule = _at(quadrature, eps)
+        rule = quadrature.with_slip_speed_eps(eps)
         return jax.vmap(lambda so, a, p, g, x: residual(rover, so, a, p, x, rule, g))(
             soils, slopes, rolls, grades, _axle_unknowns(z))
 
@@ -375,7 +373,7 @@ def _solve_axles(rover, soils, slopes, rolls, grades, init_x, has_init, quadratu
     warm = jnp.all(has_init & jnp.all(jnp.isfinite(init_x), axis=-1))
     z, iterations = root_solve(fn, guess, _schedule(quadrature), max_steps, tol, _project_axles,
                                (1.0, 1.0, 0.3, 1.0, 1.0, 0.3, 0.3), active,
-                               _first_stage(quadrature, warm))
+                               _first_stage(warm))
     r = axle_residuals(z, quadrature.slip_speed_eps)
     longitudinal = 0.5 * (r[0, 2] + r[1, 2])
     res = r.at[:, 2].set(longitudinal)

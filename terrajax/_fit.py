@@ -4,13 +4,14 @@ Residuals per run i: (s_model − s_i)/σ_s,i and (β_model − β_i)/σ_β,i, t
 rover equilibrium at the run's (mass, slope, roll). The weights combine each run's standard
 error with the pooled run-to-run scatter of the replicates (σ² = SE² + σ²_rep; the soil of a
 sandbox varies between runs more than the motion capture's noise), so intervals are honest
-when replicates exist. Bounds are kept by reparameterisation (log for positive fields,
-φ·sigmoid for δ, softplus for c and c_a); several starts run batched under `vmap`; gradients
-come through the implicit equilibrium; the descent is Levenberg–Marquardt by default (or optax's
-L-BFGS, `method="lbfgs"`) with a backtracking line search. Uncertainty: the Gauss–Newton
-covariance (JᵀJ)⁻¹ of the whitened residuals or, with enough runs, the cluster-robust
-sandwich (a run's slip and slip angle share its soil, so their errors are correlated),
-widened where χ² says the model misfits; 95 % intervals from the profile of the loss.
+when replicates exist. Bounds are kept by the coordinates (log for positive fields) or by
+projection (c, c_a ≥ 0 and 0 ≤ δ ≤ φ, `_U_BOUNDS`); several starts run batched under `vmap`;
+gradients come through the implicit equilibrium; the descent is Levenberg–Marquardt by
+default (or optax's L-BFGS, `method="lbfgs"`) with a backtracking line search.
+Uncertainty: the Gauss–Newton covariance (JᵀJ)⁻¹ of the whitened residuals or, with enough
+runs, the cluster-robust sandwich (a run's slip and slip angle share its soil, so their
+errors are correlated), widened where χ² says the model misfits; 95 % intervals from the
+profile of the loss.
 
 Steps: `_prepare` (conditions, weights), `_start_points`, `_descend` (the batched descent,
 which also re-fits the others at a fixed value of one for the profile), `_uncertainty`
@@ -477,6 +478,7 @@ class _Profile(NamedTuple):
 
 
 def _domain(name, soil):
+    """(lowest, highest) admissible value of a fittable field."""
     kind = FITTABLE[name][0]
     if kind in ("positive", "nonnegative"):
         return 0.0, math.inf
@@ -533,6 +535,7 @@ def _profile(problem: _Problem, u_best, x_best, theta, stderr, threshold_scale, 
             grid_d += np.maximum(d, 0.0).tolist()
             order = np.argsort(grid_values)
             gv, gd = np.array(grid_values)[order], np.array(grid_d)[order]
+            values[name] = (gv, gd)
             for sd in sides:
                 ends_here = _crossing(gv, gd, theta[i], sd)
                 if ends_here is not None:
@@ -542,8 +545,6 @@ def _profile(problem: _Problem, u_best, x_best, theta, stderr, threshold_scale, 
                     if reached:
                         ends[sd] = low_bound if sd < 0 else high_bound
         intervals[name] = (ends.get(-1.0, -math.inf), ends.get(1.0, math.inf))
-        order = np.argsort(grid_values)
-        values[name] = (np.array(grid_values)[order], np.array(grid_d)[order])
     if progress is not None:
         progress(done, done)  # the grids' true size (a bound cuts a side short)
     return _Profile(interval=intervals, values=values, lower_loss=lower)
@@ -729,11 +730,5 @@ def _verdicts(params, theta, se, interval, corr, scales, profiled):
 
 def _clip_to_domain(name, low, high, soil):
     """The interval, cut to the parameter's admissible range (e.g. c_a ≥ 0, δ ≤ φ)."""
-    kind = FITTABLE[name][0]
-    if kind in ("positive", "nonnegative"):
-        low = max(low, 0.0)
-    elif kind == "delta":
-        low, high = max(low, 0.0), min(high, float(soil.phi))
-    elif kind == "angle":
-        low, high = max(low, 0.0), min(high, 0.5 * math.pi)
-    return (low, high)
+    lowest, highest = _domain(name, soil)
+    return (max(low, lowest), min(high, highest))

@@ -285,18 +285,15 @@ def _sinkage_batch(soil, wheel, quadrature, top, iterations, load, slip, slip_an
             return _contact_scalar(soil, wheel, h[0], s, b, g, a, quadrature).total[2:] - w
 
         def bisect(_, h0):
-            # The bracket's bisection, blind to gradients (custom_root supplies them).
-            soil_, wheel_, w_, s_, b_, g_, a_, top_ = jax.lax.stop_gradient(
-                (soil, wheel, w, s, b, g, a, top))
-
+            # custom_root never differentiates its solve: the gradients are the implicit ones.
             def body(_, bracket):
                 lo, hi = bracket
                 mid = 0.5 * (lo + hi)
-                fz = _contact_scalar(soil_, wheel_, mid, s_, b_, g_, a_, quadrature).total[2]
-                return jnp.where(fz > w_, lo, mid), jnp.where(fz > w_, mid, hi)
+                fz = _contact_scalar(soil, wheel, mid, s, b, g, a, quadrature).total[2]
+                return jnp.where(fz > w, lo, mid), jnp.where(fz > w, mid, hi)
 
             lo, hi = jax.lax.fori_loop(0, iterations, body,
-                                       (jnp.zeros_like(w_), jnp.full_like(w_, top_)))
+                                       (jnp.zeros_like(w), jnp.full_like(w, top)))
             return (0.5 * (lo + hi))[None]
 
         h = implicit_root(vertical_imbalance, jnp.zeros((1,), load.dtype), bisect)[0]

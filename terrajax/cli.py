@@ -343,7 +343,7 @@ def cmd_fit(args):
     payload = {
         "params": list(params),
         "estimate": result.estimate, "stderr": result.stderr,
-        "interval95": {p: [float(x) for x in v] for p, v in result.interval95.items()},
+        "interval95": {p: list(v) for p, v in result.interval95.items()},
         "interval_kind": result.interval_kind,
         "wald_interval95": {p: list(v) for p, v in result.wald_interval95.items()},
         "profile": None if result.profile is None else {

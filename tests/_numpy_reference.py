@@ -339,12 +339,7 @@ def solve_equilibrium(p, r, b, mass, lu, ld, lh, slope, roll, guess):
     `guess` is the starting point. Returns the solution and the residual / weight."""
     from scipy.optimize import fsolve
 
-    g = p["gravity"]
-    weight = mass * g
-    w_up = weight * (ld * math.cos(slope) - lh * math.sin(slope)) / (2 * (lu + ld) * math.cos(
-        slope))
-    w_down = weight * (lu * math.cos(slope) + lh * math.sin(slope)) / (2 * (lu + ld) * math.cos(
-        slope))
+    weight, w_up, w_down = _wheel_loads(mass, lu, ld, lh, slope, p["gravity"])
     eff = slope - roll
 
     def res(z):
