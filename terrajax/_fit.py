@@ -143,7 +143,8 @@ def _u_bounds(kinds):
 def _to_unconstrained(kind, value, soil):
     value = float(value)
     if kind == "positive":
-        return math.log(value)
+        # a profile grid can reach the domain's open bound 0: the smallest normal number
+        return math.log(max(value, 2.2250738585072014e-308))
     if kind == "nonnegative":
         return max(value, 0.0)
     if kind == "angle":

@@ -137,3 +137,13 @@ def test_other_descents_recover_k_and_delta(subset, options):
         assert lo <= TRUE[p] <= hi, (p, other.estimate[p], other.interval95[p])
         assert other.estimate[p] == pytest.approx(base.estimate[p], rel=0.02 if
                                                   options.get("robust") else 1e-4)
+
+
+def test_profile_grid_may_reach_the_open_bound_of_a_positive_field():
+    """A wide profile of k or kφ can place a grid point at the domain's bound 0: its
+    coordinate is finite (the smallest normal number), not a math domain error."""
+    from terrajax._fit import _to_natural, _to_unconstrained
+
+    u = _to_unconstrained("positive", 0.0, tj.Soil.toyoura())
+    assert math.isfinite(u)
+    assert 0.0 < float(_to_natural("positive", u, tj.Soil.toyoura())) < 1e-300
