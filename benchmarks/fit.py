@@ -2,8 +2,9 @@
 
     python benchmarks/fit.py
 
-Both minimise the same loss (½χ² of the whitened slip and slip-angle residuals, in the same
-unconstrained coordinates, from the same start): terrajax with `terrajax.fit` (Levenberg–
+Both minimise the same loss (½χ² of the whitened slip and slip-angle residuals, with the
+per-run weights the fit ends with, in the same unconstrained coordinates, from the same
+start): terrajax with `terrajax.fit` (its two passes: pooled, then per-condition weights; Levenberg–
 Marquardt with the Jacobian through the implicit equilibrium; `profile=False`, the point
 estimate and its covariance only, like the baseline), the baseline with
 `scipy.optimize.minimize(method="Nelder-Mead")` on a
@@ -30,7 +31,6 @@ import jax.numpy as jnp  # noqa: E402
 import terrajax as tj  # noqa: E402
 from terrajax._equilibrium import _solve_scalar  # noqa: E402
 from terrajax._fit import (  # noqa: E402
-    _replicate_sigma,
     _to_natural,
     _to_unconstrained,
     _u_bounds,
@@ -57,9 +57,9 @@ def main():
     unique = sorted(set(keys))
     index = jnp.asarray([unique.index(k) for k in keys])
     cond = jnp.asarray(np.array(unique))
-    rep = (_replicate_sigma(keys, campaign.slip), _replicate_sigma(keys, campaign.slip_angle))
-    sig_s = jnp.asarray(np.sqrt(campaign.slip_se**2 + rep[0] ** 2))
-    sig_b = jnp.asarray(np.sqrt(campaign.slip_angle_se**2 + rep[1] ** 2))
+    # the weights the fit ended with (per condition, from the soil variation it estimated):
+    # the baseline gets them for free
+    sig_s, sig_b = jnp.asarray(result.sigma_slip), jnp.asarray(result.sigma_slip_angle)
     slip, beta = jnp.asarray(campaign.slip), jnp.asarray(campaign.slip_angle)
 
     lower, upper = (jnp.asarray(b) for b in _u_bounds(KINDS))
@@ -118,6 +118,11 @@ def main():
     if warm is not None:
         print(f"compiled (second run of each): terrajax {t_tj_warm:.1f} s, Nelder-Mead to the "
               f"same loss {warm[0]:.1f} s ({warm[1]} evaluations): {warm[0] / t_tj_warm:.1f}x")
+    else:
+        # a lower bound on the ratio: the baseline stopped at a higher loss
+        print(f"compiled (second run of each): terrajax {t_tj_warm:.1f} s, Nelder-Mead to its "
+              f"own stop {trace[-1][0]:.1f} s ({len(trace)} evaluations, a higher loss): "
+              f"at least {trace[-1][0] / t_tj_warm:.1f}x")
     tj.fit(campaign, soil, PARAMS, starts=2)  # the profile's first run (its host-side loops)
     t0 = time.perf_counter()
     profiled = tj.fit(campaign, soil, PARAMS, starts=2)

@@ -11,11 +11,12 @@ implicit equilibrium, `jax.jacfwd`):
   measurement's standard errors plus the run-to-run scatter that a relative variation v of
   the soil's k and kφ propagates there, G_c = ∂(s, β)/∂(log k, log kφ) (a rover sliding far
   downhill scatters more, and a run's s and β scatter together, since they share its soil);
-- `fit` weights every run with the pooled variances (the diagonal of Σ_c averaged over the
-  campaign's runs: σ² plus the replicates' pooled scatter), W = diag(1/σ̄_s², 1/σ̄_β²);
-- so its covariance is the sandwich A⁻¹BA⁻¹, A = Σ n_c J_cᵀWJ_c, B = Σ n_c J_cᵀWΣ_cWJ_c
+- `fit` weights every run by the diagonal of its condition's Σ_c (its default
+  `weights="soil-variation"`), W_c = diag(1/Σ_c,ss, 1/Σ_c,ββ);
+- so its covariance is the sandwich A⁻¹BA⁻¹, A = Σ n_c J_cᵀW_cJ_c, B = Σ n_c J_cᵀW_cΣ_cW_cJ_c
   (the cluster-robust covariance `fit` reports estimates the same; with v = 0 this is the
-  textbook (ΣJ_cᵀΣ⁻¹J_c)⁻¹).
+  textbook (ΣJ_cᵀΣ⁻¹J_c)⁻¹). With `pooled_weights=True` W is one diagonal for every
+  condition, Σ_c's diagonal averaged over the runs (`fit`'s `weights="pooled"`).
 
 Greedy selection, then Fedorov exchange passes until no single swap improves the criterion.
 With `focus`, the criterion is the log det of that block of the covariance (Ds-optimality:
@@ -125,7 +126,8 @@ def information(rover: Rover, soil: Soil, params, conditions, sigma_slip, sigma_
 def design_experiment(soil: Soil, params, reference_conditions, sigma_slip, sigma_slip_angle,
                       *, rover: Rover | None = None, n_conditions: int | None = None,
                       runs: int = 3, candidates=None, exchange_passes: int = 5,
-                      soil_variation=None, focus=None, progress=None) -> Design:
+                      soil_variation=None, pooled_weights=False, focus=None,
+                      progress=None) -> Design:
     """Propose `n_conditions` × `runs` sandbox runs (default: as many conditions as the
     reference) maximising the information about `params` at the estimates in `soil`.
 
@@ -140,6 +142,8 @@ def design_experiment(soil: Soil, params, reference_conditions, sigma_slip, sigm
         exchange_passes: Fedorov exchange passes at most after the greedy start.
         soil_variation: relative run-to-run variation of k and kφ [-] (None: only the given
             sigmas, the same at every condition).
+        pooled_weights: predict for a fit with `weights="pooled"` (one σ for every
+            condition) instead of the default per-condition weights.
         focus: the parameters whose joint uncertainty matters (Ds-optimality: log det of
             their block of the covariance); default all of `params` (D-optimality).
         progress: optional callback(done, total) over the selection steps.
@@ -185,12 +189,15 @@ def design_experiment(soil: Soil, params, reference_conditions, sigma_slip, sigm
 
     def covariance(jac, soil_jac, counts):
         """The covariance of the fit (natural units) for `counts` runs at each condition:
-        pooled diagonal weights as `fit` uses them, each run's true 2 × 2 covariance
-        (the sandwich; `fit`'s is cluster-robust per run, so it sees the s–β correlation)."""
+        diagonal weights as `fit` uses them, each run's true 2 × 2 covariance (the sandwich;
+        `fit`'s is cluster-robust per run, so it sees the s–β correlation)."""
         n = counts * runs
         true = _run_covariance(base, soil_jac, soil_variation)
-        pooled = np.einsum("c,cjj->j", n, true) / n.sum()
-        weighted = jac / pooled[None, :, None]  # W J_c
+        variances = np.einsum("cjj->cj", true)  # (conditions, 2)
+        if pooled_weights:
+            variances = np.broadcast_to(np.einsum("c,cj->j", n, variances) / n.sum(),
+                                        variances.shape)
+        weighted = jac / variances[:, :, None]  # W_c J_c
         a = np.einsum("c,cji,cjk->ik", n, jac, weighted)
         b = np.einsum("c,cji,cjl,clk->ik", n, weighted, true, weighted)
         a_inv = np.linalg.inv(a + 1e-12 * np.diag(1.0 / scale**2))

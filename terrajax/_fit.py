@@ -2,20 +2,23 @@
 
 Residuals per run i: (s_model − s_i)/σ_s,i and (β_model − β_i)/σ_β,i, the model being the
 rover equilibrium at the run's (mass, slope, roll). The weights combine each run's standard
-error with the pooled run-to-run scatter of the replicates (σ² = SE² + σ²_rep; the soil of a
-sandbox varies between runs more than the motion capture's noise), so intervals are honest
-when replicates exist. Bounds are kept by the coordinates (log for positive fields) or by
-projection (c, c_a ≥ 0 and 0 ≤ δ ≤ φ, `_U_BOUNDS`); several starts run batched under `vmap`;
-gradients come through the implicit equilibrium; the descent is Levenberg–Marquardt by
-default (or optax's L-BFGS, `method="lbfgs"`) with a backtracking line search.
-Uncertainty: the Gauss–Newton covariance (JᵀJ)⁻¹ of the whitened residuals or, with enough
-runs, the cluster-robust sandwich (a run's slip and slip angle share its soil, so their
-errors are correlated), widened where χ² says the model misfits; 95 % intervals from the
-profile of the loss.
+error with the run-to-run scatter of the soil (a sandbox's soil varies between runs more than
+the motion capture's noise): σ² = SE² + v²·spread of the run's condition, v the relative
+variation of k and kφ estimated from the replicates and the spread how far that moves the
+condition's (s, β) (`_soil_variation_weights`), or one pooled scatter for every condition
+(`weights="pooled"`), so intervals are honest when replicates exist. Bounds are kept by the
+coordinates (log for positive fields) or by projection (c, c_a ≥ 0 and 0 ≤ δ ≤ φ,
+`_U_BOUNDS`); several starts run batched under `vmap`; gradients come through the implicit
+equilibrium; the descent is Levenberg–Marquardt by default (or optax's L-BFGS,
+`method="lbfgs"`) with a backtracking line search. Uncertainty: the Gauss–Newton covariance
+(JᵀJ)⁻¹ of the whitened residuals or, with enough runs, the cluster-robust sandwich (a run's
+slip and slip angle share its soil, so their errors are correlated), widened where χ² says
+the model misfits; 95 % intervals from the profile of the loss.
 
-Steps: `_prepare` (conditions, weights), `_start_points`, `_descend` (the batched descent,
-which also re-fits the others at a fixed value of one for the profile), `_uncertainty`
-(covariance, misfit test), `_profile` (profile-likelihood intervals), `_verdicts`.
+Steps: `_prepare` (conditions, pooled weights), `_start_points`, `_descend` (the batched
+descent; it runs again with `_soil_variation_weights` from the first estimate, and re-fits
+the others at fixed values of one for the profile), `_uncertainty` (covariance, misfit test),
+`_profile` (profile-likelihood intervals), `_verdicts`.
 """
 
 from __future__ import annotations
@@ -80,8 +83,12 @@ class FitResult:
     - `information_eigenvalues`: eigenvalues of the scaled information matrix DJᵀJD, with
       D the typical scales of FITTABLE; `verdict`: dict name → 'determined', 'weakly determined'
       or 'not determined'; `reason`: dict name → a sentence.
-    - `sigma_replicate`: pooled run-to-run scatter of (slip, slip angle) used in the weights.
+    - `sigma_replicate`: the replicates' pooled run-to-run scatter of (slip, slip angle).
     - `covariance_kind`: which estimate `covariance` is (see `_uncertainty`).
+    - `weights`: "soil variation" (each run's σ from the run-to-run soil-variation model, see
+      `fit`'s `weights`) or "pooled"; `soil_variation`: the estimated relative variation v of
+      k and kφ [-] (None with pooled weights); `sigma_slip` [-], `sigma_slip_angle` [rad]:
+      each run's σ in the residuals, shape (n_runs,).
     """
 
     params: tuple
@@ -112,6 +119,10 @@ class FitResult:
     sigma_replicate: tuple
     starts: int
     covariance_kind: str
+    weights: str
+    soil_variation: float | None
+    sigma_slip: np.ndarray
+    sigma_slip_angle: np.ndarray
 
 
 def _to_natural(kind, u, soil):
@@ -177,8 +188,13 @@ def _soil_of(u, soil, params, kinds):
 def _residuals(u, soil, rover, data, params, kinds, quadrature, init_x, has_init):
     """Whitened residuals (slip, then slip angle) of every run, shape (2·n_runs,), and each
     condition's solver unknowns (n_conditions, 4) to warm-start the next evaluation from
-    (`init_x`, `has_init` (n_conditions,): the previous ones, and whether they are usable)."""
-    s = _soil_of(u, soil, params, kinds)
+    (`init_x`, `has_init` (n_conditions,): the previous ones, and whether they are usable).
+
+    `u` (p + 2,) holds the descent coordinates, then two log-multipliers of the soil's k and
+    kφ (zero in every call): their Jacobian columns are the sensitivities of the run-to-run
+    soil-variation model (`_soil_variation_weights`), had in the same forward pass."""
+    s = _soil_of(u[:-2], soil, params, kinds)
+    s = eqx.tree_at(lambda s: (s.k, s.kphi), s, (s.k * jnp.exp(u[-2]), s.kphi * jnp.exp(u[-1])))
     mass, slope, roll, index, slip, slip_angle, sigma_s, sigma_b = data
 
     def make(shared, b):
@@ -195,25 +211,29 @@ def _residuals(u, soil, rover, data, params, kinds, quadrature, init_x, has_init
 
 
 def _objective(u, soil, rover, data, params, kinds, robust, quadrature, init_x, has_init):
-    """(loss, gradient, residuals, Jacobian of the residuals, solver unknowns) of one start,
-    all from one forward-mode pass: with a handful of parameters this is cheaper than reverse
-    mode through the implicit solve, and the Jacobian also gives the covariance (one
-    compilation). The equilibria start from `init_x` where `has_init` (a previous evaluation
-    nearby: fewer Newton iterations, the same root)."""
+    """(loss, gradient, residuals, Jacobian of the residuals, their sensitivity to log k and
+    log kφ (2·n_runs, 2), solver unknowns) of one start, all from one forward-mode pass: with a
+    handful of parameters this is cheaper than reverse mode through the implicit solve, and
+    the Jacobian also gives the covariance (one compilation). The equilibria start from
+    `init_x` where `has_init` (a previous evaluation nearby: fewer Newton iterations, the same
+    root)."""
 
     def with_value(v):
         r, x = _residuals(v, soil, rover, data, params, kinds, quadrature, init_x, has_init)
         return r, (r, x)
 
-    jac, (r, x) = jax.jacfwd(with_value, has_aux=True)(u)
+    full, (r, x) = jax.jacfwd(with_value, has_aux=True)(jnp.concatenate([u, jnp.zeros(2)]))
+    jac, soil_jac = full[:, :-2], full[:, -2:]
     # NaN residuals (a condition without equilibrium at these parameters) make the loss large
     # but finite, so the line search backs off instead of failing.
-    finite = jnp.isfinite(r) & jnp.all(jnp.isfinite(jac), axis=1)
+    finite = jnp.isfinite(r) & jnp.all(jnp.isfinite(full), axis=1)
     r = jnp.where(finite, r, 1e3)
     jac = jnp.where(finite[:, None], jac, 0.0)
+    soil_jac = jnp.where(finite[:, None], soil_jac, jnp.nan)
     if robust:
-        return jnp.sum(jnp.log1p(r * r)), jac.T @ (2.0 * r / (1.0 + r * r)), r, jac, x
-    return 0.5 * jnp.sum(r * r), jac.T @ r, r, jac, x
+        return (jnp.sum(jnp.log1p(r * r)), jac.T @ (2.0 * r / (1.0 + r * r)), r, jac, soil_jac,
+                x)
+    return 0.5 * jnp.sum(r * r), jac.T @ r, r, jac, soil_jac, x
 
 
 @eqx.filter_jit
@@ -260,6 +280,7 @@ class _Descent(NamedTuple):
     value: np.ndarray  # loss (B,)
     residuals: np.ndarray  # whitened residuals (B, 2·n_runs)
     jacobian: np.ndarray  # ∂residuals/∂u (B, 2·n_runs, p)
+    soil_jacobian: np.ndarray  # ∂residuals/∂(log k, log kφ) (B, 2·n_runs, 2)
     unknowns: np.ndarray  # the equilibria's solver unknowns (B, n_conditions, 4)
     history: list  # best loss per iteration
     iterations: int
@@ -285,6 +306,45 @@ def _prepare(campaign, soil, params, rover, robust, quadrature) -> _Problem:
         measured=np.concatenate([campaign.slip, campaign.slip_angle]),
         n_conditions=len(cond), n_runs=len(campaign.runs), sigma_replicate=sig_rep,
         robust=robust, quadrature=quadrature)
+
+
+def _soil_variation_weights(problem: _Problem, campaign, soil_jacobian):
+    """The problem re-weighted by the run-to-run soil-variation model, and its v [-]; or None
+    where it cannot be estimated (no replicates, or a condition without sensitivities).
+
+    A sandbox's soil differs from run to run; a relative variation v of its k and kφ scatters
+    a run's (s, β) by v²·(∂y/∂log k)² + v²·(∂y/∂log kφ)² (the model `design` uses): a rover
+    sliding far downhill scatters more than a levelled one, which one pooled σ misjudges
+    both ways. Each run gets σ² = SE² + v²·spread of its condition, the spread from the fit's
+    own Jacobian (`soil_jacobian`, whitened, (2·n_runs, 2)) at the first estimate. v² is the
+    moment estimate from the replicates, per component (slip, slip angle), then averaged:
+    (Σ_c Σ_i (y_i − ȳ_c)² − Σ_c (1 − 1/n_c)·Σ_i SE_i²) / Σ_c (n_c − 1)·spread_c, which is
+    unbiased when the model holds. Diagonal weights: the s–β correlation within a run is left
+    to the cluster-robust covariance, which does not rely on the model for it."""
+    n = problem.n_runs
+    spread = np.sum((soil_jacobian * problem.sigma[:, None]) ** 2, axis=1)  # (2·n_runs,)
+    index = np.asarray(problem.data[3])
+    se2 = np.concatenate([campaign.slip_se, campaign.slip_angle_se]) ** 2
+    counts = np.bincount(index, minlength=problem.n_conditions)
+    if not np.all(np.isfinite(spread)) or not np.any(counts > 1):
+        return None
+    estimates = []
+    for part in (slice(0, n), slice(n, 2 * n)):
+        y, sp, se = problem.measured[part], spread[part], se2[part]
+        num, den = 0.0, 0.0
+        for c in np.flatnonzero(counts > 1):
+            runs = index == c
+            num += np.sum((y[runs] - y[runs].mean()) ** 2) - (1 - 1 / counts[c]) * se[runs].sum()
+            den += (counts[c] - 1) * sp[runs][0]
+        estimates.append(max(num, 0.0) / den if den > 0 else math.nan)
+    v2 = float(np.mean(estimates))
+    if not math.isfinite(v2):
+        return None
+    sigma = np.sqrt(se2 + v2 * spread)
+    if not np.all(sigma > 0):
+        return None
+    data = problem.data[:6] + (jnp.asarray(sigma[:n]), jnp.asarray(sigma[n:]))
+    return problem._replace(data=data, sigma=sigma), math.sqrt(v2)
 
 
 def _start_points(problem: _Problem, starts, seed):
@@ -337,12 +397,12 @@ def _descend(problem: _Problem, u, init_x, *, fixed=None, method="gauss-newton",
     def evaluate(v, x0):
         out = _evaluate_starts(jnp.asarray(v), p.soil, p.rover, p.data, p.params, p.kinds,
                                p.robust, p.quadrature, jnp.asarray(x0))
-        value, grad, r, jac, x = (np.array(a) for a in out)
-        return value, grad * free, r, jac * free, x
+        value, grad, r, jac, soil_jac, x = (np.array(a) for a in out)
+        return value, grad * free, r, jac * free, soil_jac, x
 
     direction = jax.jit(jax.vmap(lambda g, st, x: optimizer.update(g, st, x)))
     state = jax.vmap(optimizer.init)(jnp.asarray(u))
-    value, grad, r_now, j_now, x_now = evaluate(u, init_x)
+    value, grad, r_now, j_now, sj_now, x_now = evaluate(u, init_x)
     u = np.array(u, dtype=float)
     damping = np.full(len(u), 1e-3)
     history, converged_all, it = [], False, 0
@@ -384,14 +444,15 @@ def _descend(problem: _Problem, u, init_x, *, fixed=None, method="gauss-newton",
         t = np.ones(len(u))
         accepted = np.zeros(len(u), bool)
         cand_value, cand_grad, cand = value.copy(), grad.copy(), u.copy()
-        cand_r, cand_j, cand_x = r_now.copy(), j_now.copy(), x_now.copy()
+        cand_r, cand_j, cand_sj, cand_x = r_now.copy(), j_now.copy(), sj_now.copy(), x_now.copy()
         for _ in range(12 if np.any(searching) else 0):
             trial = np.clip(u + t[:, None] * updates, *u_bounds)
-            v_t, g_t, r_t, j_t, x_t = evaluate(trial, x_now)
+            v_t, g_t, r_t, j_t, sj_t, x_t = evaluate(trial, x_now)
             ok = np.isfinite(v_t) & (v_t <= value + 1e-4 * t * slope_dir) & ~accepted & \
                 searching
             cand[ok], cand_value[ok], cand_grad[ok] = trial[ok], v_t[ok], g_t[ok]
             cand_r[ok], cand_j[ok], cand_x[ok] = r_t[ok], j_t[ok], x_t[ok]
+            cand_sj[ok] = sj_t[ok]
             accepted |= ok
             if np.all(accepted | ~searching):
                 break
@@ -404,6 +465,7 @@ def _descend(problem: _Problem, u, init_x, *, fixed=None, method="gauss-newton",
             lambda new, old, keep=accepted: jnp.where(
                 keep.reshape((-1,) + (1,) * (new.ndim - 1)), new, old), new_state, state)
         u, value, grad, r_now, j_now, x_now = cand, cand_value, cand_grad, cand_r, cand_j, cand_x
+        sj_now = cand_sj
         history.append(float(np.nanmin(np.where(np.isfinite(value), value, np.inf))))
         if progress is not None:
             progress(it, max_steps, history[-1])
@@ -416,8 +478,8 @@ def _descend(problem: _Problem, u, init_x, *, fixed=None, method="gauss-newton",
         if not np.any(active):
             converged_all = True
             break
-    return _Descent(u=u, value=value, residuals=r_now, jacobian=j_now, unknowns=x_now,
-                    history=history, iterations=it, converged=converged_all)
+    return _Descent(u=u, value=value, residuals=r_now, jacobian=j_now, soil_jacobian=sj_now,
+                    unknowns=x_now, history=history, iterations=it, converged=converged_all)
 
 
 class _Uncertainty(NamedTuple):
@@ -591,7 +653,8 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         *, robust: bool = False, starts: int = 3, method: str = "gauss-newton",
         max_steps: int = 200, gtol: float = 1e-6,
         xtol: float = 1e-9, ftol: float = 1e-10, seed: int = 0, quadrature=DEFAULT_QUADRATURE,
-        profile: bool = True, progress=None, profile_progress=None) -> FitResult:
+        profile: bool = True, weights: str = "soil-variation", progress=None,
+        profile_progress=None) -> FitResult:
     """Fit `params` (fields of `soil`) to the measured slip ratio and slip angle of `campaign`.
 
     Args:
@@ -610,6 +673,11 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
             the step's quadratic model predicts below `ftol` times the loss.
         profile: compute profile-likelihood intervals (`interval95`; without it they are the
             Wald intervals).
+        weights: "soil-variation" (default): each run's σ² = SE² + v²·spread of its
+            condition, v the run-to-run variation of k and kφ estimated from the replicates
+            (`_soil_variation_weights`; the descent runs twice, the second time from the
+            first's end with these weights); "pooled": σ² = SE² + the replicates' pooled
+            scatter, the same at every condition. Without replicates both are SE² alone.
         progress: optional callback(iteration, max_steps, best_loss) of the descent.
         profile_progress: optional callback(points done, points planned) of the profiles.
 
@@ -631,6 +699,8 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         raise ValueError("params lists a field twice.")
     if method not in ("gauss-newton", "lbfgs"):
         raise ValueError(f"method must be 'gauss-newton' or 'lbfgs', got {method!r}.")
+    if weights not in ("soil-variation", "pooled"):
+        raise ValueError(f"weights must be 'soil-variation' or 'pooled', got {weights!r}.")
     if not isinstance(starts, int) or starts < 1:
         raise ValueError("starts must be a positive integer.")
     rover = Rover.el_dorado_2a() if rover is None else rover
@@ -647,8 +717,23 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
     cold = np.full((width, problem.n_conditions, 4), np.nan)
     run = _descend(problem, u0, cold, method=method, max_steps=max_steps, gtol=gtol,
                    xtol=xtol, ftol=ftol, progress=progress)
-    best = int(np.nanargmin(np.where(np.isfinite(run.value[:starts]), run.value[:starts],
-                                     np.inf)))
+    best = _best_start(run, starts)
+    history, iterations, variation = list(run.history), run.iterations, None
+    reweighted = (_soil_variation_weights(problem, campaign, run.soil_jacobian[best])
+                  if weights == "soil-variation" else None)
+    if reweighted is not None:
+        # every start again from where it ended, with the per-condition weights
+        problem, variation = reweighted
+
+        def second_progress(it, total, loss):
+            progress(iterations + it, iterations + total, loss)
+
+        run = _descend(problem, run.u, run.unknowns, method=method, max_steps=max_steps,
+                       gtol=gtol, xtol=xtol, ftol=ftol,
+                       progress=None if progress is None else second_progress)
+        best = _best_start(run, starts)
+        history += run.history
+        iterations += run.iterations
     u_best = run.u[best]
     fitted_soil = _soil_of(jnp.asarray(u_best), soil, params, problem.kinds)
     theta = np.array([float(getattr(fitted_soil, p)) for p in params])
@@ -681,14 +766,23 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         correlation=unc.correlation, interval95=interval, wald_interval95=wald,
         interval_kind="profile likelihood" if profiled is not None else "Wald",
         profile=None if profiled is None else profiled.values,
-        soil=fitted_soil, loss_history=np.array(run.history), loss=float(run.value[best]),
+        soil=fitted_soil, loss_history=np.array(history), loss=float(run.value[best]),
         chi2_per_dof=unc.chi2 / unc.dof, chi2=unc.chi2, dof=unc.dof, p_value=unc.p_value,
         misfit=unc.misfit, profile_found_lower_loss=bool(profiled is not None and
                                                          profiled.lower_loss),
         predicted_slip=predicted[:n_runs], predicted_slip_angle=predicted[n_runs:],
-        code=_CODES[code], iterations=run.iterations,
+        code=_CODES[code], iterations=iterations,
         information_eigenvalues=unc.information_eigenvalues, verdict=verdict, reason=reason,
-        sigma_replicate=problem.sigma_replicate, starts=starts, covariance_kind=unc.kind)
+        sigma_replicate=problem.sigma_replicate, starts=starts, covariance_kind=unc.kind,
+        weights="soil variation" if variation is not None else "pooled",
+        soil_variation=variation, sigma_slip=problem.sigma[:n_runs],
+        sigma_slip_angle=problem.sigma[n_runs:])
+
+
+def _best_start(run: _Descent, starts):
+    """Index of the start (among the first `starts` rows) with the lowest finite loss."""
+    value = run.value[:starts]
+    return int(np.nanargmin(np.where(np.isfinite(value), value, np.inf)))
 
 
 def _verdicts(params, theta, se, interval, corr, scales, profiled):

@@ -302,7 +302,8 @@ def cmd_fit(args):
         bar(done, planned)
 
     result = tj.fit(campaign, tj.Soil.toyoura(), params, starts=args.starts,
-                    robust=args.robust, progress=progress, profile_progress=profile_progress)
+                    robust=args.robust, weights=args.weights, progress=progress,
+                    profile_progress=profile_progress)
     if not bar.shown:
         sys.stderr.write("\n")
     failed = _fit_failure(result)
@@ -314,6 +315,18 @@ def cmd_fit(args):
     print(f"{len(campaign.runs)} runs, {len(params)} parameters, {result.code} after "
           f"{result.iterations} iterations, chi2/dof = {result.chi2_per_dof:.2f} "
           f"({result.dof} dof, p = {result.p_value:.2g})")
+    if result.soil_variation is not None:
+        print(f"weights: per condition, from a run-to-run soil variation of "
+              f"{100 * result.soil_variation:.1f} % in k and kphi (estimated from the "
+              f"replicates); each run's sigma: slip {np.min(result.sigma_slip):.4f}–"
+              f"{np.max(result.sigma_slip):.4f}, slip angle "
+              f"{math.degrees(np.min(result.sigma_slip_angle)):.3f}–"
+              f"{math.degrees(np.max(result.sigma_slip_angle)):.3f} deg")
+    else:
+        print(f"weights: pooled, one run-to-run scatter for every condition (slip "
+              f"{result.sigma_replicate[0]:.4f}, slip angle "
+              f"{math.degrees(result.sigma_replicate[1]):.3f} deg) with each run's standard "
+              "error")
     if result.misfit:
         print(f"MISFIT: chi2/dof = {result.chi2_per_dof:.2f} is improbable for {result.dof} "
               f"degrees of freedom (p = {result.p_value:.1e} < {tj.MISFIT_P_VALUE:g}): the model "
@@ -360,11 +373,14 @@ def cmd_fit(args):
         "iterations": result.iterations, "starts": result.starts,
         "sigma_replicate": {"slip": result.sigma_replicate[0],
                             "slip_angle_rad": result.sigma_replicate[1]},
+        "weights": result.weights, "soil_variation": result.soil_variation,
         "runs": [{"run_id": r.run_id, "path": r.path, "slip": r.slip, "slip_se": r.slip_se,
                   "slip_angle_rad": r.slip_angle, "slip_angle_se_rad": r.slip_angle_se,
-                  "predicted_slip": float(ps), "predicted_slip_angle_rad": float(pb)}
-                 for r, ps, pb in zip(campaign.runs, result.predicted_slip,
-                                      result.predicted_slip_angle, strict=True)],
+                  "predicted_slip": float(ps), "predicted_slip_angle_rad": float(pb),
+                  "sigma_slip": float(ss), "sigma_slip_angle_rad": float(sb)}
+                 for r, ps, pb, ss, sb in zip(campaign.runs, result.predicted_slip,
+                                              result.predicted_slip_angle, result.sigma_slip,
+                                              result.sigma_slip_angle, strict=True)],
         "skipped": [{"path": p, "reason": why} for p, why in campaign.skipped],
     }
     # model curves at the fitted soil, one panel per (slope, mass)
@@ -379,19 +395,23 @@ def cmd_fit(args):
     panels = []
     for k, (m, a) in enumerate(keys):
         sl = slice(k * len(rolls), (k + 1) * len(rolls))
-        runs = [r for r in campaign.runs if round(r.mass, 3) == m and
+        here = [i for i, r in enumerate(campaign.runs) if round(r.mass, 3) == m and
                 round(math.degrees(r.slope), 3) == a]
+        runs = [campaign.runs[i] for i in here]
+        # error bars: ±1.96 σ of the fit's weights (measurement and run-to-run scatter)
         panels.append(dict(
             slope_deg=a, mass=m, roll_deg=rolls, slip=np.asarray(curves.slip[sl]),
             slip_angle_deg=np.degrees(np.asarray(curves.slip_angle[sl])),
             meas_roll_deg=[math.degrees(r.roll) for r in runs],
-            meas_slip=[r.slip for r in runs], meas_slip_err=[1.96 * r.slip_se for r in runs],
+            meas_slip=[r.slip for r in runs],
+            meas_slip_err=[1.96 * float(result.sigma_slip[i]) for i in here],
             meas_slip_angle_deg=[math.degrees(r.slip_angle) for r in runs],
-            meas_slip_angle_err=[1.96 * math.degrees(r.slip_angle_se) for r in runs]))
+            meas_slip_angle_err=[1.96 * math.degrees(float(result.sigma_slip_angle[i]))
+                                 for i in here]))
     est = ", ".join(f"{p} = {result.estimate[p] * units.get(p, ('', 1.0))[1]:.4g} "
                     f"{units.get(p, ('', 1.0))[0]}".rstrip() for p in params)
-    fig = plots.fig16_slip(panels, title=f"Fitted model ({est}) and measured slip "
-                                         "(95 % error bars), cf. Fig. 16")
+    fig = plots.fig16_slip(panels, title=f"Fitted model ({est}) and measured slip, cf. Fig. 16"
+                                         "; error bars ±1.96 σ of each run's weight")
     payload["failed"] = failed
     atomic_write_text(out / "fit.json",
                       json.dumps(_strict_json(payload), indent=2, allow_nan=False) + "\n")
@@ -741,7 +761,7 @@ def cmd_design(args):
 
     import terrajax as tj
     from terrajax import plots
-    from terrajax._design import RIG_LIMITS, soil_scatter
+    from terrajax._design import RIG_LIMITS
     from terrajax._io import atomic_savefig, atomic_write_text, csv_text
     from terrajax._synthetic import simulate_campaign, true_soil
 
@@ -756,24 +776,23 @@ def cmd_design(args):
         return progress
 
     base = tj.Soil.toyoura()
-    current = tj.fit(campaign, base, params, starts=2, profile=False,
+    # The replicates' scatter is modelled per condition: a relative run-to-run variation v of
+    # the soil's k and kφ, estimated by the fit from the replicates, scatters each condition's
+    # slip and slip angle by its own sensitivity (correlated within a run), and the fit
+    # weights each run by it. --homoscedastic instead takes one pooled σ (each run's standard
+    # error with the replicates' RMS scatter) for every condition, in the fits and the design.
+    weights = "pooled" if args.homoscedastic else "soil-variation"
+    current = tj.fit(campaign, base, params, starts=2, profile=False, weights=weights,
                      progress=fit_progress("fit the logs"))
     sys.stderr.write("\n")
-    # The replicates' scatter is modelled per condition: a relative run-to-run variation v of
-    # the soil's k and kφ, estimated from the replicates, scatters each condition's slip and
-    # slip angle by its own sensitivity (correlated within a run). --homoscedastic instead
-    # takes one pooled σ (each run's standard error with the replicates' RMS scatter) for
-    # every condition, which misjudges conditions unlike the reference's.
     keys = sorted({(round(float(m), 6), round(float(a), 8), round(float(p), 8))
                    for m, a, p in zip(campaign.mass, campaign.slope, campaign.roll, strict=True)})
     reference = np.array(keys)
     runs = max(1, round(len(campaign.runs) / len(reference)))
     se_s = math.sqrt(float(np.mean(campaign.slip_se**2)))
     se_b = math.sqrt(float(np.mean(campaign.slip_angle_se**2)))
-    if not args.homoscedastic:
-        scatter = np.mean(soil_scatter(tj.Rover.el_dorado_2a(), current.soil, reference), axis=0)
-        observed = np.array(current.sigma_replicate) ** 2
-        variation = math.sqrt(max(float(np.mean(observed / scatter)), 0.0))
+    if current.soil_variation is not None:
+        variation = current.soil_variation
         sigma_s, sigma_b = se_s, se_b
     else:
         variation = None
@@ -785,7 +804,9 @@ def cmd_design(args):
         raise UsageError(f"--focus: {', '.join(focus)} must be among --params.")
     bar = ProgressBar("design (selection steps)", min_seconds=0.0)
     design = tj.design_experiment(current.soil, params, reference, sigma_s, sigma_b, runs=runs,
-                                  soil_variation=variation, focus=focus, progress=bar)
+                                  soil_variation=variation,
+                                  pooled_weights=current.soil_variation is None, focus=focus,
+                                  progress=bar)
     # Check by simulation: the same generator, fresh noise and soil, both campaigns, fitted
     # alike, `--campaigns` times each (one campaign's standard error is itself uncertain).
     degrees = [(float(m), math.degrees(a), math.degrees(p)) for m, a, p in reference]
@@ -800,7 +821,7 @@ def cmd_design(args):
                 simulate_campaign(args.seed + 2 * r + offset, tmp, conds, counts)
                 simulated = read_campaign(tmp)
             fits[label].append(tj.fit(simulated, base, params, starts=2, profile=False,
-                                      progress=fit_progress(
+                                      weights=weights, progress=fit_progress(
                 f"simulate and fit the {label} ({r + 1}/{args.campaigns})")))
         sys.stderr.write("\n")
     units = {"k": ("mm", 1e3), "delta": ("deg", 180 / math.pi), "ca": ("Pa", 1.0),
@@ -913,6 +934,9 @@ def build_parser():
     p.add_argument("--params", default="k,delta,ca", help="Soil fields to fit (comma list)")
     p.add_argument("--starts", type=int, default=2, help="starting points, batched")
     p.add_argument("--robust", action="store_true", help="Cauchy loss instead of squares")
+    p.add_argument("--weights", choices=("soil-variation", "pooled"), default="soil-variation",
+                   help="each run's sigma: from the run-to-run soil variation per condition "
+                        "(default) or one pooled replicate scatter for every condition")
     p.add_argument("--skip-bad", action="store_true",
                    help="leave malformed logs out (listed) instead of stopping")
     p.add_argument("--out", default="out/fit", help="output folder")

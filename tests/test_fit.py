@@ -147,3 +147,60 @@ def test_profile_grid_may_reach_the_open_bound_of_a_positive_field():
     u = _to_unconstrained("positive", 0.0, tj.Soil.toyoura())
     assert math.isfinite(u)
     assert 0.0 < float(_to_natural("positive", u, tj.Soil.toyoura())) < 1e-300
+
+
+def test_soil_variation_estimate_is_unbiased_on_known_scatter():
+    """The moment estimate of the run-to-run variation v: on replicates drawn with
+    σ² = SE² + v²·spread (40 conditions × 5 runs, spreads over two decades), v comes back
+    within 10 % and each run's σ is the model's at that v. Pure arithmetic: no equilibrium."""
+    from types import SimpleNamespace
+
+    import jax.numpy as jnp
+
+    from terrajax._fit import _Problem, _soil_variation_weights
+
+    rng = np.random.default_rng(5)
+    n_cond, reps, v = 40, 5, 0.05
+    index = np.repeat(np.arange(n_cond), reps)
+    n = len(index)
+    # sensitivities ∂(s, β)/∂(log k, log kφ) per condition, repeated per run
+    g = np.concatenate([rng.normal(0, 1, (n_cond, 2)) * np.logspace(-2, 0, n_cond)[:, None],
+                        rng.normal(0, 1, (n_cond, 2)) * 0.3])[np.concatenate([index,
+                                                                               index + n_cond])]
+    se = np.concatenate([rng.uniform(0.5e-3, 2e-3, n), rng.uniform(0.5e-3, 2e-3, n)])
+    spread = np.sum(g**2, axis=1)
+    y = np.concatenate([rng.normal(0, 1, n_cond)[index], rng.normal(0, 1, n_cond)[index]]) + \
+        rng.normal(0, 1, 2 * n) * np.sqrt(se**2 + v**2 * spread)
+    pooled = np.full(2 * n, 0.1)  # the first pass's σ, which the Jacobian is whitened by
+    problem = _Problem(soil=None, rover=None, params=("k",), kinds=("positive",),
+                       scales=np.ones(1), data=(None,) * 3 + (jnp.asarray(index),) + (None,) * 4,
+                       sigma=pooled, measured=y, n_conditions=n_cond, n_runs=n,
+                       sigma_replicate=(0.1, 0.1), robust=False, quadrature=None)
+    campaign = SimpleNamespace(slip_se=se[:n], slip_angle_se=se[n:])
+    reweighted, estimate = _soil_variation_weights(problem, campaign, g / pooled[:, None])
+    assert estimate == pytest.approx(v, rel=0.1)
+    assert np.allclose(reweighted.sigma, np.sqrt(se**2 + estimate**2 * spread), rtol=1e-12)
+    # without replicates there is nothing to estimate it from
+    single = problem._replace(data=(None,) * 3 + (jnp.arange(n),) + (None,) * 4,
+                              n_conditions=n)
+    assert _soil_variation_weights(single, campaign, g / pooled[:, None]) is None
+
+
+def test_fit_estimates_the_campaigns_soil_variation(tmp_path):
+    """On a campaign simulated with 3 % run-to-run variation of k and kφ the default weights
+    estimate it within 50 % (10 conditions × 3 runs: seeds 7, 8, 9 give 2.1, 2.4, 3.8 %; the
+    estimator itself is checked above); the pooled weights, the other option, estimate none
+    and reach nearby estimates."""
+    from terrajax._synthetic import VARIATION, true_soil
+
+    campaign = simulated(tmp_path, 7, true_soil())
+    result = tj.fit(campaign, tj.Soil.toyoura(), ("k", "delta", "ca"), starts=1, profile=False)
+    assert result.weights == "soil variation"
+    assert 0.5 * VARIATION < result.soil_variation < 1.5 * VARIATION
+    # a run's σ is at least its standard error, and differs between conditions
+    assert np.all(result.sigma_slip >= campaign.slip_se)
+    assert np.ptp(result.sigma_slip) > 0.5 * np.min(result.sigma_slip)
+    pooled = tj.fit(campaign, tj.Soil.toyoura(), ("k", "delta", "ca"), starts=1,
+                    profile=False, weights="pooled")
+    assert pooled.weights == "pooled" and pooled.soil_variation is None
+    assert pooled.estimate["k"] == pytest.approx(result.estimate["k"], rel=0.02)
