@@ -29,7 +29,7 @@ import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 import terrajax as tj  # noqa: E402
-from terrajax._equilibrium import _solve_scalar  # noqa: E402
+from terrajax._equilibrium import solve_one  # noqa: E402
 from terrajax._fit import (  # noqa: E402
     _to_natural,
     _to_unconstrained,
@@ -72,7 +72,7 @@ def main():
 
         def one(m, a, p):
             r = eqx.tree_at(lambda rv: rv.mass, rover, m)
-            return _solve_scalar(r, s, a, p, jnp.zeros(4), jnp.asarray(False),
+            return solve_one(r, s, a, p, jnp.zeros(4), jnp.asarray(False),
                                  tj.Quadrature(), 40, 1e-10)
 
         eq = jax.vmap(one)(cond[:, 0], cond[:, 1], cond[:, 2])

@@ -4,6 +4,7 @@ The model of Inotsume et al. (J. Field Robotics 2013), specified in MODEL.md. SI
 radians throughout.
 """
 
+from ._errors import InputError as InputError
 from ._params import Soil as Soil
 from ._params import Wheel as Wheel
 from ._quadrature import Quadrature as Quadrature
@@ -18,8 +19,11 @@ from ._wheel import stress_field as stress_field
 from ._wheel import wheel_forces as wheel_forces
 
 __version__ = "0.1.0"
+from ._control import CombinedState as CombinedState
 from ._control import Command as Command
 from ._control import Measurement as Measurement
+from ._control import RollState as RollState
+from ._control import YawState as YawState
 from ._control import combine as combine
 from ._control import open_loop as open_loop
 from ._control import roll_controller as roll_controller
@@ -27,6 +31,8 @@ from ._control import steering_geometry as steering_geometry
 from ._control import table5_controllers as table5_controllers
 from ._control import yaw_controller as yaw_controller
 from ._design import Design as Design
+from ._design import DesignCheck as DesignCheck
+from ._design import check_design as check_design
 from ._design import design_experiment as design_experiment
 from ._equilibrium import RESULT_CODES as RESULT_CODES
 from ._equilibrium import Equilibrium as Equilibrium
@@ -47,6 +53,7 @@ from ._optimize import optimal_roll as optimal_roll
 from ._optimize import roll_cost as roll_cost
 from ._optimize import rollover_risk as rollover_risk
 from ._params import Rover as Rover
+from ._progress import ProgressBar as ProgressBar
 from ._rollout import STATUS_CODES as STATUS_CODES
 from ._rollout import Pose as Pose
 from ._rollout import Trajectory as Trajectory

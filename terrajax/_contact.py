@@ -30,7 +30,7 @@ __all__ = ["contact_geometry", "stresses", "bottom_forces_scalar", "safe_norm",
 
 
 # The guards below clamp instead of selecting: a select after a transcendental costs XLA's CPU
-# loops several ns per element (measured), a clamp almost nothing.
+# loops several ns per element, a clamp almost nothing (benchmarks/README.md).
 
 
 def safe_norm(a, b):

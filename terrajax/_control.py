@@ -27,16 +27,18 @@ Conventions (the rover frame, seen from above):
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from ._errors import InputError
 from ._params import as_float_array, check_range
 
 __all__ = ["Measurement", "Command", "RollController", "YawController", "OpenLoop",
-           "Combined", "roll_controller", "yaw_controller", "open_loop", "combine",
-           "steering_geometry", "table5_controllers"]
+           "Combined", "RollState", "YawState", "CombinedState", "roll_controller",
+           "yaw_controller", "open_loop", "combine", "steering_geometry", "table5_controllers"]
 
 # Table 5 and El-Dorado-II-B (Table 4).
 _DEG = math.pi / 180.0
@@ -62,6 +64,28 @@ class Measurement(eqx.Module):
     roll: jax.Array = eqx.field(converter=as_float_array)
     heading_error: jax.Array = eqx.field(converter=as_float_array)
     dt: jax.Array = eqx.field(converter=as_float_array)
+
+
+class RollState(NamedTuple):
+    """State of `RollController` (each field shape (), or the batch's shape under vmap)."""
+
+    leg_right: jax.Array  # current right-leg displacement from nominal [m]
+    leg_left: jax.Array  # current left-leg displacement from nominal [m]
+
+
+class YawState(NamedTuple):
+    """State of `YawController` (each field shape (), or the batch's shape under vmap)."""
+
+    integral: jax.Array  # ∫θe dt [rad·s]
+    previous_error: jax.Array  # θe of the previous step [rad]
+    has_previous: jax.Array  # bool: whether there was a previous step (for dθe/dt)
+
+
+class CombinedState(NamedTuple):
+    """State of `Combined`: its two controllers' states."""
+
+    roll: RollState
+    yaw: YawState
 
 
 class Command(eqx.Module):
@@ -148,12 +172,12 @@ class RollController(eqx.Module):
     dead_band_width: float | None = eqx.field(static=True, default=None)
 
     def init(self, leg_right=0.0, leg_left=0.0):
-        """Controller state: the current leg displacements (right, left) [m]."""
+        """The `RollState` with the legs at `leg_right`, `leg_left` [m]."""
         dtype = jnp.result_type(self.c_r)
-        return (jnp.asarray(leg_right, dtype), jnp.asarray(leg_left, dtype))
+        return RollState(jnp.asarray(leg_right, dtype), jnp.asarray(leg_left, dtype))
 
-    def step(self, state, measurement: Measurement):
-        leg_right, leg_left = state
+    def step(self, state: RollState, measurement: Measurement):
+        """(Command, RollState) of one step."""
         error = self.psi_d - measurement.roll  # Eq. 32
         move = -self.c_r * error  # Δp_r (Eq. 33); Δp_l = −Δp_r
         if self.dead_band_width is None:
@@ -164,14 +188,14 @@ class RollController(eqx.Module):
             move = gate * move
         limit = self.leg_speed * measurement.dt
         move = jnp.clip(move, -limit, limit)
-        leg_right = jnp.clip(leg_right + move, -self.leg_travel, self.leg_travel)
-        leg_left = jnp.clip(leg_left - move, -self.leg_travel, self.leg_travel)
+        leg_right = jnp.clip(state.leg_right + move, -self.leg_travel, self.leg_travel)
+        leg_left = jnp.clip(state.leg_left - move, -self.leg_travel, self.leg_travel)
         yaw_rate, curvature, steering, wheel_speed = _straight(
             self.speed, self.wheelbase, self.tread, self.wheel_radius, move.dtype)
         command = Command(leg_right=leg_right, leg_left=leg_left, speed=self.speed,
                           yaw_rate=yaw_rate, curvature=curvature, steering=steering,
                           wheel_speed=wheel_speed)
-        return command, (leg_right, leg_left)
+        return command, RollState(leg_right, leg_left)
 
 
 class YawController(eqx.Module):
@@ -195,16 +219,17 @@ class YawController(eqx.Module):
     max_curvature: jax.Array
 
     def init(self):
-        """Controller state: (∫θe dt [rad·s], previous θe [rad], whether there is one)."""
+        """The `YawState` before the first step (no integral, no previous error)."""
         dtype = jnp.result_type(self.k_p)
         zero = jnp.zeros((), dtype)
-        return (zero, zero, jnp.asarray(False))
+        return YawState(zero, zero, jnp.asarray(False))
 
-    def step(self, state, measurement: Measurement):
-        integral, previous, has_previous = state
+    def step(self, state: YawState, measurement: Measurement):
+        """(Command, YawState) of one step."""
         error = measurement.heading_error
-        integral = integral + error * measurement.dt
-        rate = jnp.where(has_previous, (error - previous) / measurement.dt, 0.0)
+        integral = state.integral + error * measurement.dt
+        rate = jnp.where(state.has_previous, (error - state.previous_error) / measurement.dt,
+                         0.0)
         yaw_rate = -self.k_p * error - self.k_i * integral - self.k_d * rate  # Eq. 35
         curvature = jnp.clip(yaw_rate / self.speed, -self.max_curvature, self.max_curvature)
         steering, wheel_speed = steering_geometry(curvature, self.speed, self.wheelbase,
@@ -213,7 +238,7 @@ class YawController(eqx.Module):
         command = Command(leg_right=zero, leg_left=zero, speed=self.speed,
                           yaw_rate=curvature * self.speed,
                           curvature=curvature, steering=steering, wheel_speed=wheel_speed)
-        return command, (integral, error, jnp.asarray(True))
+        return command, YawState(integral, error, jnp.asarray(True))
 
 
 class OpenLoop(eqx.Module):
@@ -228,9 +253,11 @@ class OpenLoop(eqx.Module):
     wheel_radius: jax.Array
 
     def init(self):
+        """No state: an empty tuple."""
         return ()
 
     def step(self, state, measurement: Measurement):
+        """(Command, the unchanged empty state) of one step."""
         dtype = jnp.result_type(self.speed, measurement.roll)
         yaw_rate, curvature, steering, wheel_speed = _straight(
             self.speed, self.wheelbase, self.tread, self.wheel_radius, dtype)
@@ -247,14 +274,16 @@ class Combined(eqx.Module):
     yaw: YawController
 
     def init(self):
-        return (self.roll.init(), self.yaw.init())
+        """The `CombinedState` of both controllers' initial states."""
+        return CombinedState(self.roll.init(), self.yaw.init())
 
-    def step(self, state, measurement: Measurement):
-        roll_command, roll_state = self.roll.step(state[0], measurement)
-        yaw_command, yaw_state = self.yaw.step(state[1], measurement)
+    def step(self, state: CombinedState, measurement: Measurement):
+        """(Command, CombinedState) of one step."""
+        roll_command, roll_state = self.roll.step(state.roll, measurement)
+        yaw_command, yaw_state = self.yaw.step(state.yaw, measurement)
         command = eqx.tree_at(lambda c: (c.leg_right, c.leg_left), yaw_command,
                               (roll_command.leg_right, roll_command.leg_left))
-        return command, (roll_state, yaw_state)
+        return command, CombinedState(roll_state, yaw_state)
 
 
 def _geometry(rover, speed, wheelbase, tread, wheel_radius):
@@ -296,7 +325,7 @@ def roll_controller(psi_d=0.0, c_r=TABLE5_C_R, psi_eps=TABLE5_PSI_EPS, *,
     check_range("roll_controller", "leg_speed", leg_speed, 0.0, low_open=True, unit=" m/s")
     check_range("roll_controller", "leg_travel", leg_travel, 0.0, unit=" m")
     if dead_band_width is not None and not dead_band_width > 0:
-        raise ValueError(f"roll_controller: dead_band_width must be None (exact dead band) or "
+        raise InputError(f"roll_controller: dead_band_width must be None (exact dead band) or "
                          f"a positive angle in rad, got {dead_band_width!r}.")
     geometry = _geometry(rover, speed, wheelbase, tread, wheel_radius)
     return RollController(as_float_array(psi_d), as_float_array(c_r), as_float_array(psi_eps),
@@ -335,7 +364,7 @@ def open_loop(speed=0.05, *, rover=None, wheelbase=None, tread=None,
 def combine(roll: RollController, yaw: YawController) -> Combined:
     """Run a roll and a yaw controller together (legs from one, steering from the other)."""
     if not isinstance(roll, RollController) or not isinstance(yaw, YawController):
-        raise ValueError("combine(roll, yaw) takes a RollController and a YawController, got "
+        raise InputError("combine(roll, yaw) takes a RollController and a YawController, got "
                          f"{type(roll).__name__} and {type(yaw).__name__}.")
     return Combined(roll, yaw)
 

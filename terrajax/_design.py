@@ -33,13 +33,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._equilibrium import _solve_scalar
+from ._equilibrium import solve_one
+from ._errors import InputError
 from ._fit import FITTABLE
 from ._params import Rover, Soil
 from ._wheel import DEFAULT_QUADRATURE
 
-__all__ = ["Design", "design_experiment", "information", "soil_jacobian", "soil_scatter",
-           "RIG_LIMITS"]
+__all__ = ["Design", "DesignCheck", "design_experiment", "check_design", "information",
+           "soil_jacobian", "soil_scatter", "RIG_LIMITS"]
 
 #: Candidate grid within the sandbox rig's limits (assumed; the paper gives Table 2 only):
 #: El-Dorado-II-A with 0–20 kg of payload, the sandbox tilted 5–30°, roll 0–20° (Table 2's).
@@ -74,7 +75,7 @@ def _jacobians(rover, soil, params, mass, slope, roll, quadrature):
     def outputs(theta, m, a, p):
         s = eqx.tree_at(lambda s: tuple(getattr(s, n) for n in params), soil, tuple(theta))
         r = eqx.tree_at(lambda rv: rv.mass, rover, m)
-        eq = _solve_scalar(r, s, a, p, jnp.zeros(4, a.dtype), jnp.asarray(False), quadrature,
+        eq = solve_one(r, s, a, p, jnp.zeros(4, a.dtype), jnp.asarray(False), quadrature,
                            40, 1e-10)
         return jnp.stack([eq.slip, eq.slip_angle])
 
@@ -153,17 +154,17 @@ def design_experiment(soil: Soil, params, reference_conditions, sigma_slip, sigm
     params = tuple(params)
     for name in params:
         if name not in FITTABLE:
-            raise ValueError(f"cannot design for '{name}': fittable fields are "
+            raise InputError(f"cannot design for '{name}': fittable fields are "
                              f"{', '.join(FITTABLE)}.")
     if focus is not None and not set(focus) <= set(params):
-        raise ValueError(f"focus {tuple(focus)} must be among params {params}.")
+        raise InputError(f"focus {tuple(focus)} must be among params {params}.")
     if not (sigma_slip > 0 and sigma_slip_angle > 0):
-        raise ValueError("sigma_slip and sigma_slip_angle must be positive.")
+        raise InputError("sigma_slip and sigma_slip_angle must be positive.")
     rover = Rover.el_dorado_2a() if rover is None else rover
     reference = np.asarray(reference_conditions, dtype=float).reshape(-1, 3)
     n_conditions = len(reference) if n_conditions is None else int(n_conditions)
     if n_conditions < 1 or runs < 1:
-        raise ValueError("n_conditions and runs must be positive.")
+        raise InputError("n_conditions and runs must be positive.")
     if candidates is None:
         grid = np.meshgrid(RIG_LIMITS["masses"], np.radians(RIG_LIMITS["slopes_deg"]),
                            np.radians(RIG_LIMITS["rolls_deg"]), indexing="ij")
@@ -264,3 +265,70 @@ def design_experiment(soil: Soil, params, reference_conditions, sigma_slip, sigm
                   stderr_reference=stderr(cov_reference), stderr_design=stderr(cov_design),
                   log_det_reference=log_det_precision(cov_reference),
                   log_det_design=log_det_precision(cov_design))
+
+
+class DesignCheck(eqx.Module):
+    """`check_design`'s simulated campaigns, fitted, and what they say per parameter.
+
+    - `params`: fitted fields (tuple); `campaigns`: campaigns of each kind.
+    - `truth`: dict name → the generator's true value (SI, rad).
+    - `fits`: dict "reference"/"design" → list of `FitResult`, one per simulated campaign.
+    - `reported`: dict kind → dict name → mean standard error the fits reported.
+    - `spread`: dict kind → dict name → SD of the estimates over the campaigns (NaN for one).
+    - `covered`: dict kind → dict name → campaigns whose 95 % Wald interval covered the truth.
+    """
+
+    params: tuple = eqx.field(static=True)
+    campaigns: int = eqx.field(static=True)
+    truth: dict
+    fits: dict
+    reported: dict
+    spread: dict
+    covered: dict
+
+
+def check_design(design: Design, reference_conditions, runs, *, campaigns=5, seed=7,
+                 start_soil=None, weights="soil-variation", progress=None) -> DesignCheck:
+    """Check a design by simulation: `campaigns` synthetic campaigns of the reference
+    (`reference_conditions` (n, 3) = (mass [kg], slope [rad], roll [rad]), `runs` each) and
+    as many of the design, from the generator of `data/sandbox` (`_synthetic`: fresh soil
+    variation and noise, seeds `seed`, `seed` + 2, ... for the reference and `seed` + 1, ...
+    for the design), each fitted from `start_soil` (default Toyoura) for `design.params` as
+    `fit` does with `weights`. One campaign's standard error is itself uncertain: hence
+    several. `progress(label, iteration, total, loss)` follows each fit."""
+    import tempfile
+
+    from ._fit import fit
+    from ._logs import read_campaign
+    from ._synthetic import simulate_campaign, true_soil
+
+    if not isinstance(campaigns, int) or campaigns < 1:
+        raise InputError(f"campaigns must be a positive integer, got {campaigns!r}.")
+    params = design.params
+    start_soil = Soil.toyoura() if start_soil is None else start_soil
+    reference = np.asarray(reference_conditions, dtype=float).reshape(-1, 3)
+    degrees = [(float(m), math.degrees(a), math.degrees(p)) for m, a, p in reference]
+    proposed = [(float(m), math.degrees(a), math.degrees(p)) for m, a, p in design.conditions]
+    truth_soil = true_soil()
+    truth = {p: float(getattr(truth_soil, p)) for p in params}
+    fits = {"reference": [], "design": []}
+    for label, conds, counts, offset in (
+            ("reference", degrees, [int(runs)] * len(degrees), 0),
+            ("design", proposed, [int(n) for n in design.runs], 1)):
+        for r in range(campaigns):
+            with tempfile.TemporaryDirectory() as tmp:
+                simulate_campaign(seed + 2 * r + offset, tmp, conds, counts)
+                simulated = read_campaign(tmp)
+            callback = None if progress is None else (
+                lambda it, total, loss, label=label, r=r: progress(
+                    f"simulate and fit the {label} ({r + 1}/{campaigns})", it, total, loss))
+            fits[label].append(fit(simulated, start_soil, params, starts=2, profile=False,
+                                   weights=weights, progress=callback))
+    reported = {k: {p: float(np.mean([f.stderr[p] for f in v])) for p in params}
+                for k, v in fits.items()}
+    spread = {k: {p: float(np.std([f.estimate[p] for f in v], ddof=1)) if campaigns > 1
+                  else math.nan for p in params} for k, v in fits.items()}
+    covered = {k: {p: int(sum(abs(f.estimate[p] - truth[p]) <= 1.96 * f.stderr[p] for f in v))
+                   for p in params} for k, v in fits.items()}
+    return DesignCheck(params=params, campaigns=campaigns, truth=truth, fits=fits,
+                       reported=reported, spread=spread, covered=covered)

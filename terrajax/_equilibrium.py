@@ -10,6 +10,12 @@ equations (Eq. 8), scaled by the weight W so that the residual is dimensionless:
 The forward solve is a damped Newton iteration in (log h_up, log h_down, s, β) with a
 backtracking line search and bounds (sinkage positive, s < 1); `jax.lax.custom_root` gives the
 gradients by the implicit function theorem, so nothing is differentiated through the iterations.
+
+Interface for the library's other modules (not re-exported by the package): `solve_one` (one
+condition), `solve_many` (a batch, compacted), `unknowns_of` (an `Equilibrium` back to the
+solver's unknowns, for warm starts), and the pieces a coupled solve is built of
+(`start_point`, `stage_schedule`, `first_stage`, `project_unknowns`, `finish`; `_axles.py`
+uses them). Everything with an underscore is this module's own.
 """
 
 from __future__ import annotations
@@ -19,10 +25,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._errors import InputError
 from ._newton import implicit_root, newton_batch, root_solve
-from ._params import Rover, Soil, _concrete, as_float_array
+from ._params import Rover, Soil, as_float_array, concrete_or_none
 from ._quadrature import SLIP_SPEED_CONTINUATION, Quadrature
-from ._wheel import DEFAULT_QUADRATURE, _contact_scalar
+from ._wheel import DEFAULT_QUADRATURE, contact_scalar
 
 __all__ = ["Equilibrium", "solve_equilibrium", "RESULT_CODES", "residual"]
 
@@ -137,7 +144,7 @@ def _pair_jacobian(soil, wheel, sinkages, slip, slip_angle, roll, slope, quadrat
     would push four (each wheel's forces do not depend on the other wheel's sinkage)."""
     def one(h):
         def total(v):
-            t = _contact_scalar(soil, wheel, v[0], v[1], v[2], roll, slope, quadrature).total
+            t = contact_scalar(soil, wheel, v[0], v[1], v[2], roll, slope, quadrature).total
             return t, t
 
         return jax.jacfwd(total, has_aux=True)(jnp.stack([h, slip, slip_angle]))
@@ -169,7 +176,7 @@ def _contact_pair(soil, wheel, sinkages, slip, slip_angle, roll, slope, quadratu
     """Both wheels of a side (sinkages (2,)) through one vmapped model. Jitted: every use
     (the Newton step's Jacobian, the line search, the final forces) then shares one traced
     model instead of tracing it anew (tracing took 4 s of the CLI sweep's cold start)."""
-    return jax.vmap(lambda h: _contact_scalar(soil, wheel, h, slip, slip_angle, roll, slope,
+    return jax.vmap(lambda h: contact_scalar(soil, wheel, h, slip, slip_angle, roll, slope,
                                               quadrature))(sinkages)
 
 
@@ -188,7 +195,7 @@ def residual(rover: Rover, soil: Soil, slope, roll, x, quadrature=DEFAULT_QUADRA
 _LOG_H_MAX = float(np.log(0.09))
 
 
-def _project(x):
+def project_unknowns(x):
     return jnp.stack([jnp.clip(x[0], _LOG_H_MIN, _LOG_H_MAX),
                       jnp.clip(x[1], _LOG_H_MIN, _LOG_H_MAX),
                       jnp.clip(x[2], _SLIP_MIN, _SLIP_MAX),
@@ -213,7 +220,7 @@ def _initial_guess(rover, soil, slope, roll):
 _STEP_LIMITS = (1.0, 1.0, 0.3, 0.3)  # log sinkage, log sinkage, s, β
 
 
-def _schedule(quadrature):
+def stage_schedule(quadrature):
     """The continuation stages of the shear direction's regularisation ε: the smoother ones
     of `SLIP_SPEED_CONTINUATION` (never below the rule's own ε), then the rule's ε."""
     eps = jnp.asarray(quadrature.slip_speed_eps)
@@ -221,12 +228,12 @@ def _schedule(quadrature):
                             eps[None]])
 
 
-def _first_stage(warm):
+def first_stage(warm):
     """A warm start (near a root of the rule's own ε) skips the smoother stages."""
     return jnp.where(warm, len(SLIP_SPEED_CONTINUATION), 0)
 
 
-def _finish(rover, soil, slope, roll, x, iterations, quadrature, max_steps, tol, grade=0.0,
+def finish(rover, soil, slope, roll, x, iterations, quadrature, max_steps, tol, grade=0.0,
             res=None):
     """The `Equilibrium` at the solver's final x = (log h_up, log h_down, s, β): forces,
     result code, outputs masked to NaN where it did not converge. `res` [-] (4,) replaces
@@ -263,14 +270,16 @@ def _finish(rover, soil, slope, roll, x, iterations, quadrature, max_steps, tol,
         converged=converged, wall_valid=wall_valid)
 
 
-def _guess(rover, soil, slope, roll, init_x, has_init):
+def start_point(rover, soil, slope, roll, init_x, has_init):
     return jax.lax.stop_gradient(
         jnp.where(has_init & jnp.all(jnp.isfinite(init_x)), init_x,
                   _initial_guess(rover, soil, slope, roll)))
 
 
-def _solve_scalar(rover, soil, slope, roll, init_x, has_init, quadrature, max_steps, tol,
-                  grade=0.0, active=True):
+def solve_one(rover, soil, slope, roll, init_x, has_init, quadrature, max_steps, tol,
+              grade=0.0, active=True):
+    """The `Equilibrium` of one condition from `init_x` (4,) where `has_init` (else the
+    physical guess), the continuation stages of the rule's ε, implicit gradients."""
     def fn(x, eps):
         return residual(rover, soil, slope, roll, x, quadrature.with_slip_speed_eps(eps), grade)
 
@@ -278,15 +287,16 @@ def _solve_scalar(rover, soil, slope, roll, init_x, has_init, quadrature, max_st
         return _residual_and_jacobian(rover, soil, slope, roll, x,
                                       quadrature.with_slip_speed_eps(eps), grade)
 
-    guess = _guess(rover, soil, slope, roll, init_x, has_init)
+    guess = start_point(rover, soil, slope, roll, init_x, has_init)
     warm = has_init & jnp.all(jnp.isfinite(init_x))
-    x, iterations = root_solve(fn, guess, _schedule(quadrature), max_steps, tol, _project,
-                               _STEP_LIMITS, active, _first_stage(warm), jacobian)
-    return _finish(rover, soil, slope, roll, x, iterations, quadrature, max_steps, tol, grade)
+    x, iterations = root_solve(fn, guess, stage_schedule(quadrature), max_steps, tol,
+                               project_unknowns, _STEP_LIMITS, active, first_stage(warm),
+                               jacobian)
+    return finish(rover, soil, slope, roll, x, iterations, quadrature, max_steps, tol, grade)
 
 
-def _solve_many(make, shared, batched, init_x, has_init, quadrature, max_steps, tol):
-    """Equilibria of N conditions in one batch; the batched counterpart of `_solve_scalar`.
+def solve_many(make, shared, batched, init_x, has_init, quadrature, max_steps, tol):
+    """Equilibria of N conditions in one batch; the batched counterpart of `solve_one`.
 
     `make(shared, b)` gives (rover, soil, slope, roll, grade) of one condition, `b` an element
     of the pytree `batched` (leading axis N; masses, slopes, rolls, ...) and `shared` what all
@@ -304,7 +314,7 @@ def _solve_many(make, shared, batched, init_x, has_init, quadrature, max_steps, 
 
     def guess(b, x0, has):
         rover, soil, slope, roll, _ = make(shared_sg, b)
-        return _guess(rover, soil, slope, roll, x0, has)
+        return start_point(rover, soil, slope, roll, x0, has)
 
     def jacobian(b, x, eps):
         rover, soil, slope, roll, grade = make(shared_sg, b)
@@ -313,76 +323,22 @@ def _solve_many(make, shared, batched, init_x, has_init, quadrature, max_steps, 
 
     guesses = jax.vmap(guess)(batched_sg, init_x, has_init)
     warm = has_init & jnp.all(jnp.isfinite(init_x), axis=-1)
-    x, iterations = newton_batch(fn, batched_sg, guesses, _first_stage(warm),
-                                 _schedule(quadrature), max_steps, tol, _project, _STEP_LIMITS,
-                                 jacobian)
+    x, iterations = newton_batch(fn, batched_sg, guesses, first_stage(warm),
+                                 stage_schedule(quadrature), max_steps, tol,
+                                 project_unknowns, _STEP_LIMITS, jacobian)
 
-    def finish(b, x, it):
+    def finish_one(b, x, it):
         rover, soil, slope, roll, grade = make(shared, b)
         x = implicit_root(lambda z: residual(rover, soil, slope, roll, z, quadrature, grade), x)
-        return _finish(rover, soil, slope, roll, x, it.astype(x.dtype), quadrature, max_steps,
-                       tol, grade)
+        return finish(rover, soil, slope, roll, x, it.astype(x.dtype), quadrature, max_steps,
+                      tol, grade)
 
-    return jax.vmap(finish)(batched, x, iterations)
-
-
-def _project_axles(z):
-    """Bounds of the coupled unknowns (log h_up, log h_down, β) per axle, then s."""
-    log_h = jnp.clip(z[jnp.array([0, 1, 3, 4])], _LOG_H_MIN, _LOG_H_MAX)
-    beta = jnp.clip(z[jnp.array([2, 5])], -_BETA_MAX, _BETA_MAX)
-    slip = jnp.clip(z[6], _SLIP_MIN, _SLIP_MAX)
-    return jnp.stack([log_h[0], log_h[1], beta[0], log_h[2], log_h[3], beta[1], slip])
+    return jax.vmap(finish_one)(batched, x, iterations)
 
 
-def _axle_unknowns(z):
-    """(2, 4): each axle's (log h_up, log h_down, s, β) from the coupled unknowns."""
-    return jnp.stack([jnp.stack([z[0], z[1], z[6], z[2]]), jnp.stack([z[3], z[4], z[6], z[5]])])
-
-
-def _solve_axles(rover, soils, slopes, rolls, grades, init_x, has_init, quadrature, max_steps,
-                 tol, active=True):
-    """Front and rear axle in one equilibrium with a common slip ratio.
-
-    The chassis is rigid and its wheels turn alike, so both axles move forward at one speed:
-    one slip ratio s. Each axle carries half the weight on its own terrain (leading axis 2 of
-    `soils`, `slopes`, `rolls`, `grades`: cross slope, roll relative to it, grade, soil) and
-    balances its own vertical loads and side force (Eq. 8 per axle, each with its own β);
-    the drawbar pull balances for the whole rover, Σ_axles (Fx_up + Fx_down) =
-    (W/2)·Σ_axles sin(grade), so an axle on firm soil pulls one on loose soil along.
-    Unknowns (7): (log h_up, log h_down, β) per axle and s. `init_x` (2, 4) are per-axle
-    starts as `_init_vector` gives them; `has_init` (2,) whether each is usable.
-
-    Returns an `Equilibrium` with leading axis 2 (front, rear); each axle's residual is its
-    own (vertical up, vertical down, the rover's longitudinal balance, lateral) [-], so the
-    coupled solve converged where both axles did.
-    """
-    def axle_residuals(z, eps):
-        rule = quadrature.with_slip_speed_eps(eps)
-        return jax.vmap(lambda so, a, p, g, x: residual(rover, so, a, p, x, rule, g))(
-            soils, slopes, rolls, grades, _axle_unknowns(z))
-
-    def fn(z, eps):
-        r = axle_residuals(z, eps)
-        return jnp.stack([r[0, 0], r[0, 1], r[0, 3], r[1, 0], r[1, 1], r[1, 3],
-                          0.5 * (r[0, 2] + r[1, 2])])
-
-    starts = jax.vmap(lambda so, a, p, x0, has: _guess(rover, so, a, p, x0, has))(
-        soils, slopes, rolls, init_x, has_init)
-    guess = jnp.stack([starts[0, 0], starts[0, 1], starts[0, 3], starts[1, 0], starts[1, 1],
-                       starts[1, 3], 0.5 * (starts[0, 2] + starts[1, 2])])
-    warm = jnp.all(has_init & jnp.all(jnp.isfinite(init_x), axis=-1))
-    z, iterations = root_solve(fn, guess, _schedule(quadrature), max_steps, tol, _project_axles,
-                               (1.0, 1.0, 0.3, 1.0, 1.0, 0.3, 0.3), active,
-                               _first_stage(warm))
-    r = axle_residuals(z, quadrature.slip_speed_eps)
-    longitudinal = 0.5 * (r[0, 2] + r[1, 2])
-    res = r.at[:, 2].set(longitudinal)
-    return jax.vmap(lambda so, a, p, g, x, rr: _finish(rover, so, a, p, x, iterations,
-                                                       quadrature, max_steps, tol, g, rr))(
-        soils, slopes, rolls, grades, _axle_unknowns(z), res)
-
-
-def _init_vector(init: Equilibrium, rover, roll):
+def unknowns_of(init: Equilibrium, rover, roll):
+    """The solver's unknowns (log h_up + ½ tilt, log h_down + ½ tilt, s, β), shape (..., 4),
+    of a solved `Equilibrium` (to warm-start the next solve from)."""
     half_tilt = _half_tilt(rover, roll)
     return jnp.stack([jnp.log(init.sinkage_uphill + half_tilt),
                       jnp.log(init.sinkage_downhill + half_tilt), init.slip, init.slip_angle],
@@ -415,25 +371,25 @@ def solve_equilibrium(rover: Rover, soil: Soil, slope, roll, *, grade=None,
         gradients (through `jax.lax.custom_root`) are those of the implicit function.
     """
     if not isinstance(rover, Rover):
-        raise ValueError(f"rover must be a terrajax.Rover, got {type(rover).__name__}.")
+        raise InputError(f"rover must be a terrajax.Rover, got {type(rover).__name__}.")
     if not isinstance(soil, Soil):
-        raise ValueError(f"soil must be a terrajax.Soil, got {type(soil).__name__}.")
+        raise InputError(f"soil must be a terrajax.Soil, got {type(soil).__name__}.")
     if not isinstance(max_steps, int) or max_steps < 1:
-        raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}.")
+        raise InputError(f"max_steps must be a positive integer, got {max_steps!r}.")
     slope, roll = as_float_array(slope), as_float_array(roll)
     checked = [("slope", slope), ("roll", roll)]
     if grade is not None:
         grade = as_float_array(grade)
         checked.append(("grade", grade))
     for name, value in checked:
-        arr = _concrete(value)
+        arr = concrete_or_none(value)
         if arr is not None and (not np.all(np.isfinite(arr)) or np.any(np.abs(arr) >= np.pi / 2)):
-            raise ValueError(f"{name} must be finite and within (-90, 90) degrees (in rad).")
+            raise InputError(f"{name} must be finite and within (-90, 90) degrees (in rad).")
     try:
         shape = jnp.broadcast_shapes(slope.shape, roll.shape,
                                      () if grade is None else grade.shape)
     except ValueError:
-        raise ValueError(f"slope {slope.shape}, roll {roll.shape} and grade "
+        raise InputError(f"slope {slope.shape}, roll {roll.shape} and grade "
                          f"{None if grade is None else grade.shape} do not broadcast.") from None
     if tol is None:
         tol = 1e-10 if slope.dtype == jnp.float64 else 1e-5
@@ -444,9 +400,9 @@ def solve_equilibrium(rover: Rover, soil: Soil, slope, roll, *, grade=None,
         has_init = jnp.zeros(slope_f.shape, bool)
     else:
         if not isinstance(init, Equilibrium) or init.slip.shape != shape:
-            raise ValueError(f"init must be an Equilibrium of shape {shape} (the broadcast shape "
+            raise InputError(f"init must be an Equilibrium of shape {shape} (the broadcast shape "
                              "of slope and roll).")
-        init_x = _init_vector(init, rover, roll_f.reshape(shape)).reshape(-1, 4)
+        init_x = unknowns_of(init, rover, roll_f.reshape(shape)).reshape(-1, 4)
         has_init = init.converged.reshape(-1)
     grade_f = None if grade is None else jnp.broadcast_to(grade, shape).reshape(-1)
     result = _solve_batch(rover, soil, slope_f, roll_f, init_x, has_init, quadrature, max_steps,
@@ -463,5 +419,5 @@ def _solve_batch(rover, soil, slope, roll, init_x, has_init, quadrature, max_ste
         return rv, so, a, p, 0.0 if grade is None else g
 
     grades = jnp.zeros_like(slope) if grade is None else grade
-    return _solve_many(make, (rover, soil), (slope, roll, grades), init_x, has_init,
+    return solve_many(make, (rover, soil), (slope, roll, grades), init_x, has_init,
                        quadrature, max_steps, tol)

@@ -33,7 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ._equilibrium import _init_vector, _solve_many
+from ._equilibrium import solve_many, unknowns_of
+from ._errors import InputError
 from ._logs import Campaign
 from ._params import Rover, Soil
 from ._wheel import DEFAULT_QUADRATURE
@@ -124,6 +125,55 @@ class FitResult:
     sigma_slip: np.ndarray
     sigma_slip_angle: np.ndarray
 
+    def to_dict(self, campaign: Campaign | None = None) -> dict:
+        """The result as JSON-ready values (lists, floats, strings; SI units and radians;
+        the `soil` as its fitted fields only). With the `campaign` it was fitted to, each
+        run's measurement, prediction and σ, and the logs left out, are added."""
+        def arr(v):
+            return np.asarray(v).tolist()
+
+        out = {
+            "params": list(self.params), "estimate": self.estimate, "stderr": self.stderr,
+            "interval95": {p: list(v) for p, v in self.interval95.items()},
+            "interval_kind": self.interval_kind,
+            "wald_interval95": {p: list(v) for p, v in self.wald_interval95.items()},
+            "profile": None if self.profile is None else {
+                p: {"value": arr(g), "delta_chi2_scaled": arr(d)}
+                for p, (g, d) in self.profile.items()},
+            "covariance": arr(self.covariance), "covariance_kind": self.covariance_kind,
+            "correlation": arr(self.correlation),
+            "verdict": self.verdict, "reason": self.reason,
+            "information_eigenvalues": arr(self.information_eigenvalues),
+            "loss": self.loss, "loss_history": arr(self.loss_history),
+            "chi2_per_dof": self.chi2_per_dof, "chi2": self.chi2, "dof": self.dof,
+            "p_value": self.p_value, "misfit": self.misfit,
+            "profile_found_lower_loss": self.profile_found_lower_loss, "code": self.code,
+            "iterations": self.iterations, "starts": self.starts,
+            "sigma_replicate": {"slip": self.sigma_replicate[0],
+                                "slip_angle_rad": self.sigma_replicate[1]},
+            "weights": self.weights, "soil_variation": self.soil_variation,
+        }
+        if campaign is not None:
+            out["runs"] = [
+                {"run_id": r.run_id, "path": r.path, "slip": r.slip, "slip_se": r.slip_se,
+                 "slip_angle_rad": r.slip_angle, "slip_angle_se_rad": r.slip_angle_se,
+                 "predicted_slip": float(ps), "predicted_slip_angle_rad": float(pb),
+                 "sigma_slip": float(ss), "sigma_slip_angle_rad": float(sb)}
+                for r, ps, pb, ss, sb in zip(campaign.runs, self.predicted_slip,
+                                             self.predicted_slip_angle, self.sigma_slip,
+                                             self.sigma_slip_angle, strict=True)]
+            out["skipped"] = [{"path": p, "reason": why} for p, why in campaign.skipped]
+        return out
+
+    def to_json(self, campaign: Campaign | None = None, indent=2) -> str:
+        """`to_dict` as strict JSON: a value that is not finite is null (an interval's null
+        end is one the data do not bound)."""
+        import json
+
+        from ._io import strict_json
+
+        return json.dumps(strict_json(self.to_dict(campaign)), indent=indent, allow_nan=False)
+
 
 def _to_natural(kind, u, soil):
     """The natural value of a fitted field from its descent coordinate `u`: log for fields
@@ -202,9 +252,9 @@ def _residuals(u, soil, rover, data, params, kinds, quadrature, init_x, has_init
         mi, ai, pi = b
         return eqx.tree_at(lambda r: r.mass, rv, mi), so, ai, pi, 0.0
 
-    eq = _solve_many(make, (rover, s), (mass, slope, roll), init_x, has_init, quadrature, 40,
+    eq = solve_many(make, (rover, s), (mass, slope, roll), init_x, has_init, quadrature, 40,
                      1e-10)
-    x = jax.lax.stop_gradient(_init_vector(eq, rover, roll))
+    x = jax.lax.stop_gradient(unknowns_of(eq, rover, roll))
     residuals = jnp.concatenate([(eq.slip[index] - slip) / sigma_s,
                                  (eq.slip_angle[index] - slip_angle) / sigma_b])
     return residuals, x
@@ -685,28 +735,28 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         A `FitResult`.
     """
     if not isinstance(campaign, Campaign):
-        raise ValueError("campaign must be a terrajax Campaign (from read_campaign).")
+        raise InputError("campaign must be a terrajax Campaign (from read_campaign).")
     if not isinstance(soil, Soil):
-        raise ValueError(f"soil must be a terrajax.Soil, got {type(soil).__name__}.")
+        raise InputError(f"soil must be a terrajax.Soil, got {type(soil).__name__}.")
     params = tuple(params)
     if not params:
-        raise ValueError("params must name at least one Soil field to fit.")
+        raise InputError("params must name at least one Soil field to fit.")
     for name in params:
         if name not in FITTABLE:
-            raise ValueError(f"cannot fit '{name}': fittable fields are "
+            raise InputError(f"cannot fit '{name}': fittable fields are "
                              f"{', '.join(FITTABLE)}.")
     if len(set(params)) != len(params):
-        raise ValueError("params lists a field twice.")
+        raise InputError("params lists a field twice.")
     if method not in ("gauss-newton", "lbfgs"):
-        raise ValueError(f"method must be 'gauss-newton' or 'lbfgs', got {method!r}.")
+        raise InputError(f"method must be 'gauss-newton' or 'lbfgs', got {method!r}.")
     if weights not in ("soil-variation", "pooled"):
-        raise ValueError(f"weights must be 'soil-variation' or 'pooled', got {weights!r}.")
+        raise InputError(f"weights must be 'soil-variation' or 'pooled', got {weights!r}.")
     if not isinstance(starts, int) or starts < 1:
-        raise ValueError("starts must be a positive integer.")
+        raise InputError("starts must be a positive integer.")
     rover = Rover.el_dorado_2a() if rover is None else rover
     n_runs = len(campaign.runs)
     if 2 * n_runs <= len(params):
-        raise ValueError(f"{n_runs} runs cannot determine {len(params)} parameters.")
+        raise InputError(f"{n_runs} runs cannot determine {len(params)} parameters.")
 
     problem = _prepare(campaign, soil, params, rover, robust, quadrature)
     # One batch width for the starts and the profile's grid, so one compiled evaluation

@@ -6,6 +6,10 @@ evaluates it again for every element. XLA's CPU backend removes `lax.optimizatio
 before fusion, so the barrier does not prevent this. A loop is a fusion boundary XLA keeps:
 `materialise` passes its values through a two-trip `while_loop` whose body XLA cannot prove to
 be the identity (a loop of one trip, or one that only counts, is removed).
+
+This relies on how XLA:CPU fuses, measured with jax 0.10.2 (`pyproject.toml` bounds jax to
+the releases measured). On a release that fuses otherwise the values and derivatives stay
+exact (the loop is an identity); only the speed-up can be lost, which `benchmarks/` shows.
 """
 
 from __future__ import annotations

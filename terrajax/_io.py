@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["atomic_write", "atomic_write_text", "atomic_savefig"]
+__all__ = ["atomic_write", "atomic_write_text", "atomic_savefig", "strict_json"]
 
 
 @contextlib.contextmanager
@@ -50,3 +51,15 @@ def csv_text(header, rows):
 
     lines = [",".join(header)] + [",".join(cell(v) for v in row) for row in rows]
     return "\n".join(lines) + "\n"
+
+
+def strict_json(value):
+    """`value` with every non-finite float as None (JSON null: strict JSON has no NaN or
+    infinity; an interval's null end is one the data do not bound)."""
+    if isinstance(value, dict):
+        return {k: strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ._errors import InputError
+
 __all__ = ["LogError", "RunSlip", "read_log", "read_campaign", "Campaign"]
 
 REQUIRED_METADATA = ("mass_kg", "slope_deg", "roll_deg", "wheel_radius_m")
@@ -29,7 +31,7 @@ _ANGLE = {"deg": math.pi / 180, "rad": 1.0}
 _ANGULAR_SPEED = {"rad_s": 1.0, "deg_s": math.pi / 180, "rpm": 2 * math.pi / 60}
 
 
-class LogError(ValueError):
+class LogError(InputError):
     """A malformed sandbox log: `path`, `line` (1-based, or None) and `reason`."""
 
     def __init__(self, path, line, reason):

@@ -21,7 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._equilibrium import _solve_scalar
+from ._equilibrium import solve_one
+from ._errors import InputError
 from ._params import Rover, Soil, as_float_array
 from ._quadrature import Quadrature
 from ._wheel import DEFAULT_QUADRATURE
@@ -70,7 +71,7 @@ def rollover_risk(rover: Rover, slope, gravity=9.81):
 
 def _cost_and_equilibrium(rover, soil, slope, roll, weights, quadrature, max_steps, tol):
     configured = configured_rover(rover, roll)
-    eq = _solve_scalar(configured, soil, slope, roll, jnp.zeros(4, slope.dtype),
+    eq = solve_one(configured, soil, slope, roll, jnp.zeros(4, slope.dtype),
                        jnp.asarray(False), quadrature, max_steps, tol)
     risk = rollover_risk(configured, slope, soil.gravity)
     cost = ((eq.slip / weights.slip) ** 2 + (eq.slip_angle / weights.slip_angle) ** 2
@@ -188,22 +189,22 @@ def optimal_roll(rover: Rover, soil: Soil, slope, mass=None, *,
         A `RollOptimum` of shape S. The search is a batched, jitted, vmapped computation.
     """
     if not isinstance(rover, Rover) or not isinstance(soil, Soil):
-        raise ValueError("optimal_roll takes a terrajax.Rover and a terrajax.Soil.")
+        raise InputError("optimal_roll takes a terrajax.Rover and a terrajax.Soil.")
     if not isinstance(coarse, int) or coarse < 3:
-        raise ValueError(f"coarse must be an integer of at least 3, got {coarse!r}.")
+        raise InputError(f"coarse must be an integer of at least 3, got {coarse!r}.")
     if not isinstance(iterations, int) or iterations < 1:
-        raise ValueError(f"iterations must be a positive integer, got {iterations!r}.")
+        raise InputError(f"iterations must be a positive integer, got {iterations!r}.")
     low, high = (rover.roll_min, rover.roll_max) if roll_range is None else roll_range
     low, high = float(low), float(high)
     if not (-math.pi / 2 < low < high < math.pi / 2):
-        raise ValueError(f"the roll range must satisfy -90° < low < high < 90°, got "
+        raise InputError(f"the roll range must satisfy -90° < low < high < 90°, got "
                          f"[{math.degrees(low):.3g}°, {math.degrees(high):.3g}°].")
     slope = np.asarray(slope, dtype=float)
     mass = np.asarray(rover.mass if mass is None else mass, dtype=float)
     if not np.all(np.isfinite(slope)) or np.any(np.abs(slope) >= math.pi / 2):
-        raise ValueError("every slope must be finite and within (-90, 90) degrees (in rad).")
+        raise InputError("every slope must be finite and within (-90, 90) degrees (in rad).")
     if np.any(mass <= 0) or not np.all(np.isfinite(mass)):
-        raise ValueError("every mass must be a positive number of kilograms.")
+        raise InputError("every mass must be a positive number of kilograms.")
     shape = np.broadcast_shapes(slope.shape, mass.shape)
     dtype = jnp.result_type(float)
     if tol is None:

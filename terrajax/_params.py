@@ -19,6 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._errors import InputError
+
 __all__ = ["Soil", "Wheel", "Rover", "as_float_array", "check_range"]
 
 
@@ -29,7 +31,7 @@ def as_float_array(value):
     return jnp.asarray(value, dtype=jnp.result_type(float))
 
 
-def _concrete(value):
+def concrete_or_none(value):
     """The value as a NumPy array, or None when it is a tracer."""
     if isinstance(value, jax.core.Tracer):
         return None
@@ -45,11 +47,11 @@ def check_range(owner, name, value, low=None, high=None, *, low_open=False, high
 
     `owner` and `name` name the field in the message; `unit` is appended to the numbers.
     """
-    arr = _concrete(value)
+    arr = concrete_or_none(value)
     if arr is None:
         return
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{owner}.{name} must be a finite number, got {_fmt(arr)}.")
+        raise InputError(f"{owner}.{name} must be a finite number, got {_fmt(arr)}.")
     bad = np.zeros(arr.shape, dtype=bool)
     if low is not None:
         bad |= (arr <= low) if low_open else (arr < low)
@@ -60,7 +62,7 @@ def check_range(owner, name, value, low=None, high=None, *, low_open=False, high
         hi = "inf" if high is None else f"{high:g}{unit}"
         bracket = ("(" if low_open or low is None else "[") + f"{lo}, {hi}" + (
             ")" if high_open or high is None else "]")
-        raise ValueError(
+        raise InputError(
             f"{owner}.{name} = {_fmt(arr[bad])}{unit} is outside the allowed range {bracket}."
         )
 
@@ -70,6 +72,14 @@ def _fmt(arr):
     if flat.size == 1:
         return f"{flat[0]:g}"
     return "[" + ", ".join(f"{v:g}" for v in flat[:4]) + (", ...]" if flat.size > 4 else "]")
+
+
+def _write_toml(text, path):
+    if path is not None:
+        from ._io import atomic_write_text
+
+        atomic_write_text(path, text)
+    return text
 
 
 class _Params(eqx.Module):
@@ -128,17 +138,17 @@ class Soil(_Params):
         check_range("Soil", "ca", self.ca, 0.0, unit=" Pa")
         check_range("Soil", "gravity", self.gravity, 0.0, low_open=True, unit=" m/s^2")
         check_range("Soil", "lam", self.lam)
-        delta, phi = _concrete(self.delta), _concrete(self.phi)
+        delta, phi = concrete_or_none(self.delta), concrete_or_none(self.phi)
         if delta is not None and phi is not None:
             check_range("Soil", "delta", delta, 0.0, unit=" rad")
             if np.any(delta > phi + 1e-12):
-                raise ValueError(
+                raise InputError(
                     f"Soil.delta = {_fmt(delta)} rad is outside the allowed range [0, phi]: "
                     f"the wall-soil friction angle cannot exceed phi = {_fmt(phi)} rad."
                 )
-        lam = _concrete(self.lam)
+        lam = concrete_or_none(self.lam)
         if lam is not None and lam.ndim == 0:
-            raise ValueError("Soil.lam must be a sequence of polynomial coefficients, "
+            raise InputError("Soil.lam must be a sequence of polynomial coefficients, "
                              "e.g. (0.8151, -1.9494, 2.1033); got a single number. "
                              "Use (value,) for a constant exit-angle coefficient.")
 
@@ -189,6 +199,20 @@ class Soil(_Params):
                       lam=(0.7, -1.0, 1.0), gravity=9.81)
         values.update(overrides)
         return cls(**values)
+
+    @classmethod
+    def from_toml(cls, path) -> Soil:
+        """The soil in a TOML file (format: `terrajax._toml`; presets in data/soils/)."""
+        from ._toml import soil_from_toml
+
+        return soil_from_toml(path)
+
+    def to_toml(self, path=None, name=None) -> str:
+        """This soil as TOML text (SI units, angles in radians); written to `path` if
+        given. `Soil.from_toml` reads it back exactly."""
+        from ._toml import soil_to_toml
+
+        return _write_toml(soil_to_toml(self, name), path)
 
     def exit_angle_coefficient(self, slip):
         """λ(s), the exit-angle coefficient at slip ratio `slip` [-] (MODEL.md §Bottom)."""
@@ -247,16 +271,16 @@ class Rover(_Params):
 
     def __check_init__(self):
         if not isinstance(self.wheel, Wheel):
-            raise ValueError(f"Rover.wheel must be a terrajax.Wheel, got "
+            raise InputError(f"Rover.wheel must be a terrajax.Wheel, got "
                              f"{type(self.wheel).__name__}.")
         check_range("Rover", "mass", self.mass, 0.0, low_open=True, unit=" kg")
         for name in ("lu", "ld", "lh"):
             check_range("Rover", name, getattr(self, name), 0.0, unit=" m")
         check_range("Rover", "tread", self.tread, 0.0, low_open=True, unit=" m")
         check_range("Rover", "wheelbase", self.wheelbase, 0.0, low_open=True, unit=" m")
-        lo, hi = _concrete(self.roll_min), _concrete(self.roll_max)
+        lo, hi = concrete_or_none(self.roll_min), concrete_or_none(self.roll_max)
         if lo is not None and hi is not None and np.any(lo > hi):
-            raise ValueError(f"Rover.roll_min = {_fmt(lo)} rad exceeds Rover.roll_max = "
+            raise InputError(f"Rover.roll_min = {_fmt(lo)} rad exceeds Rover.roll_max = "
                              f"{_fmt(hi)} rad.")
 
     @classmethod
@@ -274,6 +298,20 @@ class Rover(_Params):
         return cls(wheel=Wheel.el_dorado_2b(), mass=mass, lu=0.275, ld=0.275, lh=0.25,
                    tread=0.55, wheelbase=0.60, roll_min=-math.radians(31.0),
                    roll_max=math.radians(31.0))
+
+    @classmethod
+    def from_toml(cls, path) -> Rover:
+        """The rover in a TOML file (format: `terrajax._toml`; presets in data/rovers/)."""
+        from ._toml import rover_from_toml
+
+        return rover_from_toml(path)
+
+    def to_toml(self, path=None, name=None) -> str:
+        """This rover as TOML text (SI units, angles in radians); written to `path` if
+        given. `Rover.from_toml` reads it back exactly."""
+        from ._toml import rover_to_toml
+
+        return _write_toml(rover_to_toml(self, name), path)
 
     def wheel_loads(self, slope, gravity=9.81):
         """(Wu, Wd) [N]: the gravity load on each uphill and each downhill wheel (Eq. 3–4)."""

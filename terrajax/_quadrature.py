@@ -13,6 +13,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
+from ._errors import InputError
+
 __all__ = ["Quadrature", "gauss_legendre", "map_nodes", "SLIP_SPEED_CONTINUATION"]
 
 #: The regularisations ε the equilibrium solver passes through before the rule's own
@@ -55,12 +57,12 @@ class Quadrature(eqx.Module):
         for name in ("n_y", "n_theta", "n_wall", "n_mu"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 2:
-                raise ValueError(f"Quadrature.{name} must be an integer >= 2, got {value!r}.")
+                raise InputError(f"Quadrature.{name} must be an integer >= 2, got {value!r}.")
         if not isinstance(self.n_refine, int) or self.n_refine < 0:
-            raise ValueError(f"Quadrature.n_refine must be an integer >= 0, got {self.n_refine!r}.")
+            raise InputError(f"Quadrature.n_refine must be an integer >= 0, got {self.n_refine!r}.")
         eps = self.slip_speed_eps
         if isinstance(eps, (int, float)) and not (math.isfinite(eps) and 0 < eps <= 0.1):
-            raise ValueError("Quadrature.slip_speed_eps must be a number in (0, 0.1] (a slip "
+            raise InputError("Quadrature.slip_speed_eps must be a number in (0, 0.1] (a slip "
                              f"speed as a fraction of r*omega), got {eps!r}.")
 
     def with_slip_speed_eps(self, eps) -> Quadrature:

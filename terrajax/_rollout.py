@@ -40,13 +40,17 @@ Units: SI and radians throughout.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._axles import solve_axles
 from ._control import Measurement
-from ._equilibrium import NO_EQUILIBRIUM, TIPPED, _init_vector, _solve_axles
+from ._equilibrium import NO_EQUILIBRIUM, TIPPED, unknowns_of
+from ._errors import InputError
 from ._params import Rover, as_float_array
 from ._quadrature import Quadrature
 from ._terrain import Terrain
@@ -145,10 +149,25 @@ def _local_frame(gradient, heading):
     return forward, left, grade, cross
 
 
+class _Carry(NamedTuple):
+    """What one plant step hands the next (under `traverse`, each field gains a leading batch
+    axis)."""
+
+    pose: Pose  # x, y [m], heading [rad], each shape ()
+    controller_state: object  # the controller's own state pytree (e.g. `RollState`)
+    legs: jax.Array  # (2,) leg displacements (right, left) as last commanded [m]
+    warm: jax.Array  # (2, 4) each axle's last solver unknowns (`unknowns_of`), warm start
+    warm_ok: jax.Array  # (2,) bool: whether `warm` holds a converged solution
+    status: jax.Array  # () int: DRIVING, ARRIVED, ... (`STATUS_CODES`)
+    slip: jax.Array  # (2,) last converged slip ratio per axle [-]
+    slip_angle: jax.Array  # (2,) last converged slip angle per axle, left positive [rad]
+    time: jax.Array  # () elapsed time [s]
+
+
 def _step_fn(rover, terrain, controller, dt, goal_x, quadrature, max_steps, tol):
     half_base = 0.5 * rover.wheelbase
 
-    def solve_axles(soils, crosses, grades, roll_relative, x0, has_init):
+    def solve_with_retry(soils, crosses, grades, roll_relative, x0, has_init):
         sides = jnp.where(crosses >= 0, 1.0, -1.0)  # mirror where the right side is uphill
         args = (rover, soils, sides * crosses, sides * roll_relative, grades)
 
@@ -158,20 +177,21 @@ def _step_fn(rover, terrain, controller, dt, goal_x, quadrature, max_steps, tol)
         # still needs it iterates (`active`); one traced solve serves both attempts.
         def attempt(best, warm):
             done = jnp.all(best.converged)
-            eq = _solve_axles(*args, x0, warm & has_init, quadrature, max_steps, tol,
+            eq = solve_axles(*args, x0, warm & has_init, quadrature, max_steps, tol,
                               active=~done)
             best = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), best, eq)
             return best, None
 
         # The scan starts from an unconverged placeholder of the solution's structure.
-        shapes = jax.eval_shape(lambda: _solve_axles(*args, x0, has_init, quadrature,
+        shapes = jax.eval_shape(lambda: solve_axles(*args, x0, has_init, quadrature,
                                                      max_steps, tol))
         placeholder = jax.tree_util.tree_map(lambda v: jnp.zeros(v.shape, v.dtype), shapes)
         eq, _ = jax.lax.scan(attempt, placeholder, jnp.array([True, False]))
         return eq, sides
 
     def step(carry, _):
-        pose, ctrl_state, legs, warm, warm_ok, status, last_slip, last_angle, time = carry
+        pose, ctrl_state, legs, warm, warm_ok, status = carry[:6]
+        last_slip, last_angle, time = carry.slip, carry.slip_angle, carry.time
         forward_xy = jnp.stack([jnp.cos(pose.heading), jnp.sin(pose.heading)])
         centre = jnp.stack([pose.x, pose.y])
         axles = jnp.stack([centre + half_base * forward_xy, centre - half_base * forward_xy])
@@ -188,7 +208,7 @@ def _step_fn(rover, terrain, controller, dt, goal_x, quadrature, max_steps, tol)
         command, new_ctrl_state = controller.step(ctrl_state, measurement)
         roll_relative = jnp.arctan((command.leg_right - command.leg_left) / rover.tread)
 
-        eqs, sides = solve_axles(samples.soil, crosses, grades, roll_relative, warm, warm_ok)
+        eqs, sides = solve_with_retry(samples.soil, crosses, grades, roll_relative, warm, warm_ok)
         converged = eqs.converged
         all_ok = jnp.all(converged)
         slip = jnp.where(converged, eqs.slip, last_slip)
@@ -228,7 +248,7 @@ def _step_fn(rover, terrain, controller, dt, goal_x, quadrature, max_steps, tol)
         commanded_legs = jnp.stack([command.leg_right, command.leg_left])
         new_legs = jnp.where(status == DRIVING, commanded_legs, legs)
         new_warm = jnp.where(converged[:, None],
-                             jax.vmap(_init_vector, in_axes=(0, None, 0))(
+                             jax.vmap(unknowns_of, in_axes=(0, None, 0))(
                                  eqs, rover, sides * roll_relative), warm)
         new_warm = jnp.where(jnp.isfinite(new_warm), new_warm, warm)
 
@@ -242,8 +262,8 @@ def _step_fn(rover, terrain, controller, dt, goal_x, quadrature, max_steps, tol)
             yaw_rate_command=command.yaw_rate,
             yaw_rate=jnp.where(moving, yaw_rate, 0.0), iterations=eqs.iterations.astype(int),
             status=new_status)
-        carry = (new_pose, new_ctrl_state, new_legs, new_warm, warm_ok | converged, new_status,
-                 slip, slip_angle, time + dt)
+        carry = _Carry(new_pose, new_ctrl_state, new_legs, new_warm, warm_ok | converged,
+                       new_status, slip, slip_angle, time + dt)
         return carry, record
 
     return step
@@ -253,8 +273,9 @@ def _initial_carry(controller, initial):
     dtype = jnp.result_type(initial.x)
     zeros2 = jnp.zeros(2, dtype)
     # The legs (right, left) [m] start at nominal; the plant keeps the last commanded ones.
-    carry = (initial, controller.init(), zeros2, jnp.zeros((2, 4), dtype), jnp.zeros(2, bool),
-             jnp.asarray(DRIVING), zeros2, zeros2, jnp.zeros((), dtype))
+    carry = _Carry(initial, controller.init(), zeros2, jnp.zeros((2, 4), dtype),
+                   jnp.zeros(2, bool), jnp.asarray(DRIVING), zeros2, zeros2,
+                   jnp.zeros((), dtype))
     # Strong types, as the scan returns them, so that a chunk's output carry feeds the next
     # chunk without a recompilation.
     return jax.tree_util.tree_map(lambda a: jnp.array(a, dtype=jnp.asarray(a).dtype), carry)
@@ -277,21 +298,21 @@ def _rollout(rover, terrain, controller, initial, steps, dt, goal_x, quadrature,
 def _validate(rover, terrain, controller, initial_state, steps, dt, max_steps):
     """Plain `ValueError`s before anything is traced (tracers pass)."""
     if not isinstance(rover, Rover):
-        raise ValueError(f"rover must be a terrajax.Rover, got {type(rover).__name__}.")
+        raise InputError(f"rover must be a terrajax.Rover, got {type(rover).__name__}.")
     if not isinstance(terrain, Terrain):
-        raise ValueError(f"terrain must be a terrajax.Terrain, got {type(terrain).__name__}.")
+        raise InputError(f"terrain must be a terrajax.Terrain, got {type(terrain).__name__}.")
     if not (hasattr(controller, "init") and hasattr(controller, "step")):
-        raise ValueError("controller must have init() and step(state, measurement) methods, "
+        raise InputError("controller must have init() and step(state, measurement) methods, "
                          "e.g. terrajax.roll_controller().")
     if not isinstance(initial_state, Pose):
-        raise ValueError(f"initial_state must be a terrajax.Pose, got "
+        raise InputError(f"initial_state must be a terrajax.Pose, got "
                          f"{type(initial_state).__name__}.")
     if not isinstance(steps, int) or steps < 1:
-        raise ValueError(f"steps must be a positive integer, got {steps!r}.")
+        raise InputError(f"steps must be a positive integer, got {steps!r}.")
     if not isinstance(dt, jax.core.Tracer) and not float(np.min(dt)) > 0:
-        raise ValueError(f"dt must be a positive time step in seconds, got {dt!r}.")
+        raise InputError(f"dt must be a positive time step in seconds, got {dt!r}.")
     if not isinstance(max_steps, int) or max_steps < 1:
-        raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}.")
+        raise InputError(f"max_steps must be a positive integer, got {max_steps!r}.")
 
 
 def rollout(rover: Rover, terrain: Terrain, controller, initial_state: Pose, steps: int,
@@ -347,10 +368,10 @@ def traverse(rover: Rover, terrains: Terrain, controller, initial_state: Pose, s
     Returns a `Trajectory` with leading shape (batch, steps).
     """
     if not isinstance(terrains, Terrain) or terrains.height.ndim != 3:
-        raise ValueError("terrains must be a batched terrajax.Terrain (leaves with a leading "
+        raise InputError("terrains must be a batched terrajax.Terrain (leaves with a leading "
                          "batch axis), e.g. terrajax.dunes(range(64)).")
     if not isinstance(chunk_steps, int) or chunk_steps < 1:
-        raise ValueError(f"chunk_steps must be a positive integer, got {chunk_steps!r}.")
+        raise InputError(f"chunk_steps must be a positive integer, got {chunk_steps!r}.")
     _validate(rover, jax.tree_util.tree_map(lambda a: a[0], terrains), controller,
               initial_state, steps, dt, max_steps)
     batch = terrains.height.shape[0]
@@ -358,7 +379,7 @@ def traverse(rover: Rover, terrains: Terrain, controller, initial_state: Pose, s
     if group_size is None:
         group_size = 1 if devices[0].platform == "cpu" else batch
     if not isinstance(group_size, int) or group_size < 1:
-        raise ValueError(f"group_size must be a positive integer, got {group_size!r}.")
+        raise InputError(f"group_size must be a positive integer, got {group_size!r}.")
     group_size = min(group_size, batch)
     dt = as_float_array(dt)
     if tol is None:

@@ -24,6 +24,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from ._errors import InputError
 from ._fusion import materialise
 from ._params import Soil, as_float_array
 from ._trig import sincos
@@ -157,7 +158,7 @@ def _objective(face, cos_mu, sin_mu, depth, soil):
     return face.sign * total
 
 
-def _optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
+def optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
     """Resistance P [N/m] at the optimal µ for depths `depth` (shape (m,)) of one face.
 
     `wall`, `surf`, `sign`, `pile` and the soil are scalars shared by the face. A grid search
@@ -245,14 +246,14 @@ def wall_resistance(depth, wall_angle, surface_angle, soil: Soil, *, passive: bo
         hold µ* fixed (envelope theorem).
     """
     if pile and not passive:
-        raise ValueError("pile=True applies to passive resistance only (the bulldozed pile).")
+        raise InputError("pile=True applies to passive resistance only (the bulldozed pile).")
     depth, wall_angle, surface_angle = jnp.broadcast_arrays(
         as_float_array(depth), as_float_array(wall_angle), as_float_array(surface_angle))
     shape = depth.shape
     sign = 1.0 if passive else -1.0
 
     def one(h, w, a):
-        p, _, _ = _optimal_resistance(h[None], w, a, soil, sign, float(pile), n_mu, n_refine)
+        p, _, _ = optimal_resistance(h[None], w, a, soil, sign, float(pile), n_mu, n_refine)
         return p[0]
 
     flat = jax.vmap(one)(depth.ravel(), wall_angle.ravel(), surface_angle.ravel())

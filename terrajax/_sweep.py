@@ -15,7 +15,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ._equilibrium import Equilibrium, _solve_many
+from ._equilibrium import Equilibrium, solve_many
+from ._errors import InputError
 from ._params import Rover, Soil
 from ._quadrature import Quadrature
 from ._wheel import DEFAULT_QUADRATURE
@@ -46,7 +47,7 @@ def _solve_chunk(rover, soil, slope, roll, mass, quadrature, max_steps, tol):
         return eqx.tree_at(lambda r: r.mass, rv, m), so, a, p, 0.0
 
     n = slope.shape[0]
-    return _solve_many(make, (rover, soil), (slope, roll, mass),
+    return solve_many(make, (rover, soil), (slope, roll, mass),
                        jnp.zeros((n, 4), slope.dtype), jnp.zeros(n, bool), quadrature,
                        max_steps, tol)
 
@@ -62,15 +63,15 @@ def solve_conditions(rover: Rover, soil: Soil, slope, roll, mass, *,
     """
     slope, roll, mass = (np.asarray(v, dtype=float).reshape(-1) for v in (slope, roll, mass))
     if not (slope.shape == roll.shape == mass.shape):
-        raise ValueError("slope, roll and mass must have the same number of conditions.")
+        raise InputError("slope, roll and mass must have the same number of conditions.")
     if np.any(mass <= 0) or not np.all(np.isfinite(mass)):
-        raise ValueError("every mass must be a positive number of kilograms.")
+        raise InputError("every mass must be a positive number of kilograms.")
     for name, value in (("slope", slope), ("roll", roll)):
         if not np.all(np.isfinite(value)) or np.any(np.abs(value) >= np.pi / 2):
-            raise ValueError(f"every {name} must be finite and within (-90, 90) degrees.")
+            raise InputError(f"every {name} must be finite and within (-90, 90) degrees.")
     n = slope.size
     if n == 0:
-        raise ValueError("the sweep has no conditions.")
+        raise InputError("the sweep has no conditions.")
     dtype = jnp.result_type(float)
     if tol is None:
         tol = 1e-10 if dtype == jnp.float64 else 1e-5
@@ -115,13 +116,13 @@ def sweep(rover: Rover, soil: Soil, slopes, rolls, masses=None, *,
         A `Sweep` with arrays of shape (n_slopes, n_rolls, n_masses) and result codes.
     """
     if not isinstance(rover, Rover):
-        raise ValueError(f"rover must be a terrajax.Rover, got {type(rover).__name__}.")
+        raise InputError(f"rover must be a terrajax.Rover, got {type(rover).__name__}.")
     slopes = np.atleast_1d(np.asarray(slopes, dtype=float))
     rolls = np.atleast_1d(np.asarray(rolls, dtype=float))
     masses = np.atleast_1d(np.asarray(rover.mass if masses is None else masses, dtype=float))
     for name, v in (("slopes", slopes), ("rolls", rolls), ("masses", masses)):
         if v.ndim != 1:
-            raise ValueError(f"{name} must be a one-dimensional list of values.")
+            raise InputError(f"{name} must be a one-dimensional list of values.")
     a, p, m = np.meshgrid(slopes, rolls, masses, indexing="ij")
     flat = solve_conditions(rover, soil, a.ravel(), p.ravel(), m.ravel(), quadrature=quadrature,
                             max_steps=max_steps, tol=tol, chunk_size=chunk_size,

@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._errors import InputError
 from ._params import Soil, as_float_array
 
 __all__ = ["Terrain", "TerrainSample", "dune", "dunes", "dune_soils"]
@@ -80,26 +81,26 @@ class Terrain(eqx.Module):
         """
         height = np.asarray(height, dtype=float)
         if height.ndim != 2 or min(height.shape) < 3:
-            raise ValueError(f"Terrain height must be a 2-D array (nY, nX) with at least 3 "
+            raise InputError(f"Terrain height must be a 2-D array (nY, nX) with at least 3 "
                              f"nodes each way, got shape {height.shape}.")
         if not np.all(np.isfinite(height)):
-            raise ValueError("Terrain height contains NaN or infinite values.")
+            raise InputError("Terrain height contains NaN or infinite values.")
         spacing = np.asarray(spacing, dtype=float)
         origin = np.asarray(origin, dtype=float)
         if spacing.shape != (2,) or not np.all(spacing > 0):
-            raise ValueError(f"Terrain spacing must be two positive lengths (ΔX, ΔY) in m, "
+            raise InputError(f"Terrain spacing must be two positive lengths (ΔX, ΔY) in m, "
                              f"got {spacing.tolist()}.")
         if origin.shape != (2,) or not np.all(np.isfinite(origin)):
-            raise ValueError(f"Terrain origin must be two finite coordinates (X0, Y0) in m, "
+            raise InputError(f"Terrain origin must be two finite coordinates (X0, Y0) in m, "
                              f"got {origin.tolist()}.")
         if looseness is None:
             looseness = np.zeros_like(height)
         looseness = np.asarray(looseness, dtype=float)
         if looseness.shape != height.shape:
-            raise ValueError(f"Terrain looseness has shape {looseness.shape} but height has "
+            raise InputError(f"Terrain looseness has shape {looseness.shape} but height has "
                              f"{height.shape}; they must match.")
         if not np.all((looseness >= 0) & (looseness <= 1)):
-            raise ValueError("Terrain looseness must lie in [0, 1] (0 firm, 1 loose).")
+            raise InputError("Terrain looseness must lie in [0, 1] (0 firm, 1 loose).")
         default_firm, default_loose = dune_soils()
         soil_firm = default_firm if soil_firm is None else soil_firm
         soil_loose = default_loose if soil_loose is None else soil_loose
@@ -144,9 +145,9 @@ class Terrain(eqx.Module):
 
 def _check_soils(firm, loose):
     if not isinstance(firm, Soil) or not isinstance(loose, Soil):
-        raise ValueError("Terrain soils must be terrajax.Soil objects.")
+        raise InputError("Terrain soils must be terrajax.Soil objects.")
     if np.shape(firm.lam) != np.shape(loose.lam):
-        raise ValueError(f"The firm and loose soils must have λ(s) polynomials of the same "
+        raise InputError(f"The firm and loose soils must have λ(s) polynomials of the same "
                          f"length to be blended, got {np.shape(firm.lam)} and "
                          f"{np.shape(loose.lam)}.")
 
@@ -204,7 +205,7 @@ def dune(seed=0, *, slope_start_deg=(10.0, 15.0), slope_end_deg=(25.0, 32.0),
     The map spans X ∈ [x_start, x_start + length + 1] and Y ∈ `y_range` [m] at `spacing` [m].
     """
     if not 0.0 < loose_fraction < 1.0:
-        raise ValueError(f"dune: loose_fraction must lie strictly between 0 and 1, got "
+        raise InputError(f"dune: loose_fraction must lie strictly between 0 and 1, got "
                          f"{loose_fraction!r}.")
     key = jax.random.key(seed)
     k_start, k_end, k_wave, k_soil = jax.random.split(key, 4)
@@ -235,6 +236,6 @@ def dunes(seeds, **kwargs) -> Terrain:
     """A batch of `dune`s, one per seed (array leaves with a leading axis of len(seeds))."""
     seeds = jnp.asarray(seeds)
     if seeds.ndim != 1 or not jnp.issubdtype(seeds.dtype, jnp.integer):
-        raise ValueError(f"seeds must be a 1-D array of integers, got {seeds!r}.")
+        raise InputError(f"seeds must be a 1-D array of integers, got {seeds!r}.")
     return jax.vmap(lambda s: dune(s, **kwargs))(seeds)
 

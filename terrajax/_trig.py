@@ -6,7 +6,8 @@ evaluates three of them at every quadrature node. `sincos` does the same job wit
 Cody–Waite reduction to |r| ≤ π/4 and Taylor polynomials (truncation below 5e-17), which
 fuse into the surrounding loop: about 1 ns per element for both, agreeing with `jnp.sin` and
 `jnp.cos` to a few ulp (tests/test_contact.py). Derivatives are exact by construction
-(d sin = cos, d cos = −sin, through `jax.custom_jvp`).
+(d sin = cos, d cos = −sin, through `jax.custom_jvp`). The timings are XLA:CPU's of jax
+0.10.2 (`pyproject.toml` bounds jax to the releases measured); the values hold on any.
 """
 
 from __future__ import annotations

@@ -41,6 +41,7 @@ import numpy as np
 import optax
 
 from ._control import combine, roll_controller, yaw_controller
+from ._errors import InputError
 from ._params import Rover
 from ._rollout import ARRIVED, Pose, rollout
 from ._terrain import Terrain
@@ -118,10 +119,10 @@ def tune_gains(rover: Rover, terrains: Terrain, initial: dict, *, steps: int, dt
     """
     start = Pose(0.0, 0.0, 0.0) if start is None else start
     if not isinstance(terrains, Terrain) or terrains.height.ndim != 3:
-        raise ValueError("terrains must be a batched terrajax.Terrain, e.g. dunes(range(8)).")
+        raise InputError("terrains must be a batched terrajax.Terrain, e.g. dunes(range(8)).")
     missing = [n for n in GAIN_NAMES if n not in initial]
     if missing:
-        raise ValueError(f"initial gains lack {', '.join(missing)}.")
+        raise InputError(f"initial gains lack {', '.join(missing)}.")
 
     def loss(u):
         ctrl = gains_controller(_to_gains(u), rover, speed=speed,

@@ -14,10 +14,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._contact import bottom_forces_scalar, contact_geometry, entry_angle, stresses
+from ._errors import InputError
 from ._newton import implicit_root
-from ._params import Soil, Wheel, _concrete, as_float_array
+from ._params import Soil, Wheel, as_float_array, concrete_or_none
 from ._quadrature import Quadrature, map_nodes
-from ._sidewall import VALIDITY_LIMIT, _optimal_resistance, wedge_validity
+from ._sidewall import VALIDITY_LIMIT, optimal_resistance, wedge_validity
 from ._trig import cos
 
 __all__ = ["ContactForces", "contact_forces", "wheel_forces", "bottom_forces",
@@ -61,13 +62,13 @@ def _face_force(soil, wheel, edge_sinkage, wall_angle, surface_angle, sign, quad
     depth = r * (cos_theta - jnp.cos(theta_face)) * jnp.cos(wall_angle)
     depth = jnp.maximum(depth, 0.0)
     pile = jnp.where(sign > 0, 1.0, 0.0)
-    pressure, _, degenerate = _optimal_resistance(depth, wall_angle, surface_angle, soil, sign,
+    pressure, _, degenerate = optimal_resistance(depth, wall_angle, surface_angle, soil, sign,
                                                   pile, quadrature.n_mu, quadrature.n_refine)
     force = jnp.sum(weights * pressure * r * cos_theta)
     return force, degenerate & (edge_sinkage > 0)
 
 
-def _contact_scalar(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope, quadrature):
+def contact_scalar(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope, quadrature):
     bottom, effective_width, plate = bottom_forces_scalar(
         soil, wheel, sinkage, slip, slip_angle, contact_angle, quadrature)
     half_tan = 0.5 * wheel.width * jnp.tan(contact_angle)
@@ -107,11 +108,11 @@ def _contact_scalar(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope
 def _check_state(name, value):
     if isinstance(value, jax.core.Tracer):
         return
-    arr = _concrete(value)
+    arr = concrete_or_none(value)
     if arr is None:
-        raise ValueError(f"{name} must be a number or an array of numbers, got {value!r}.")
+        raise InputError(f"{name} must be a number or an array of numbers, got {value!r}.")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite; got {arr[~np.isfinite(arr)][:3]} among its "
+        raise InputError(f"{name} must be finite; got {arr[~np.isfinite(arr)][:3]} among its "
                          "values.")
 
 
@@ -120,11 +121,11 @@ STATE_NAMES = ("sinkage", "slip", "slip_angle", "contact_angle", "slope")
 
 def _prepare(soil, wheel, state, quadrature, names=STATE_NAMES):
     if not isinstance(soil, Soil):
-        raise ValueError(f"soil must be a terrajax.Soil, got {type(soil).__name__}.")
+        raise InputError(f"soil must be a terrajax.Soil, got {type(soil).__name__}.")
     if not isinstance(wheel, Wheel):
-        raise ValueError(f"wheel must be a terrajax.Wheel, got {type(wheel).__name__}.")
+        raise InputError(f"wheel must be a terrajax.Wheel, got {type(wheel).__name__}.")
     if not isinstance(quadrature, Quadrature):
-        raise ValueError("quadrature must be a terrajax.Quadrature, got "
+        raise InputError("quadrature must be a terrajax.Quadrature, got "
                          f"{type(quadrature).__name__}.")
     for name, value in zip(names, state, strict=False):
         _check_state(name, value)
@@ -133,11 +134,11 @@ def _prepare(soil, wheel, state, quadrature, names=STATE_NAMES):
         shape = jnp.broadcast_shapes(*(a.shape for a in arrays))
     except ValueError:
         shapes = ", ".join(f"{n}{tuple(a.shape)}" for n, a in zip(names, arrays, strict=False))
-        raise ValueError(f"the wheel state arguments do not broadcast together: {shapes}.") \
+        raise InputError(f"the wheel state arguments do not broadcast together: {shapes}.") \
             from None
-    slip_angle = _concrete(state[2])
+    slip_angle = concrete_or_none(state[2])
     if slip_angle is not None and np.any(np.abs(slip_angle) >= np.pi / 2):
-        raise ValueError("slip_angle must lie in (-pi/2, pi/2) rad (a wheel sliding sideways "
+        raise InputError("slip_angle must lie in (-pi/2, pi/2) rad (a wheel sliding sideways "
                          "faster than it rolls forward is outside the model).")
     return [jnp.broadcast_to(a, shape) for a in arrays], shape
 
@@ -165,8 +166,8 @@ def contact_forces(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_
 
 #: Wheel states evaluated together in a batch: larger batches go through `lax.map` in equal
 #: chunks of at most this size, whose temporaries (a few per quadrature node) are reused from
-#: chunk to chunk instead of allocated afresh for the whole batch (1.7x faster on 10,000
-#: states than one vmap over all; 512 and 4096 measured 1.15x slower and the same).
+#: chunk to chunk instead of allocated afresh for the whole batch (the size is measured in
+#: benchmarks/README.md, "Wheel forces").
 _CHUNK = 2048
 
 
@@ -175,7 +176,7 @@ def _contact_batch(soil, wheel, quadrature, *flat_state):
     """The vmapped scalar model over flat state arrays (compiled once per shape and rule)."""
 
     def one(state):
-        return _contact_scalar(soil, wheel, *state, quadrature)
+        return contact_scalar(soil, wheel, *state, quadrature)
 
     size = flat_state[0].shape[0]
     if size <= _CHUNK:
@@ -243,7 +244,7 @@ def stress_field(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_an
     arrays, shape = _prepare(soil, wheel, (sinkage, slip, slip_angle, contact_angle, 0.0),
                              DEFAULT_QUADRATURE)
     if shape != ():
-        raise ValueError("stress_field takes scalar state arguments (one wheel state).")
+        raise InputError("stress_field takes scalar state arguments (one wheel state).")
     sinkage, slip, slip_angle, contact_angle, _ = arrays
     _, _, plate = contact_geometry(soil, wheel, sinkage, slip, contact_angle)
     half = 0.5 * wheel.width
@@ -282,14 +283,14 @@ def _sinkage_batch(soil, wheel, quadrature, top, iterations, load, slip, slip_an
                    contact_angle, slope):
     def one(w, s, b, g, a):
         def vertical_imbalance(h):  # (1,) → (1,) [N]
-            return _contact_scalar(soil, wheel, h[0], s, b, g, a, quadrature).total[2:] - w
+            return contact_scalar(soil, wheel, h[0], s, b, g, a, quadrature).total[2:] - w
 
         def bisect(_, h0):
             # custom_root never differentiates its solve: the gradients are the implicit ones.
             def body(_, bracket):
                 lo, hi = bracket
                 mid = 0.5 * (lo + hi)
-                fz = _contact_scalar(soil, wheel, mid, s, b, g, a, quadrature).total[2]
+                fz = contact_scalar(soil, wheel, mid, s, b, g, a, quadrature).total[2]
                 return jnp.where(fz > w, lo, mid), jnp.where(fz > w, mid, hi)
 
             lo, hi = jax.lax.fori_loop(0, iterations, body,

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from jax.test_util import check_grads
 
@@ -82,34 +82,32 @@ def test_partial_contact_width():
     assert float(f.active_face) >= 0
 
 
-def reference_states(n, seed):
-    rng = np.random.default_rng(seed)
-    states = []
-    while len(states) < n:
-        state = (rng.uniform(0.002, 0.04), rng.uniform(0.0, 0.9), deg(rng.uniform(-30, 30)),
-                 deg(rng.uniform(0, 30)), deg(rng.uniform(0, 30)))
-        states.append(state)
-    return states
-
-
-@pytest.mark.parametrize("name", SOILS)
-def test_against_independent_numpy_reference(name):
+@settings(max_examples=9, deadline=None, derandomize=True)  # expensive: reproducible
+@given(
+    hc=st.floats(0.002, 0.04),
+    slip=st.floats(0.0, 0.9),
+    beta=st.floats(-30.0, 30.0),
+    gamma=st.floats(0.0, 30.0),
+    alpha=st.floats(0.0, 30.0),
+    name=st.sampled_from(sorted(SOILS)),
+)
+def test_against_independent_numpy_reference(hc, slip, beta, gamma, alpha, name):
     """The library at its converged rule equals an independent SciPy quadrature (1e-5 Fz) and
-    the default rule stays within the documented 0.1 % of Fz."""
+    the default rule stays within the documented 0.1 % of Fz, wherever MODEL.md bounds the
+    shear direction's regularisation (s ≥ 0.005 or |β| ≥ 0.5°) and the wall is valid."""
+    assume(slip >= 0.005 or abs(beta) >= 0.5)
     soil = SOILS[name]
     p = ref.soil_dict(soil)
-    for state in reference_states(3, seed=sorted(SOILS).index(name)):
-        hc, s, beta, gamma, alpha = state
-        wall = gamma - alpha if beta < 0 else alpha - gamma
-        surf = -alpha if beta < 0 else alpha
-        if float(wedge_validity(wall, surf, soil.phi, soil.delta)) > tj.VALIDITY_LIMIT:
-            continue
-        expected = ref.wheel_forces(p, 0.1, 0.1, *state)
-        fine = forces(soil, *state, quadrature=tj.Quadrature.reference())
-        default = forces(soil, *state)
-        scale = abs(expected[2])
-        np.testing.assert_allclose(fine, expected, atol=1e-5 * scale, rtol=0)
-        np.testing.assert_allclose(default, expected, atol=1e-3 * scale, rtol=0)
+    state = (hc, slip, deg(beta), deg(gamma), deg(alpha))
+    wall = state[3] - state[4] if state[2] < 0 else state[4] - state[3]
+    surf = -state[4] if state[2] < 0 else state[4]
+    assume(float(wedge_validity(wall, surf, soil.phi, soil.delta)) <= tj.VALIDITY_LIMIT)
+    expected = ref.wheel_forces(p, 0.1, 0.1, *state)
+    fine = forces(soil, *state, quadrature=tj.Quadrature.reference())
+    default = forces(soil, *state)
+    scale = abs(expected[2])
+    np.testing.assert_allclose(fine, expected, atol=1e-5 * scale, rtol=0)
+    np.testing.assert_allclose(default, expected, atol=1e-3 * scale, rtol=0)
 
 
 # The edges of the domain where MODEL.md bounds the shear direction's regularisation:

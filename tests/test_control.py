@@ -31,7 +31,7 @@ def test_roll_outside_dead_band_moves_legs_by_cr_times_error():
     command, state = ctrl.step(ctrl.init(), measure(roll_deg=5.0))
     assert float(command.leg_right) == pytest.approx(0.022, rel=1e-12)
     assert float(command.leg_left) == pytest.approx(-0.022, rel=1e-12)
-    assert float(state[0]) == pytest.approx(0.022, rel=1e-12)
+    assert float(state.leg_right) == pytest.approx(0.022, rel=1e-12)
     # The displacement accumulates: a second step at the same reading adds another 22 mm.
     command, _ = ctrl.step(state, measure(roll_deg=5.0))
     assert float(command.leg_right) == pytest.approx(0.044, rel=1e-12)
@@ -56,15 +56,29 @@ def test_roll_actuator_speed_and_travel_limits():
     ctrl = tj.roll_controller(leg_speed=0.01, leg_travel=0.05)
     command, state = ctrl.step(ctrl.init(), measure(roll_deg=20.0, dt=0.5))
     assert float(command.leg_right) == pytest.approx(0.005)  # 10 mm/s for 0.5 s
-    state = (jnp.asarray(0.048), jnp.asarray(-0.048))
+    state = ctrl.init(0.048, -0.048)
     command, _ = ctrl.step(state, measure(roll_deg=20.0, dt=1.0))
     assert float(command.leg_right) == pytest.approx(0.05)  # clipped at the travel
     assert float(command.leg_left) == pytest.approx(-0.05)
 
 
-def test_ii_b_travel_gives_31_degrees():
-    roll = math.atan(2 * tj.roll_controller().leg_travel / 0.55)
-    assert roll == pytest.approx(31 * DEG, rel=1e-12)
+def test_default_roll_controller_saturates_at_31_degrees_on_ii_b():
+    """Driven against a roll it cannot cancel (40°), Table 5's controller ramps its legs at
+    10 mm/s, stops at the travel, and then tilts El-Dorado-II-B (its tread from Table 4,
+    `Rover.el_dorado_2b`) by the paper's ±31°: the legs' limit and the rover agree."""
+    rover = tj.Rover.el_dorado_2b()
+    ctrl = tj.roll_controller(rover=rover)
+
+    def step(state, _):
+        command, state = ctrl.step(state, measure(roll_deg=40.0, dt=1.0))
+        return state, command.leg_right - command.leg_left
+
+    _, spread = jax.lax.scan(step, ctrl.init(), None, length=30)
+    spread = np.asarray(spread)
+    assert np.allclose(np.diff(spread[:10]), 0.020, atol=1e-12)  # both legs at 10 mm/s
+    assert np.all(np.diff(spread) >= -1e-15) and spread[-1] == spread[-5]  # saturated
+    tilt = math.atan(spread[-1] / float(rover.tread))
+    assert tilt == pytest.approx(31 * DEG, abs=0.01 * DEG)
 
 
 def test_smooth_dead_band_approaches_exact_rule():

@@ -210,14 +210,46 @@ def test_sweep_on_two_forced_host_devices_matches_one_device():
     assert "OK (2, 3, 1)" in out.stdout
 
 
+def test_float32_path_raises_no_warnings():
+    """In float32 (x64 off, as `benchmarks/equilibrium.py` runs it) the batch solve with
+    compaction, the wheel forces and the sinkage for a load raise no warning from JAX,
+    equinox or terrajax (a float64 constant truncated, a scatter of mixed types), and most
+    conditions converge in float32."""
+    script = textwrap.dedent("""
+        import warnings
+        for module in ("jax", "equinox", "terrajax"):
+            warnings.filterwarnings("error", module=module)
+        warnings.filterwarnings("error", category=FutureWarning)
+        import jax, numpy as np
+        jax.config.update("jax_enable_x64", False)
+        import terrajax as tj
+        rover, soil, wheel = tj.Rover.el_dorado_2a(), tj.Soil.toyoura(), tj.Wheel.el_dorado_2a()
+        rng = np.random.default_rng(0)
+        n = 300  # above the compaction threshold
+        cond = (np.radians(rng.uniform(0, 30, n)), np.radians(rng.uniform(-10, 31, n)),
+                rng.uniform(15, 45, n))
+        eq = tj.solve_conditions(rover, soil, *cond, chunk_size=n)
+        assert eq.slip.dtype == np.float32, eq.slip.dtype
+        h = tj.sinkage_for_load(soil, wheel, 60.0, 0.1, 0.0)
+        f = tj.wheel_forces(soil, wheel, h, 0.1, -0.1)
+        assert f.dtype == np.float32 and np.all(np.isfinite(f))
+        print("OK", float(np.mean(eq.converged)))
+    """)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=600, env=dict(os.environ, JAX_PLATFORMS="cpu"))
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert float(out.stdout.split()[-1]) > 0.9, out.stdout
+
+
 def test_coupled_axles_share_slip_and_balance_the_whole_rover():
-    """`_solve_axles` (the traverses' plant): with the same terrain under both axles each
+    """`solve_axles` (the traverses' plant): with the same terrain under both axles each
     axle satisfies Eq. 8 on its own (the single-rover equilibrium); with a loose patch under
     the rear axle the firm front axle pulls more than its half, and every per-axle equation
     and the whole-rover drawbar balance hold."""
     import equinox as eqx
 
-    from terrajax._equilibrium import _solve_axles, residual
+    from terrajax._axles import solve_axles
+    from terrajax._equilibrium import residual
 
     rover = tj.Rover.el_dorado_2b()
     firm = tj.Soil.toyoura()
@@ -229,7 +261,7 @@ def test_coupled_axles_share_slip_and_balance_the_whole_rover():
 
     @jax.jit
     def solve(soil_pair):
-        return _solve_axles(rover, soil_pair, slope * two, roll * two, grade * two,
+        return solve_axles(rover, soil_pair, slope * two, roll * two, grade * two,
                             jnp.zeros((2, 4)), jnp.zeros(2, bool), tj.Quadrature(), 40, 1e-10)
 
     eq = jax.vmap(solve)(soils)

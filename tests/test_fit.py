@@ -37,6 +37,10 @@ def test_fit_recovers_k_and_delta_within_intervals(subset):
     assert result.covariance.shape == (2, 2)
     assert np.allclose(np.diag(result.correlation), 1.0)
     assert 0.3 < result.chi2_per_dof < 3.0
+    # the JSON form carries the same numbers, strictly (no NaN tokens), with the runs
+    payload = json.loads(result.to_json(subset))
+    assert payload["estimate"] == result.estimate and len(payload["runs"]) == len(subset.runs)
+    assert payload["runs"][0]["sigma_slip"] == pytest.approx(float(result.sigma_slip[0]))
 
 
 def test_fit_validation(subset):

@@ -2,7 +2,7 @@
 
 import io
 
-from terrajax.cli import ProgressBar
+from terrajax import ProgressBar
 
 
 def test_progress_into_a_file_writes_a_line_per_tenth():

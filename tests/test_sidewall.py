@@ -6,6 +6,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 from jax.test_util import check_grads
 
 import terrajax as tj
@@ -28,18 +30,14 @@ def coulomb_kp(phi, delta, wall, surf):
         math.cos(wall) ** 2 * math.cos(delta - wall) * (1 - root) ** 2)
 
 
-def random_cases(n, seed):
-    rng = np.random.default_rng(seed)
-    cases = []
-    while len(cases) < n:
-        wall = math.radians(rng.uniform(-30, 30))
-        surf = math.radians(rng.uniform(-25, 25))
-        delta = rng.uniform(0, 2 * PHI / 3)
-        cases.append((wall, surf, delta))
-    return cases
+#: A wall tilt, a surface slope (both within ±30°, ±25°) and a wall friction δ ≤ 2φ/3 [rad].
+wall_cases = st.tuples(st.floats(math.radians(-30), math.radians(30)),
+                       st.floats(math.radians(-25), math.radians(25)),
+                       st.floats(0.0, 2 * PHI / 3))
 
 
-@pytest.mark.parametrize("case", random_cases(60, 0))
+@settings(max_examples=60, deadline=None)
+@given(case=wall_cases)
 def test_active_equals_coulomb(case):
     wall, surf, delta = case
     soil = tj.Soil.toyoura(delta=delta)
@@ -49,7 +47,8 @@ def test_active_equals_coulomb(case):
     assert p == pytest.approx(expected, rel=1e-6)
 
 
-@pytest.mark.parametrize("case", random_cases(60, 1))
+@settings(max_examples=60, deadline=None)
+@given(case=wall_cases)
 def test_passive_equals_coulomb_inside_validity(case):
     wall, surf, delta = case
     soil = tj.Soil.toyoura(delta=delta)
@@ -72,13 +71,13 @@ def printed_passive_factor(mu, wall, surf, phi, delta):
     return c_num / (2 * cp * math.sin(mu - surf) * math.cos(wall)) * braces
 
 
-@pytest.mark.parametrize("case", random_cases(20, 2))
+@settings(max_examples=20, deadline=None)
+@given(case=wall_cases)
 def test_passive_with_pile_equals_printed_factor(case):
     from scipy.optimize import minimize_scalar
 
     wall, surf, delta = case
-    if float(wedge_validity(wall, surf, PHI, delta)) > 0.8:
-        pytest.skip("outside the passive wedge's domain")
+    assume(float(wedge_validity(wall, surf, PHI, delta)) <= 0.8)  # the passive wedge's domain
     hi = min(math.pi / 2 + min(wall, 0), math.pi / 2 - PHI - delta + wall)
     res = minimize_scalar(lambda m: printed_passive_factor(m, wall, surf, PHI, delta),
                           bounds=(surf + 1e-6, hi - 1e-6), method="bounded",

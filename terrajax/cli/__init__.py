@@ -1,0 +1,55 @@
+"""The `terrajax` command line: `forces` (Fig. 11), `sweep` (Fig. 10, 16), `fit`, `traverse`
+(Fig. 23), `optimize roll|gains` and `design`, one module each (`_forces.py`, ...) with its
+`add_parser`, and `_common.py` for what they share.
+
+Degrees at the edges only: every angle flag ends in `_deg` or says "deg" in its help. Errors in
+the arguments or the input files print one line and exit with code 2: the command line's own
+`UsageError` and the library's `terrajax.InputError`; anything else is a bug and keeps its
+traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from terrajax._errors import InputError
+
+from . import _design, _fit, _forces, _optimize, _sweep, _traverse
+from ._common import UsageError
+
+__all__ = ["main", "build_parser"]
+
+
+def build_parser():
+    """The argument parser of every command."""
+    parser = argparse.ArgumentParser(
+        prog="terrajax",
+        description="Differentiable terramechanics of rovers on sandy slopes (Inotsume et al.).")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for command in (_forces, _sweep, _fit, _traverse, _optimize, _design):
+        command.add_parser(sub)
+    return parser
+
+
+def main(argv=None):
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    start = time.perf_counter()
+    try:
+        code = args.func(args)
+    except UsageError as exc:
+        print(f"terrajax {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except InputError as exc:  # the library's validation: one line, as the user's errors
+        print(f"terrajax {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"terrajax {args.command}: interrupted; no partial output was written.",
+              file=sys.stderr)
+        return 130
+    if getattr(args, "verbose", False):
+        print(f"done in {time.perf_counter() - start:.1f} s")
+    return code
+

@@ -1,0 +1,181 @@
+"""`terrajax design`: the sandbox campaign that best pins down the fit, checked by simulation."""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+from terrajax._progress import ProgressBar
+
+from ._common import UsageError, fit_params, read_logs, setup_jax, write_outputs
+
+
+def cmd_design(args):
+    if args.campaigns < 1:
+        raise UsageError("--campaigns must be at least 1.")
+
+    campaign = read_logs(args)
+    setup_jax()
+    import json
+
+    import numpy as np
+
+    import terrajax as tj
+    from terrajax import plots
+    from terrajax._design import RIG_LIMITS
+    from terrajax._io import csv_text
+
+    params = fit_params(args)
+    start = time.perf_counter()
+
+    def fit_progress(label):
+        def progress(it, total, loss):
+            sys.stderr.write(f"\r{label}: iteration {it}/{total}, loss {loss:.4g} "
+                             f"({time.perf_counter() - start:.0f} s)")
+            sys.stderr.flush()
+        return progress
+
+    base = tj.Soil.toyoura()
+    # The replicates' scatter is modelled per condition: a relative run-to-run variation v of
+    # the soil's k and kφ, estimated by the fit from the replicates, scatters each condition's
+    # slip and slip angle by its own sensitivity (correlated within a run), and the fit
+    # weights each run by it. --homoscedastic instead takes one pooled σ (each run's standard
+    # error with the replicates' RMS scatter) for every condition, in the fits and the design.
+    weights = "pooled" if args.homoscedastic else "soil-variation"
+    current = tj.fit(campaign, base, params, starts=2, profile=False, weights=weights,
+                     progress=fit_progress("fit the logs"))
+    sys.stderr.write("\n")
+    keys = sorted({(round(float(m), 6), round(float(a), 8), round(float(p), 8))
+                   for m, a, p in zip(campaign.mass, campaign.slope, campaign.roll, strict=True)})
+    reference = np.array(keys)
+    runs = max(1, round(len(campaign.runs) / len(reference)))
+    se_s = math.sqrt(float(np.mean(campaign.slip_se**2)))
+    se_b = math.sqrt(float(np.mean(campaign.slip_angle_se**2)))
+    if current.soil_variation is not None:
+        variation = current.soil_variation
+        sigma_s, sigma_b = se_s, se_b
+    else:
+        variation = None
+        sigma_s = math.sqrt(se_s**2 + current.sigma_replicate[0] ** 2)
+        sigma_b = math.sqrt(se_b**2 + current.sigma_replicate[1] ** 2)
+    focus = params if args.focus is None else tuple(
+        f.strip() for f in args.focus.split(",") if f.strip())
+    if not set(focus) <= set(params):
+        raise UsageError(f"--focus: {', '.join(focus)} must be among --params.")
+    bar = ProgressBar("design (selection steps)", min_seconds=0.0)
+    design = tj.design_experiment(current.soil, params, reference, sigma_s, sigma_b, runs=runs,
+                                  soil_variation=variation,
+                                  pooled_weights=current.soil_variation is None, focus=focus,
+                                  progress=bar)
+    # Check by simulation: the same generator, fresh noise and soil, both campaigns, fitted
+    # alike, `--campaigns` times each (one campaign's standard error is itself uncertain).
+    degrees = [(float(m), math.degrees(a), math.degrees(p)) for m, a, p in reference]
+    proposed = [(float(m), math.degrees(a), math.degrees(p)) for m, a, p in design.conditions]
+    last = {"label": None}
+
+    def check_progress(label, it, total, loss):
+        if last["label"] not in (None, label):
+            sys.stderr.write("\n")
+        last["label"] = label
+        fit_progress(label)(it, total, loss)
+
+    check = tj.check_design(design, reference, runs, campaigns=args.campaigns, seed=args.seed,
+                            start_soil=base, weights=weights, progress=check_progress)
+    sys.stderr.write("\n")
+    fits = check.fits
+    units = {"k": ("mm", 1e3), "delta": ("deg", 180 / math.pi), "ca": ("Pa", 1.0),
+             "c": ("Pa", 1.0), "phi": ("deg", 180 / math.pi), "kphi": ("", 1.0),
+             "n": ("", 1.0)}
+    print(f"current estimates from {len(campaign.runs)} runs: " + ", ".join(
+        f"{p} = {current.estimate[p] * units.get(p, ('', 1.0))[1]:.4g} "
+        f"{units.get(p, ('', 1.0))[0]}" for p in params))
+    noise = ("" if variation is None else
+             f"; run-to-run soil variation (k, kφ) estimated {100 * variation:.1f} %")
+    print(f"per-run σ: slip {sigma_s:.4f}, slip angle {math.degrees(sigma_b):.3f}°{noise}; "
+          f"criterion: log det of the covariance of {', '.join(focus)}; "
+          f"{len(design.conditions)} distinct conditions, {int(design.runs.sum())} runs "
+          f"(the reference: {len(reference)} × {runs})")
+    print("proposed runs (mass, slope, roll, runs):")
+    for (m, a, p), n in zip(design.conditions, design.runs, strict=True):
+        print(f"  {m:5.1f} kg  {math.degrees(a):5.1f}°  {math.degrees(p):5.1f}°  × {int(n)}")
+    print(f"standard errors: predicted; simulated and fitted over {args.campaigns} campaigns "
+          f"each (mean reported standard error; spread = SD of the estimates)")
+    print(f"{'parameter':10s} {'predicted: ref':>14s} {'design':>9s} {'reported: ref':>14s} "
+          f"{'design':>9s} {'ratio':>6s} {'spread: ref':>12s} {'design':>9s} {'ratio':>6s}")
+    table = {}
+    for p in params:
+        unit, f = units.get(p, ("", 1.0))
+        pr, pd = design.stderr_reference[p] * f, design.stderr_design[p] * f
+        sr, sd = (check.reported[k][p] * f for k in ("reference", "design"))
+        spread = {k: check.spread[k][p] * f for k in fits}
+        true_value = check.truth[p]
+        covered = {k: check.covered[k][p] for k in fits}
+        table[p] = dict(unit=unit, predicted_reference=pr, predicted_design=pd,
+                        simulated_reference=sr, simulated_design=sd, simulated_ratio=sr / sd,
+                        spread_reference=spread["reference"], spread_design=spread["design"],
+                        spread_ratio=spread["reference"] / spread["design"],
+                        truth=true_value * f, campaigns=args.campaigns,
+                        estimates_reference=[ft.estimate[p] * f for ft in fits["reference"]],
+                        estimates_design=[ft.estimate[p] * f for ft in fits["design"]],
+                        covered_reference=int(covered["reference"]),
+                        covered_design=int(covered["design"]))
+        print(f"{p + ' [' + unit + ']':10s} {pr:14.4g} {pd:9.4g} {sr:14.4g} {sd:9.4g} "
+              f"{sr / sd:5.2f}× {spread['reference']:12.4g} {spread['design']:9.4g} "
+              f"{spread['reference'] / spread['design']:5.2f}×")
+    print("95 % intervals covering the generator's truth: " + "; ".join(
+        f"{p} reference {table[p]['covered_reference']}/{args.campaigns}, design "
+        f"{table[p]['covered_design']}/{args.campaigns}" for p in params))
+    out = Path(args.out)
+    fig = plots.design_figure(
+        params, {p: f"[{units.get(p, ('', 1.0))[0]}]" for p in params},
+        {"predicted, reference": {p: table[p]["predicted_reference"] for p in params},
+         "predicted, design": {p: table[p]["predicted_design"] for p in params},
+         "reported, reference": {p: table[p]["simulated_reference"] for p in params},
+         "reported, design": {p: table[p]["simulated_design"] for p in params},
+         "spread, reference": {p: table[p]["spread_reference"] for p in params},
+         "spread, design": {p: table[p]["spread_design"] for p in params}},
+        np.array(degrees), np.array(proposed), design.runs,
+        title=f"{'D' if set(focus) == set(params) else 'Ds'}-optimal sandbox campaign "
+              f"(for {', '.join(focus)}) against the reference grid")
+    payload = {"params": list(params), "current_estimate": current.estimate,
+               "sigma_slip": sigma_s, "sigma_slip_angle_rad": sigma_b,
+               "soil_variation": variation, "focus": list(focus),
+               "rig_limits": RIG_LIMITS,
+               "criterion": f"log det of the predicted covariance of {', '.join(focus)} "
+                            "(D-optimal, Ds with a focus), greedy then Fedorov exchange until "
+                            "no swap improves it",
+               "proposed": [{"mass_kg": c[0], "slope_deg": c[1], "roll_deg": c[2],
+                             "runs": int(n)} for c, n in zip(proposed, design.runs,
+                                                              strict=True)],
+               "stderr": table}
+    write_outputs(out, {
+        "design.csv": csv_text(["mass_kg", "slope_deg", "roll_deg", "runs"],
+                               [[c[0], c[1], c[2], int(n)]
+                                for c, n in zip(proposed, design.runs, strict=True)]),
+        "design.json": json.dumps(payload, indent=2) + "\n", "design.png": fig})
+    return 0
+
+
+def add_parser(sub):
+    """Add this command's parser to the subparsers `sub`."""
+    p = sub.add_parser("design", help="propose the sandbox runs that best pin down the fit",
+                       description="Fits the logs, then proposes a campaign of the same size "
+                                   "(D-optimal within the rig's limits), predicts the standard "
+                                   "errors before and after, and checks them by simulating "
+                                   "both campaigns and fitting them.")
+    p.add_argument("folder", help="folder of sandbox logs, e.g. data/sandbox")
+    p.add_argument("--params", default="k,delta,ca", help="Soil fields to fit (comma list)")
+    p.add_argument("--seed", type=int, default=7, help="first seed of the simulated check")
+    p.add_argument("--campaigns", type=int, default=5,
+                   help="simulated campaigns of each kind in the check (default 5)")
+    p.add_argument("--focus", default=None,
+                   help="parameters whose uncertainty to shrink (Ds-optimal), e.g. delta,ca; "
+                        "default all of --params (D-optimal)")
+    p.add_argument("--homoscedastic", action="store_true",
+                   help="one pooled scatter for every condition instead of the default model "
+                        "of run-to-run soil variation (per condition, s and beta correlated)")
+    p.add_argument("--skip-bad", action="store_true", help="leave malformed logs out")
+    p.add_argument("--out", default="out/design", help="output folder")
+    p.set_defaults(func=cmd_design)

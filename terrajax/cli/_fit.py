@@ -1,0 +1,175 @@
+"""`terrajax fit`: soil parameters from sandbox logs, with intervals and a misfit test."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+from pathlib import Path
+
+from terrajax._progress import ProgressBar
+
+from ._common import (
+    add_rover_soil_flags,
+    fit_params,
+    read_logs,
+    rover_and_soil,
+    setup_jax,
+    write_outputs,
+)
+
+#: Exit code of `terrajax fit` when the fit failed (not converged, or no finite covariance):
+#: fit.json is still written, marked failed, for diagnosis; no verdict says "determined".
+EXIT_FIT_FAILED = 3
+
+
+def fit_failure(result):
+    """Why a fit is not a result (None if it is one): not converged, or no finite covariance."""
+    import numpy as np
+
+    if result.code != "converged":
+        return f"the fit ended with code '{result.code}' after {result.iterations} iterations"
+    if not np.all(np.isfinite(result.covariance)) or not all(
+            v > 0 and math.isfinite(v) for v in result.stderr.values()):
+        return "the covariance is singular or not finite (a parameter the data cannot move)"
+    return None
+
+
+def cmd_fit(args):
+    campaign = read_logs(args)
+    setup_jax()
+    import json
+
+    import numpy as np
+
+    import terrajax as tj
+    from terrajax import plots
+    from terrajax._io import strict_json
+
+    params = fit_params(args)
+    start = time.perf_counter()
+
+    def progress(it, total, loss):
+        elapsed = time.perf_counter() - start
+        sys.stderr.write(f"\rfit: iteration {it}/{total}, loss {loss:.4g} ({elapsed:.0f} s)")
+        sys.stderr.flush()
+
+    bar = ProgressBar("fit: profile intervals, fixed values", min_seconds=0.0)
+
+    def profile_progress(done, planned):
+        if not bar.shown:
+            sys.stderr.write("\n")  # end the descent's line
+        bar(done, planned)
+
+    rover, rover_label, soil, soil_label = rover_and_soil(args, campaign)
+    result = tj.fit(campaign, soil, params, rover=rover, starts=args.starts,
+                    robust=args.robust, weights=args.weights, progress=progress,
+                    profile_progress=profile_progress)
+    if not bar.shown:
+        sys.stderr.write("\n")
+    failed = fit_failure(result)
+    if failed:
+        result = dataclasses.replace(result, verdict={p: "failed" for p in result.params},
+                                     reason={p: failed for p in result.params})
+    units = {"k": ("m", 1.0), "delta": ("deg", 180 / math.pi), "ca": ("Pa", 1.0),
+             "c": ("Pa", 1.0), "phi": ("deg", 180 / math.pi)}
+    print(f"rover: {rover_label}; soil (the start, and every field not fitted): {soil_label}")
+    print(f"{len(campaign.runs)} runs, {len(params)} parameters, {result.code} after "
+          f"{result.iterations} iterations, chi2/dof = {result.chi2_per_dof:.2f} "
+          f"({result.dof} dof, p = {result.p_value:.2g})")
+    if result.soil_variation is not None:
+        print(f"weights: per condition, from a run-to-run soil variation of "
+              f"{100 * result.soil_variation:.1f} % in k and kphi (estimated from the "
+              f"replicates); each run's sigma: slip {np.min(result.sigma_slip):.4f}–"
+              f"{np.max(result.sigma_slip):.4f}, slip angle "
+              f"{math.degrees(np.min(result.sigma_slip_angle)):.3f}–"
+              f"{math.degrees(np.max(result.sigma_slip_angle)):.3f} deg")
+    else:
+        print(f"weights: pooled, one run-to-run scatter for every condition (slip "
+              f"{result.sigma_replicate[0]:.4f}, slip angle "
+              f"{math.degrees(result.sigma_replicate[1]):.3f} deg) with each run's standard "
+              "error")
+    if result.misfit:
+        print(f"MISFIT: chi2/dof = {result.chi2_per_dof:.2f} is improbable for {result.dof} "
+              f"degrees of freedom (p = {result.p_value:.1e} < {tj.MISFIT_P_VALUE:g}): the model "
+              "does not describe these data; intervals are widened by sqrt(chi2/dof) and the "
+              "estimates may be biased.")
+    print(f"{'parameter':14s} {'estimate':>12s} {'std error':>12s} {'95 % profile interval':>24s} "
+          f"{'95 % Wald interval':>24s}  verdict")
+
+    def bracket(lo, hi, f):
+        def one(v):
+            return f"{v * f:.4g}" if math.isfinite(v) else ("-inf" if v < 0 else "inf")
+        return f"[{one(lo)}, {one(hi)}]"
+
+    for p in params:
+        unit, f = units.get(p, ("", 1.0))
+        label = f"{p} [{unit}]" if unit else p
+        print(f"{label:14s} {result.estimate[p] * f:12.5g} {result.stderr[p] * f:12.3g} "
+              f"{bracket(*result.interval95[p], f):>24s} "
+              f"{bracket(*result.wald_interval95[p], f):>24s}  {result.verdict[p]}")
+    for p in params:
+        if result.verdict[p] != "determined":
+            print(f"  {p}: {result.reason[p]}")
+    if result.profile_found_lower_loss:
+        print("  warning: a profile point reached a lower loss than the fit; the fit may have "
+              "stopped short of the minimum (try more --starts).")
+    out = Path(args.out)
+    payload = result.to_dict(campaign)
+    payload["rover"] = {"source": rover_label, "toml": rover.to_toml()}
+    payload["soil"] = {"source": soil_label, "toml": soil.to_toml()}
+    # model curves at the fitted soil, one panel per (slope, mass)
+    keys = sorted({(round(r.mass, 3), round(math.degrees(r.slope), 3)) for r in campaign.runs})
+    rolls = np.linspace(min(math.degrees(r.roll) for r in campaign.runs),
+                        max(math.degrees(r.roll) for r in campaign.runs), 21)
+    cm = np.repeat([k[0] for k in keys], len(rolls))
+    ca = np.radians(np.repeat([k[1] for k in keys], len(rolls)))
+    cr = np.radians(np.tile(rolls, len(keys)))
+    curves = tj.solve_conditions(rover, result.soil, ca, cr, cm, chunk_size=len(cm))
+    panels = []
+    for k, (m, a) in enumerate(keys):
+        sl = slice(k * len(rolls), (k + 1) * len(rolls))
+        here = [i for i, r in enumerate(campaign.runs) if round(r.mass, 3) == m and
+                round(math.degrees(r.slope), 3) == a]
+        runs = [campaign.runs[i] for i in here]
+        # error bars: ±1.96 σ of the fit's weights (measurement and run-to-run scatter)
+        panels.append(dict(
+            slope_deg=a, mass=m, roll_deg=rolls, slip=np.asarray(curves.slip[sl]),
+            slip_angle_deg=np.degrees(np.asarray(curves.slip_angle[sl])),
+            meas_roll_deg=[math.degrees(r.roll) for r in runs],
+            meas_slip=[r.slip for r in runs],
+            meas_slip_err=[1.96 * float(result.sigma_slip[i]) for i in here],
+            meas_slip_angle_deg=[math.degrees(r.slip_angle) for r in runs],
+            meas_slip_angle_err=[1.96 * math.degrees(float(result.sigma_slip_angle[i]))
+                                 for i in here]))
+    est = ", ".join(f"{p} = {result.estimate[p] * units.get(p, ('', 1.0))[1]:.4g} "
+                    f"{units.get(p, ('', 1.0))[0]}".rstrip() for p in params)
+    fig = plots.fig16_slip(panels, title=f"Fitted model ({est}) and measured slip, cf. Fig. 16"
+                                         "; error bars ±1.96 σ of each run's weight")
+    payload["failed"] = failed
+    write_outputs(out, {
+        "fit.json": json.dumps(strict_json(payload), indent=2, allow_nan=False) + "\n",
+        "fit.png": fig})
+    if failed:
+        sys.stderr.write(f"terrajax fit: FAILED: {failed}; fit.json is marked failed (exit "
+                         f"{EXIT_FIT_FAILED}).\n")
+        return EXIT_FIT_FAILED
+    return 0
+
+
+def add_parser(sub):
+    """Add this command's parser to the subparsers `sub`."""
+    p = sub.add_parser("fit", help="fit soil parameters to sandbox logs (slip and slip angle)")
+    p.add_argument("folder", help="folder of sandbox logs (*.csv), e.g. data/sandbox")
+    p.add_argument("--params", default="k,delta,ca", help="Soil fields to fit (comma list)")
+    p.add_argument("--starts", type=int, default=2, help="starting points, batched")
+    p.add_argument("--robust", action="store_true", help="Cauchy loss instead of squares")
+    p.add_argument("--weights", choices=("soil-variation", "pooled"), default="soil-variation",
+                   help="each run's sigma: from the run-to-run soil variation per condition "
+                        "(default) or one pooled replicate scatter for every condition")
+    p.add_argument("--skip-bad", action="store_true",
+                   help="leave malformed logs out (listed) instead of stopping")
+    add_rover_soil_flags(p)
+    p.add_argument("--out", default="out/fit", help="output folder")
+    p.set_defaults(func=cmd_fit)

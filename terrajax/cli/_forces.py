@@ -1,0 +1,62 @@
+"""`terrajax forces`: drawbar pull and side force against slip (Fig. 11)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ._common import UsageError, parse_list, setup_jax, write_outputs
+
+
+def cmd_forces(args):
+    setup_jax()
+    import numpy as np
+
+    import terrajax as tj
+    from terrajax import plots
+    from terrajax._io import csv_text
+
+    slips = np.array(parse_list(args.slips, "slips"))
+    betas_deg = parse_list(args.slip_angles_deg, "slip-angles-deg")
+    if np.any(slips >= 1.0) or np.any(slips < -0.5):
+        raise UsageError("--slips: slip ratios must lie in [-0.5, 1).")
+    if any(abs(b) >= 89 for b in betas_deg):
+        raise UsageError("--slip-angles-deg: slip angles must lie in (-89, 89) degrees.")
+    soil, wheel = tj.Soil.toyoura(), tj.Wheel.el_dorado_2a()
+    s_grid, b_grid = np.meshgrid(slips, np.radians(betas_deg))
+    if args.sinkage_mm is not None:
+        if args.sinkage_mm <= 0:
+            raise UsageError("--sinkage-mm must be positive.")
+        sinkage = np.full_like(s_grid, args.sinkage_mm / 1000.0)
+        condition = f"sinkage {args.sinkage_mm:g} mm"
+    else:
+        if args.load <= 0:
+            raise UsageError("--load must be positive (newtons).")
+        sinkage = np.asarray(tj.sinkage_for_load(soil, wheel, args.load, s_grid, b_grid))
+        condition = f"vertical load {args.load:.1f} N"
+    forces = np.asarray(tj.wheel_forces(soil, wheel, sinkage, s_grid, b_grid))
+    out = Path(args.out)
+    rows = []
+    for i, beta in enumerate(betas_deg):
+        for j, s in enumerate(slips):
+            rows.append([float(s), float(beta), float(sinkage[i, j] * 1000), *map(float,
+                                                                                 forces[i, j])])
+    table = csv_text(["slip", "slip_angle_deg", "sinkage_mm", "fx_N", "fy_N", "fz_N"], rows)
+    fig = plots.fig11_forces(slips, betas_deg, forces[..., 0], forces[..., 1],
+                             title=f"Toyoura sand, El-Dorado-II-A wheel, vertical wheel, "
+                                   f"{condition} (cf. Fig. 11)")
+    write_outputs(out, {"forces.csv": table, "forces.png": fig}, dpi=120)
+    return 0
+
+
+def add_parser(sub):
+    """Add this command's parser to the subparsers `sub`."""
+    p = sub.add_parser("forces", help="drawbar pull and side force against slip (Fig. 11)")
+    p.add_argument("--load", type=float, default=23.8 * 9.81 / 4,
+                   help="vertical load per wheel [N] (default: a quarter of 23.8 kg)")
+    p.add_argument("--sinkage-mm", type=float, default=None,
+                   help="fixed central sinkage [mm] instead of a load")
+    p.add_argument("--slips", default="0:0.9:0.02", help="slip ratios, list or start:stop:step")
+    p.add_argument("--slip-angles-deg", default="0,-5,-10,-15,-20,-30",
+                   help="slip angles [deg], negative = sliding downhill")
+    p.add_argument("--out", default="out/forces", help="output folder")
+    p.set_defaults(func=cmd_forces)

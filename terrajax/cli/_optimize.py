@@ -1,0 +1,210 @@
+"""`terrajax optimize roll` and `terrajax optimize gains`."""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+from terrajax._progress import ProgressBar
+
+from ._common import UsageError, parse_list, setup_jax, write_outputs
+
+
+def cmd_optimize_roll(args):
+    slopes = parse_list(args.slope, "slope")
+    masses = parse_list(args.mass, "mass")
+    if any(not 0 <= a < 60 for a in slopes):
+        raise UsageError("--slope: slopes must lie in [0, 60) degrees.")
+    if any(m <= 0 for m in masses):
+        raise UsageError("--mass: masses must be positive.")
+    setup_jax()
+    import json
+
+    import numpy as np
+
+    import terrajax as tj
+    from terrajax import plots
+    from terrajax._io import csv_text
+
+    rover = tj.Rover.el_dorado_2b() if args.rover == "el_dorado_2b" else tj.Rover.el_dorado_2a()
+    soil = tj.Soil.toyoura()
+    low, high = float(rover.roll_min), float(rover.roll_max)
+    a = np.radians(np.array(slopes))
+    bar = ProgressBar("optimize roll (masses)", min_seconds=0.0)
+    bar(0, len(masses))
+    strategies = {"optimal": {}, "levelled ψh = α": {}, "ψh = 0": {}}
+    rows, report = [], []
+    for k, m in enumerate(masses):
+        opt = tj.optimal_roll(rover, soil, a, m)
+        level = tj.evaluate_roll(rover, soil, a, np.clip(a, low, high), m)
+        flat = tj.evaluate_roll(rover, soil, a, np.clip(0.0, low, high), m)
+        for label, r in (("optimal", opt), ("levelled ψh = α", level), ("ψh = 0", flat)):
+            strategies[label][m] = dict(roll_deg=np.degrees(np.asarray(r.roll)),
+                                        slip=np.asarray(r.slip),
+                                        slip_angle_deg=np.degrees(np.asarray(r.slip_angle)),
+                                        risk=np.asarray(r.risk), cost=np.asarray(r.cost))
+        for i, slope in enumerate(slopes):
+            entry = {"mass_kg": m, "slope_deg": slope}
+            for label, key in (("optimal", "optimal"), ("levelled ψh = α", "levelled"),
+                               ("ψh = 0", "zero_roll")):
+                v = strategies[label][m]
+                entry[key] = {f: float(v[f][i]) for f in ("roll_deg", "slip", "slip_angle_deg",
+                                                           "risk", "cost")}
+            entry["optimal"]["at_bound"] = bool(opt.at_bound[i])
+            entry["optimal"]["converged"] = bool(opt.converged[i])
+            report.append(entry)
+            o, lv = entry["optimal"], entry["levelled"]
+            rows.append([m, slope, o["roll_deg"], o["slip"], o["slip_angle_deg"], o["risk"],
+                         o["cost"], lv["roll_deg"], lv["slip"], lv["slip_angle_deg"],
+                         lv["risk"], lv["cost"], entry["zero_roll"]["slip"],
+                         entry["zero_roll"]["slip_angle_deg"], entry["zero_roll"]["risk"],
+                         entry["zero_roll"]["cost"]])
+        bar(k + 1, len(masses))
+    w = tj.CostWeights()
+    print(f"cost J = (s/{w.slip:g})² + (β/{math.degrees(w.slip_angle):g}°)² + "
+          f"(risk/{w.risk:g})², risk = (Wd − Wu)/(Wd + Wu); {args.rover}, Toyoura sand, "
+          f"roll range [{math.degrees(low):g}°, {math.degrees(high):g}°]")
+    print(f"{'mass':>5s} {'slope':>5s} | {'optimal ψh':>10s} {'s':>7s} {'β':>7s} {'risk':>6s} | "
+          f"{'ψh = α':>7s} {'s':>7s} {'β':>7s} {'risk':>6s} | {'ψh=0: s':>7s} {'β':>7s}")
+    for e in report:
+        o, lv, z = e["optimal"], e["levelled"], e["zero_roll"]
+        bound = "*" if o["at_bound"] else " "
+        print(f"{e['mass_kg']:5.1f} {e['slope_deg']:5.1f} | {o['roll_deg']:9.2f}°{bound} "
+              f"{o['slip']:7.4f} {o['slip_angle_deg']:6.2f}° {o['risk']:6.3f} | "
+              f"{lv['roll_deg']:6.2f}° {lv['slip']:7.4f} {lv['slip_angle_deg']:6.2f}° "
+              f"{lv['risk']:6.3f} | {z['slip']:7.4f} {z['slip_angle_deg']:6.2f}°")
+    print("* at the roll limit")
+    out = Path(args.out)
+    # ψh = 0 slips 10–50× more: it is in the table and the CSV, not on the same axes.
+    shown = {k: v for k, v in strategies.items() if k != "ψh = 0"}
+    fig = plots.optimal_roll_figure(slopes, shown, title=f"Optimal roll against the "
+                                    f"levelled heuristic ψh = α ({args.rover}, Toyoura sand)")
+    table = csv_text(
+        ["mass_kg", "slope_deg", "optimal_roll_deg", "optimal_slip", "optimal_slip_angle_deg",
+         "optimal_risk", "optimal_cost", "levelled_roll_deg", "levelled_slip",
+         "levelled_slip_angle_deg", "levelled_risk", "levelled_cost", "zero_roll_slip",
+         "zero_roll_slip_angle_deg", "zero_roll_risk", "zero_roll_cost"], rows)
+    payload = {"rover": args.rover, "soil": "toyoura",
+               "cost": {"slip_ref": w.slip, "slip_angle_ref_deg": math.degrees(w.slip_angle),
+                        "risk_ref": w.risk},
+               "stopping": "coarse grid (17 points over the roll range), then 30 bisection "
+                           "halvings of dJ/dψh over two grid spacings (bracket < 1e-8 rad)",
+               "conditions": report}
+    write_outputs(out, {"optimize_roll.csv": table,
+                        "optimize_roll.json": json.dumps(payload, indent=2) + "\n",
+                        "optimize_roll.png": fig})
+    return 0
+
+
+def cmd_optimize_gains(args):
+    if args.train < 1 or args.heldout < 1 or args.iterations < 1:
+        raise UsageError("--train, --heldout and --iterations must be at least 1.")
+    setup_jax()
+    import json
+
+    import jax.numpy as jnp
+    import numpy as np
+
+    import terrajax as tj
+    from terrajax import plots
+    from terrajax._control import TABLE5_C_R, TABLE5_K_P, TABLE5_PSI_EPS
+
+    rover = tj.Rover.el_dorado_2b()
+    table5 = dict(psi_d=0.0, c_r=TABLE5_C_R, psi_eps=TABLE5_PSI_EPS, k_p=TABLE5_K_P, k_i=0.0,
+                  k_d=0.0)
+    train_seeds = np.arange(1000, 1000 + args.train)
+    heldout_seeds = np.arange(2000, 2000 + args.heldout)
+    start = time.perf_counter()
+
+    def progress(it, total, loss):
+        sys.stderr.write(f"\rtune gains: iteration {it}/{total}, training loss {loss:.4g} m² "
+                         f"({time.perf_counter() - start:.0f} s)")
+        sys.stderr.flush()
+
+    result = tj.tune_gains(rover, tj.dunes(jnp.asarray(train_seeds)), table5, steps=args.steps,
+                           dt=args.dt, goal_x=args.goal, iterations=args.iterations,
+                           learning_rate=args.learning_rate, progress=progress)
+    sys.stderr.write("\n")
+    heldout = tj.dunes(jnp.asarray(heldout_seeds))
+    pose = tj.Pose(0.0, 0.0, 0.0)
+    deviations, statuses, arrived = {}, {}, {}
+    bar = ProgressBar("held-out traverses (steps)", min_seconds=0.0)
+    for k, (label, gains) in enumerate((("Table 5", table5), ("tuned", result.gains))):
+        def prog(done, total, k=k):
+            bar(k * total + done, 2 * total)
+
+        tr = tj.traverse(rover, heldout, tj.gains_controller(gains, rover), pose, 220,
+                         1.0, goal_x=args.goal, progress=prog)
+        deviations[label] = np.abs(np.asarray(tj.downhill_deviation(tr, pose)))
+        arrived[label] = tr.status_names() == "arrived"
+        names, counts = np.unique(tr.status_names(), return_counts=True)
+        statuses[label] = dict(zip(names.tolist(), counts.tolist(), strict=True))
+    reduction = 1 - deviations["tuned"].mean() / deviations["Table 5"].mean()
+    both = arrived["Table 5"] & arrived["tuned"]
+    reduction_both = (1 - deviations["tuned"][both].mean() / deviations["Table 5"][both].mean()
+                      if both.any() else float("nan"))
+    units = {"psi_d": ("deg", 180 / math.pi), "c_r": ("mm/deg", 1e3 * math.pi / 180),
+             "psi_eps": ("deg", 180 / math.pi), "k_p": ("1/s", 1.0), "k_i": ("1/s²", 1.0),
+             "k_d": ("-", 1.0)}
+    print(f"trained on {args.train} dunes (seeds {train_seeds[0]}..{train_seeds[-1]}), "
+          f"{result.iterations} iterations ({result.stopped}); training loss "
+          f"{result.loss_history[0]:.4g} → {result.best_loss:.4g} m²")
+    print(f"{'gain':8s} {'Table 5':>10s} {'tuned':>10s}  unit")
+    for name in tj.GAIN_NAMES:
+        unit, f = units[name]
+        print(f"{name:8s} {table5[name] * f:10.4g} {result.gains[name] * f:10.4g}  {unit}")
+    print(f"held-out ({args.heldout} dunes, seeds {heldout_seeds[0]}..{heldout_seeds[-1]}, "
+          f"exact dead band): mean |deviation| Table 5 {deviations['Table 5'].mean():.3f} m, "
+          f"tuned {deviations['tuned'].mean():.3f} m: {100 * reduction:.1f} % lower")
+    print(f"  on the {int(both.sum())} dunes where both arrived: "
+          f"{100 * reduction_both:.1f} % lower")
+    for label in deviations:
+        print(f"  {label}: " + ", ".join(f"{s} {c}" for s, c in statuses[label].items()))
+    out = Path(args.out)
+    fig = plots.tuning_figure(result.loss_history, deviations,
+                              title="Roll and yaw gains tuned through batched rollouts")
+    payload = {"train_seeds": train_seeds.tolist(), "heldout_seeds": heldout_seeds.tolist(),
+               "table5": table5, "tuned": result.gains, "loss_history_m2":
+               result.loss_history.tolist(), "iterations": result.iterations,
+               "stopped": result.stopped,
+               "heldout_mean_abs_deviation_m": {k: float(v.mean())
+                                                for k, v in deviations.items()},
+               "heldout_reduction": float(reduction),
+               "heldout_reduction_both_arrived": float(reduction_both),
+               "heldout_both_arrived": int(both.sum()), "heldout_status": statuses,
+               "heldout_abs_deviation_m": {k: v.tolist() for k, v in deviations.items()}}
+    write_outputs(out, {"gains.json": json.dumps(payload, indent=2) + "\n", "gains.png": fig})
+    return 0
+
+
+def add_parser(sub):
+    """Add this command's parser to the subparsers `sub`."""
+    p = sub.add_parser("optimize", help="gradient-based optimisation (optimize roll, "
+                                        "optimize gains)")
+    opt = p.add_subparsers(dest="target", required=True)
+    q = opt.add_parser("roll", help="the roll that minimises slip, sideslip and rollover risk",
+                       description="Minimises J = (s/0.05)^2 + (beta/2deg)^2 + (risk/0.5)^2 "
+                                   "over the rover's roll range, the centre of gravity moving "
+                                   "with the legs, and compares with psi_h = alpha and 0.")
+    q.add_argument("--slope", default="5:30:5", help="slopes [deg] (default 5:30:5)")
+    q.add_argument("--mass", default="35,45", help="rover masses [kg] (default 35,45)")
+    q.add_argument("--rover", default="el_dorado_2b", choices=["el_dorado_2b", "el_dorado_2a"])
+    q.add_argument("--out", default="out/optimize", help="output folder")
+    q.set_defaults(func=cmd_optimize_roll)
+    q = opt.add_parser("gains", help="tune the roll and yaw gains through batched rollouts",
+                       description="Gradient descent (Adam) on the mean squared final "
+                                   "downhill deviation rate plus a traction penalty over "
+                                   "training dunes, then the tuned and Table 5's gains on "
+                                   "held-out dunes.")
+    q.add_argument("--train", type=int, default=8, help="training dunes (default 8)")
+    q.add_argument("--heldout", type=int, default=32, help="held-out dunes (default 32)")
+    q.add_argument("--iterations", type=int, default=20, help="Adam steps at most")
+    q.add_argument("--learning-rate", type=float, default=0.05,
+                   help="Adam's step in the scaled coordinates (default 0.05)")
+    q.add_argument("--steps", type=int, default=220, help="training rollout steps")
+    q.add_argument("--dt", type=float, default=1.0, help="training time step [s]")
+    q.add_argument("--goal", type=float, default=8.0, help="traverse length [m]")
+    q.add_argument("--out", default="out/optimize", help="output folder")
+    q.set_defaults(func=cmd_optimize_gains)

@@ -1,0 +1,96 @@
+"""`terrajax sweep`: equilibrium slip against roll, slope and mass (Fig. 10, 16)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from terrajax._progress import ProgressBar
+
+from ._common import UsageError, parse_list, setup_jax, write_outputs
+
+TABLE2_PANELS = [(23.8, 10.0), (23.8, 15.0), (23.8, 20.0), (33.8, 20.0)]
+
+
+def cmd_sweep(args):
+    setup_jax()
+    import numpy as np
+
+    import terrajax as tj
+    from terrajax import plots
+    from terrajax._io import csv_text
+
+    rolls = parse_list(args.roll, "roll")
+    if args.mass is None and args.slope is None:
+        panels = TABLE2_PANELS
+    else:
+        masses = parse_list(args.mass, "mass") if args.mass else [23.8]
+        slopes = parse_list(args.slope, "slope") if args.slope else [10.0, 15.0, 20.0]
+        panels = [(m, a) for m in masses for a in slopes]
+    for m, a in panels:
+        if m <= 0:
+            raise UsageError(f"--mass: masses must be positive, got {m:g}.")
+        if not 0 <= a < 60:
+            raise UsageError(f"--slope: slopes must lie in [0, 60) degrees, got {a:g}.")
+    if any(abs(r) >= 60 for r in rolls):
+        raise UsageError("--roll: rolls must lie in (-60, 60) degrees.")
+    rover, soil = tj.Rover.el_dorado_2a(), tj.Soil.toyoura()
+    cond_mass = np.repeat([m for m, _ in panels], len(rolls))
+    cond_slope = np.radians(np.repeat([a for _, a in panels], len(rolls)))
+    cond_roll = np.radians(np.tile(rolls, len(panels)))
+    bar = ProgressBar("sweep")
+    eq = tj.solve_conditions(rover, soil, cond_slope, cond_roll, cond_mass,
+                             chunk_size=args.chunk, progress=bar)
+    codes = np.asarray(eq.code)
+    weight = cond_mass * float(soil.gravity)
+    eff = cond_slope - cond_roll
+    lateral_up = np.asarray(eq.load_uphill) * np.sin(eff)
+    lateral_down = np.asarray(eq.load_downhill) * np.sin(eff)
+    rows = []
+    for i in range(len(cond_mass)):
+        rows.append([float(cond_mass[i]), float(np.degrees(cond_slope[i])),
+                     float(np.degrees(cond_roll[i])), float(eq.slip[i]),
+                     float(np.degrees(eq.slip_angle[i])), float(eq.sinkage_uphill[i] * 1e3),
+                     float(eq.sinkage_downhill[i] * 1e3), float(eq.forces_uphill[i, 1]),
+                     float(eq.forces_downhill[i, 1]), float(lateral_up[i]),
+                     float(lateral_down[i]),
+                     float(np.max(np.abs(eq.residual[i]))) if np.all(
+                         np.isfinite(eq.residual[i])) else float("nan"),
+                     tj.RESULT_CODES[int(codes[i])]])
+    out = Path(args.out)
+    table = csv_text(
+        ["mass_kg", "slope_deg", "roll_deg", "slip", "slip_angle_deg", "sinkage_uphill_mm",
+         "sinkage_downhill_mm", "fy_uphill_N", "fy_downhill_N", "lateral_load_uphill_N",
+         "lateral_load_downhill_N", "max_residual_per_weight", "code"], rows)
+    fig_panels, fig10_panels = [], []
+    for k, (m, a) in enumerate(panels):
+        sl = slice(k * len(rolls), (k + 1) * len(rolls))
+        fig_panels.append(dict(slope_deg=a, mass=m, roll_deg=np.array(rolls),
+                               slip=np.asarray(eq.slip[sl]),
+                               slip_angle_deg=np.degrees(np.asarray(eq.slip_angle[sl]))))
+        fig10_panels.append(dict(slope_deg=a, mass=m, roll_deg=np.array(rolls),
+                                 lateral_up=lateral_up[sl], lateral_down=lateral_down[sl],
+                                 fy_up=np.asarray(eq.forces_uphill[sl, 1]),
+                                 fy_down=np.asarray(eq.forces_downhill[sl, 1])))
+    fig16 = plots.fig16_slip(fig_panels, title="El-Dorado-II-A on Toyoura sand: simulated "
+                                              "slip against roll (cf. Fig. 16)")
+    fig10 = plots.fig10_lateral_load(fig10_panels, title="Lateral load per wheel against roll "
+                                                         "(cf. Fig. 10)")
+    names, counts = np.unique(codes, return_counts=True)
+    summary = ", ".join(f"{tj.RESULT_CODES[int(c)]}: {n}"
+                        for c, n in zip(names, counts, strict=True))
+    print(f"{len(codes)} conditions ({summary}); weight {weight[0]:.1f} N for the first")
+    write_outputs(out, {"sweep.csv": table, "sweep_fig16.png": fig16, "sweep_fig10.png": fig10})
+    return 0
+
+
+def add_parser(sub):
+    """Add this command's parser to the subparsers `sub`."""
+    p = sub.add_parser("sweep", help="equilibrium slip against roll, slope and mass (Fig. 10, 16)",
+                       description="With no --mass/--slope it runs Table 2's conditions: 23.8 kg "
+                                   "on 10, 15, 20 deg and 33.8 kg on 20 deg.")
+    p.add_argument("--mass", default=None, help="rover masses [kg], list or start:stop:step")
+    p.add_argument("--slope", default=None, help="slope angles [deg], list or start:stop:step")
+    p.add_argument("--roll", default="0:20:1", help="roll angles [deg] (default 0:20:1)")
+    p.add_argument("--chunk", type=int, default=1024, help="conditions per compiled batch")
+    p.add_argument("--out", default="out/sweep", help="output folder")
+    p.set_defaults(func=cmd_sweep)

@@ -1,0 +1,176 @@
+"""`terrajax traverse`: closed-loop traverses of procedural dunes (Fig. 23)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from terrajax._progress import ProgressBar
+
+from ._common import UsageError, setup_jax, write_outputs
+
+CONTROLLERS = ("none", "roll", "yaw", "roll+yaw")
+PAPER_RATIOS = {"roll": 0.37, "roll+yaw": 0.45}  # §5.3, one run each
+
+
+def cmd_traverse(args):
+    names = [c.strip() for c in args.controller.split(",") if c.strip()]
+    for name in names:
+        if name not in CONTROLLERS:
+            raise UsageError(f"--controller: unknown controller '{name}'; choose from "
+                             f"{', '.join(CONTROLLERS)}.")
+    if not names or len(set(names)) != len(names):
+        raise UsageError("--controller: give each controller once, e.g. none,roll,roll+yaw.")
+    if args.seeds < 1:
+        raise UsageError(f"--seeds: need at least one dune, got {args.seeds}.")
+    if not args.first_seed <= args.plot_seed < args.first_seed + args.seeds:
+        raise UsageError(f"--plot-seed {args.plot_seed} is not among the seeds "
+                         f"{args.first_seed}..{args.first_seed + args.seeds - 1}.")
+    if not args.dt > 0 or args.steps < 1:
+        raise UsageError("--dt must be positive and --steps at least 1.")
+    if not args.goal > 0:
+        raise UsageError(f"--goal: the traverse length must be positive, got {args.goal:g}.")
+    setup_jax()
+    import json
+
+    import jax.numpy as jnp
+    import numpy as np
+
+    import terrajax as tj
+    from terrajax import plots
+    from terrajax._io import csv_text
+
+    rover = tj.Rover.el_dorado_2b()
+    speed = args.speed
+    controllers = tj.table5_controllers(rover, speed)
+    seeds = np.arange(args.first_seed, args.first_seed + args.seeds)
+    terrains = tj.dunes(jnp.asarray(seeds))
+    start = tj.Pose(0.0, 0.0, 0.0)
+    bar = ProgressBar(f"traverse ({args.seeds} dunes × {len(names)} controllers, steps)")
+    results = {}
+    for k, name in enumerate(names):
+        def progress(done, total, k=k):
+            bar(k * total + done, len(names) * total)
+
+        results[name] = tj.traverse(rover, terrains, controllers[name], start, args.steps,
+                                    args.dt, goal_x=args.goal, progress=progress)
+    elapsed = time.perf_counter() - bar.start
+
+    summary, rows = {}, []
+    deviation = {n: np.asarray(tj.downhill_deviation(results[n], start)) for n in names}
+    reference = deviation.get("none")
+    ratios = {}
+    for name in names:
+        tr = results[name]
+        status = tr.status_names()
+        heading = np.degrees(np.asarray(tr.heading))
+        entry = {
+            "deviation_m": {"mean": float(np.mean(deviation[name])),
+                            "std": float(np.std(deviation[name], ddof=1)) if args.seeds > 1
+                            else 0.0,
+                            "median": float(np.median(deviation[name]))},
+            "final_heading_deg_abs_mean": float(np.mean(np.abs(heading[:, -1]))),
+            "heading_deg_rms": float(np.sqrt(np.mean(heading**2))),
+            "status": {s: int(np.sum(status == s)) for s in sorted(set(status))},
+        }
+        if reference is not None and name != "none":
+            ratio = deviation[name] / reference
+            ratios[name] = ratio
+            entry["ratio_to_none"] = {"mean": float(np.mean(ratio)),
+                                      "std": float(np.std(ratio, ddof=1)) if args.seeds > 1
+                                      else 0.0,
+                                      "median": float(np.median(ratio)),
+                                      "of_means": float(np.mean(deviation[name]) /
+                                                        np.mean(reference))}
+            if name in PAPER_RATIOS:
+                entry["paper_ratio"] = PAPER_RATIOS[name]
+        summary[name] = entry
+        for i, seed in enumerate(seeds):
+            rows.append([int(seed), name, str(status[i]), float(deviation[name][i]),
+                         float(tr.x[i, -1]), float(tr.y[i, -1]), float(heading[i, -1]),
+                         float(np.max(np.abs(heading[i]))),
+                         float(ratios[name][i]) if name in ratios else float("nan")])
+
+    print(f"{args.seeds} dunes (seeds {seeds[0]}..{seeds[-1]}), El-Dorado-II-B at "
+          f"{speed * 1e3:.0f} mm/s, {args.goal:g} m, dt = {args.dt:g} s: {elapsed:.1f} s")
+    print(f"{'controller':10s} {'deviation [m]':>18s} {'ratio to none':>20s} {'paper':>6s} "
+          f"{'|yaw| end':>10s}  status")
+    for name in names:
+        e = summary[name]
+        dev = f"{e['deviation_m']['mean']:.3f} ± {e['deviation_m']['std']:.3f}"
+        if "ratio_to_none" in e:
+            r = e["ratio_to_none"]
+            ratio = f"{100 * r['mean']:.1f} ± {100 * r['std']:.1f} %"
+        else:
+            ratio = "-"
+        paper = f"{100 * PAPER_RATIOS[name]:.0f} %" if name in PAPER_RATIOS else "-"
+        counts = ", ".join(f"{s} {c}" for s, c in e["status"].items())
+        print(f"{name:10s} {dev:>18s} {ratio:>20s} {paper:>6s} "
+              f"{e['final_heading_deg_abs_mean']:9.1f}°  {counts}")
+
+    out = Path(args.out)
+    i_plot = int(np.where(seeds == args.plot_seed)[0][0])
+    runs, series_rows = {}, []
+    for name in names:
+        tr = results[name]
+        runs[name] = dict(time=np.asarray(tr.time[i_plot]), x=np.asarray(tr.x[i_plot]),
+                          y=np.asarray(tr.y[i_plot]),
+                          heading_deg=np.degrees(np.asarray(tr.heading[i_plot])),
+                          roll_deg=np.degrees(np.asarray(tr.roll[i_plot])),
+                          slope_deg=np.degrees(np.asarray(tr.slope[i_plot])),
+                          status=str(tr.status_names()[i_plot]))
+        for j in range(args.steps):
+            series_rows.append([name, float(tr.time[i_plot, j]), float(tr.x[i_plot, j]),
+                                float(tr.y[i_plot, j]), float(np.degrees(tr.heading[i_plot, j])),
+                                float(np.degrees(tr.roll[i_plot, j])),
+                                float(np.degrees(tr.slope[i_plot, j])),
+                                float(tr.slip[i_plot, j, 0]), float(tr.slip[i_plot, j, 1]),
+                                float(np.degrees(tr.slip_angle[i_plot, j, 0])),
+                                float(np.degrees(tr.slip_angle[i_plot, j, 1])),
+                                float(tr.legs[i_plot, j, 0] * 1e3),
+                                float(tr.legs[i_plot, j, 1] * 1e3),
+                                tj.STATUS_CODES[int(tr.status[i_plot, j])]])
+    terrain = tj.dune(int(args.plot_seed))
+    (x0, x1), (y0, y1) = terrain.extent
+    terrain_map = dict(x=np.linspace(x0, x1, terrain.height.shape[1]),
+                       y=np.linspace(y0, y1, terrain.height.shape[0]),
+                       height=np.asarray(terrain.height), looseness=np.asarray(terrain.looseness))
+    fig23 = plots.fig23_traverse(runs, terrain_map, title=f"Dune seed {args.plot_seed}: "
+                                 "traverses without and with control (cf. Fig. 23)")
+    fig_sum = plots.traverse_summary({n: deviation[n] for n in names}, ratios, PAPER_RATIOS,
+                                     title=f"{args.seeds} procedural dunes, El-Dorado-II-B")
+    payload = {"seeds": [int(s) for s in seeds], "steps": args.steps, "dt_s": args.dt,
+               "goal_m": args.goal, "speed_m_s": speed, "rover": "el_dorado_2b",
+               "elapsed_s": elapsed, "controllers": summary}
+    runs_table = csv_text(
+        ["seed", "controller", "status", "downhill_deviation_m", "x_end_m", "y_end_m",
+         "heading_end_deg", "max_abs_heading_deg", "ratio_to_none"], rows)
+    series_table = csv_text(
+        ["controller", "time_s", "x_m", "y_m", "heading_deg", "roll_deg", "slope_deg",
+         "slip_front", "slip_rear", "slip_angle_front_deg", "slip_angle_rear_deg",
+         "leg_right_mm", "leg_left_mm", "status"], series_rows)
+    write_outputs(out, {"traverse_runs.csv": runs_table,
+                        f"traverse_seed{args.plot_seed}.csv": series_table,
+                        "traverse.json": json.dumps(payload, indent=2) + "\n",
+                        "traverse_fig23.png": fig23, "traverse_summary.png": fig_sum})
+    return 0
+
+
+def add_parser(sub):
+    """Add this command's parser to the subparsers `sub`."""
+    p = sub.add_parser("traverse", help="closed-loop traverses of procedural dunes (Fig. 23)",
+                       description="El-Dorado-II-B crosses seeded procedural dunes (slope "
+                                   "rising from 10-15 to 25-32 deg, wavy, patchy soil) under "
+                                   "each controller; prints the downhill deviation and its "
+                                   "ratio to the uncontrolled run next to the paper's.")
+    p.add_argument("--controller", default="none,roll,roll+yaw",
+                   help=f"comma list from {', '.join(CONTROLLERS)} (default none,roll,roll+yaw)")
+    p.add_argument("--seeds", type=int, default=64, help="number of dunes (default 64)")
+    p.add_argument("--first-seed", type=int, default=0, help="first dune seed (default 0)")
+    p.add_argument("--plot-seed", type=int, default=0, help="dune drawn in Fig. 23 (default 0)")
+    p.add_argument("--goal", type=float, default=8.0, help="traverse length along X [m]")
+    p.add_argument("--speed", type=float, default=0.05, help="travel speed v0 [m/s]")
+    p.add_argument("--steps", type=int, default=220, help="time steps at most (default 220)")
+    p.add_argument("--dt", type=float, default=1.0, help="time step [s] (default 1)")
+    p.add_argument("--out", default="out/traverse", help="output folder")
+    p.set_defaults(func=cmd_traverse)
