@@ -288,12 +288,14 @@ class DesignCheck(eqx.Module):
 
 
 def check_design(design: Design, reference_conditions, runs, *, campaigns=5, seed=7,
-                 start_soil=None, weights="soil-variation", progress=None) -> DesignCheck:
+                 start_soil=None, rover=None, weights="soil-variation",
+                 progress=None) -> DesignCheck:
     """Check a design by simulation: `campaigns` synthetic campaigns of the reference
     (`reference_conditions` (n, 3) = (mass [kg], slope [rad], roll [rad]), `runs` each) and
     as many of the design, from the generator of `data/sandbox` (`_synthetic`: fresh soil
     variation and noise, seeds `seed`, `seed` + 2, ... for the reference and `seed` + 1, ...
-    for the design), each fitted from `start_soil` (default Toyoura) for `design.params` as
+    for the design) with `rover` (default El-Dorado-II-A), each fitted from `start_soil`
+    (default Toyoura) for `design.params` as
     `fit` does with `weights`. One campaign's standard error is itself uncertain: hence
     several. `progress(label, iteration, total, loss)` follows each fit."""
     import tempfile
@@ -317,13 +319,13 @@ def check_design(design: Design, reference_conditions, runs, *, campaigns=5, see
             ("design", proposed, [int(n) for n in design.runs], 1)):
         for r in range(campaigns):
             with tempfile.TemporaryDirectory() as tmp:
-                simulate_campaign(seed + 2 * r + offset, tmp, conds, counts)
+                simulate_campaign(seed + 2 * r + offset, tmp, conds, counts, rover=rover)
                 simulated = read_campaign(tmp)
             callback = None if progress is None else (
                 lambda it, total, loss, label=label, r=r: progress(
                     f"simulate and fit the {label} ({r + 1}/{campaigns})", it, total, loss))
-            fits[label].append(fit(simulated, start_soil, params, starts=2, profile=False,
-                                   weights=weights, progress=callback))
+            fits[label].append(fit(simulated, start_soil, params, rover=rover, starts=2,
+                                   profile=False, weights=weights, progress=callback))
     reported = {k: {p: float(np.mean([f.stderr[p] for f in v])) for p in params}
                 for k, v in fits.items()}
     spread = {k: {p: float(np.std([f.estimate[p] for f in v], ddof=1)) if campaigns > 1

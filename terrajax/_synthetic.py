@@ -49,15 +49,20 @@ def true_soil():
     return Soil.toyoura(**TRUE)
 
 
-def simulate_campaign(seed, out=None, conditions=None, runs_per_condition=None, truth=None):
+def simulate_campaign(seed, out=None, conditions=None, runs_per_condition=None, truth=None,
+                      rover=None, rover_name="el_dorado_2a",
+                      generator="experiments/make_sandbox.py"):
     """Simulate a campaign: `RUNS` runs (or `runs_per_condition[i]`) of each (mass [kg],
     slope [deg], roll [deg]) in `conditions` (default Table 2), on the soil `truth` (default
-    `true_soil()`). Writes the logs into `out` if given.
+    `true_soil()`), with `rover` (default El-Dorado-II-A; each run's mass replaces its own),
+    which the logs name as `rover_name` (a preset, or a file relative to the log folder), and
+    `generator` the script named in their metadata.
+    Writes the logs into `out` if given.
 
     Returns (logs, true slips, true slip angles [rad]): logs as (file name, text) pairs."""
     rng = np.random.default_rng(seed)
     base = true_soil() if truth is None else truth
-    rover = Rover.el_dorado_2a()
+    rover = Rover.el_dorado_2a() if rover is None else rover
     conditions = conditions or [(m, a, p) for m, a in TABLE2 for p in ROLLS_DEG]
     counts = [RUNS] * len(conditions) if runs_per_condition is None else runs_per_condition
     runs = [(m, a, p, k) for (m, a, p), n in zip(conditions, counts, strict=True)
@@ -74,7 +79,8 @@ def simulate_campaign(seed, out=None, conditions=None, runs_per_condition=None, 
         raise RuntimeError("an equilibrium of the synthetic campaign did not converge")
     logs = []
     for i, (m, a, p, k) in enumerate(runs):
-        text = _log_text(rng, m, a, p, k, float(eq.slip[i]), float(eq.slip_angle[i]), seed)
+        text = _log_text(rng, m, a, p, k, float(eq.slip[i]), float(eq.slip_angle[i]), seed,
+                         float(rover.wheel.radius), rover_name, generator)
         logs.append((f"m{m:g}_a{a:02.0f}_r{p:02.0f}_{k + 1}.csv", text))
     if out is not None:
         out = Path(out)
@@ -84,8 +90,8 @@ def simulate_campaign(seed, out=None, conditions=None, runs_per_condition=None, 
     return logs, np.asarray(eq.slip), np.asarray(eq.slip_angle)
 
 
-def _log_text(rng, mass, slope_deg, roll_deg, run, slip, slip_angle, seed):
-    r = 0.10
+def _log_text(rng, mass, slope_deg, roll_deg, run, slip, slip_angle, seed, r, rover_name,
+              generator):
     t = np.arange(0.0, DURATION_S, 1.0 / RATE_HZ)
     ramp = np.clip(t / 2.0, 0, 1) * np.clip((DURATION_S - 1.0 - t) / 2.0, 0, 1)
     omega = WHEEL_SPEED / r * ramp  # rad/s
@@ -97,9 +103,9 @@ def _log_text(rng, mass, slope_deg, roll_deg, run, slip, slip_angle, seed):
     heading = np.degrees(0.002 * rng.standard_normal(t.size))
     lines = [
         "# terrajax sandbox log v1",
-        "# generator: experiments/make_sandbox.py (synthetic; see data/README.md)",
+        f"# generator: {generator} (synthetic; see data/README.md)",
         f"# seed: {seed}",
-        "# rover: el_dorado_2a",
+        f"# rover: {rover_name}",
         f"# mass_kg: {mass:g}",
         f"# slope_deg: {slope_deg:g}",
         f"# roll_deg: {roll_deg:g}",

@@ -208,3 +208,40 @@ def test_fit_estimates_the_campaigns_soil_variation(tmp_path):
                     profile=False, weights="pooled")
     assert pooled.weights == "pooled" and pooled.soil_variation is None
     assert pooled.estimate["k"] == pytest.approx(result.estimate["k"], rel=0.02)
+
+
+def test_cli_fits_a_second_rover_from_its_toml_and_refuses_the_wrong_rover(tmp_path):
+    """data/second_rover (a made-up rover: 0.13 m wheels, 0.7 m tread, COG off centre;
+    experiments/make_second_rover.py) is fitted with its own rover.toml and the fit's
+    intervals cover the generator's truth; with El-Dorado-II-A it is refused in one line
+    (exit 2, nothing written), and so are its logs without a rover line, whose 0.13 m wheel
+    radius the default rover does not have."""
+    folder = DATA.parent / "second_rover"
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "terrajax.cli", "fit", str(folder),
+                           "--rover", str(folder / "rover.toml"), "--starts", "1",
+                           "--out", str(out)], capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    payload = json.loads((out / "fit.json").read_text())
+    assert payload["code"] == "converged" and not payload["misfit"]
+    for p in ("k", "delta", "ca"):
+        lo, hi = payload["interval95"][p]
+        assert lo <= TRUE[p] <= (math.inf if hi is None else hi), (p, payload["estimate"][p])
+    assert "radius_m = 0.13" in payload["rover"]["toml"]
+
+    wrong = subprocess.run([sys.executable, "-m", "terrajax.cli", "fit", str(folder),
+                            "--rover", "el_dorado_2a", "--out", str(tmp_path / "wrong")],
+                           capture_output=True, text=True, timeout=300)
+    assert wrong.returncode == 2
+    assert len(wrong.stderr.strip().splitlines()) == 1
+    assert "0.13 against 0.1" in wrong.stderr and not (tmp_path / "wrong").exists()
+
+    unnamed = tmp_path / "unnamed"
+    unnamed.mkdir()
+    for f in sorted(folder.glob("m42_a10_*.csv")):
+        (unnamed / f.name).write_text(f.read_text().replace("# rover: rover.toml\n", ""))
+    proc = subprocess.run([sys.executable, "-m", "terrajax.cli", "fit", str(unnamed),
+                           "--out", str(tmp_path / "unnamed_out")], capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 2
+    assert "wheel_radius_m = 0.13 m" in proc.stderr and "0.1 m wheels" in proc.stderr

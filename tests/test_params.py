@@ -70,3 +70,78 @@ def test_soil_is_a_pytree_that_traces_without_validation():
 def test_quadrature_validation():
     with pytest.raises(ValueError, match="Quadrature.n_y"):
         tj.Quadrature(n_y=1)
+
+
+# --- rovers and soils as TOML files -------------------------------------------------------
+
+DATA = __import__("pathlib").Path(__file__).parents[1] / "data"
+
+
+def _same(a, b):
+    import numpy as np
+
+    leaves_a, leaves_b = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
+    return len(leaves_a) == len(leaves_b) and all(
+        np.array_equal(x, y) for x, y in zip(leaves_a, leaves_b, strict=True))
+
+
+@pytest.mark.parametrize("kind, name", [("rover", n) for n in ("el_dorado_2a", "el_dorado_2b")]
+                         + [("soil", n) for n in ("toyoura", "cohesive_sand",
+                                                   "regolith_simulant")])
+def test_toml_round_trip_of_every_preset_and_the_shipped_files(kind, name, tmp_path):
+    """`from_toml(to_toml(x))` gives back exactly x for every preset, and data/rovers,
+    data/soils hold the presets written out."""
+    from terrajax._toml import ROVER_PRESETS, SOIL_PRESETS
+
+    cls, presets = (tj.Rover, ROVER_PRESETS) if kind == "rover" else (tj.Soil, SOIL_PRESETS)
+    value = presets[name]()
+    path = tmp_path / f"{name}.toml"
+    value.to_toml(path, name=name)
+    assert _same(cls.from_toml(path), value)
+    assert _same(cls.from_toml(DATA / f"{kind}s" / f"{name}.toml"), value)
+
+
+def test_toml_accepts_other_units_and_keeps_the_values(tmp_path):
+    path = tmp_path / "rover.toml"
+    path.write_text("mass_kg = 30\nlu_mm = 275\nld_mm = 275\nlh_mm = 187\ntread_mm = 550\n"
+                    "wheelbase_m = 0.6\nroll_min_deg = 0\nroll_max_deg = 20\n"
+                    "[wheel]\nradius_mm = 100\nwidth_m = 0.1\n")
+    rover = tj.Rover.from_toml(path)
+    assert float(rover.tread) == pytest.approx(0.55, rel=1e-15)
+    assert float(rover.roll_max) == pytest.approx(math.radians(20), rel=1e-15)
+    assert float(rover.wheel.radius) == pytest.approx(0.1, rel=1e-15)
+
+
+@pytest.mark.parametrize("change, words", [
+    (("tread_m = 0.55\n", ""), "missing key 'tread_m' (the tread)"),
+    (("mass_kg = 23.8\n", "mass_kg = 23.8\ncolour = 3\n"), "unknown key 'colour'"),
+    (("mass_kg = 23.8\n", "mass_lb = 52.5\n"), "wrong unit for the rover's mass: use one of "
+                                               "mass_kg"),
+    (("radius_m = 0.1\n", "radius_m = -0.1\n"), "Wheel.radius = -0.1 m is outside"),
+    (("lh_m = 0.187\n", 'lh_m = "high"\n'), "key 'lh_m' must be a number, got 'high'"),
+    (("tread_m = 0.55\n", "tread_m = = 0.55\n"), "not valid TOML"),
+])
+def test_malformed_rover_files_give_one_clear_line_and_exit_2(change, words, tmp_path,
+                                                            capsys, monkeypatch):
+    """Each malformed file: an InputError naming the file and the key, and from the command
+    line (its `main`, in this process) one line on stderr, exit code 2, nothing written."""
+    from terrajax.cli import main
+
+    monkeypatch.setenv("TERRAJAX_CACHE_DIR", "")  # no persistent cache from this process
+    text = tj.Rover.el_dorado_2a().to_toml()
+    text = "\n".join(line.split("  #")[0] for line in text.splitlines()) + "\n"
+    old, new = change
+    assert old in text
+    path = tmp_path / "bad.toml"
+    path.write_text(text.replace(old, new))
+    with pytest.raises(tj.InputError, match=str(path)) as info:
+        tj.Rover.from_toml(path)
+    assert words in str(info.value)
+    out = tmp_path / "out"
+    capsys.readouterr()
+    code = main(["sweep", "--roll", "0", "--rover", str(path), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0] and str(path) in lines[0], err
+    assert not out.exists()

@@ -102,6 +102,17 @@ def add_rover_soil_flags(parser, rover_default="el_dorado_2a", soil=True):
                                  "(default: the logs' soil:, else toyoura)")
 
 
+#: How the presets are named in tables and figures.
+_TITLES = {"el_dorado_2a": "El-Dorado-II-A", "el_dorado_2b": "El-Dorado-II-B",
+           "toyoura": "Toyoura sand", "cohesive_sand": "cohesive sand",
+           "regolith_simulant": "regolith simulant"}
+
+
+def _title(spec):
+    """A preset's name for people, or the file's name."""
+    return _TITLES.get(spec, str(spec))
+
+
 def _metadata_spec(value):
     """A log's `rover:`/`soil:` value without a trailing remark in parentheses."""
     if value is None:
@@ -144,10 +155,10 @@ def rover_and_soil(args, campaign=None, rover_default="el_dorado_2a", soil=True)
     chosen = {}
     for kind in kinds:
         flag = getattr(args, kind, None)
-        value, label = None, None
+        value, label, source = None, None, None
         if flag is not None:
             try:
-                value, label = loaders[kind](flag), f"--{kind} {flag}"
+                value, label, source = loaders[kind](flag), _title(flag), f"--{kind} {flag}"
             except InputError as exc:
                 raise UsageError(f"--{kind}: {exc}") from None
         for run in () if campaign is None else campaign.runs:
@@ -159,22 +170,23 @@ def rover_and_soil(args, campaign=None, rover_default="el_dorado_2a", soil=True)
             except InputError as exc:
                 raise UsageError(f"{run.path}: {kind}: {exc}") from None
             if value is None:
-                value, label = named, f"{spec} (named by the logs)"
+                value, label, source = named, _title(spec), f"{run.path}"
                 continue
             differs = _difference(named, value, mass=False)
             if differs is not None:
                 raise UsageError(f"{run.path}: the log's {kind} '{spec}' is not the {kind} "
-                                 f"of {label}: {differs}.")
+                                 f"of {source}: {differs}.")
         if value is None:
-            value, label = loaders[kind](defaults[kind]), defaults[kind]
-        chosen[kind] = (value, label)
-    rover, rover_label = chosen["rover"]
+            value, label = loaders[kind](defaults[kind]), _title(defaults[kind])
+            source = "the default"
+        chosen[kind] = (value, label, source)
+    rover, rover_label, rover_source = chosen["rover"]
     radius = float(rover.wheel.radius)
     for run in () if campaign is None else campaign.runs:
         if abs(run.wheel_radius - radius) > 1e-6 * radius:
             raise UsageError(f"{run.path}: wheel_radius_m = {run.wheel_radius:g} m, but the "
-                             f"rover ({rover_label}) has {radius:g} m wheels; name the rover "
-                             "with --rover or the logs' rover: line.")
+                             f"rover {rover_label} ({rover_source}) has {radius:g} m wheels; "
+                             "name the rover with --rover or the logs' rover: line.")
     if not soil:
         return rover, rover_label
     return rover, rover_label, chosen["soil"][0], chosen["soil"][1]

@@ -9,7 +9,15 @@ from pathlib import Path
 
 from terrajax._progress import ProgressBar
 
-from ._common import UsageError, fit_params, read_logs, setup_jax, write_outputs
+from ._common import (
+    UsageError,
+    add_rover_soil_flags,
+    fit_params,
+    read_logs,
+    rover_and_soil,
+    setup_jax,
+    write_outputs,
+)
 
 
 def cmd_design(args):
@@ -37,14 +45,15 @@ def cmd_design(args):
             sys.stderr.flush()
         return progress
 
-    base = tj.Soil.toyoura()
+    rover, rover_label, base, soil_label = rover_and_soil(args, campaign)
     # The replicates' scatter is modelled per condition: a relative run-to-run variation v of
     # the soil's k and kφ, estimated by the fit from the replicates, scatters each condition's
     # slip and slip angle by its own sensitivity (correlated within a run), and the fit
     # weights each run by it. --homoscedastic instead takes one pooled σ (each run's standard
     # error with the replicates' RMS scatter) for every condition, in the fits and the design.
     weights = "pooled" if args.homoscedastic else "soil-variation"
-    current = tj.fit(campaign, base, params, starts=2, profile=False, weights=weights,
+    current = tj.fit(campaign, base, params, rover=rover, starts=2, profile=False,
+                     weights=weights,
                      progress=fit_progress("fit the logs"))
     sys.stderr.write("\n")
     keys = sorted({(round(float(m), 6), round(float(a), 8), round(float(p), 8))
@@ -65,7 +74,8 @@ def cmd_design(args):
     if not set(focus) <= set(params):
         raise UsageError(f"--focus: {', '.join(focus)} must be among --params.")
     bar = ProgressBar("design (selection steps)", min_seconds=0.0)
-    design = tj.design_experiment(current.soil, params, reference, sigma_s, sigma_b, runs=runs,
+    design = tj.design_experiment(current.soil, params, reference, sigma_s, sigma_b,
+                                  rover=rover, runs=runs,
                                   soil_variation=variation,
                                   pooled_weights=current.soil_variation is None, focus=focus,
                                   progress=bar)
@@ -82,7 +92,8 @@ def cmd_design(args):
         fit_progress(label)(it, total, loss)
 
     check = tj.check_design(design, reference, runs, campaigns=args.campaigns, seed=args.seed,
-                            start_soil=base, weights=weights, progress=check_progress)
+                            start_soil=base, rover=rover, weights=weights,
+                            progress=check_progress)
     sys.stderr.write("\n")
     fits = check.fits
     units = {"k": ("mm", 1e3), "delta": ("deg", 180 / math.pi), "ca": ("Pa", 1.0),
@@ -177,5 +188,6 @@ def add_parser(sub):
                    help="one pooled scatter for every condition instead of the default model "
                         "of run-to-run soil variation (per condition, s and beta correlated)")
     p.add_argument("--skip-bad", action="store_true", help="leave malformed logs out")
+    add_rover_soil_flags(p)
     p.add_argument("--out", default="out/design", help="output folder")
     p.set_defaults(func=cmd_design)

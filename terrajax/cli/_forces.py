@@ -4,7 +4,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ._common import UsageError, parse_list, setup_jax, write_outputs
+from ._common import (
+    UsageError,
+    add_rover_soil_flags,
+    parse_list,
+    rover_and_soil,
+    setup_jax,
+    write_outputs,
+)
 
 
 def cmd_forces(args):
@@ -21,7 +28,8 @@ def cmd_forces(args):
         raise UsageError("--slips: slip ratios must lie in [-0.5, 1).")
     if any(abs(b) >= 89 for b in betas_deg):
         raise UsageError("--slip-angles-deg: slip angles must lie in (-89, 89) degrees.")
-    soil, wheel = tj.Soil.toyoura(), tj.Wheel.el_dorado_2a()
+    rover, rover_label, soil, soil_label = rover_and_soil(args)
+    wheel = rover.wheel
     s_grid, b_grid = np.meshgrid(slips, np.radians(betas_deg))
     if args.sinkage_mm is not None:
         if args.sinkage_mm <= 0:
@@ -42,7 +50,7 @@ def cmd_forces(args):
                                                                                  forces[i, j])])
     table = csv_text(["slip", "slip_angle_deg", "sinkage_mm", "fx_N", "fy_N", "fz_N"], rows)
     fig = plots.fig11_forces(slips, betas_deg, forces[..., 0], forces[..., 1],
-                             title=f"Toyoura sand, El-Dorado-II-A wheel, vertical wheel, "
+                             title=f"{soil_label}, {rover_label} wheel, vertical wheel, "
                                    f"{condition} (cf. Fig. 11)")
     write_outputs(out, {"forces.csv": table, "forces.png": fig}, dpi=120)
     return 0
@@ -58,5 +66,6 @@ def add_parser(sub):
     p.add_argument("--slips", default="0:0.9:0.02", help="slip ratios, list or start:stop:step")
     p.add_argument("--slip-angles-deg", default="0,-5,-10,-15,-20,-30",
                    help="slip angles [deg], negative = sliding downhill")
+    add_rover_soil_flags(p)
     p.add_argument("--out", default="out/forces", help="output folder")
     p.set_defaults(func=cmd_forces)

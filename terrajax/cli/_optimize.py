@@ -9,7 +9,14 @@ from pathlib import Path
 
 from terrajax._progress import ProgressBar
 
-from ._common import UsageError, parse_list, setup_jax, write_outputs
+from ._common import (
+    UsageError,
+    add_rover_soil_flags,
+    parse_list,
+    rover_and_soil,
+    setup_jax,
+    write_outputs,
+)
 
 
 def cmd_optimize_roll(args):
@@ -28,8 +35,7 @@ def cmd_optimize_roll(args):
     from terrajax import plots
     from terrajax._io import csv_text
 
-    rover = tj.Rover.el_dorado_2b() if args.rover == "el_dorado_2b" else tj.Rover.el_dorado_2a()
-    soil = tj.Soil.toyoura()
+    rover, rover_label, soil, soil_label = rover_and_soil(args, rover_default="el_dorado_2b")
     low, high = float(rover.roll_min), float(rover.roll_max)
     a = np.radians(np.array(slopes))
     bar = ProgressBar("optimize roll (masses)", min_seconds=0.0)
@@ -64,7 +70,7 @@ def cmd_optimize_roll(args):
         bar(k + 1, len(masses))
     w = tj.CostWeights()
     print(f"cost J = (s/{w.slip:g})² + (β/{math.degrees(w.slip_angle):g}°)² + "
-          f"(risk/{w.risk:g})², risk = (Wd − Wu)/(Wd + Wu); {args.rover}, Toyoura sand, "
+          f"(risk/{w.risk:g})², risk = (Wd − Wu)/(Wd + Wu); {rover_label}, {soil_label}, "
           f"roll range [{math.degrees(low):g}°, {math.degrees(high):g}°]")
     print(f"{'mass':>5s} {'slope':>5s} | {'optimal ψh':>10s} {'s':>7s} {'β':>7s} {'risk':>6s} | "
           f"{'ψh = α':>7s} {'s':>7s} {'β':>7s} {'risk':>6s} | {'ψh=0: s':>7s} {'β':>7s}")
@@ -80,13 +86,13 @@ def cmd_optimize_roll(args):
     # ψh = 0 slips 10–50× more: it is in the table and the CSV, not on the same axes.
     shown = {k: v for k, v in strategies.items() if k != "ψh = 0"}
     fig = plots.optimal_roll_figure(slopes, shown, title=f"Optimal roll against the "
-                                    f"levelled heuristic ψh = α ({args.rover}, Toyoura sand)")
+                                    f"levelled heuristic ψh = α ({rover_label}, {soil_label})")
     table = csv_text(
         ["mass_kg", "slope_deg", "optimal_roll_deg", "optimal_slip", "optimal_slip_angle_deg",
          "optimal_risk", "optimal_cost", "levelled_roll_deg", "levelled_slip",
          "levelled_slip_angle_deg", "levelled_risk", "levelled_cost", "zero_roll_slip",
          "zero_roll_slip_angle_deg", "zero_roll_risk", "zero_roll_cost"], rows)
-    payload = {"rover": args.rover, "soil": "toyoura",
+    payload = {"rover": rover_label, "soil": soil_label,
                "cost": {"slip_ref": w.slip, "slip_angle_ref_deg": math.degrees(w.slip_angle),
                         "risk_ref": w.risk},
                "stopping": "coarse grid (17 points over the roll range), then 30 bisection "
@@ -111,7 +117,7 @@ def cmd_optimize_gains(args):
     from terrajax import plots
     from terrajax._control import TABLE5_C_R, TABLE5_K_P, TABLE5_PSI_EPS
 
-    rover = tj.Rover.el_dorado_2b()
+    rover, rover_label = rover_and_soil(args, rover_default="el_dorado_2b", soil=False)
     table5 = dict(psi_d=0.0, c_r=TABLE5_C_R, psi_eps=TABLE5_PSI_EPS, k_p=TABLE5_K_P, k_i=0.0,
                   k_d=0.0)
     train_seeds = np.arange(1000, 1000 + args.train)
@@ -190,7 +196,7 @@ def add_parser(sub):
                                    "with the legs, and compares with psi_h = alpha and 0.")
     q.add_argument("--slope", default="5:30:5", help="slopes [deg] (default 5:30:5)")
     q.add_argument("--mass", default="35,45", help="rover masses [kg] (default 35,45)")
-    q.add_argument("--rover", default="el_dorado_2b", choices=["el_dorado_2b", "el_dorado_2a"])
+    add_rover_soil_flags(q, rover_default="el_dorado_2b")
     q.add_argument("--out", default="out/optimize", help="output folder")
     q.set_defaults(func=cmd_optimize_roll)
     q = opt.add_parser("gains", help="tune the roll and yaw gains through batched rollouts",
@@ -206,5 +212,6 @@ def add_parser(sub):
     q.add_argument("--steps", type=int, default=220, help="training rollout steps")
     q.add_argument("--dt", type=float, default=1.0, help="training time step [s]")
     q.add_argument("--goal", type=float, default=8.0, help="traverse length [m]")
+    add_rover_soil_flags(q, rover_default="el_dorado_2b", soil=False)
     q.add_argument("--out", default="out/optimize", help="output folder")
     q.set_defaults(func=cmd_optimize_gains)

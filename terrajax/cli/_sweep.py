@@ -6,7 +6,14 @@ from pathlib import Path
 
 from terrajax._progress import ProgressBar
 
-from ._common import UsageError, parse_list, setup_jax, write_outputs
+from ._common import (
+    UsageError,
+    add_rover_soil_flags,
+    parse_list,
+    rover_and_soil,
+    setup_jax,
+    write_outputs,
+)
 
 TABLE2_PANELS = [(23.8, 10.0), (23.8, 15.0), (23.8, 20.0), (33.8, 20.0)]
 
@@ -33,7 +40,7 @@ def cmd_sweep(args):
             raise UsageError(f"--slope: slopes must lie in [0, 60) degrees, got {a:g}.")
     if any(abs(r) >= 60 for r in rolls):
         raise UsageError("--roll: rolls must lie in (-60, 60) degrees.")
-    rover, soil = tj.Rover.el_dorado_2a(), tj.Soil.toyoura()
+    rover, rover_label, soil, soil_label = rover_and_soil(args)
     cond_mass = np.repeat([m for m, _ in panels], len(rolls))
     cond_slope = np.radians(np.repeat([a for _, a in panels], len(rolls)))
     cond_roll = np.radians(np.tile(rolls, len(panels)))
@@ -71,7 +78,7 @@ def cmd_sweep(args):
                                  lateral_up=lateral_up[sl], lateral_down=lateral_down[sl],
                                  fy_up=np.asarray(eq.forces_uphill[sl, 1]),
                                  fy_down=np.asarray(eq.forces_downhill[sl, 1])))
-    fig16 = plots.fig16_slip(fig_panels, title="El-Dorado-II-A on Toyoura sand: simulated "
+    fig16 = plots.fig16_slip(fig_panels, title=f"{rover_label} on {soil_label}: simulated "
                                               "slip against roll (cf. Fig. 16)")
     fig10 = plots.fig10_lateral_load(fig10_panels, title="Lateral load per wheel against roll "
                                                          "(cf. Fig. 10)")
@@ -92,5 +99,6 @@ def add_parser(sub):
     p.add_argument("--slope", default=None, help="slope angles [deg], list or start:stop:step")
     p.add_argument("--roll", default="0:20:1", help="roll angles [deg] (default 0:20:1)")
     p.add_argument("--chunk", type=int, default=1024, help="conditions per compiled batch")
+    add_rover_soil_flags(p)
     p.add_argument("--out", default="out/sweep", help="output folder")
     p.set_defaults(func=cmd_sweep)

@@ -7,7 +7,13 @@ from pathlib import Path
 
 from terrajax._progress import ProgressBar
 
-from ._common import UsageError, setup_jax, write_outputs
+from ._common import (
+    UsageError,
+    add_rover_soil_flags,
+    rover_and_soil,
+    setup_jax,
+    write_outputs,
+)
 
 CONTROLLERS = ("none", "roll", "yaw", "roll+yaw")
 PAPER_RATIOS = {"roll": 0.37, "roll+yaw": 0.45}  # §5.3, one run each
@@ -40,7 +46,7 @@ def cmd_traverse(args):
     from terrajax import plots
     from terrajax._io import csv_text
 
-    rover = tj.Rover.el_dorado_2b()
+    rover, rover_label = rover_and_soil(args, rover_default="el_dorado_2b", soil=False)
     speed = args.speed
     controllers = tj.table5_controllers(rover, speed)
     seeds = np.arange(args.first_seed, args.first_seed + args.seeds)
@@ -91,7 +97,7 @@ def cmd_traverse(args):
                          float(np.max(np.abs(heading[i]))),
                          float(ratios[name][i]) if name in ratios else float("nan")])
 
-    print(f"{args.seeds} dunes (seeds {seeds[0]}..{seeds[-1]}), El-Dorado-II-B at "
+    print(f"{args.seeds} dunes (seeds {seeds[0]}..{seeds[-1]}), {rover_label} at "
           f"{speed * 1e3:.0f} mm/s, {args.goal:g} m, dt = {args.dt:g} s: {elapsed:.1f} s")
     print(f"{'controller':10s} {'deviation [m]':>18s} {'ratio to none':>20s} {'paper':>6s} "
           f"{'|yaw| end':>10s}  status")
@@ -138,9 +144,9 @@ def cmd_traverse(args):
     fig23 = plots.fig23_traverse(runs, terrain_map, title=f"Dune seed {args.plot_seed}: "
                                  "traverses without and with control (cf. Fig. 23)")
     fig_sum = plots.traverse_summary({n: deviation[n] for n in names}, ratios, PAPER_RATIOS,
-                                     title=f"{args.seeds} procedural dunes, El-Dorado-II-B")
+                                     title=f"{args.seeds} procedural dunes, {rover_label}")
     payload = {"seeds": [int(s) for s in seeds], "steps": args.steps, "dt_s": args.dt,
-               "goal_m": args.goal, "speed_m_s": speed, "rover": "el_dorado_2b",
+               "goal_m": args.goal, "speed_m_s": speed, "rover": rover_label,
                "elapsed_s": elapsed, "controllers": summary}
     runs_table = csv_text(
         ["seed", "controller", "status", "downhill_deviation_m", "x_end_m", "y_end_m",
@@ -172,5 +178,6 @@ def add_parser(sub):
     p.add_argument("--speed", type=float, default=0.05, help="travel speed v0 [m/s]")
     p.add_argument("--steps", type=int, default=220, help="time steps at most (default 220)")
     p.add_argument("--dt", type=float, default=1.0, help="time step [s] (default 1)")
+    add_rover_soil_flags(p, rover_default="el_dorado_2b", soil=False)
     p.add_argument("--out", default="out/traverse", help="output folder")
     p.set_defaults(func=cmd_traverse)
