@@ -73,7 +73,7 @@ def main():
         def one(m, a, p):
             r = eqx.tree_at(lambda rv: rv.mass, rover, m)
             return solve_one(r, s, a, p, jnp.zeros(4), jnp.asarray(False),
-                                 tj.Quadrature(), 40, 1e-10)
+                             tj.Quadrature(), 40, 1e-10)
 
         eq = jax.vmap(one)(cond[:, 0], cond[:, 1], cond[:, 2])
         r = jnp.concatenate([(eq.slip[index] - slip) / sig_s,

@@ -76,7 +76,7 @@ def _jacobians(rover, soil, params, mass, slope, roll, quadrature):
         s = eqx.tree_at(lambda s: tuple(getattr(s, n) for n in params), soil, tuple(theta))
         r = eqx.tree_at(lambda rv: rv.mass, rover, m)
         eq = solve_one(r, s, a, p, jnp.zeros(4, a.dtype), jnp.asarray(False), quadrature,
-                           40, 1e-10)
+                       40, 1e-10)
         return jnp.stack([eq.slip, eq.slip_angle])
 
     theta = jnp.stack([getattr(soil, n) for n in params])

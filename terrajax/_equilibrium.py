@@ -177,7 +177,7 @@ def _contact_pair(soil, wheel, sinkages, slip, slip_angle, roll, slope, quadratu
     (the Newton step's Jacobian, the line search, the final forces) then shares one traced
     model instead of tracing it anew (tracing took 4 s of the CLI sweep's cold start)."""
     return jax.vmap(lambda h: contact_scalar(soil, wheel, h, slip, slip_angle, roll, slope,
-                                              quadrature))(sinkages)
+                                             quadrature))(sinkages)
 
 
 def _half_tilt(rover, roll):
@@ -420,4 +420,4 @@ def _solve_batch(rover, soil, slope, roll, init_x, has_init, quadrature, max_ste
 
     grades = jnp.zeros_like(slope) if grade is None else grade
     return solve_many(make, (rover, soil), (slope, roll, grades), init_x, has_init,
-                       quadrature, max_steps, tol)
+                      quadrature, max_steps, tol)

@@ -239,22 +239,26 @@ def _residuals(u, soil, rover, data, params, kinds, quadrature, init_x, has_init
     """Whitened residuals (slip, then slip angle) of every run, shape (2·n_runs,), and each
     condition's solver unknowns (n_conditions, 4) to warm-start the next evaluation from
     (`init_x`, `has_init` (n_conditions,): the previous ones, and whether they are usable).
+    `rover` holds the campaign's distinct rovers stacked (leading axis R); each condition
+    names its own (`data`'s last entry).
 
     `u` (p + 2,) holds the descent coordinates, then two log-multipliers of the soil's k and
     kφ (zero in every call): their Jacobian columns are the sensitivities of the run-to-run
     soil-variation model (`_soil_variation_weights`), had in the same forward pass."""
     s = _soil_of(u[:-2], soil, params, kinds)
     s = eqx.tree_at(lambda s: (s.k, s.kphi), s, (s.k * jnp.exp(u[-2]), s.kphi * jnp.exp(u[-1])))
-    mass, slope, roll, index, slip, slip_angle, sigma_s, sigma_b = data
+    mass, slope, roll, index, slip, slip_angle, sigma_s, sigma_b, rover_index = data
 
     def make(shared, b):
-        rv, so = shared
-        mi, ai, pi = b
+        rovers, so = shared
+        mi, ai, pi, ri = b
+        rv = jax.tree_util.tree_map(lambda leaf: leaf[ri], rovers)
         return eqx.tree_at(lambda r: r.mass, rv, mi), so, ai, pi, 0.0
 
-    eq = solve_many(make, (rover, s), (mass, slope, roll), init_x, has_init, quadrature, 40,
-                     1e-10)
-    x = jax.lax.stop_gradient(unknowns_of(eq, rover, roll))
+    eq = solve_many(make, (rover, s), (mass, slope, roll, rover_index), init_x, has_init,
+                    quadrature, 40, 1e-10)
+    per_condition = jax.tree_util.tree_map(lambda leaf: leaf[rover_index], rover)
+    x = jax.lax.stop_gradient(unknowns_of(eq, per_condition, roll))
     residuals = jnp.concatenate([(eq.slip[index] - slip) / sigma_s,
                                  (eq.slip_angle[index] - slip_angle) / sigma_b])
     return residuals, x
@@ -313,7 +317,8 @@ class _Problem(NamedTuple):
     params: tuple
     kinds: tuple
     scales: np.ndarray  # typical scale per parameter (FITTABLE)
-    data: tuple  # condition masses, slopes, rolls; run → condition index; measurements, σ
+    data: tuple  # condition masses, slopes, rolls; run → condition index; measurements, σ;
+    # each condition's rover (an index into `rover`, the distinct rovers stacked)
     sigma: np.ndarray  # (2·n_runs,) the residuals' σ (slip, then slip angle)
     measured: np.ndarray  # (2·n_runs,) the measurements (slip, then slip angle [rad])
     n_conditions: int
@@ -337,20 +342,25 @@ class _Descent(NamedTuple):
     converged: bool
 
 
-def _prepare(campaign, soil, params, rover, robust, quadrature) -> _Problem:
-    """Conditions, the run → condition index, and the weights σ² = SE² + σ²_rep."""
+def _prepare(campaign, soil, params, rovers, run_rover, robust, quadrature) -> _Problem:
+    """Conditions (a condition: rover, mass, slope, roll), the run → condition index, and
+    the weights σ² = SE² + σ²_rep. `rovers`: the distinct rovers; `run_rover` (n_runs,) each
+    run's index into them."""
     mass, slope, roll = campaign.mass, campaign.slope, campaign.roll
-    keys = list(zip(np.round(mass, 6), np.round(slope, 8), np.round(roll, 8), strict=True))
+    keys = list(zip(np.asarray(run_rover), np.round(mass, 6), np.round(slope, 8),
+                    np.round(roll, 8), strict=True))
     unique = sorted(set(keys))
     index = np.array([unique.index(k) for k in keys])
-    cond = np.array(unique)
+    cond = np.array(unique, dtype=float)
     sig_rep = (_replicate_sigma(keys, campaign.slip), _replicate_sigma(keys, campaign.slip_angle))
     sigma_s = np.sqrt(campaign.slip_se**2 + sig_rep[0] ** 2)
     sigma_b = np.sqrt(campaign.slip_angle_se**2 + sig_rep[1] ** 2)
-    data = tuple(jnp.asarray(v) for v in (cond[:, 0], cond[:, 1], cond[:, 2], index,
-                                          campaign.slip, campaign.slip_angle, sigma_s, sigma_b))
+    data = tuple(jnp.asarray(v) for v in (cond[:, 1], cond[:, 2], cond[:, 3], index,
+                                          campaign.slip, campaign.slip_angle, sigma_s, sigma_b,
+                                          cond[:, 0].astype(int)))
+    stacked = jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *rovers)
     return _Problem(
-        soil=soil, rover=rover, params=params, kinds=tuple(FITTABLE[p][0] for p in params),
+        soil=soil, rover=stacked, params=params, kinds=tuple(FITTABLE[p][0] for p in params),
         scales=np.array([FITTABLE[p][1] for p in params]), data=data,
         sigma=np.concatenate([sigma_s, sigma_b]),
         measured=np.concatenate([campaign.slip, campaign.slip_angle]),
@@ -393,7 +403,8 @@ def _soil_variation_weights(problem: _Problem, campaign, soil_jacobian):
     sigma = np.sqrt(se2 + v2 * spread)
     if not np.all(sigma > 0):
         return None
-    data = problem.data[:6] + (jnp.asarray(sigma[:n]), jnp.asarray(sigma[n:]))
+    data = problem.data[:6] + (jnp.asarray(sigma[:n]), jnp.asarray(sigma[n:])) + \
+        problem.data[8:]
     return problem._replace(data=data, sigma=sigma), math.sqrt(v2)
 
 
@@ -711,7 +722,8 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         campaign: runs from `read_campaign` (or a `Campaign` built by hand).
         soil: the starting soil; fields not in `params` stay fixed at its values.
         params: names of scalar `Soil` fields to fit (see `FITTABLE`).
-        rover: the rover (default El-Dorado-II-A); each run's mass replaces `rover.mass`.
+        rover: the rover (default El-Dorado-II-A), or a sequence of one per run (a campaign
+            of several rovers); each run's mass replaces the rover's.
         robust: use a Cauchy loss (ρ(r) = log(1 + r²)) instead of squares, against outliers.
         starts: number of starting points, batched with `vmap` (the first is `soil` itself,
             the others perturb it by factors drawn in [1/3, 3] in the natural scale).
@@ -753,12 +765,12 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         raise InputError(f"weights must be 'soil-variation' or 'pooled', got {weights!r}.")
     if not isinstance(starts, int) or starts < 1:
         raise InputError("starts must be a positive integer.")
-    rover = Rover.el_dorado_2a() if rover is None else rover
     n_runs = len(campaign.runs)
+    rovers, run_rover = _distinct_rovers(rover, n_runs)
     if 2 * n_runs <= len(params):
         raise InputError(f"{n_runs} runs cannot determine {len(params)} parameters.")
 
-    problem = _prepare(campaign, soil, params, rover, robust, quadrature)
+    problem = _prepare(campaign, soil, params, rovers, run_rover, robust, quadrature)
     # One batch width for the starts and the profile's grid, so one compiled evaluation
     # serves both (the padding repeats the first start).
     width = max(starts, 4)
@@ -827,6 +839,30 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         weights="soil variation" if variation is not None else "pooled",
         soil_variation=variation, sigma_slip=problem.sigma[:n_runs],
         sigma_slip_angle=problem.sigma[n_runs:])
+
+
+def _distinct_rovers(rover, n_runs):
+    """(the distinct rovers, each run's index into them) from one rover or one per run."""
+    if rover is None:
+        rover = Rover.el_dorado_2a()
+    if isinstance(rover, Rover):
+        return [rover], np.zeros(n_runs, int)
+    run_rovers = list(rover)
+    if len(run_rovers) != n_runs or not all(isinstance(r, Rover) for r in run_rovers):
+        raise InputError(f"rover must be a terrajax.Rover or a sequence of one per run "
+                         f"({n_runs}), got {len(run_rovers)} items.")
+    distinct, index = [], []
+    for r in run_rovers:
+        leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(r)]
+        for j, d in enumerate(distinct):
+            if all(np.array_equal(a, np.asarray(b))
+                   for a, b in zip(leaves, jax.tree_util.tree_leaves(d), strict=True)):
+                index.append(j)
+                break
+        else:
+            distinct.append(r)
+            index.append(len(distinct) - 1)
+    return distinct, np.array(index)
 
 
 def _best_start(run: _Descent, starts):

@@ -24,6 +24,12 @@ REQUIRED_METADATA = ("mass_kg", "slope_deg", "roll_deg", "wheel_radius_m")
 OPTIONAL_METADATA = ("rover", "soil", "run_id", "date", "generator")
 WHEELS = ("fl", "fr", "rl", "rr")
 MIN_SAMPLES = 20
+#: (lowest excluded, highest allowed) value of each required metadata entry.
+PLAUSIBLE_METADATA = {"mass_kg": (0.0, 1000.0), "slope_deg": (-60.0, 60.0),
+                      "roll_deg": (-60.0, 60.0), "wheel_radius_m": (0.0, 2.0)}
+#: The slip ratio and slip angle [rad] a driving rover can show; outside, a log is refused.
+SLIP_RANGE = (-0.5, 0.95)
+SLIP_ANGLE_MAX = math.radians(60.0)
 
 _LENGTH = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 _TIME = {"s": 1.0, "ms": 0.001}
@@ -81,6 +87,8 @@ def _unit_of(name, prefix, table, path, line):
 
 def _parse(path):
     path = Path(path)
+    if not path.is_file():  # a FIFO or device would block or never end
+        raise LogError(path, None, "is not a regular file.")
     try:
         raw = path.read_bytes()
     except OSError as exc:
@@ -88,11 +96,11 @@ def _parse(path):
     if b"\x00" in raw:
         raise LogError(path, None, "is a binary file, not a CSV sandbox log.")
     try:
-        text = raw.decode("utf-8")
+        text = raw.decode("utf-8-sig")  # a byte-order mark is accepted
     except UnicodeDecodeError as exc:
         line = raw[:exc.start].count(b"\n") + 1
         raise LogError(path, line, "is not UTF-8 text (binary junk?).") from None
-    metadata, header, rows = {}, None, []
+    metadata, header, rows, seen = {}, None, [], {}
     for number, line in enumerate(text.splitlines(), start=1):
         stripped = line.strip()
         if not stripped:
@@ -101,7 +109,12 @@ def _parse(path):
             body = stripped[1:].strip()
             if header is None and ":" in body:
                 key, value = body.split(":", 1)
-                metadata[key.strip().lower()] = value.strip()
+                key = key.strip().lower()
+                if key in seen:
+                    raise LogError(path, number, f"metadata '{key}' is given twice (lines "
+                                                 f"{seen[key]} and {number}).")
+                seen[key] = number
+                metadata[key] = value.strip()
             continue
         if header is None:
             if "," not in stripped:
@@ -110,6 +123,9 @@ def _parse(path):
                 raise LogError(path, number, f"the header must be comma-separated{hint}.")
             header = [c.strip() for c in stripped.split(",")]
             header_line = number
+            twice = sorted({c for c in header if header.count(c) > 1})
+            if twice:
+                raise LogError(path, number, f"column '{twice[0]}' appears twice.")
             continue
         cells = [c.strip() for c in stripped.split(",")]
         if len(cells) != len(header):
@@ -144,6 +160,9 @@ def _column(header, prefix, table, path, line, required=True):
         if required:
             raise LogError(path, line, f"is missing a '{prefix}<unit>' column.")
         return None, None
+    if len(matches) > 1:
+        raise LogError(path, line, f"has two '{prefix}<unit>' columns ("
+                                   f"{', '.join(header[i] for i in matches)}).")
     i = matches[0]
     return i, _unit_of(header[i], prefix, table, path, line)
 
@@ -169,10 +188,12 @@ def read_log(path) -> RunSlip:
         except ValueError:
             raise LogError(path, None, f"metadata '{key}' = '{metadata[key]}' is not a "
                                        "number.") from None
-    if meta_values["mass_kg"] <= 0 or meta_values["wheel_radius_m"] <= 0:
-        raise LogError(path, None, "metadata mass_kg and wheel_radius_m must be positive.")
-    if not -60 < meta_values["slope_deg"] < 60 or not -60 < meta_values["roll_deg"] < 60:
-        raise LogError(path, None, "metadata slope_deg and roll_deg must lie in (-60, 60).")
+    for key, (low, high) in PLAUSIBLE_METADATA.items():
+        value = meta_values[key]
+        if not (math.isfinite(value) and low < value <= high):
+            raise LogError(path, None,
+                           f"metadata {key} = {metadata[key]} is outside the plausible range "
+                           f"({low:g}, {high:g}].")
     t_i, t_scale = _column(header, "time_", _TIME, path, header_line)
     x_i, x_scale = _column(header, "x_", _LENGTH, path, header_line)
     y_i, y_scale = _column(header, "y_", _LENGTH, path, header_line)
@@ -194,6 +215,9 @@ def read_log(path) -> RunSlip:
                                             f"{t[k]:g} s).")
     x, y = data[:, x_i] * x_scale, data[:, y_i] * y_scale
     omega = np.stack([data[:, i] * s for i, s in wheel_cols], axis=1)
+    if np.any(np.abs(data) > 1e12):
+        k = int(np.argmax(np.any(np.abs(data) > 1e12, axis=1)))
+        raise LogError(path, int(lines[k]), "has a value beyond 1e12: not a measurement.")
     mean_speed = np.mean(omega, axis=1)
     median = float(np.median(mean_speed))
     if not median > 0:
@@ -219,9 +243,24 @@ def read_log(path) -> RunSlip:
     if vx <= 0:
         raise LogError(path, None, "the rover does not move forward in the steady part "
                                    f"(vx = {vx:.3g} m/s).")
+    per_wheel = np.mean(omega[window], axis=0)
+    typical = float(np.median(per_wheel))
+    odd = np.abs(per_wheel - typical) > 0.5 * abs(typical)
+    if np.any(odd):
+        w = int(np.argmax(odd))
+        raise LogError(path, None, f"wheel {WHEELS[w]} turns at {per_wheel[w]:.3g} rad/s, the "
+                                   f"others at about {typical:.3g} rad/s: a reversed or stalled "
+                                   "encoder?")
     slip = 1.0 - vx / wheel_speed
     slip_se = math.hypot(vx_se / wheel_speed, vx * wheel_speed_se / wheel_speed**2)
     slip_angle = math.atan2(vy, vx)
+    if not (SLIP_RANGE[0] <= slip <= SLIP_RANGE[1]) or abs(slip_angle) > SLIP_ANGLE_MAX:
+        raise LogError(path, None, f"the measured slip ratio {slip:.3g} and slip angle "
+                                   f"{math.degrees(slip_angle):.3g}° are outside what a driving "
+                                   f"rover shows (s in [{SLIP_RANGE[0]:g}, {SLIP_RANGE[1]:g}], "
+                                   f"|beta| <= {math.degrees(SLIP_ANGLE_MAX):g}°): check the "
+                                   "units of time, positions and wheel speeds, or the rover "
+                                   "did not move.")
     denom = vx**2 + vy**2
     slip_angle_se = math.hypot(vx * vy_se, vy * vx_se) / denom
     return RunSlip(

@@ -72,7 +72,7 @@ def rollover_risk(rover: Rover, slope, gravity=9.81):
 def _cost_and_equilibrium(rover, soil, slope, roll, weights, quadrature, max_steps, tol):
     configured = configured_rover(rover, roll)
     eq = solve_one(configured, soil, slope, roll, jnp.zeros(4, slope.dtype),
-                       jnp.asarray(False), quadrature, max_steps, tol)
+                   jnp.asarray(False), quadrature, max_steps, tol)
     risk = rollover_risk(configured, slope, soil.gravity)
     cost = ((eq.slip / weights.slip) ** 2 + (eq.slip_angle / weights.slip_angle) ** 2
             + (risk / weights.risk) ** 2)

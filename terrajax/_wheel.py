@@ -63,7 +63,7 @@ def _face_force(soil, wheel, edge_sinkage, wall_angle, surface_angle, sign, quad
     depth = jnp.maximum(depth, 0.0)
     pile = jnp.where(sign > 0, 1.0, 0.0)
     pressure, _, degenerate = optimal_resistance(depth, wall_angle, surface_angle, soil, sign,
-                                                  pile, quadrature.n_mu, quadrature.n_refine)
+                                                 pile, quadrature.n_mu, quadrature.n_refine)
     force = jnp.sum(weights * pressure * r * cos_theta)
     return force, degenerate & (edge_sinkage > 0)
 
@@ -140,7 +140,29 @@ def _prepare(soil, wheel, state, quadrature, names=STATE_NAMES):
     if slip_angle is not None and np.any(np.abs(slip_angle) >= np.pi / 2):
         raise InputError("slip_angle must lie in (-pi/2, pi/2) rad (a wheel sliding sideways "
                          "faster than it rolls forward is outside the model).")
+    _check_domain(names, state, wheel)
     return [jnp.broadcast_to(a, shape) for a in arrays], shape
+
+
+def _check_domain(names, state, wheel):
+    """The model's domain for concrete states (traced ones are the solvers', in range by
+    their bounds): sinkage in [0, 2r], slip in (-1, 1), contact angle and slope within
+    ±90°."""
+    values = dict(zip(names, (concrete_or_none(v) for v in state), strict=False))
+    radius = concrete_or_none(wheel.radius)
+    sinkage = values.get("sinkage")
+    if sinkage is not None and radius is not None and (
+            np.any(sinkage < 0) or np.any(sinkage > 2 * radius)):
+        raise InputError(f"sinkage must lie in [0, 2r] = [0, {2 * float(np.max(radius)):g}] m "
+                         f"(the wheel's diameter), got {float(np.max(np.abs(sinkage))):g} m.")
+    slip = values.get("slip")
+    if slip is not None and np.any(np.abs(slip) >= 1):
+        raise InputError("slip must lie in (-1, 1) (s = 1: the wheel spins without moving).")
+    for name in ("contact_angle", "slope"):
+        v = values.get(name)
+        if v is not None and np.any(np.abs(v) >= np.pi / 2):
+            raise InputError(f"{name} must lie in (-pi/2, pi/2) rad, got "
+                             f"{float(np.max(np.abs(v))):g} rad.")
 
 
 def contact_forces(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_angle=0.0,

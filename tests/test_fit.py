@@ -177,7 +177,7 @@ def test_soil_variation_estimate_is_unbiased_on_known_scatter():
         rng.normal(0, 1, 2 * n) * np.sqrt(se**2 + v**2 * spread)
     pooled = np.full(2 * n, 0.1)  # the first pass's σ, which the Jacobian is whitened by
     problem = _Problem(soil=None, rover=None, params=("k",), kinds=("positive",),
-                       scales=np.ones(1), data=(None,) * 3 + (jnp.asarray(index),) + (None,) * 4,
+                       scales=np.ones(1), data=(None,) * 3 + (jnp.asarray(index),) + (None,) * 5,
                        sigma=pooled, measured=y, n_conditions=n_cond, n_runs=n,
                        sigma_replicate=(0.1, 0.1), robust=False, quadrature=None)
     campaign = SimpleNamespace(slip_se=se[:n], slip_angle_se=se[n:])
@@ -185,7 +185,7 @@ def test_soil_variation_estimate_is_unbiased_on_known_scatter():
     assert estimate == pytest.approx(v, rel=0.1)
     assert np.allclose(reweighted.sigma, np.sqrt(se**2 + estimate**2 * spread), rtol=1e-12)
     # without replicates there is nothing to estimate it from
-    single = problem._replace(data=(None,) * 3 + (jnp.arange(n),) + (None,) * 4,
+    single = problem._replace(data=(None,) * 3 + (jnp.arange(n),) + (None,) * 5,
                               n_conditions=n)
     assert _soil_variation_weights(single, campaign, g / pooled[:, None]) is None
 
@@ -245,3 +245,39 @@ def test_cli_fits_a_second_rover_from_its_toml_and_refuses_the_wrong_rover(tmp_p
                           text=True, timeout=300)
     assert proc.returncode == 2
     assert "wheel_radius_m = 0.13 m" in proc.stderr and "0.1 m wheels" in proc.stderr
+
+
+def test_a_campaign_of_two_rovers_is_fitted_with_each_runs_own_rover(tmp_path):
+    """Logs of El-Dorado-II-A (data/sandbox, `rover: el_dorado_2a`) and of the second rover
+    (`rover: rover.toml`) in one folder: the fit uses each run's own rover. Checked exactly:
+    each run's prediction in fit.json is the equilibrium of its own rover (its wheel radius,
+    tread and COG) at the fitted soil. The library takes one rover per run too."""
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    for f in sorted(DATA.glob("m23.8_a20_*.csv")):
+        (mixed / f.name).write_text(f.read_text())
+    second = DATA.parent / "second_rover"
+    (mixed / "rover.toml").write_text((second / "rover.toml").read_text())
+    for f in sorted(second.glob("m42_a20_*.csv")):
+        (mixed / f"b_{f.name}").write_text(f.read_text())
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "terrajax.cli", "fit", str(mixed),
+                           "--starts", "1", "--out", str(out)],
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "each run its own" in proc.stdout
+    payload = json.loads((out / "fit.json").read_text())
+    assert payload["code"] == "converged" and len(payload["rover"]["toml"]) == 2
+    soil = tj.Soil.toyoura(**payload["estimate"])
+    rovers = {"el_dorado_2a": tj.Rover.el_dorado_2a(),
+              "rover.toml": tj.Rover.from_toml(mixed / "rover.toml")}
+    for run in (payload["runs"][0], payload["runs"][-1]):  # one of each rover
+        log = tj.read_log(run["path"])
+        rover = rovers[log.metadata["rover"]].replace(mass=log.mass)
+        eq = tj.solve_equilibrium(rover, soil, log.slope, log.roll)
+        assert float(eq.slip) == pytest.approx(run["predicted_slip"], abs=1e-7)
+        assert float(eq.slip_angle) == pytest.approx(run["predicted_slip_angle_rad"], abs=1e-7)
+
+    campaign = tj.read_campaign(mixed)
+    with pytest.raises(ValueError, match="one per run"):
+        tj.fit(campaign, tj.Soil.toyoura(), ("k",), rover=[tj.Rover.el_dorado_2a()])

@@ -17,14 +17,14 @@ import time
 from terrajax._errors import InputError
 
 from . import _design, _fit, _forces, _optimize, _sweep, _traverse
-from ._common import UsageError
+from ._common import InterruptedOutput, UsageError, check_out
 
 __all__ = ["main", "build_parser"]
 
 
 def build_parser():
     """The argument parser of every command."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="terrajax",
         description="Differentiable terramechanics of rovers on sandy slopes (Inotsume et al.).")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -33,11 +33,28 @@ def build_parser():
     return parser
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with errors as one line (and exit code 2)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _terminate(signum, frame):
+    raise KeyboardInterrupt  # SIGTERM is handled as an interrupt: temporary files go
+
+
 def main(argv=None):
+    """Run the command line; returns the exit code."""
+    import signal
+
     parser = build_parser()
     args = parser.parse_args(argv)
     start = time.perf_counter()
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
+        if hasattr(args, "out"):
+            args.out = check_out(args.out)
         code = args.func(args)
     except UsageError as exc:
         print(f"terrajax {args.command}: error: {exc}", file=sys.stderr)
@@ -45,10 +62,18 @@ def main(argv=None):
     except InputError as exc:  # the library's validation: one line, as the user's errors
         print(f"terrajax {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except InterruptedOutput as exc:
+        done = ", ".join(str(p) for p in exc.written) or "none"
+        left = ", ".join(str(p) for p in exc.pending)
+        print(f"terrajax {args.command}: interrupted while writing: new {done}; old or "
+              f"absent {left}.", file=sys.stderr)
+        return 130
     except KeyboardInterrupt:
-        print(f"terrajax {args.command}: interrupted; no partial output was written.",
+        print(f"terrajax {args.command}: interrupted; no output was written.",
               file=sys.stderr)
         return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     if getattr(args, "verbose", False):
         print(f"done in {time.perf_counter() - start:.1f} s")
     return code

@@ -5,32 +5,78 @@ from __future__ import annotations
 import math
 import sys
 
-__all__ = ["UsageError", "parse_list", "setup_jax", "read_logs", "fit_params", "write_outputs"]
+__all__ = ["UsageError", "parse_list", "positive_int", "finite_float", "setup_jax",
+           "read_logs", "fit_params", "write_outputs", "json_text", "check_out", "MAX_POINTS"]
 
 
 class UsageError(Exception):
     """A problem the user can fix in the command line: printed as one line, exit code 2."""
 
 
-def parse_list(text, name):
-    """'1,2,3' or 'start:stop:step' (inclusive stop) into a list of floats."""
-    try:
-        if ":" in text:
-            parts = [float(p) for p in text.split(":")]
-            if len(parts) != 3 or parts[2] == 0:
-                raise ValueError
-            start, stop, step = parts
-            count = int(math.floor((stop - start) / step + 1e-9)) + 1
-            if count < 1:
-                raise ValueError
-            return [start + i * step for i in range(count)]
-        values = [float(p) for p in text.split(",") if p.strip()]
-        if not values:
-            raise ValueError
+#: The most values a list or range flag may expand to.
+MAX_POINTS = 10_000
+
+
+def parse_list(text, name, max_points=MAX_POINTS):
+    """'1,2,3' or 'start:stop:step' (inclusive stop) into a list of finite floats, at most
+    `max_points` of them; a step that is zero, negative for a rising range, not finite or
+    too small for the numbers' precision is refused before anything is allocated."""
+    usage = (f"--{name}: expected finite numbers like '0,5,10' or 'start:stop:step', "
+             f"got {text!r}")
+    if ":" in text:
+        try:
+            start, stop, step = (float(p) for p in text.split(":"))
+        except ValueError:
+            raise UsageError(usage) from None
+        if not all(math.isfinite(v) for v in (start, stop, step)):
+            raise UsageError(usage)
+        if step == 0 or (stop - start) / step < 0:
+            raise UsageError(f"--{name}: the step {step:g} does not lead from {start:g} to "
+                             f"{stop:g}.")
+        span = (stop - start) / step
+        if not math.isfinite(span) or span + 1 > max_points:
+            raise UsageError(f"--{name}: {text!r} has more than {max_points:,} values; use a "
+                             "larger step.")
+        count = int(math.floor(span + 1e-9)) + 1
+        values = [start + i * step for i in range(count)]
+        if len(set(values)) != len(values):
+            raise UsageError(f"--{name}: the step {step:g} is below the numbers' precision.")
         return values
+    try:
+        values = [float(p) for p in text.split(",") if p.strip()]
     except ValueError:
-        raise UsageError(f"--{name}: expected numbers like '0,5,10' or 'start:stop:step', "
-                         f"got {text!r}") from None
+        raise UsageError(usage) from None
+    if not values or not all(math.isfinite(v) for v in values):
+        raise UsageError(usage)
+    if len(values) > max_points:
+        raise UsageError(f"--{name}: more than {max_points:,} values.")
+    return values
+
+
+def positive_int(text):
+    """argparse type: an integer ≥ 1."""
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def finite_float(text):
+    """argparse type: a finite number."""
+    import argparse
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return value
 
 
 def setup_jax():
@@ -72,21 +118,82 @@ def fit_params(args):
     return params
 
 
-def write_outputs(out, files, dpi=110):
-    """Write each of `files` (name → text, or a matplotlib figure, saved as PNG at `dpi`)
-    into the folder `out`, each atomically, in order, and say so."""
+class InterruptedOutput(KeyboardInterrupt):
+    """An interrupt while the outputs were being written: `written` lists those in place."""
+
+    def __init__(self, written, pending):
+        super().__init__()
+        self.written, self.pending = written, pending
+
+
+def check_out(text):
+    """The --out folder, checked before any work: named, not a file, and creatable and
+    writable (the nearest existing folder above it is writable)."""
+    import os
+    import tempfile
     from pathlib import Path
 
-    from terrajax._io import atomic_savefig, atomic_write_text
+    if not str(text).strip():
+        raise UsageError("--out: name a folder (an empty name would write into the current "
+                         "folder).")
+    out = Path(text)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a folder.")
+    existing = out
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir():
+        raise UsageError(f"--out {out}: {existing} is not a folder.")
+    try:  # a probe: permissions alone do not tell (e.g. /proc)
+        os.rmdir(tempfile.mkdtemp(prefix=".terrajax-probe-", dir=existing))
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot write in {existing} ({exc.strerror}).") from None
+    return out
+
+
+def json_text(payload):
+    """Strict JSON text of `payload` (a non-finite number is null), indented, one newline."""
+    import json
+
+    from terrajax._io import strict_json
+
+    return json.dumps(strict_json(payload), indent=2, allow_nan=False) + "\n"
+
+
+def write_outputs(out, files, dpi=110):
+    """Write each of `files` (name → text, or a matplotlib figure, saved as PNG at `dpi`)
+    into the folder `out` and say so. Figures are rendered first, then every file is written
+    atomically in one quick pass; an interrupt during that pass raises `InterruptedOutput`
+    with the files already in place (the others keep their old contents)."""
+    import io
+    from pathlib import Path
+
+    from terrajax._io import atomic_write
 
     out = Path(out)
+    blobs = {}
     for name, content in files.items():
         if isinstance(content, str):
-            atomic_write_text(out / name, content)
+            blobs[name] = content.encode("utf-8")
         else:
-            atomic_savefig(content, out / name, dpi=dpi)
-    for name in files:
-        print(f"wrote {out / name}")
+            buffer = io.BytesIO()
+            content.savefig(buffer, format="png", dpi=dpi)
+            blobs[name] = buffer.getvalue()
+    for name in blobs:
+        if (out / name).is_dir():
+            raise UsageError(f"--out {out}: {out / name} is a folder; nothing was written.")
+    written = []
+    try:
+        for name, blob in blobs.items():
+            path = out / name
+            with atomic_write(path, "wb") as handle:
+                handle.write(blob)
+            written.append(path)
+    except KeyboardInterrupt:
+        raise InterruptedOutput(written, [out / n for n in blobs if out / n not in written]
+                                ) from None
+    for path in written:
+        print(f"wrote {path}")
 
 
 def add_rover_soil_flags(parser, rover_default="el_dorado_2a", soil=True):
@@ -138,12 +245,15 @@ def _difference(a, b, mass=True):
     return None
 
 
-def rover_and_soil(args, campaign=None, rover_default="el_dorado_2a", soil=True):
+def rover_and_soil(args, campaign=None, rover_default="el_dorado_2a", soil=True,
+                   per_run=False):
     """The rover and soil a command uses, with a label each: from --rover/--soil, else from
     the logs' `rover:`/`soil:` metadata (a preset or a file relative to the log's folder),
-    else the defaults. A flag that disagrees with a log, logs that disagree with each other
-    and a log whose wheel_radius_m is not the rover's wheel radius are UsageErrors naming
-    the file and both values. (A campaign of several rovers is not supported yet.)"""
+    else the defaults. With `per_run`, logs that name different rovers give a list of each
+    run's rover (the fit takes that) and the label lists them. A flag that disagrees with a
+    log, logs that disagree otherwise, a log that names no rover beside logs that do, and a
+    log whose wheel_radius_m is not its rover's wheel radius are UsageErrors naming the file
+    and both values."""
     from pathlib import Path
 
     from terrajax._errors import InputError
@@ -151,9 +261,9 @@ def rover_and_soil(args, campaign=None, rover_default="el_dorado_2a", soil=True)
 
     loaders = {"rover": load_rover, "soil": load_soil}
     defaults = {"rover": rover_default, "soil": "toyoura"}
-    kinds = ("rover", "soil") if soil else ("rover",)
+    runs = () if campaign is None else campaign.runs
     chosen = {}
-    for kind in kinds:
+    for kind in ("rover", "soil") if soil else ("rover",):
         flag = getattr(args, kind, None)
         value, label, source = None, None, None
         if flag is not None:
@@ -161,28 +271,54 @@ def rover_and_soil(args, campaign=None, rover_default="el_dorado_2a", soil=True)
                 value, label, source = loaders[kind](flag), _title(flag), f"--{kind} {flag}"
             except InputError as exc:
                 raise UsageError(f"--{kind}: {exc}") from None
-        for run in () if campaign is None else campaign.runs:
+        named, cache = [], {}
+        for run in runs:
             spec = _metadata_spec(run.metadata.get(kind))
             if spec is None:
+                named.append(None)
                 continue
-            try:
-                named = loaders[kind](spec, base=Path(run.path).parent)
-            except InputError as exc:
-                raise UsageError(f"{run.path}: {kind}: {exc}") from None
-            if value is None:
-                value, label, source = named, _title(spec), f"{run.path}"
-                continue
-            differs = _difference(named, value, mass=False)
-            if differs is not None:
+            key = (spec, str(Path(run.path).parent))
+            if key not in cache:
+                try:
+                    cache[key] = loaders[kind](spec, base=Path(run.path).parent)
+                except InputError as exc:
+                    raise UsageError(f"{run.path}: {kind}: {exc}") from None
+            named.append((spec, cache[key]))
+        given = [(run, n) for run, n in zip(runs, named, strict=True) if n is not None]
+        if given and len(given) < len(runs):
+            unnamed = next(run for run, n in zip(runs, named, strict=True) if n is None)
+            raise UsageError(f"{unnamed.path}: names no {kind}, while {given[0][0].path} "
+                             f"names '{given[0][1][0]}'; name it in every log or pass --{kind}.")
+        if value is not None:
+            for run, (spec, obj) in given:
+                differs = _difference(obj, value, mass=False)
+                if differs is not None:
+                    raise UsageError(f"{run.path}: the log's {kind} '{spec}' is not the {kind} "
+                                     f"of {source}: {differs}.")
+        elif given:
+            first_run, (first_spec, first) = given[0]
+            different = [(run, spec, obj) for run, (spec, obj) in given
+                         if _difference(obj, first, mass=False) is not None]
+            if not different:
+                value, label, source = first, _title(first_spec), first_run.path
+            elif kind == "rover" and per_run:
+                value = [obj for _, (_, obj) in given]
+                specs = list(dict.fromkeys(spec for _, (spec, _) in given))
+                label = ", ".join(_title(s) for s in specs) + " (each run its own)"
+                source = "the logs"
+            else:
+                run, spec, obj = different[0]
                 raise UsageError(f"{run.path}: the log's {kind} '{spec}' is not the {kind} "
-                                 f"of {source}: {differs}.")
+                                 f"of {first_run.path} ('{first_spec}'): "
+                                 f"{_difference(obj, first, mass=False)}; this command takes "
+                                 f"one {kind}.")
         if value is None:
             value, label = loaders[kind](defaults[kind]), _title(defaults[kind])
             source = "the default"
         chosen[kind] = (value, label, source)
     rover, rover_label, rover_source = chosen["rover"]
-    radius = float(rover.wheel.radius)
-    for run in () if campaign is None else campaign.runs:
+    for i, run in enumerate(runs):
+        radius = float((rover[i] if isinstance(rover, list) else rover).wheel.radius)
         if abs(run.wheel_radius - radius) > 1e-6 * radius:
             raise UsageError(f"{run.path}: wheel_radius_m = {run.wheel_radius:g} m, but the "
                              f"rover {rover_label} ({rover_source}) has {radius:g} m wheels; "

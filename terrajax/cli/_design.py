@@ -13,6 +13,8 @@ from ._common import (
     UsageError,
     add_rover_soil_flags,
     fit_params,
+    json_text,
+    positive_int,
     read_logs,
     rover_and_soil,
     setup_jax,
@@ -26,7 +28,6 @@ def cmd_design(args):
 
     campaign = read_logs(args)
     setup_jax()
-    import json
 
     import numpy as np
 
@@ -36,6 +37,12 @@ def cmd_design(args):
     from terrajax._io import csv_text
 
     params = fit_params(args)
+    focus = params if args.focus is None else tuple(
+        f.strip() for f in args.focus.split(",") if f.strip())
+    if not focus:
+        raise UsageError("--focus: name at least one of --params, e.g. delta,ca.")
+    if not set(focus) <= set(params):
+        raise UsageError(f"--focus: {', '.join(focus)} must be among --params.")
     start = time.perf_counter()
 
     def fit_progress(label):
@@ -69,10 +76,6 @@ def cmd_design(args):
         variation = None
         sigma_s = math.sqrt(se_s**2 + current.sigma_replicate[0] ** 2)
         sigma_b = math.sqrt(se_b**2 + current.sigma_replicate[1] ** 2)
-    focus = params if args.focus is None else tuple(
-        f.strip() for f in args.focus.split(",") if f.strip())
-    if not set(focus) <= set(params):
-        raise UsageError(f"--focus: {', '.join(focus)} must be among --params.")
     bar = ProgressBar("design (selection steps)", min_seconds=0.0)
     design = tj.design_experiment(current.soil, params, reference, sigma_s, sigma_b,
                                   rover=rover, runs=runs,
@@ -165,7 +168,7 @@ def cmd_design(args):
         "design.csv": csv_text(["mass_kg", "slope_deg", "roll_deg", "runs"],
                                [[c[0], c[1], c[2], int(n)]
                                 for c, n in zip(proposed, design.runs, strict=True)]),
-        "design.json": json.dumps(payload, indent=2) + "\n", "design.png": fig})
+        "design.json": json_text(payload), "design.png": fig})
     return 0
 
 
@@ -179,7 +182,7 @@ def add_parser(sub):
     p.add_argument("folder", help="folder of sandbox logs, e.g. data/sandbox")
     p.add_argument("--params", default="k,delta,ca", help="Soil fields to fit (comma list)")
     p.add_argument("--seed", type=int, default=7, help="first seed of the simulated check")
-    p.add_argument("--campaigns", type=int, default=5,
+    p.add_argument("--campaigns", type=positive_int, default=5,
                    help="simulated campaigns of each kind in the check (default 5)")
     p.add_argument("--focus", default=None,
                    help="parameters whose uncertainty to shrink (Ds-optimal), e.g. delta,ca; "

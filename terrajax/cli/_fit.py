@@ -13,6 +13,8 @@ from terrajax._progress import ProgressBar
 from ._common import (
     add_rover_soil_flags,
     fit_params,
+    json_text,
+    positive_int,
     read_logs,
     rover_and_soil,
     setup_jax,
@@ -39,13 +41,11 @@ def fit_failure(result):
 def cmd_fit(args):
     campaign = read_logs(args)
     setup_jax()
-    import json
 
     import numpy as np
 
     import terrajax as tj
     from terrajax import plots
-    from terrajax._io import strict_json
 
     params = fit_params(args)
     start = time.perf_counter()
@@ -62,7 +62,7 @@ def cmd_fit(args):
             sys.stderr.write("\n")  # end the descent's line
         bar(done, planned)
 
-    rover, rover_label, soil, soil_label = rover_and_soil(args, campaign)
+    rover, rover_label, soil, soil_label = rover_and_soil(args, campaign, per_run=True)
     result = tj.fit(campaign, soil, params, rover=rover, starts=args.starts,
                     robust=args.robust, weights=args.weights, progress=progress,
                     profile_progress=profile_progress)
@@ -116,40 +116,45 @@ def cmd_fit(args):
         print("  warning: a profile point reached a lower loss than the fit; the fit may have "
               "stopped short of the minimum (try more --starts).")
     out = Path(args.out)
+    run_rovers = rover if isinstance(rover, list) else [rover] * len(campaign.runs)
+    order = list(dict.fromkeys(map(id, run_rovers)))  # the distinct rovers, in log order
+    group = [order.index(id(r)) for r in run_rovers]
     payload = result.to_dict(campaign)
-    payload["rover"] = {"source": rover_label, "toml": rover.to_toml()}
+    payload["rover"] = {"source": rover_label, "toml": [
+        run_rovers[group.index(g)].to_toml() for g in range(len(order))]
+        if len(order) > 1 else run_rovers[0].to_toml()}
     payload["soil"] = {"source": soil_label, "toml": soil.to_toml()}
-    # model curves at the fitted soil, one panel per (slope, mass)
-    keys = sorted({(round(r.mass, 3), round(math.degrees(r.slope), 3)) for r in campaign.runs})
+    # model curves at the fitted soil, one panel per (rover, slope, mass)
     rolls = np.linspace(min(math.degrees(r.roll) for r in campaign.runs),
                         max(math.degrees(r.roll) for r in campaign.runs), 21)
-    cm = np.repeat([k[0] for k in keys], len(rolls))
-    ca = np.radians(np.repeat([k[1] for k in keys], len(rolls)))
-    cr = np.radians(np.tile(rolls, len(keys)))
-    curves = tj.solve_conditions(rover, result.soil, ca, cr, cm, chunk_size=len(cm))
+    keys = sorted({(g, round(r.mass, 3), round(math.degrees(r.slope), 3))
+                   for g, r in zip(group, campaign.runs, strict=True)})
     panels = []
-    for k, (m, a) in enumerate(keys):
-        sl = slice(k * len(rolls), (k + 1) * len(rolls))
-        here = [i for i, r in enumerate(campaign.runs) if round(r.mass, 3) == m and
-                round(math.degrees(r.slope), 3) == a]
+    for g, m, a in keys:
+        here = [i for i, r in enumerate(campaign.runs) if group[i] == g and
+                round(r.mass, 3) == m and round(math.degrees(r.slope), 3) == a]
+        curve = tj.solve_conditions(run_rovers[here[0]], result.soil, np.radians(np.full_like(
+            rolls, a)), np.radians(rolls), np.full_like(rolls, m), chunk_size=len(rolls))
         runs = [campaign.runs[i] for i in here]
         # error bars: ±1.96 σ of the fit's weights (measurement and run-to-run scatter)
         panels.append(dict(
-            slope_deg=a, mass=m, roll_deg=rolls, slip=np.asarray(curves.slip[sl]),
-            slip_angle_deg=np.degrees(np.asarray(curves.slip_angle[sl])),
+            slope_deg=a, mass=m, roll_deg=rolls, slip=np.asarray(curve.slip),
+            slip_angle_deg=np.degrees(np.asarray(curve.slip_angle)),
             meas_roll_deg=[math.degrees(r.roll) for r in runs],
             meas_slip=[r.slip for r in runs],
             meas_slip_err=[1.96 * float(result.sigma_slip[i]) for i in here],
             meas_slip_angle_deg=[math.degrees(r.slip_angle) for r in runs],
             meas_slip_angle_err=[1.96 * math.degrees(float(result.sigma_slip_angle[i]))
-                                 for i in here]))
+                                 for i in here],
+            **({"label": Path(runs[0].metadata.get("rover", "")).name}
+               if len(set(group)) > 1 else {})))
     est = ", ".join(f"{p} = {result.estimate[p] * units.get(p, ('', 1.0))[1]:.4g} "
                     f"{units.get(p, ('', 1.0))[0]}".rstrip() for p in params)
     fig = plots.fig16_slip(panels, title=f"Fitted model ({est}) and measured slip, cf. Fig. 16"
                                          "; error bars ±1.96 σ of each run's weight")
     payload["failed"] = failed
     write_outputs(out, {
-        "fit.json": json.dumps(strict_json(payload), indent=2, allow_nan=False) + "\n",
+        "fit.json": json_text(payload),
         "fit.png": fig})
     if failed:
         sys.stderr.write(f"terrajax fit: FAILED: {failed}; fit.json is marked failed (exit "
@@ -163,7 +168,7 @@ def add_parser(sub):
     p = sub.add_parser("fit", help="fit soil parameters to sandbox logs (slip and slip angle)")
     p.add_argument("folder", help="folder of sandbox logs (*.csv), e.g. data/sandbox")
     p.add_argument("--params", default="k,delta,ca", help="Soil fields to fit (comma list)")
-    p.add_argument("--starts", type=int, default=2, help="starting points, batched")
+    p.add_argument("--starts", type=positive_int, default=2, help="starting points, batched")
     p.add_argument("--robust", action="store_true", help="Cauchy loss instead of squares")
     p.add_argument("--weights", choices=("soil-variation", "pooled"), default="soil-variation",
                    help="each run's sigma: from the run-to-run soil variation per condition "

@@ -7,6 +7,7 @@ from pathlib import Path
 from ._common import (
     UsageError,
     add_rover_soil_flags,
+    finite_float,
     parse_list,
     rover_and_soil,
     setup_jax,
@@ -42,6 +43,11 @@ def cmd_forces(args):
         sinkage = np.asarray(tj.sinkage_for_load(soil, wheel, args.load, s_grid, b_grid))
         condition = f"vertical load {args.load:.1f} N"
     forces = np.asarray(tj.wheel_forces(soil, wheel, sinkage, s_grid, b_grid))
+    if args.sinkage_mm is None and np.any(np.abs(forces[..., 2] - args.load) > 1e-3 * args.load):
+        # sinkage_for_load stops at its deepest sinkage: the wheel cannot carry the load there
+        raise UsageError(f"--load {args.load:g} N: the wheel cannot carry it on this soil (at "
+                         f"most {float(np.min(forces[..., 2])):.4g} N at "
+                         f"{1e3 * float(np.max(sinkage)):.0f} mm of sinkage).")
     out = Path(args.out)
     rows = []
     for i, beta in enumerate(betas_deg):
@@ -59,9 +65,9 @@ def cmd_forces(args):
 def add_parser(sub):
     """Add this command's parser to the subparsers `sub`."""
     p = sub.add_parser("forces", help="drawbar pull and side force against slip (Fig. 11)")
-    p.add_argument("--load", type=float, default=23.8 * 9.81 / 4,
+    p.add_argument("--load", type=finite_float, default=23.8 * 9.81 / 4,
                    help="vertical load per wheel [N] (default: a quarter of 23.8 kg)")
-    p.add_argument("--sinkage-mm", type=float, default=None,
+    p.add_argument("--sinkage-mm", type=finite_float, default=None,
                    help="fixed central sinkage [mm] instead of a load")
     p.add_argument("--slips", default="0:0.9:0.02", help="slip ratios, list or start:stop:step")
     p.add_argument("--slip-angles-deg", default="0,-5,-10,-15,-20,-30",

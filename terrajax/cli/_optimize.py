@@ -12,11 +12,17 @@ from terrajax._progress import ProgressBar
 from ._common import (
     UsageError,
     add_rover_soil_flags,
+    finite_float,
+    json_text,
     parse_list,
+    positive_int,
     rover_and_soil,
     setup_jax,
     write_outputs,
 )
+
+#: Exit code when an optimisation did not converge (its outputs are written, marked).
+EXIT_FAILED = 3
 
 
 def cmd_optimize_roll(args):
@@ -27,7 +33,6 @@ def cmd_optimize_roll(args):
     if any(m <= 0 for m in masses):
         raise UsageError("--mass: masses must be positive.")
     setup_jax()
-    import json
 
     import numpy as np
 
@@ -66,7 +71,7 @@ def cmd_optimize_roll(args):
                          o["cost"], lv["roll_deg"], lv["slip"], lv["slip_angle_deg"],
                          lv["risk"], lv["cost"], entry["zero_roll"]["slip"],
                          entry["zero_roll"]["slip_angle_deg"], entry["zero_roll"]["risk"],
-                         entry["zero_roll"]["cost"]])
+                         entry["zero_roll"]["cost"], o["converged"]])
         bar(k + 1, len(masses))
     w = tj.CostWeights()
     print(f"cost J = (s/{w.slip:g})² + (β/{math.degrees(w.slip_angle):g}°)² + "
@@ -82,6 +87,7 @@ def cmd_optimize_roll(args):
               f"{lv['roll_deg']:6.2f}° {lv['slip']:7.4f} {lv['slip_angle_deg']:6.2f}° "
               f"{lv['risk']:6.3f} | {z['slip']:7.4f} {z['slip_angle_deg']:6.2f}°")
     print("* at the roll limit")
+    failed = [(e["mass_kg"], e["slope_deg"]) for e in report if not e["optimal"]["converged"]]
     out = Path(args.out)
     # ψh = 0 slips 10–50× more: it is in the table and the CSV, not on the same axes.
     shown = {k: v for k, v in strategies.items() if k != "ψh = 0"}
@@ -91,7 +97,8 @@ def cmd_optimize_roll(args):
         ["mass_kg", "slope_deg", "optimal_roll_deg", "optimal_slip", "optimal_slip_angle_deg",
          "optimal_risk", "optimal_cost", "levelled_roll_deg", "levelled_slip",
          "levelled_slip_angle_deg", "levelled_risk", "levelled_cost", "zero_roll_slip",
-         "zero_roll_slip_angle_deg", "zero_roll_risk", "zero_roll_cost"], rows)
+         "zero_roll_slip_angle_deg", "zero_roll_risk", "zero_roll_cost", "optimal_converged"],
+        rows)
     payload = {"rover": rover_label, "soil": soil_label,
                "cost": {"slip_ref": w.slip, "slip_angle_ref_deg": math.degrees(w.slip_angle),
                         "risk_ref": w.risk},
@@ -99,16 +106,26 @@ def cmd_optimize_roll(args):
                            "halvings of dJ/dψh over two grid spacings (bracket < 1e-8 rad)",
                "conditions": report}
     write_outputs(out, {"optimize_roll.csv": table,
-                        "optimize_roll.json": json.dumps(payload, indent=2) + "\n",
+                        "optimize_roll.json": json_text(payload),
                         "optimize_roll.png": fig})
+    if failed:
+        sys.stderr.write("terrajax optimize roll: FAILED: no converged optimum at " + ", ".join(
+            f"{m:g} kg on {a:g}°" for m, a in failed) + f"; marked in the CSV and JSON (exit "
+            f"{EXIT_FAILED}).\n")
+        return EXIT_FAILED
     return 0
 
 
 def cmd_optimize_gains(args):
     if args.train < 1 or args.heldout < 1 or args.iterations < 1:
         raise UsageError("--train, --heldout and --iterations must be at least 1.")
+    if not args.goal > 0:
+        raise UsageError(f"--goal: the traverse length must be positive, got {args.goal:g}.")
+    if not args.dt > 0:
+        raise UsageError(f"--dt must be positive, got {args.dt:g}.")
+    if not args.learning_rate > 0:
+        raise UsageError(f"--learning-rate must be positive, got {args.learning_rate:g}.")
     setup_jax()
-    import json
 
     import jax.numpy as jnp
     import numpy as np
@@ -181,7 +198,7 @@ def cmd_optimize_gains(args):
                "heldout_reduction_both_arrived": float(reduction_both),
                "heldout_both_arrived": int(both.sum()), "heldout_status": statuses,
                "heldout_abs_deviation_m": {k: v.tolist() for k, v in deviations.items()}}
-    write_outputs(out, {"gains.json": json.dumps(payload, indent=2) + "\n", "gains.png": fig})
+    write_outputs(out, {"gains.json": json_text(payload), "gains.png": fig})
     return 0
 
 
@@ -204,14 +221,14 @@ def add_parser(sub):
                                    "downhill deviation rate plus a traction penalty over "
                                    "training dunes, then the tuned and Table 5's gains on "
                                    "held-out dunes.")
-    q.add_argument("--train", type=int, default=8, help="training dunes (default 8)")
-    q.add_argument("--heldout", type=int, default=32, help="held-out dunes (default 32)")
-    q.add_argument("--iterations", type=int, default=20, help="Adam steps at most")
-    q.add_argument("--learning-rate", type=float, default=0.05,
+    q.add_argument("--train", type=positive_int, default=8, help="training dunes (default 8)")
+    q.add_argument("--heldout", type=positive_int, default=32, help="held-out dunes (default 32)")
+    q.add_argument("--iterations", type=positive_int, default=20, help="Adam steps at most")
+    q.add_argument("--learning-rate", type=finite_float, default=0.05,
                    help="Adam's step in the scaled coordinates (default 0.05)")
-    q.add_argument("--steps", type=int, default=220, help="training rollout steps")
-    q.add_argument("--dt", type=float, default=1.0, help="training time step [s]")
-    q.add_argument("--goal", type=float, default=8.0, help="traverse length [m]")
+    q.add_argument("--steps", type=positive_int, default=220, help="training rollout steps")
+    q.add_argument("--dt", type=finite_float, default=1.0, help="training time step [s]")
+    q.add_argument("--goal", type=finite_float, default=8.0, help="traverse length [m]")
     add_rover_soil_flags(q, rover_default="el_dorado_2b", soil=False)
     q.add_argument("--out", default="out/optimize", help="output folder")
     q.set_defaults(func=cmd_optimize_gains)

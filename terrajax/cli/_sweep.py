@@ -10,6 +10,7 @@ from ._common import (
     UsageError,
     add_rover_soil_flags,
     parse_list,
+    positive_int,
     rover_and_soil,
     setup_jax,
     write_outputs,
@@ -98,7 +99,7 @@ def add_parser(sub):
     p.add_argument("--mass", default=None, help="rover masses [kg], list or start:stop:step")
     p.add_argument("--slope", default=None, help="slope angles [deg], list or start:stop:step")
     p.add_argument("--roll", default="0:20:1", help="roll angles [deg] (default 0:20:1)")
-    p.add_argument("--chunk", type=int, default=1024, help="conditions per compiled batch")
+    p.add_argument("--chunk", type=positive_int, default=1024, help="conditions per compiled batch")
     add_rover_soil_flags(p)
     p.add_argument("--out", default="out/sweep", help="output folder")
     p.set_defaults(func=cmd_sweep)

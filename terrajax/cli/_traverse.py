@@ -10,6 +10,9 @@ from terrajax._progress import ProgressBar
 from ._common import (
     UsageError,
     add_rover_soil_flags,
+    finite_float,
+    json_text,
+    positive_int,
     rover_and_soil,
     setup_jax,
     write_outputs,
@@ -37,7 +40,6 @@ def cmd_traverse(args):
     if not args.goal > 0:
         raise UsageError(f"--goal: the traverse length must be positive, got {args.goal:g}.")
     setup_jax()
-    import json
 
     import jax.numpy as jnp
     import numpy as np
@@ -157,7 +159,7 @@ def cmd_traverse(args):
          "leg_right_mm", "leg_left_mm", "status"], series_rows)
     write_outputs(out, {"traverse_runs.csv": runs_table,
                         f"traverse_seed{args.plot_seed}.csv": series_table,
-                        "traverse.json": json.dumps(payload, indent=2) + "\n",
+                        "traverse.json": json_text(payload),
                         "traverse_fig23.png": fig23, "traverse_summary.png": fig_sum})
     return 0
 
@@ -171,13 +173,14 @@ def add_parser(sub):
                                    "ratio to the uncontrolled run next to the paper's.")
     p.add_argument("--controller", default="none,roll,roll+yaw",
                    help=f"comma list from {', '.join(CONTROLLERS)} (default none,roll,roll+yaw)")
-    p.add_argument("--seeds", type=int, default=64, help="number of dunes (default 64)")
+    p.add_argument("--seeds", type=positive_int, default=64, help="number of dunes (default 64)")
     p.add_argument("--first-seed", type=int, default=0, help="first dune seed (default 0)")
     p.add_argument("--plot-seed", type=int, default=0, help="dune drawn in Fig. 23 (default 0)")
-    p.add_argument("--goal", type=float, default=8.0, help="traverse length along X [m]")
-    p.add_argument("--speed", type=float, default=0.05, help="travel speed v0 [m/s]")
-    p.add_argument("--steps", type=int, default=220, help="time steps at most (default 220)")
-    p.add_argument("--dt", type=float, default=1.0, help="time step [s] (default 1)")
+    p.add_argument("--goal", type=finite_float, default=8.0, help="traverse length along X [m]")
+    p.add_argument("--speed", type=finite_float, default=0.05, help="travel speed v0 [m/s]")
+    p.add_argument("--steps", type=positive_int, default=220,
+                   help="time steps at most (default 220)")
+    p.add_argument("--dt", type=finite_float, default=1.0, help="time step [s] (default 1)")
     add_rover_soil_flags(p, rover_default="el_dorado_2b", soil=False)
     p.add_argument("--out", default="out/traverse", help="output folder")
     p.set_defaults(func=cmd_traverse)

@@ -1,0 +1,132 @@
+"""Hostile input: logs that cannot be measurements and command-line values that cannot be
+used each end in one line naming the file or flag, exit code 2, nothing written (issue 16).
+The commands run in this process (`terrajax.cli.main`), so no case compiles anything."""
+
+import os
+
+import pytest
+
+import terrajax as tj
+from terrajax.cli import main
+
+from .test_logs import GOOD_META, HEADER, rows, write
+
+
+@pytest.fixture(autouse=True)
+def _no_cache(monkeypatch):
+    monkeypatch.setenv("TERRAJAX_CACHE_DIR", "")
+
+
+def good_lines():
+    return GOOD_META + [HEADER] + rows()
+
+
+def reversed_encoder():
+    lines = good_lines()
+    body = [",".join(c if i != 4 else f"-{c}" for i, c in enumerate(r.split(",")))
+            for r in rows()]
+    return lines[:len(GOOD_META) + 1] + body
+
+
+LOGS = {
+    "infinite_mass": ([l.replace("23.8", "inf") if l.startswith("# mass") else l
+                       for l in good_lines()], "mass_kg = inf is outside the plausible range"),
+    "huge_radius": ([l.replace("0.1", "1000") if l.startswith("# wheel_radius") else l
+                     for l in good_lines()], "wheel_radius_m = 1000 is outside"),
+    "cell_1e308": (good_lines()[:60] + [good_lines()[60].split(",")[0] + ",1e308,0,0.2,0.2,"
+                                        "0.2,0.2"] + good_lines()[61:], "beyond 1e12"),
+    "metadata_twice": (GOOD_META + ["# mass_kg: 33.8", HEADER] + rows(),
+                       "metadata 'mass_kg' is given twice"),
+    "column_twice": (GOOD_META + [HEADER + ",x_m"] + [r + ",0" for r in rows()],
+                     "column 'x_m' appears twice"),
+    "two_x_columns": (GOOD_META + [HEADER + ",x_mm"] + [r + ",0" for r in rows()],
+                      "two 'x_<unit>' columns"),
+    "reversed_encoder": (reversed_encoder(), "wheel fr turns at -0.2 rad/s"),
+    "time_unit_wrong": ([l.replace("time_s", "time_ms") for l in good_lines()],
+                        "check the units of time"),
+    "never_moves": (GOOD_META + [HEADER] + rows(slip=0.9999), "outside what a driving rover "
+                                                                  "shows"),
+    "standing_still": (GOOD_META + [HEADER] + rows(slip=1.0), "does not move forward"),
+}
+
+
+@pytest.mark.parametrize("name", LOGS)
+def test_logs_that_cannot_be_measurements_are_refused(name, tmp_path, capsys):
+    lines, words = LOGS[name]
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    path = write(folder, f"{name}.csv", lines)
+    with pytest.raises(tj.LogError, match=str(path)) as info:
+        tj.read_log(path)
+    assert words in str(info.value)
+    out = tmp_path / "out"
+    assert main(["fit", str(folder), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(path) in err[0] and words in err[0], err
+    assert not out.exists()
+
+
+def test_a_byte_order_mark_is_accepted(tmp_path):
+    plain = tj.read_log(write(tmp_path, "plain.csv", good_lines()))
+    path = tmp_path / "bom.csv"
+    path.write_bytes(b"\xef\xbb\xbf" + ("\n".join(good_lines()) + "\n").encode())
+    assert tj.read_log(path).slip == plain.slip
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs here")
+def test_a_fifo_named_csv_is_refused_without_blocking(tmp_path, capsys):
+    os.mkfifo(tmp_path / "pipe.csv")
+    write(tmp_path, "good.csv", good_lines())
+    campaign = tj.read_campaign(tmp_path, skip_bad=True)  # the FIFO left out, listed
+    assert len(campaign.runs) == 1 and "is not a regular file" in campaign.skipped[0][1]
+    assert main(["fit", str(tmp_path), "--out", str(tmp_path / "out")]) == 2
+    assert "pipe.csv: is not a regular file" in capsys.readouterr().err
+
+
+def test_a_wheel_radius_that_is_not_the_rovers_is_refused(tmp_path, capsys):
+    lines = [l.replace("0.1", "0.5") if l.startswith("# wheel_radius") else l
+             for l in good_lines()]
+    path = write(tmp_path, "r05.csv", lines)
+    assert main(["fit", str(tmp_path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert str(path) in err and "wheel_radius_m = 0.5 m" in err and "0.1 m wheels" in err
+
+
+FLAGS = [
+    (["sweep", "--roll", "0:1e9:1"], "more than 10,000 values"),
+    (["sweep", "--roll", "0:20:1e-300"], "more than 10,000 values"),
+    (["sweep", "--roll", "0:1e308:1e-308"], "more than 10,000 values"),
+    (["forces", "--slips", "0:0.5:1e-320"], "more than 10,000 values"),
+    (["sweep", "--roll", "20:0:1"], "does not lead from 20 to 0"),
+    (["sweep", "--roll", "nan"], "expected finite numbers"),
+    (["sweep", "--chunk", "0"], "must be at least 1"),
+    (["sweep", "--chunk", "-1"], "must be at least 1"),
+    (["forces", "--load", "nan"], "must be finite"),
+    (["forces", "--sinkage-mm", "500"], "sinkage must lie in [0, 2r]"),
+    (["forces", "--load", "1e9"], "the wheel cannot carry it"),
+    (["optimize", "gains", "--learning-rate", "nan"], "must be finite"),
+    (["optimize", "gains", "--goal", "-1"], "must be positive"),
+    (["sweep", "--out", ""], "--out: name a folder"),
+    (["sweep", "--out", os.devnull], "exists and is not a folder"),
+]
+
+
+@pytest.mark.parametrize("argv, words", FLAGS, ids=[" ".join(a) for a, _ in FLAGS])
+def test_unusable_flags_end_in_one_line_and_exit_2(argv, words, capsys, tmp_path):
+    argv = argv if "--out" in argv else argv + ["--out", str(tmp_path / "out")]
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse's own refusals
+        code = exc.code
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and words in err[0], err
+    assert not (tmp_path / "out").exists()
+
+
+def test_out_that_is_a_file_is_refused_before_any_work(tmp_path, capsys):
+    target = tmp_path / "taken"
+    target.write_text("mine")
+    assert main(["sweep", "--roll", "0", "--out", str(target)]) == 2
+    assert "exists and is not a folder" in capsys.readouterr().err
+    assert target.read_text() == "mine"
