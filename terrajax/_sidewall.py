@@ -21,6 +21,8 @@ and the cohesion/adhesion limits of MODEL.md.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -250,11 +252,17 @@ def wall_resistance(depth, wall_angle, surface_angle, soil: Soil, *, passive: bo
     depth, wall_angle, surface_angle = jnp.broadcast_arrays(
         as_float_array(depth), as_float_array(wall_angle), as_float_array(surface_angle))
     shape = depth.shape
-    sign = 1.0 if passive else -1.0
+    flat = _resistance_batch(depth.ravel(), wall_angle.ravel(), surface_angle.ravel(), soil,
+                             1.0 if passive else -1.0, float(pile), n_mu, n_refine)
+    return flat.reshape(shape)
 
+
+@functools.partial(jax.jit, static_argnames=("sign", "pile", "n_mu", "n_refine"))
+def _resistance_batch(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
+    """`wall_resistance` of flat batches (compiled once per shape: called eagerly, the µ
+    search ran op by op)."""
     def one(h, w, a):
-        p, _, _ = optimal_resistance(h[None], w, a, soil, sign, float(pile), n_mu, n_refine)
+        p, _, _ = optimal_resistance(h[None], w, a, soil, sign, pile, n_mu, n_refine)
         return p[0]
 
-    flat = jax.vmap(one)(depth.ravel(), wall_angle.ravel(), surface_angle.ravel())
-    return flat.reshape(shape)
+    return jax.vmap(one)(depth, wall, surf)

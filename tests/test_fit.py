@@ -90,13 +90,25 @@ def test_misfit_is_flagged_for_a_different_model_and_not_for_the_same(tmp_path):
     """A campaign whose soil has a constant exit-angle coefficient (λ = 0.82 at every slip;
     the fitted model keeps MODEL.md's λ(s)) cannot be described by any k, δ, c_a: the fit says
     so and widens its covariance. A campaign of the same model raises no flag."""
-    from terrajax._synthetic import true_soil
+    from terrajax._synthetic import VARIATION, true_soil
 
-    same = tj.fit(simulated(tmp_path, 7, true_soil()), tj.Soil.toyoura(), ("k", "delta", "ca"),
-                  starts=1, profile=False)
+    campaign = simulated(tmp_path, 7, true_soil())
+    same = tj.fit(campaign, tj.Soil.toyoura(), ("k", "delta", "ca"), starts=1, profile=False)
     assert same.code == "converged"
     assert not same.misfit and same.p_value > 0.01, (same.chi2_per_dof, same.p_value)
     assert "misfit" not in same.covariance_kind
+    # The default weights estimate the 3 % run-to-run variation of k and kφ within 50 % (10
+    # conditions x 3 runs: seeds 7, 8, 9 give 2.1, 2.4, 3.8 %; the estimator itself is checked
+    # on known scatter above); a run's σ is at least its standard error and differs between
+    # conditions. The pooled weights, the other option, estimate none and land nearby.
+    assert same.weights == "soil variation"
+    assert 0.5 * VARIATION < same.soil_variation < 1.5 * VARIATION
+    assert np.all(same.sigma_slip >= campaign.slip_se)
+    assert np.ptp(same.sigma_slip) > 0.5 * np.min(same.sigma_slip)
+    pooled = tj.fit(campaign, tj.Soil.toyoura(), ("k", "delta", "ca"), starts=1,
+                    profile=False, weights="pooled")
+    assert pooled.weights == "pooled" and pooled.soil_variation is None
+    assert pooled.estimate["k"] == pytest.approx(same.estimate["k"], rel=0.02)
 
     other = tj.fit(simulated(tmp_path, 7, true_soil().replace(lam=(0.82,))), tj.Soil.toyoura(),
                    ("k", "delta", "ca"), starts=1, profile=False)
@@ -190,94 +202,91 @@ def test_soil_variation_estimate_is_unbiased_on_known_scatter():
     assert _soil_variation_weights(single, campaign, g / pooled[:, None]) is None
 
 
-def test_fit_estimates_the_campaigns_soil_variation(tmp_path):
-    """On a campaign simulated with 3 % run-to-run variation of k and kφ the default weights
-    estimate it within 50 % (10 conditions × 3 runs: seeds 7, 8, 9 give 2.1, 2.4, 3.8 %; the
-    estimator itself is checked above); the pooled weights, the other option, estimate none
-    and reach nearby estimates."""
-    from terrajax._synthetic import VARIATION, true_soil
-
-    campaign = simulated(tmp_path, 7, true_soil())
-    result = tj.fit(campaign, tj.Soil.toyoura(), ("k", "delta", "ca"), starts=1, profile=False)
-    assert result.weights == "soil variation"
-    assert 0.5 * VARIATION < result.soil_variation < 1.5 * VARIATION
-    # a run's σ is at least its standard error, and differs between conditions
-    assert np.all(result.sigma_slip >= campaign.slip_se)
-    assert np.ptp(result.sigma_slip) > 0.5 * np.min(result.sigma_slip)
-    pooled = tj.fit(campaign, tj.Soil.toyoura(), ("k", "delta", "ca"), starts=1,
-                    profile=False, weights="pooled")
-    assert pooled.weights == "pooled" and pooled.soil_variation is None
-    assert pooled.estimate["k"] == pytest.approx(result.estimate["k"], rel=0.02)
-
-
-def test_cli_fits_a_second_rover_from_its_toml_and_refuses_the_wrong_rover(tmp_path):
+def test_cli_fits_a_second_rover_from_its_toml_and_refuses_the_wrong_rover(
+        tmp_path, capsys, monkeypatch):
     """data/second_rover (a made-up rover: 0.13 m wheels, 0.7 m tread, COG off centre;
     experiments/make_second_rover.py) is fitted with its own rover.toml and the fit's
     intervals cover the generator's truth; with El-Dorado-II-A it is refused in one line
     (exit 2, nothing written), and so are its logs without a rover line, whose 0.13 m wheel
-    radius the default rover does not have."""
+    radius the default rover does not have. (The command line's `main`, in this process.)"""
+    from terrajax.cli import main
+
+    monkeypatch.setenv("TERRAJAX_CACHE_DIR", "")
     folder = DATA.parent / "second_rover"
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "terrajax.cli", "fit", str(folder),
-                           "--rover", str(folder / "rover.toml"), "--starts", "1",
-                           "--out", str(out)], capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert main(["fit", str(folder), "--rover", str(folder / "rover.toml"), "--starts", "1",
+                 "--out", str(out)]) == 0
     payload = json.loads((out / "fit.json").read_text())
     assert payload["code"] == "converged" and not payload["misfit"]
     for p in ("k", "delta", "ca"):
         lo, hi = payload["interval95"][p]
         assert lo <= TRUE[p] <= (math.inf if hi is None else hi), (p, payload["estimate"][p])
     assert "radius_m = 0.13" in payload["rover"]["toml"]
+    capsys.readouterr()
 
-    wrong = subprocess.run([sys.executable, "-m", "terrajax.cli", "fit", str(folder),
-                            "--rover", "el_dorado_2a", "--out", str(tmp_path / "wrong")],
-                           capture_output=True, text=True, timeout=300)
-    assert wrong.returncode == 2
-    assert len(wrong.stderr.strip().splitlines()) == 1
-    assert "0.13 against 0.1" in wrong.stderr and not (tmp_path / "wrong").exists()
+    assert main(["fit", str(folder), "--rover", "el_dorado_2a", "--out",
+                 str(tmp_path / "wrong")]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1
+    assert "0.13 against 0.1" in err and not (tmp_path / "wrong").exists()
 
     unnamed = tmp_path / "unnamed"
     unnamed.mkdir()
     for f in sorted(folder.glob("m42_a10_*.csv")):
         (unnamed / f.name).write_text(f.read_text().replace("# rover: rover.toml\n", ""))
-    proc = subprocess.run([sys.executable, "-m", "terrajax.cli", "fit", str(unnamed),
-                           "--out", str(tmp_path / "unnamed_out")], capture_output=True,
-                          text=True, timeout=300)
-    assert proc.returncode == 2
-    assert "wheel_radius_m = 0.13 m" in proc.stderr and "0.1 m wheels" in proc.stderr
+    assert main(["fit", str(unnamed), "--out", str(tmp_path / "unnamed_out")]) == 2
+    err = capsys.readouterr().err
+    assert "wheel_radius_m = 0.13 m" in err and "0.1 m wheels" in err
 
 
 def test_a_campaign_of_two_rovers_is_fitted_with_each_runs_own_rover(tmp_path):
     """Logs of El-Dorado-II-A (data/sandbox, `rover: el_dorado_2a`) and of the second rover
-    (`rover: rover.toml`) in one folder: the fit uses each run's own rover. Checked exactly:
-    each run's prediction in fit.json is the equilibrium of its own rover (its wheel radius,
-    tread and COG) at the fitted soil. The library takes one rover per run too."""
+    (`rover: rover.toml`) in one folder: the command line gives the fit each run's own rover,
+    and the fit's residuals are each run's own rover's equilibrium (its wheel radius, tread
+    and COG), checked exactly against `solve_equilibrium` for a run of each. (The fit's
+    residuals alone, forward: the whole fit would compile for a minute.)"""
+    from types import SimpleNamespace
+
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from terrajax import _fit
+    from terrajax.cli._common import rover_and_soil
+
     mixed = tmp_path / "mixed"
     mixed.mkdir()
-    for f in sorted(DATA.glob("m23.8_a20_*.csv")):
+    for f in sorted(DATA.glob("m23.8_a20_r05_*.csv")):
         (mixed / f.name).write_text(f.read_text())
     second = DATA.parent / "second_rover"
     (mixed / "rover.toml").write_text((second / "rover.toml").read_text())
-    for f in sorted(second.glob("m42_a20_*.csv")):
+    for f in sorted(second.glob("m42_a20_r05_*.csv")):
         (mixed / f"b_{f.name}").write_text(f.read_text())
-    out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "terrajax.cli", "fit", str(mixed),
-                           "--starts", "1", "--out", str(out)],
-                          capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "each run its own" in proc.stdout
-    payload = json.loads((out / "fit.json").read_text())
-    assert payload["code"] == "converged" and len(payload["rover"]["toml"]) == 2
-    soil = tj.Soil.toyoura(**payload["estimate"])
-    rovers = {"el_dorado_2a": tj.Rover.el_dorado_2a(),
-              "rover.toml": tj.Rover.from_toml(mixed / "rover.toml")}
-    for run in (payload["runs"][0], payload["runs"][-1]):  # one of each rover
-        log = tj.read_log(run["path"])
-        rover = rovers[log.metadata["rover"]].replace(mass=log.mass)
-        eq = tj.solve_equilibrium(rover, soil, log.slope, log.roll)
-        assert float(eq.slip) == pytest.approx(run["predicted_slip"], abs=1e-7)
-        assert float(eq.slip_angle) == pytest.approx(run["predicted_slip_angle_rad"], abs=1e-7)
-
     campaign = tj.read_campaign(mixed)
+    rovers, label, soil, _ = rover_and_soil(SimpleNamespace(rover=None, soil=None), campaign,
+                                            per_run=True)
+    assert "each run its own" in label
+    radii = [float(r.wheel.radius) for r in rovers]
+    assert radii == [run.wheel_radius for run in campaign.runs] and set(radii) == {0.1, 0.13}
+
+    params = ("k", "delta")
+    distinct, run_rover = _fit._distinct_rovers(rovers, len(campaign.runs))
+    assert len(distinct) == 2
+    problem = _fit._prepare(campaign, soil, params, distinct, run_rover, False,
+                            tj.Quadrature())
+    u = jnp.log(jnp.array([0.025, 0.26]))
+    u = u.at[1].set(0.26 / float(soil.phi))  # δ's coordinate is δ/φ
+    cold = jnp.full((problem.n_conditions, 4), jnp.nan)
+    residuals, _ = eqx.filter_jit(_fit._residuals)(jnp.concatenate([u, jnp.zeros(2)]), soil,
+                                   problem.rover,
+                                   problem.data, params, problem.kinds, tj.Quadrature(), cold,
+                                   jnp.zeros(problem.n_conditions, bool))
+    predicted = np.asarray(residuals) * problem.sigma + problem.measured
+    fitted = soil.replace(k=0.025, delta=0.26)
+    for i in (0, len(campaign.runs) - 1):  # one run of each rover
+        run = campaign.runs[i]
+        eq = tj.solve_equilibrium(rovers[i].replace(mass=run.mass), fitted, run.slope, run.roll)
+        assert predicted[i] == pytest.approx(float(eq.slip), abs=1e-8)
+        assert predicted[len(campaign.runs) + i] == pytest.approx(float(eq.slip_angle),
+                                                                  abs=1e-8)
     with pytest.raises(ValueError, match="one per run"):
-        tj.fit(campaign, tj.Soil.toyoura(), ("k",), rover=[tj.Rover.el_dorado_2a()])
+        tj.fit(campaign, soil, ("k",), rover=[tj.Rover.el_dorado_2a()])

@@ -137,5 +137,6 @@ def test_cli_design_rejects_zero_campaigns_before_any_work(tmp_path):
                            "--campaigns", "0", "--out", str(out)],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
-    assert "--campaigns must be at least 1" in proc.stderr and "Traceback" not in proc.stderr
+    assert "--campaigns" in proc.stderr and "at least 1" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
     assert not out.exists()
