@@ -20,6 +20,8 @@ uses them). Everything with an underscore is this module's own.
 
 from __future__ import annotations
 
+import math
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -391,6 +393,10 @@ def solve_equilibrium(rover: Rover, soil: Soil, slope, roll, *, grade=None,
     except ValueError:
         raise InputError(f"slope {slope.shape}, roll {roll.shape} and grade "
                          f"{None if grade is None else grade.shape} do not broadcast.") from None
+    if tol is not None and not (isinstance(tol, (int, float)) and math.isfinite(tol)
+                                and tol > 0):
+        raise InputError(f"tol must be a positive number (the residual per weight), got "
+                         f"{tol!r}.")
     if tol is None:
         tol = 1e-10 if slope.dtype == jnp.float64 else 1e-5
     slope_f = jnp.broadcast_to(slope, shape).reshape(-1)

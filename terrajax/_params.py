@@ -31,6 +31,17 @@ def as_float_array(value):
     return jnp.asarray(value, dtype=jnp.result_type(float))
 
 
+def _number(owner, name):
+    """A field converter like `as_float_array` whose error names the field."""
+    def convert(value):
+        try:
+            return as_float_array(value)
+        except (TypeError, ValueError):
+            raise InputError(f"{owner}.{name} must be a number or an array of numbers, got "
+                             f"{value!r}.") from None
+    return convert
+
+
 def concrete_or_none(value):
     """The value as a NumPy array, or None when it is a tracer."""
     if isinstance(value, jax.core.Tracer):
@@ -110,19 +121,19 @@ class Soil(_Params):
     - `gravity`: gravitational acceleration g [m/s²], > 0.
     """
 
-    c: jax.Array = eqx.field(converter=as_float_array)
-    phi: jax.Array = eqx.field(converter=as_float_array)
-    rho: jax.Array = eqx.field(converter=as_float_array)
-    kc: jax.Array = eqx.field(converter=as_float_array)
-    kphi: jax.Array = eqx.field(converter=as_float_array)
-    n: jax.Array = eqx.field(converter=as_float_array)
-    a0: jax.Array = eqx.field(converter=as_float_array)
-    a1: jax.Array = eqx.field(converter=as_float_array)
-    k: jax.Array = eqx.field(converter=as_float_array)
-    ca: jax.Array = eqx.field(converter=as_float_array)
-    delta: jax.Array = eqx.field(converter=as_float_array)
-    lam: jax.Array = eqx.field(converter=as_float_array)
-    gravity: jax.Array = eqx.field(converter=as_float_array, default=9.81)
+    c: jax.Array = eqx.field(converter=_number("Soil", "c"))
+    phi: jax.Array = eqx.field(converter=_number("Soil", "phi"))
+    rho: jax.Array = eqx.field(converter=_number("Soil", "rho"))
+    kc: jax.Array = eqx.field(converter=_number("Soil", "kc"))
+    kphi: jax.Array = eqx.field(converter=_number("Soil", "kphi"))
+    n: jax.Array = eqx.field(converter=_number("Soil", "n"))
+    a0: jax.Array = eqx.field(converter=_number("Soil", "a0"))
+    a1: jax.Array = eqx.field(converter=_number("Soil", "a1"))
+    k: jax.Array = eqx.field(converter=_number("Soil", "k"))
+    ca: jax.Array = eqx.field(converter=_number("Soil", "ca"))
+    delta: jax.Array = eqx.field(converter=_number("Soil", "delta"))
+    lam: jax.Array = eqx.field(converter=_number("Soil", "lam"))
+    gravity: jax.Array = eqx.field(converter=_number("Soil", "gravity"), default=9.81)
 
     def __check_init__(self):
         check_range("Soil", "c", self.c, 0.0, unit=" Pa")
@@ -132,7 +143,7 @@ class Soil(_Params):
         check_range("Soil", "kc", self.kc)
         check_range("Soil", "kphi", self.kphi, 0.0)
         check_range("Soil", "n", self.n, 0.0, low_open=True)
-        check_range("Soil", "a0", self.a0)
+        check_range("Soil", "a0", self.a0, 0.0, low_open=True)
         check_range("Soil", "a1", self.a1)
         check_range("Soil", "k", self.k, 0.0, low_open=True, unit=" m")
         check_range("Soil", "ca", self.ca, 0.0, unit=" Pa")
@@ -151,6 +162,17 @@ class Soil(_Params):
             raise InputError("Soil.lam must be a sequence of polynomial coefficients, "
                              "e.g. (0.8151, -1.9494, 2.1033); got a single number. "
                              "Use (value,) for a constant exit-angle coefficient.")
+        if lam is not None and lam.shape[-1] == 0:
+            raise InputError("Soil.lam needs at least one coefficient (a constant exit-angle "
+                             "coefficient is (value,)).")
+        if lam is not None:
+            s = np.linspace(0.0, 1.0, 101)
+            values = np.sum(lam[..., :, None] * s ** np.arange(lam.shape[-1])[:, None], axis=-2)
+            if np.any(values <= 0) or np.any(values > 1):
+                worst = np.unravel_index(np.argmax(np.abs(values - 0.5)), values.shape)
+                raise InputError(f"Soil.lam gives lambda(s) = {values[worst]:.3g} at s = "
+                                 f"{s[worst[-1]]:.2f}; the exit-angle coefficient must lie in "
+                                 "(0, 1] for every slip ratio s in [0, 1].")
 
     @classmethod
     def toyoura(cls, **overrides) -> Soil:
@@ -226,8 +248,8 @@ class Wheel(_Params):
     - `width`: wheel width b [m], > 0.
     """
 
-    radius: jax.Array = eqx.field(converter=as_float_array)
-    width: jax.Array = eqx.field(converter=as_float_array)
+    radius: jax.Array = eqx.field(converter=_number("Wheel", "radius"))
+    width: jax.Array = eqx.field(converter=_number("Wheel", "width"))
 
     def __check_init__(self):
         check_range("Wheel", "radius", self.radius, 0.0, low_open=True, unit=" m")
@@ -260,14 +282,14 @@ class Rover(_Params):
     """
 
     wheel: Wheel
-    mass: jax.Array = eqx.field(converter=as_float_array)
-    lu: jax.Array = eqx.field(converter=as_float_array)
-    ld: jax.Array = eqx.field(converter=as_float_array)
-    lh: jax.Array = eqx.field(converter=as_float_array)
-    tread: jax.Array = eqx.field(converter=as_float_array)
-    wheelbase: jax.Array = eqx.field(converter=as_float_array)
-    roll_min: jax.Array = eqx.field(converter=as_float_array)
-    roll_max: jax.Array = eqx.field(converter=as_float_array)
+    mass: jax.Array = eqx.field(converter=_number("Rover", "mass"))
+    lu: jax.Array = eqx.field(converter=_number("Rover", "lu"))
+    ld: jax.Array = eqx.field(converter=_number("Rover", "ld"))
+    lh: jax.Array = eqx.field(converter=_number("Rover", "lh"))
+    tread: jax.Array = eqx.field(converter=_number("Rover", "tread"))
+    wheelbase: jax.Array = eqx.field(converter=_number("Rover", "wheelbase"))
+    roll_min: jax.Array = eqx.field(converter=_number("Rover", "roll_min"))
+    roll_max: jax.Array = eqx.field(converter=_number("Rover", "roll_max"))
 
     def __check_init__(self):
         if not isinstance(self.wheel, Wheel):

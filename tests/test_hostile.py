@@ -130,3 +130,28 @@ def test_out_that_is_a_file_is_refused_before_any_work(tmp_path, capsys):
     assert main(["sweep", "--roll", "0", "--out", str(target)]) == 2
     assert "exists and is not a folder" in capsys.readouterr().err
     assert target.read_text() == "mine"
+
+
+@pytest.mark.parametrize("build, words", [
+    (lambda: tj.Soil.toyoura(c="abc"), "Soil.c must be a number"),
+    (lambda: tj.Wheel(radius="x", width=0.1), "Wheel.radius must be a number"),
+    (lambda: tj.Soil.toyoura(lam=()), "Soil.lam needs at least one coefficient"),
+    (lambda: tj.Soil.toyoura(lam=(5.0,)), "must lie in (0, 1] for every slip ratio"),
+    (lambda: tj.Soil.toyoura(a0=-5.0), "Soil.a0 = -5 is outside the allowed range"),
+    (lambda: tj.wheel_forces(tj.Soil.toyoura(), tj.Wheel.el_dorado_2a(), 0.5, 0.1, 0.0),
+     "sinkage must lie in [0, 2r]"),
+    (lambda: tj.wheel_forces(tj.Soil.toyoura(), tj.Wheel.el_dorado_2a(), 0.02, 1.5, 0.0),
+     "slip must lie in (-1, 1)"),
+    (lambda: tj.wheel_forces(tj.Soil.toyoura(), tj.Wheel.el_dorado_2a(), 0.02, 0.1, 0.0,
+                             3.5), "contact_angle must lie in (-pi/2, pi/2)"),
+    (lambda: tj.solve_equilibrium(tj.Rover.el_dorado_2a(), tj.Soil.toyoura(), 0.2, 0.1,
+                                  tol=-1.0), "tol must be a positive number"),
+    (lambda: tj.solve_equilibrium(tj.Rover.el_dorado_2a(), tj.Soil.toyoura(), 0.2, 0.1,
+                                  tol=float("nan")), "tol must be a positive number"),
+], ids=["text_c", "text_radius", "empty_lam", "lam_5", "negative_a0", "deep_sinkage",
+        "slip_1.5", "contact_200deg", "tol_negative", "tol_nan"])
+def test_the_api_refuses_values_outside_the_models_domain(build, words):
+    """Before any tracing: an InputError (a ValueError) naming the argument and its range."""
+    with pytest.raises(tj.InputError) as info:
+        build()
+    assert words in str(info.value)
