@@ -189,7 +189,7 @@ def _smooth_noise(key, xs, ys, n_modes, wavelength_min, wavelength_max):
 
 def dune(seed=0, *, slope_start_deg=(10.0, 15.0), slope_end_deg=(25.0, 32.0),
          length=10.0, x_start=-1.0, y_range=(-7.0, 3.0), spacing=0.1, waviness=0.03,
-         loose_fraction=0.35, patch_size=1.5) -> Terrain:
+         loose_fraction=0.35, patch_size=1.5, soils=None) -> Terrain:
     """A seeded procedural dune like the paper's site (§5.3). Pure JAX: `seed` may be an int or,
     under `jax.vmap`, a traced int (see `dunes` for a batch).
 
@@ -203,6 +203,7 @@ def dune(seed=0, *, slope_start_deg=(10.0, 15.0), slope_end_deg=(25.0, 32.0),
     and the rest firm, with transitions of a few decimetres.
 
     The map spans X ∈ [x_start, x_start + length + 1] and Y ∈ `y_range` [m] at `spacing` [m].
+    `soils` = (firm, loose) replaces `dune_soils()`.
     """
     if not 0.0 < loose_fraction < 1.0:
         raise InputError(f"dune: loose_fraction must lie strictly between 0 and 1, got "
@@ -226,7 +227,7 @@ def dune(seed=0, *, slope_start_deg=(10.0, 15.0), slope_end_deg=(25.0, 32.0),
     # Gaussian quantile).
     threshold = NormalDist().inv_cdf(1.0 - loose_fraction)
     looseness = jax.nn.sigmoid(6.0 * (field - threshold))
-    firm, loose = dune_soils()
+    firm, loose = dune_soils() if soils is None else soils
     origin = jnp.stack([xs[0], ys[0]])
     step = jnp.asarray([spacing, spacing])
     return _assemble(origin, step, height, looseness, firm, loose)

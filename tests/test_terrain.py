@@ -93,3 +93,28 @@ def test_from_maps_rejects_bad_maps(kwargs, match):
 def test_dune_rejects_bad_fraction():
     with pytest.raises(ValueError, match="loose_fraction"):
         tj.dune(0, loose_fraction=1.0)
+
+
+def test_dunes_take_the_users_soils(monkeypatch, capsys):
+    """`dune(seed, soils=(firm, loose))` puts those soils on the same geometry (the default
+    is `dune_soils()`); `traverse --soil`/`--loose-soil` pass them, and a bad one is refused
+    in one line before any work."""
+    from terrajax.cli import main
+
+    default = tj.dune(0)
+    same = tj.dune(0, soils=tj.dune_soils())
+    for a, b in zip(jax.tree_util.tree_leaves(default), jax.tree_util.tree_leaves(same),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    firm = tj.Soil.regolith_simulant()
+    other = tj.dune(0, soils=(firm, tj.dune_soils()[1]))
+    np.testing.assert_array_equal(np.asarray(other.height), np.asarray(default.height))
+    # where the dune is firm its soil is the user's (c: 600 Pa against the default's 500)
+    ys, xs = np.nonzero(np.asarray(default.looseness) < 1e-3)
+    point = jnp.array([float(default.origin[0] + xs[0] * default.spacing[0]),
+                       float(default.origin[1] + ys[0] * default.spacing[1])])
+    assert float(other.sample(point).soil.c) == pytest.approx(600.0, rel=1e-3)
+    assert float(default.sample(point).soil.c) == pytest.approx(500.0, rel=1e-3)
+    monkeypatch.setenv("TERRAJAX_CACHE_DIR", "")
+    assert main(["traverse", "--seeds", "1", "--soil", "nope", "--out", "/tmp/unused"]) == 2
+    assert "--soil: unknown soil 'nope'" in capsys.readouterr().err

@@ -220,6 +220,35 @@ def _title(spec):
     return _TITLES.get(spec, str(spec))
 
 
+def add_dune_soil_flags(parser):
+    """--soil and --loose-soil for the commands that drive on procedural dunes."""
+    parser.add_argument("--soil", default=None,
+                        help="the dunes' firm soil: a preset or a soil TOML file (default: "
+                             "the dune's own, terrajax.dune_soils)")
+    parser.add_argument("--loose-soil", default=None,
+                        help="the soil of the dunes' loose patches (default: the dune's own)")
+
+
+def dune_soils_from(args):
+    """(firm, loose) soils of the dunes from --soil/--loose-soil, or None for the defaults."""
+    from terrajax._errors import InputError
+    from terrajax._terrain import dune_soils
+    from terrajax._toml import load_soil
+
+    if args.soil is None and args.loose_soil is None:
+        return None
+    firm, loose = dune_soils()
+    try:
+        firm = firm if args.soil is None else load_soil(args.soil)
+    except InputError as exc:
+        raise UsageError(f"--soil: {exc}") from None
+    try:
+        loose = loose if args.loose_soil is None else load_soil(args.loose_soil)
+    except InputError as exc:
+        raise UsageError(f"--loose-soil: {exc}") from None
+    return firm, loose
+
+
 def _metadata_spec(value):
     """A log's `rover:`/`soil:` value without a trailing remark in parentheses."""
     if value is None:

@@ -11,7 +11,9 @@ from terrajax._progress import ProgressBar
 
 from ._common import (
     UsageError,
+    add_dune_soil_flags,
     add_rover_soil_flags,
+    dune_soils_from,
     finite_float,
     json_text,
     parse_list,
@@ -146,11 +148,13 @@ def cmd_optimize_gains(args):
                          f"({time.perf_counter() - start:.0f} s)")
         sys.stderr.flush()
 
-    result = tj.tune_gains(rover, tj.dunes(jnp.asarray(train_seeds)), table5, steps=args.steps,
+    soils = dune_soils_from(args)
+    result = tj.tune_gains(rover, tj.dunes(jnp.asarray(train_seeds), soils=soils), table5,
+                           steps=args.steps,
                            dt=args.dt, goal_x=args.goal, iterations=args.iterations,
                            learning_rate=args.learning_rate, progress=progress)
     sys.stderr.write("\n")
-    heldout = tj.dunes(jnp.asarray(heldout_seeds))
+    heldout = tj.dunes(jnp.asarray(heldout_seeds), soils=soils)
     pose = tj.Pose(0.0, 0.0, 0.0)
     deviations, statuses, arrived = {}, {}, {}
     bar = ProgressBar("held-out traverses (steps)", min_seconds=0.0)
@@ -230,5 +234,6 @@ def add_parser(sub):
     q.add_argument("--dt", type=finite_float, default=1.0, help="training time step [s]")
     q.add_argument("--goal", type=finite_float, default=8.0, help="traverse length [m]")
     add_rover_soil_flags(q, rover_default="el_dorado_2b", soil=False)
+    add_dune_soil_flags(q)
     q.add_argument("--out", default="out/optimize", help="output folder")
     q.set_defaults(func=cmd_optimize_gains)

@@ -9,7 +9,9 @@ from terrajax._progress import ProgressBar
 
 from ._common import (
     UsageError,
+    add_dune_soil_flags,
     add_rover_soil_flags,
+    dune_soils_from,
     finite_float,
     json_text,
     positive_int,
@@ -49,10 +51,11 @@ def cmd_traverse(args):
     from terrajax._io import csv_text
 
     rover, rover_label = rover_and_soil(args, rover_default="el_dorado_2b", soil=False)
+    soils = dune_soils_from(args)
     speed = args.speed
     controllers = tj.table5_controllers(rover, speed)
     seeds = np.arange(args.first_seed, args.first_seed + args.seeds)
-    terrains = tj.dunes(jnp.asarray(seeds))
+    terrains = tj.dunes(jnp.asarray(seeds), soils=soils)
     start = tj.Pose(0.0, 0.0, 0.0)
     bar = ProgressBar(f"traverse ({args.seeds} dunes × {len(names)} controllers, steps)")
     results = {}
@@ -138,7 +141,7 @@ def cmd_traverse(args):
                                 float(tr.legs[i_plot, j, 0] * 1e3),
                                 float(tr.legs[i_plot, j, 1] * 1e3),
                                 tj.STATUS_CODES[int(tr.status[i_plot, j])]])
-    terrain = tj.dune(int(args.plot_seed))
+    terrain = tj.dune(int(args.plot_seed), soils=soils)
     (x0, x1), (y0, y1) = terrain.extent
     terrain_map = dict(x=np.linspace(x0, x1, terrain.height.shape[1]),
                        y=np.linspace(y0, y1, terrain.height.shape[0]),
@@ -182,5 +185,6 @@ def add_parser(sub):
                    help="time steps at most (default 220)")
     p.add_argument("--dt", type=finite_float, default=1.0, help="time step [s] (default 1)")
     add_rover_soil_flags(p, rover_default="el_dorado_2b", soil=False)
+    add_dune_soil_flags(p)
     p.add_argument("--out", default="out/traverse", help="output folder")
     p.set_defaults(func=cmd_traverse)
