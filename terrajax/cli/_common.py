@@ -196,17 +196,19 @@ def write_outputs(out, files, dpi=110):
         print(f"wrote {path}")
 
 
-def add_rover_soil_flags(parser, rover_default="el_dorado_2a", soil=True):
-    """--rover (and --soil) on a command: a preset name or a TOML file."""
+def add_rover_soil_flags(parser, rover_default="el_dorado_2a", soil=True, logs=False):
+    """--rover (and --soil) on a command: a preset name or a TOML file (`logs`: the command
+    reads logs, whose rover:/soil: lines come before the defaults)."""
     from terrajax._toml import ROVER_PRESETS, SOIL_PRESETS
 
+    first = "the logs' {}:, else " if logs else ""
     parser.add_argument("--rover", default=None,
                         help=f"a preset ({', '.join(ROVER_PRESETS)}) or a rover TOML file "
-                             f"(default: the logs' rover:, else {rover_default})")
+                             f"(default: {first.format('rover')}{rover_default})")
     if soil:
         parser.add_argument("--soil", default=None,
                             help=f"a preset ({', '.join(SOIL_PRESETS)}) or a soil TOML file "
-                                 "(default: the logs' soil:, else toyoura)")
+                                 f"(default: {first.format('soil')}toyoura)")
 
 
 #: How the presets are named in tables and figures.

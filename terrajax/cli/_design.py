@@ -191,6 +191,6 @@ def add_parser(sub):
                    help="one pooled scatter for every condition instead of the default model "
                         "of run-to-run soil variation (per condition, s and beta correlated)")
     p.add_argument("--skip-bad", action="store_true", help="leave malformed logs out")
-    add_rover_soil_flags(p)
+    add_rover_soil_flags(p, logs=True)
     p.add_argument("--out", default="out/design", help="output folder")
     p.set_defaults(func=cmd_design)

@@ -175,6 +175,6 @@ def add_parser(sub):
                         "(default) or one pooled replicate scatter for every condition")
     p.add_argument("--skip-bad", action="store_true",
                    help="leave malformed logs out (listed) instead of stopping")
-    add_rover_soil_flags(p)
+    add_rover_soil_flags(p, logs=True)
     p.add_argument("--out", default="out/fit", help="output folder")
     p.set_defaults(func=cmd_fit)
