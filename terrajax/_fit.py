@@ -168,11 +168,9 @@ class FitResult:
     def to_json(self, campaign: Campaign | None = None, indent=2) -> str:
         """`to_dict` as strict JSON: a value that is not finite is null (an interval's null
         end is one the data do not bound)."""
-        import json
+        from ._io import json_text
 
-        from ._io import strict_json
-
-        return json.dumps(strict_json(self.to_dict(campaign)), indent=indent, allow_nan=False)
+        return json_text(self.to_dict(campaign), indent)
 
 
 def _to_natural(kind, u, soil):

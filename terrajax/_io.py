@@ -8,7 +8,7 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["atomic_write", "atomic_write_text", "atomic_savefig", "strict_json"]
+__all__ = ["atomic_write", "atomic_write_text", "csv_text", "strict_json", "json_text"]
 
 
 @contextlib.contextmanager
@@ -43,13 +43,6 @@ def atomic_write_text(path, text):
         handle.write(text)
 
 
-def atomic_savefig(fig, path, **kwargs):
-    """Save a matplotlib figure to `path` atomically (format from the suffix)."""
-    path = Path(path)
-    with atomic_write(path, "wb") as handle:
-        fig.savefig(handle, format=path.suffix.lstrip(".") or "png", **kwargs)
-
-
 def csv_text(header, rows):
     """CSV text from a header (sequence of names) and rows (sequences of numbers/strings)."""
     def cell(v):
@@ -71,3 +64,10 @@ def strict_json(value):
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
+
+
+def json_text(value, indent=2):
+    """Strict JSON text of `value` (a non-finite number is null), ending in a newline."""
+    import json
+
+    return json.dumps(strict_json(value), indent=indent, allow_nan=False) + "\n"

@@ -6,7 +6,7 @@ import math
 import sys
 
 __all__ = ["UsageError", "parse_list", "positive_int", "finite_float", "setup_jax",
-           "read_logs", "fit_params", "write_outputs", "json_text", "check_out", "MAX_POINTS"]
+           "read_logs", "fit_params", "write_outputs", "check_out", "MAX_POINTS"]
 
 
 class UsageError(Exception):
@@ -149,15 +149,6 @@ def check_out(text):
     except OSError as exc:
         raise UsageError(f"--out {out}: cannot write in {existing} ({exc.strerror}).") from None
     return out
-
-
-def json_text(payload):
-    """Strict JSON text of `payload` (a non-finite number is null), indented, one newline."""
-    import json
-
-    from terrajax._io import strict_json
-
-    return json.dumps(strict_json(payload), indent=2, allow_nan=False) + "\n"
 
 
 def write_outputs(out, files, dpi=110):

@@ -7,13 +7,13 @@ import sys
 import time
 from pathlib import Path
 
+from terrajax._io import json_text
 from terrajax._progress import ProgressBar
 
 from ._common import (
     UsageError,
     add_rover_soil_flags,
     fit_params,
-    json_text,
     positive_int,
     read_logs,
     rover_and_soil,
@@ -52,7 +52,7 @@ def cmd_design(args):
             sys.stderr.flush()
         return progress
 
-    rover, rover_label, base, soil_label = rover_and_soil(args, campaign)
+    rover, _, base, _ = rover_and_soil(args, campaign)
     # The replicates' scatter is modelled per condition: a relative run-to-run variation v of
     # the soil's k and kφ, estimated by the fit from the replicates, scatters each condition's
     # slip and slip angle by its own sensitivity (correlated within a run), and the fit

@@ -8,12 +8,12 @@ import sys
 import time
 from pathlib import Path
 
+from terrajax._io import json_text
 from terrajax._progress import ProgressBar
 
 from ._common import (
     add_rover_soil_flags,
     fit_params,
-    json_text,
     positive_int,
     read_logs,
     rover_and_soil,

@@ -7,6 +7,7 @@ import sys
 import time
 from pathlib import Path
 
+from terrajax._io import json_text
 from terrajax._progress import ProgressBar
 
 from ._common import (
@@ -15,7 +16,6 @@ from ._common import (
     add_rover_soil_flags,
     dune_soils_from,
     finite_float,
-    json_text,
     parse_list,
     positive_int,
     rover_and_soil,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from terrajax._io import json_text
 from terrajax._progress import ProgressBar
 
 from ._common import (
@@ -13,7 +14,6 @@ from ._common import (
     add_rover_soil_flags,
     dune_soils_from,
     finite_float,
-    json_text,
     positive_int,
     rover_and_soil,
     setup_jax,
