@@ -23,6 +23,9 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from terrajax._fusion import fast_compilation  # noqa: E402
+
+fast_compilation()  # the command line's code generator, for both sides (before any computation)
 jax.config.update("jax_enable_x64", True)
 
 import equinox as eqx  # noqa: E402

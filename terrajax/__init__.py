@@ -40,6 +40,7 @@ from ._equilibrium import solve_equilibrium as solve_equilibrium
 from ._fit import MISFIT_P_VALUE as MISFIT_P_VALUE
 from ._fit import FitResult as FitResult
 from ._fit import fit as fit
+from ._fusion import fast_compilation as fast_compilation
 from ._logs import Campaign as Campaign
 from ._logs import LogError as LogError
 from ._logs import RunSlip as RunSlip

@@ -12,7 +12,9 @@ backtracking line search and bounds (sinkage positive, s < 1); `jax.lax.custom_r
 gradients by the implicit function theorem, so nothing is differentiated through the iterations.
 
 Interface for the library's other modules (not re-exported by the package): `solve_one` (one
-condition), `solve_many` (a batch, compacted), `unknowns_of` (an `Equilibrium` back to the
+condition), `solve_many` (a batch, compacted), `solve_many_primal` (the same without
+gradients, for sweeps), `solve_many_sensitivity` (a batch and the unknowns' derivatives in a
+parameter vector, for the fit's Jacobian), `unknowns_of` (an `Equilibrium` back to the
 solver's unknowns, for warm starts), and the pieces a coupled solve is built of
 (`start_point`, `stage_schedule`, `first_stage`, `project_unknowns`, `finish`; `_axles.py`
 uses them). Everything with an underscore is this module's own.
@@ -146,21 +148,22 @@ def _pair_jacobian(soil, wheel, sinkages, slip, slip_angle, roll, slope, quadrat
     would push four (each wheel's forces do not depend on the other wheel's sinkage)."""
     def one(h):
         def total(v):
-            t = contact_scalar(soil, wheel, v[0], v[1], v[2], roll, slope, quadrature).total
-            return t, t
+            c = contact_scalar(soil, wheel, v[0], v[1], v[2], roll, slope, quadrature)
+            return c.total, (c.total, c.wall_valid)
 
         return jax.jacfwd(total, has_aux=True)(jnp.stack([h, slip, slip_angle]))
 
-    derivatives, forces = jax.vmap(one)(sinkages)
-    return forces, derivatives
+    derivatives, (forces, wall_valid) = jax.vmap(one)(sinkages)
+    return forces, derivatives, wall_valid
 
 
 def _residual_and_jacobian(rover, soil, slope, roll, x, quadrature, grade=0.0):
-    """(∂residual/∂x (4, 4), residual (4,)) of Eq. 8 / W at x, as `jax.jacfwd` of
-    `residual` would give them, from `_pair_jacobian` and the chain rule."""
+    """(∂residual/∂x (4, 4), residual (4,), (forces (2, 3) [N], wall_valid (2,))) of Eq. 8 / W
+    at x, as `jax.jacfwd` of `residual` would give the first two, from `_pair_jacobian` and
+    the chain rule; the third is what `finish` needs of the wheels there."""
     h_up, h_down, slip, slip_angle = _unpack(x, _half_tilt(rover, roll))
-    forces, d = _pair_jacobian(soil, rover.wheel, jnp.stack([h_up, h_down]), slip, slip_angle,
-                               roll, slope, quadrature)
+    forces, d, wall_valid = _pair_jacobian(soil, rover.wheel, jnp.stack([h_up, h_down]), slip,
+                                           slip_angle, roll, slope, quadrature)
     res = _assemble(rover, soil, slope, roll, forces, grade)
     dh_dx = jnp.exp(x[:2])  # h = exp(x) − b/2·|tanγ|
     zero = jnp.zeros_like(d[0, :, 0])
@@ -170,7 +173,7 @@ def _residual_and_jacobian(rover, soil, slope, roll, x, quadrature, grade=0.0):
         jnp.stack([zero, d[1, :, 0] * dh_dx[1], d[1, :, 1], d[1, :, 2]], axis=-1)])
     weight = rover.mass * soil.gravity
     jac = jnp.einsum("kwc,wcj->kj", jnp.asarray(_FORCE_SUMS, res.dtype), d_forces) / weight
-    return jac, res
+    return jac, res, (forces, wall_valid)
 
 
 @jax.jit
@@ -236,23 +239,31 @@ def first_stage(warm):
 
 
 def finish(rover, soil, slope, roll, x, iterations, quadrature, max_steps, tol, grade=0.0,
-            res=None):
+           res=None, evaluated=None):
     """The `Equilibrium` at the solver's final x = (log h_up, log h_down, s, β): forces,
     result code, outputs masked to NaN where it did not converge. `res` [-] (4,) replaces
-    the residual of Eq. 8 in the convergence test (a coupled solve's own equations)."""
+    the residual of Eq. 8 in the convergence test (a coupled solve's own equations).
+    `evaluated`: (residual, (forces, wall_valid), current) as the solver's last evaluation
+    left them at x (`_residual_and_jacobian`), so that the model is not evaluated again;
+    where `current` is False they are stale and the result does not count as converged."""
     w_up, w_down = rover.wheel_loads(slope, soil.gravity)
     tipped = w_up <= 0
-    own_res, pair = _evaluate(rover, soil, slope, roll, x, quadrature, grade)
+    current = True
+    if evaluated is None:
+        own_res, pair = _evaluate(rover, soil, slope, roll, x, quadrature, grade)
+        totals, wall = pair.total, pair.wall_valid
+    else:
+        own_res, (totals, wall), current = evaluated
     res = own_res if res is None else res
     h_up, h_down, slip, slip_angle = _unpack(x, _half_tilt(rover, roll))
     finite = jnp.all(jnp.isfinite(res)) & jnp.all(jnp.isfinite(x))
-    ok = finite & (jnp.max(jnp.abs(res)) < tol)
+    ok = finite & (jnp.max(jnp.abs(res)) < tol) & current
     radius = rover.wheel.radius
     # Iterates pinned at a bound mean no root inside: s → 1, the wheels sink to the limit, or
     # the slip angle runs away (the lateral shear cannot carry the downhill load).
     at_limit = (slip >= _SLIP_MAX - 1e-9) | (jnp.maximum(x[0], x[1]) >= _LOG_H_MAX - 1e-9) | \
         (jnp.maximum(h_up, h_down) >= 0.8 * radius) | (jnp.abs(slip_angle) >= _BETA_MAX - 1e-6)
-    wall_valid = jnp.all(pair.wall_valid)
+    wall_valid = jnp.all(wall)
     code = jnp.where(
         tipped, TIPPED,
         jnp.where(~finite, NONFINITE,
@@ -266,8 +277,8 @@ def finish(rover, soil, slope, roll, x, iterations, quadrature, max_steps, tol, 
 
     return Equilibrium(
         slip=mask(slip), slip_angle=mask(slip_angle), sinkage_uphill=mask(h_up),
-        sinkage_downhill=mask(h_down), forces_uphill=mask(pair.total[0]),
-        forces_downhill=mask(pair.total[1]), load_uphill=w_up, load_downhill=w_down,
+        sinkage_downhill=mask(h_down), forces_uphill=mask(totals[0]),
+        forces_downhill=mask(totals[1]), load_uphill=w_up, load_downhill=w_down,
         residual=jnp.where(finite, res, jnp.nan), iterations=iterations, code=code,
         converged=converged, wall_valid=wall_valid)
 
@@ -293,7 +304,7 @@ def solve_one(rover, soil, slope, roll, init_x, has_init, quadrature, max_steps,
     warm = has_init & jnp.all(jnp.isfinite(init_x))
     x, iterations = root_solve(fn, guess, stage_schedule(quadrature), max_steps, tol,
                                project_unknowns, _STEP_LIMITS, active, first_stage(warm),
-                               jacobian)
+                               jacobian, _wheels_shape(guess.dtype))
     return finish(rover, soil, slope, roll, x, iterations, quadrature, max_steps, tol, grade)
 
 
@@ -309,25 +320,8 @@ def solve_many(make, shared, batched, init_x, has_init, quadrature, max_steps, t
     shape (N,).
     """
     shared_sg, batched_sg = jax.lax.stop_gradient((shared, batched))
-
-    def fn(b, x, eps):
-        rover, soil, slope, roll, grade = make(shared_sg, b)
-        return residual(rover, soil, slope, roll, x, quadrature.with_slip_speed_eps(eps), grade)
-
-    def guess(b, x0, has):
-        rover, soil, slope, roll, _ = make(shared_sg, b)
-        return start_point(rover, soil, slope, roll, x0, has)
-
-    def jacobian(b, x, eps):
-        rover, soil, slope, roll, grade = make(shared_sg, b)
-        return _residual_and_jacobian(rover, soil, slope, roll, x,
-                                      quadrature.with_slip_speed_eps(eps), grade)
-
-    guesses = jax.vmap(guess)(batched_sg, init_x, has_init)
-    warm = has_init & jnp.all(jnp.isfinite(init_x), axis=-1)
-    x, iterations = newton_batch(fn, batched_sg, guesses, first_stage(warm),
-                                 stage_schedule(quadrature), max_steps, tol,
-                                 project_unknowns, _STEP_LIMITS, jacobian)
+    state = _newton_unknowns(make, shared_sg, batched_sg, init_x, has_init, quadrature,
+                             max_steps, tol)
 
     def finish_one(b, x, it):
         rover, soil, slope, roll, grade = make(shared, b)
@@ -335,7 +329,99 @@ def solve_many(make, shared, batched, init_x, has_init, quadrature, max_steps, t
         return finish(rover, soil, slope, roll, x, it.astype(x.dtype), quadrature, max_steps,
                       tol, grade)
 
-    return jax.vmap(finish_one)(batched, x, iterations)
+    return jax.vmap(finish_one)(batched, state.x, state.iterations)
+
+
+def _wheels_shape(dtype):
+    """The shapes of the (forces (2, 3) [N], wall_valid (2,)) of `_residual_and_jacobian`."""
+    return (jax.ShapeDtypeStruct((2, 3), dtype), jax.ShapeDtypeStruct((2,), bool))
+
+
+def _newton_unknowns(make, shared, batched, init_x, has_init, quadrature, max_steps, tol,
+                     jacobian=None, aux=None):
+    """The Newton iterations of `solve_many` (no gradients): the final `NewtonState`s
+    (leading axis N). `jacobian(b, x, eps)` → (∂F/∂x, F, aux), with `aux` the shapes of its
+    aux, replaces the default (`_residual_and_jacobian`, whose aux is the wheels' (forces,
+    wall_valid))."""
+    def fn(b, x, eps):
+        rover, soil, slope, roll, grade = make(shared, b)
+        return residual(rover, soil, slope, roll, x, quadrature.with_slip_speed_eps(eps), grade)
+
+    def guess(b, x0, has):
+        rover, soil, slope, roll, _ = make(shared, b)
+        return start_point(rover, soil, slope, roll, x0, has)
+
+    def default_jacobian(b, x, eps):
+        rover, soil, slope, roll, grade = make(shared, b)
+        return _residual_and_jacobian(rover, soil, slope, roll, x,
+                                      quadrature.with_slip_speed_eps(eps), grade)
+
+    guesses = jax.vmap(guess)(batched, init_x, has_init)
+    warm = has_init & jnp.all(jnp.isfinite(init_x), axis=-1)
+    if jacobian is None:
+        jacobian, aux = default_jacobian, _wheels_shape(guesses.dtype)
+    return newton_batch(fn, batched, guesses, first_stage(warm), stage_schedule(quadrature),
+                        max_steps, tol, project_unknowns, _STEP_LIMITS, jacobian, aux)
+
+
+def _finish_batch(make, shared, batched, state, wheels, quadrature, max_steps, tol):
+    """`finish` of every condition from the solver's last evaluation (`wheels`: the
+    (forces, wall_valid) it computed at each x); no model evaluation of its own."""
+    current = state.evaluated & (state.stage == len(SLIP_SPEED_CONTINUATION))
+
+    def finish_one(b, x, it, f, w, cur):
+        rover, soil, slope, roll, grade = make(shared, b)
+        return finish(rover, soil, slope, roll, x, it.astype(x.dtype), quadrature, max_steps,
+                      tol, grade, evaluated=(f, w, cur))
+
+    return jax.vmap(finish_one)(batched, state.x, state.iterations, state.f, wheels, current)
+
+
+def solve_many_primal(make, shared, batched, init_x, has_init, quadrature, max_steps, tol):
+    """`solve_many` without gradients (a sweep): the results from the solver's own last
+    evaluation, so the compiled program holds the model once."""
+    shared, batched = jax.lax.stop_gradient((shared, batched))
+    state = _newton_unknowns(make, shared, batched, init_x, has_init, quadrature, max_steps,
+                             tol)
+    return _finish_batch(make, shared, batched, state, state.aux, quadrature, max_steps, tol)
+
+
+def solve_many_sensitivity(make, shared, theta, batched, init_x, has_init, quadrature,
+                           max_steps, tol):
+    """Equilibria of N conditions (as `solve_many`, without gradients) and the derivatives of
+    each condition's solver unknowns with respect to the parameter vector `theta` (P,):
+    dx/dθ = −(∂F/∂x)⁻¹ ∂F/∂θ at the root, shape (N, 4, P).
+
+    `make(shared, theta, b)` gives (rover, soil, slope, roll, grade) of one condition. This is
+    the implicit function theorem that `implicit_root`'s JVP applies, assembled here as one
+    Jacobian: every Newton evaluation pushes 4 + P tangents through the residual, so the
+    root's ∂F/∂x and ∂F/∂θ come out of the solve itself and the compiled program holds the
+    model once (forward mode through the solve's custom rule compiles it four times;
+    benchmarks/README.md, "Time to first result"). Where the solve did not converge the
+    derivatives are NaN, like the outputs."""
+    shared, theta, batched = jax.lax.stop_gradient((shared, theta, batched))
+
+    def jacobian(b, x, eps):
+        def with_wheels(z):
+            rover, soil, slope, roll, grade = make(shared, z[4:], b)
+            res, pair = _evaluate(rover, soil, slope, roll, z[:4],
+                                  quadrature.with_slip_speed_eps(eps), grade)
+            return res, (res, (pair.total, pair.wall_valid))
+
+        jac, (res, wheels) = jax.jacfwd(with_wheels, has_aux=True)(jnp.concatenate([x, theta]))
+        return jac[:, :4], res, (jac[:, 4:], wheels)
+
+    def make_fixed(sh, b):
+        return make(sh, theta, b)
+
+    aux = (jax.ShapeDtypeStruct((4, theta.shape[0]), theta.dtype),
+           _wheels_shape(theta.dtype))
+    state = _newton_unknowns(make_fixed, shared, batched, init_x, has_init, quadrature,
+                             max_steps, tol, jacobian, aux)
+    eq = _finish_batch(make_fixed, shared, batched, state, state.aux[1], quadrature, max_steps,
+                       tol)
+    dx = -jnp.linalg.solve(state.jac, state.aux[0])
+    return eq, jnp.where(eq.converged[:, None, None], dx, jnp.nan)
 
 
 def unknowns_of(init: Equilibrium, rover, roll):

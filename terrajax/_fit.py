@@ -33,8 +33,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ._equilibrium import solve_many, unknowns_of
+from ._equilibrium import solve_many_sensitivity, unknowns_of
 from ._errors import InputError
+from ._export import exported
 from ._logs import Campaign
 from ._params import Rover, Soil
 from ._wheel import DEFAULT_QUADRATURE
@@ -90,6 +91,8 @@ class FitResult:
       `fit`'s `weights`) or "pooled"; `soil_variation`: the estimated relative variation v of
       k and kφ [-] (None with pooled weights); `sigma_slip` [-], `sigma_slip_angle` [rad]:
       each run's σ in the residuals, shape (n_runs,).
+    - `curve_slip` [-], `curve_slip_angle` [rad]: the fitted model at the conditions asked
+      for by `fit`'s `curves` (NaN where no equilibrium), shape (M,); None without them.
     """
 
     params: tuple
@@ -124,6 +127,8 @@ class FitResult:
     soil_variation: float | None
     sigma_slip: np.ndarray
     sigma_slip_angle: np.ndarray
+    curve_slip: np.ndarray | None = None
+    curve_slip_angle: np.ndarray | None = None
 
     def to_dict(self, campaign: Campaign | None = None) -> dict:
         """The result as JSON-ready values (lists, floats, strings; SI units and radians;
@@ -188,6 +193,20 @@ def _to_natural(kind, u, soil):
     return u  # "nonnegative", "free"
 
 
+def _natural_and_slope(kind, u, soil):
+    """(`_to_natural`, its derivative in u) at a concrete u, in NumPy (the host's chain rule
+    from the descent coordinates to the natural parameters)."""
+    u = float(u)
+    if kind == "positive":
+        return math.exp(u), math.exp(u)
+    if kind == "angle":
+        sig = 1.0 / (1.0 + math.exp(-u))
+        return 0.5 * math.pi * sig, 0.5 * math.pi * sig * (1.0 - sig)
+    if kind == "delta":
+        return float(soil.phi) * u, float(soil.phi)
+    return u, 1.0
+
+
 #: Bounds of the descent coordinates (projected): c, c_a ≥ 0; δ/φ ∈ [0, 1]; φ's sigmoid
 #: within ±30 (beyond, it saturates and its derivative underflows).
 _U_BOUNDS = {"nonnegative": (0.0, math.inf), "delta": (0.0, 1.0), "angle": (-30.0, 30.0),
@@ -234,47 +253,47 @@ def _soil_of(u, soil, params, kinds):
 
 
 def _residuals(u, soil, rover, data, params, kinds, quadrature, init_x, has_init):
-    """Whitened residuals (slip, then slip angle) of every run, shape (2·n_runs,), and each
-    condition's solver unknowns (n_conditions, 4) to warm-start the next evaluation from
-    (`init_x`, `has_init` (n_conditions,): the previous ones, and whether they are usable).
-    `rover` holds the campaign's distinct rovers stacked (leading axis R); each condition
-    names its own (`data`'s last entry).
+    """Whitened residuals (slip, then slip angle) of every run, shape (2·n_runs,), their
+    Jacobian in `u` (2·n_runs, p + 2), and each condition's solver unknowns (n_conditions, 4)
+    to warm-start the next evaluation from (`init_x`, `has_init` (n_conditions,): the
+    previous ones, and whether they are usable). `rover` holds the campaign's distinct
+    rovers stacked (leading axis R); each condition names its own (`data`'s last entry).
 
     `u` (p + 2,) holds the descent coordinates, then two log-multipliers of the soil's k and
     kφ (zero in every call): their Jacobian columns are the sensitivities of the run-to-run
-    soil-variation model (`_soil_variation_weights`), had in the same forward pass."""
-    s = _soil_of(u[:-2], soil, params, kinds)
-    s = eqx.tree_at(lambda s: (s.k, s.kphi), s, (s.k * jnp.exp(u[-2]), s.kphi * jnp.exp(u[-1])))
+    soil-variation model (`_soil_variation_weights`), had in the same pass. The Jacobian is
+    the implicit function's (`solve_many_sensitivity`): s and β are two of the solver's
+    unknowns."""
     mass, slope, roll, index, slip, slip_angle, sigma_s, sigma_b, rover_index = data
 
-    def make(shared, b):
+    def make(shared, theta, b):
         rovers, so = shared
         mi, ai, pi, ri = b
+        s = _soil_of(theta[:-2], so, params, kinds)
+        s = eqx.tree_at(lambda s: (s.k, s.kphi), s,
+                        (s.k * jnp.exp(theta[-2]), s.kphi * jnp.exp(theta[-1])))
         rv = jax.tree_util.tree_map(lambda leaf: leaf[ri], rovers)
-        return eqx.tree_at(lambda r: r.mass, rv, mi), so, ai, pi, 0.0
+        return eqx.tree_at(lambda r: r.mass, rv, mi), s, ai, pi, 0.0
 
-    eq = solve_many(make, (rover, s), (mass, slope, roll, rover_index), init_x, has_init,
-                    quadrature, 40, 1e-10)
+    eq, dx = solve_many_sensitivity(make, (rover, soil), u, (mass, slope, roll, rover_index),
+                                    init_x, has_init, quadrature, 40, 1e-10)
     per_condition = jax.tree_util.tree_map(lambda leaf: leaf[rover_index], rover)
-    x = jax.lax.stop_gradient(unknowns_of(eq, per_condition, roll))
+    x = unknowns_of(eq, per_condition, roll)
     residuals = jnp.concatenate([(eq.slip[index] - slip) / sigma_s,
                                  (eq.slip_angle[index] - slip_angle) / sigma_b])
-    return residuals, x
+    jacobian = jnp.concatenate([dx[index, 2] / sigma_s[:, None],
+                                dx[index, 3] / sigma_b[:, None]])
+    return residuals, jacobian, x
 
 
 def _objective(u, soil, rover, data, params, kinds, robust, quadrature, init_x, has_init):
     """(loss, gradient, residuals, Jacobian of the residuals, their sensitivity to log k and
-    log kφ (2·n_runs, 2), solver unknowns) of one start, all from one forward-mode pass: with a
-    handful of parameters this is cheaper than reverse mode through the implicit solve, and
-    the Jacobian also gives the covariance (one compilation). The equilibria start from
-    `init_x` where `has_init` (a previous evaluation nearby: fewer Newton iterations, the same
-    root)."""
-
-    def with_value(v):
-        r, x = _residuals(v, soil, rover, data, params, kinds, quadrature, init_x, has_init)
-        return r, (r, x)
-
-    full, (r, x) = jax.jacfwd(with_value, has_aux=True)(jnp.concatenate([u, jnp.zeros(2)]))
+    log kφ (2·n_runs, 2), solver unknowns) of one start, from one solve and one forward pass
+    of the residual at its roots (`_residuals`); the Jacobian also gives the covariance. The
+    equilibria start from `init_x` where `has_init` (a previous evaluation nearby: fewer
+    Newton iterations, the same root)."""
+    r, full, x = _residuals(jnp.concatenate([u, jnp.zeros(2, u.dtype)]), soil, rover, data,
+                            params, kinds, quadrature, init_x, has_init)
     jac, soil_jac = full[:, :-2], full[:, -2:]
     # NaN residuals (a condition without equilibrium at these parameters) make the loss large
     # but finite, so the line search backs off instead of failing.
@@ -288,14 +307,55 @@ def _objective(u, soil, rover, data, params, kinds, robust, quadrature, init_x, 
     return 0.5 * jnp.sum(r * r), jac.T @ r, r, jac, soil_jac, x
 
 
-@eqx.filter_jit
 def _evaluate_starts(u, soil, rover, data, params, kinds, robust, quadrature, init_x):
     """`_objective` for every start (rows of `u`), warm-started from `init_x` (starts,
     n_conditions, 4) where finite; compiled once per problem shape, so repeated fits
-    (coverage studies, design checks) reuse it."""
+    (coverage studies, design checks) reuse it, and kept across processes (`exported`)."""
+    return exported("fit_evaluation", _evaluate_starts_traced,
+                    (u, soil, rover, data, params, kinds, robust, quadrature, init_x))
+
+
+def _evaluate_starts_traced(u, soil, rover, data, params, kinds, robust, quadrature, init_x):
     has_init = jnp.all(jnp.isfinite(init_x), axis=-1)
     return jax.vmap(lambda v, x0, has: _objective(v, soil, rover, data, params, kinds, robust,
                                                   quadrature, x0, has))(u, init_x, has_init)
+
+
+def chi2_survival(chi2, dof):
+    """P(χ²(dof) > chi2), the regularised upper incomplete gamma Q(dof/2, chi2/2), in plain
+    Python (a series below a + 1, Lentz's continued fraction above; relative error ~1e-15):
+    host arithmetic, where a compiled special function would cost a compilation per run."""
+    a, x = 0.5 * dof, 0.5 * chi2
+    if not (a > 0 and x >= 0 and math.isfinite(x)):
+        return math.nan if not x >= 0 else (0.0 if x == math.inf else math.nan)
+    if x == 0:
+        return 1.0
+    log_prefix = a * math.log(x) - x - math.lgamma(a)
+    if x < a + 1:
+        term = total = 1.0 / a
+        for n in range(1, 10_000):
+            term *= x / (a + n)
+            total += term
+            if abs(term) < abs(total) * 1e-17:
+                break
+        return max(0.0, 1.0 - math.exp(log_prefix) * total)
+    tiny = 1e-300
+    b = x + 1.0 - a
+    c, d = 1.0 / tiny, 1.0 / b
+    h = d
+    for n in range(1, 10_000):
+        an = -n * (n - a)
+        b += 2.0
+        d = an * d + b
+        d = tiny if abs(d) < tiny else d
+        c = b + an / c
+        c = tiny if abs(c) < tiny else c
+        d = 1.0 / d
+        delta = d * c
+        h *= delta
+        if abs(delta - 1.0) < 1e-16:
+            break
+    return math.exp(log_prefix) * h
 
 
 #: p-value of χ² below which the fit reports that the model does not describe the data.
@@ -353,10 +413,11 @@ def _prepare(campaign, soil, params, rovers, run_rover, robust, quadrature) -> _
     sig_rep = (_replicate_sigma(keys, campaign.slip), _replicate_sigma(keys, campaign.slip_angle))
     sigma_s = np.sqrt(campaign.slip_se**2 + sig_rep[0] ** 2)
     sigma_b = np.sqrt(campaign.slip_angle_se**2 + sig_rep[1] ** 2)
-    data = tuple(jnp.asarray(v) for v in (cond[:, 1], cond[:, 2], cond[:, 3], index,
-                                          campaign.slip, campaign.slip_angle, sigma_s, sigma_b,
-                                          cond[:, 0].astype(int)))
-    stacked = jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *rovers)
+    # NumPy arrays: the compiled evaluation takes them as they are (no transfer programs)
+    data = (cond[:, 1], cond[:, 2], cond[:, 3], index, np.asarray(campaign.slip),
+            np.asarray(campaign.slip_angle), sigma_s, sigma_b, cond[:, 0].astype(int))
+    stacked = jax.tree_util.tree_map(lambda *leaves: np.stack([np.asarray(v) for v in leaves]),
+                                     *rovers)
     return _Problem(
         soil=soil, rover=stacked, params=params, kinds=tuple(FITTABLE[p][0] for p in params),
         scales=np.array([FITTABLE[p][1] for p in params]), data=data,
@@ -401,8 +462,7 @@ def _soil_variation_weights(problem: _Problem, campaign, soil_jacobian):
     sigma = np.sqrt(se2 + v2 * spread)
     if not np.all(sigma > 0):
         return None
-    data = problem.data[:6] + (jnp.asarray(sigma[:n]), jnp.asarray(sigma[n:])) + \
-        problem.data[8:]
+    data = problem.data[:6] + (sigma[:n], sigma[n:]) + problem.data[8:]
     return problem._replace(data=data, sigma=sigma), math.sqrt(v2)
 
 
@@ -454,13 +514,14 @@ def _descend(problem: _Problem, u, init_x, *, fixed=None, method="gauss-newton",
     optimizer = optax.lbfgs(learning_rate=1.0, linesearch=None)
 
     def evaluate(v, x0):
-        out = _evaluate_starts(jnp.asarray(v), p.soil, p.rover, p.data, p.params, p.kinds,
-                               p.robust, p.quadrature, jnp.asarray(x0))
+        out = _evaluate_starts(np.asarray(v, float), p.soil, p.rover, p.data, p.params,
+                               p.kinds, p.robust, p.quadrature, np.asarray(x0, float))
         value, grad, r, jac, soil_jac, x = (np.array(a) for a in out)
         return value, grad * free, r, jac * free, soil_jac, x
 
+    lbfgs = method == "lbfgs"  # its state only then: each small program compiles anew
     direction = jax.jit(jax.vmap(lambda g, st, x: optimizer.update(g, st, x)))
-    state = jax.vmap(optimizer.init)(jnp.asarray(u))
+    state = jax.vmap(optimizer.init)(jnp.asarray(u)) if lbfgs else None
     value, grad, r_now, j_now, sj_now, x_now = evaluate(u, init_x)
     u = np.array(u, dtype=float)
     damping = np.full(len(u), 1e-3)
@@ -472,7 +533,7 @@ def _descend(problem: _Problem, u, init_x, *, fixed=None, method="gauss-newton",
         at_bound = ((u <= u_bounds[0]) & (grad > 0)) | ((u >= u_bounds[1]) & (grad < 0))
         moving = free[None, :] & ~at_bound
         grad = grad * moving
-        if method == "lbfgs":
+        if lbfgs:
             updates, new_state = direction(jnp.asarray(grad), state, jnp.asarray(u))
             updates = np.array(updates) * moving
         else:
@@ -520,9 +581,10 @@ def _descend(problem: _Problem, u, init_x, *, fixed=None, method="gauss-newton",
         damping = np.where(accepted & (t == 1.0), np.maximum(damping / 3.0, 1e-9),
                            np.minimum(damping * 4.0, 1e6))
         step_size = np.max(np.abs(cand - u), axis=1)
-        state = jax.tree_util.tree_map(
-            lambda new, old, keep=accepted: jnp.where(
-                keep.reshape((-1,) + (1,) * (new.ndim - 1)), new, old), new_state, state)
+        if lbfgs:
+            state = jax.tree_util.tree_map(
+                lambda new, old, keep=accepted: jnp.where(
+                    keep.reshape((-1,) + (1,) * (new.ndim - 1)), new, old), new_state, state)
         u, value, grad, r_now, j_now, x_now = cand, cand_value, cand_grad, cand_r, cand_j, cand_x
         sj_now = cand_sj
         history.append(float(np.nanmin(np.where(np.isfinite(value), value, np.inf))))
@@ -570,7 +632,7 @@ def _uncertainty(problem: _Problem, residuals, jacobian) -> _Uncertainty:
     n_runs, n_par = problem.n_runs, len(problem.params)
     dof = max(len(residuals) - n_par, 1)
     chi2 = float(np.sum(residuals**2))
-    p_value = float(jax.scipy.special.gammaincc(0.5 * dof, 0.5 * chi2))
+    p_value = chi2_survival(chi2, dof)
     misfit = bool(p_value < MISFIT_P_VALUE)
     info = jacobian.T @ jacobian
     bread = np.linalg.pinv(info)
@@ -712,7 +774,7 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         *, robust: bool = False, starts: int = 3, method: str = "gauss-newton",
         max_steps: int = 200, gtol: float = 1e-6,
         xtol: float = 1e-9, ftol: float = 1e-10, seed: int = 0, quadrature=DEFAULT_QUADRATURE,
-        profile: bool = True, weights: str = "soil-variation", progress=None,
+        profile: bool = True, weights: str = "soil-variation", curves=None, progress=None,
         profile_progress=None) -> FitResult:
     """Fit `params` (fields of `soil`) to the measured slip ratio and slip angle of `campaign`.
 
@@ -738,6 +800,10 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
             (`_soil_variation_weights`; the descent runs twice, the second time from the
             first's end with these weights); "pooled": σ² = SE² + the replicates' pooled
             scatter, the same at every condition. Without replicates both are SE² alone.
+        curves: optional (run index (M,), roll [rad] (M,)): the fitted model is also
+            evaluated at each run's rover, mass and slope with these rolls (a plot's curves;
+            `FitResult.curve_slip`), with the fit's own compiled evaluation, so a plot adds
+            no compilation.
         progress: optional callback(iteration, max_steps, best_loss) of the descent.
         profile_progress: optional callback(points done, points planned) of the profiles.
 
@@ -767,6 +833,14 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
     rovers, run_rover = _distinct_rovers(rover, n_runs)
     if 2 * n_runs <= len(params):
         raise InputError(f"{n_runs} runs cannot determine {len(params)} parameters.")
+    if curves is not None:
+        curve_runs, curve_rolls = (np.asarray(v).reshape(-1) for v in curves)
+        if curve_runs.shape != curve_rolls.shape or not curve_runs.size or \
+                not np.issubdtype(curve_runs.dtype, np.integer) or \
+                np.any((curve_runs < 0) | (curve_runs >= n_runs)) or \
+                not np.all(np.abs(curve_rolls) < np.pi / 2):
+            raise InputError("curves must be (run indices, rolls [rad]) of one length, each "
+                             "index a run of the campaign and each roll within ±90°.")
 
     problem = _prepare(campaign, soil, params, rovers, run_rover, robust, quadrature)
     # One batch width for the starts and the profile's grid, so one compiled evaluation
@@ -795,11 +869,9 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         history += run.history
         iterations += run.iterations
     u_best = run.u[best]
-    fitted_soil = _soil_of(jnp.asarray(u_best), soil, params, problem.kinds)
-    theta = np.array([float(getattr(fitted_soil, p)) for p in params])
-    # Jacobian in the natural parameters: chain rule through the bound transforms.
-    dtheta_du = np.array([float(jax.grad(lambda x, k=k: _to_natural(k, x, soil))(u_best[i]))
-                          for i, k in enumerate(problem.kinds)])
+    theta, dtheta_du = np.array([_natural_and_slope(k, u_best[i], soil)
+                                 for i, k in enumerate(problem.kinds)]).T
+    fitted_soil = soil.replace(**{p: float(theta[i]) for i, p in enumerate(params)})
     res = run.residuals[best]
     jac = run.jacobian[best] / dtheta_du[None, :]
     code = CONVERGED if run.converged else MAX_STEPS_REACHED
@@ -820,6 +892,8 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
     verdict, reason = _verdicts(params, theta, se, interval, unc.correlation, problem.scales,
                                 profiled is not None)
     predicted = res * problem.sigma + problem.measured
+    curve = (None, None) if curves is None else _curves(
+        problem, u_best, campaign, run_rover, curve_runs, curve_rolls, width)
     return FitResult(
         params=params, estimate={p: float(theta[i]) for i, p in enumerate(params)},
         stderr={p: float(se[i]) for i, p in enumerate(params)}, covariance=unc.covariance,
@@ -836,7 +910,28 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         sigma_replicate=problem.sigma_replicate, starts=starts, covariance_kind=unc.kind,
         weights="soil variation" if variation is not None else "pooled",
         soil_variation=variation, sigma_slip=problem.sigma[:n_runs],
-        sigma_slip_angle=problem.sigma[n_runs:])
+        sigma_slip_angle=problem.sigma[n_runs:], curve_slip=curve[0], curve_slip_angle=curve[1])
+
+
+def _curves(problem: _Problem, u_best, campaign, run_rover, runs, rolls, width):
+    """The model's (s, β) at the fitted soil for each (run's rover, mass, slope; roll), by the
+    fit's own compiled evaluation: the conditions go into its condition slots (n_conditions
+    at a time, the rest padded), so nothing new is compiled."""
+    n = problem.n_conditions
+    slip, slip_angle = np.full(len(runs), np.nan), np.full(len(runs), np.nan)
+    u = np.repeat(u_best[None, :], width, axis=0)
+    cold = np.full((width, n, 4), np.nan)
+    for start in range(0, len(runs), n):
+        picked = np.arange(start, min(start + n, len(runs)))
+        fill = np.concatenate([picked, np.full(n - len(picked), picked[0])])
+        r = runs[fill]
+        data = (np.asarray(campaign.mass[r], float), np.asarray(campaign.slope[r], float),
+                np.asarray(rolls[fill], float), *problem.data[3:8], np.asarray(run_rover)[r])
+        out = _evaluate_starts(u, problem.soil, problem.rover, data, problem.params,
+                               problem.kinds, problem.robust, problem.quadrature, cold)
+        x = np.asarray(out[5])[0]  # (n, 4) the solver's unknowns (NaN: no equilibrium)
+        slip[picked], slip_angle[picked] = x[:len(picked), 2], x[:len(picked), 3]
+    return slip, slip_angle
 
 
 def _distinct_rovers(rover, n_runs):

@@ -1,4 +1,5 @@
-"""Control over XLA's operator fusion: `materialise` computes values once, into memory.
+"""Control over XLA's operator fusion: `materialise` computes values once, into memory;
+`fast_compilation` chooses XLA:CPU's faster-compiling code generator.
 
 XLA fuses a value's computation into each loop that reads it, and where that loop broadcasts
 the value (a per-wheel or per-face constant read at every quadrature node or trial angle) it
@@ -14,10 +15,32 @@ exact (the loop is an identity); only the speed-up can be lost, which `benchmark
 
 from __future__ import annotations
 
+import os
+
 import jax
 import jax.numpy as jnp
 
-__all__ = ["materialise"]
+__all__ = ["materialise", "fast_compilation"]
+
+#: XLA:CPU's older (elemental) code generator instead of its fusion emitters: the models
+#: compile in about half the time and run as fast (benchmarks/README.md, "Time to first
+#: result"); the results agree to rounding.
+FAST_COMPILATION_FLAG = "--xla_cpu_use_fusion_emitters=false"
+
+
+def fast_compilation() -> bool:
+    """Make XLA:CPU compile with `FAST_COMPILATION_FLAG`, for this process, unless `XLA_FLAGS`
+    already chooses the code generator. It takes effect only before JAX's first computation
+    (XLA reads its flags once); returns whether it did. The command line calls it first."""
+    from jax._src import xla_bridge
+
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_cpu_use_fusion_emitters" in flags:
+        return False
+    if xla_bridge.backends_are_initialized():
+        return False
+    os.environ["XLA_FLAGS"] = f"{flags} {FAST_COMPILATION_FLAG}".strip()
+    return True
 
 
 @jax.custom_jvp

@@ -9,7 +9,7 @@ the last stage's residual counts as converged. Gradients come from `jax.lax.cust
 (implicit function theorem) at the last stage: nothing is differentiated through the
 iterations.
 
-Interface (used by `_equilibrium` and `_rollout`): `NewtonState`, `newton_init`, `newton_run`,
+Interface (used by `_equilibrium` and `_axles`): `NewtonState`, `newton_init`, `newton_run`,
 `newton_solve`, `newton_batch`, `root_solve`, `implicit_root`.
 """
 
@@ -41,6 +41,12 @@ class NewtonState(eqx.Module):
     - `stall`: iterations since ‖F‖₂ last dropped by 10 %, shape () int.
     - `pinned`: consecutive iterations whose step the bounds cut, shape () int.
     - `stage`: index of the current continuation stage in the schedule, shape () int.
+    - `evaluated`: True when `f`, `jac` and `aux` are those at `x` and the current stage,
+      shape () bool (False before the first evaluation and after a stage hands over).
+    - `f`: the residual at `x`, shape (d,); `jac`: ∂F/∂x there, shape (d, d); `aux`: what
+      the caller's `jacobian` computed beside them there (a pytree; () by default).
+    - `step`: the Newton step from `x`, shape (d,); `t`: the line search's trial length,
+      shape (); `trial`: trials taken of this step, shape () int.
     """
 
     x: jax.Array
@@ -50,20 +56,57 @@ class NewtonState(eqx.Module):
     stall: jax.Array
     pinned: jax.Array
     stage: jax.Array
+    evaluated: jax.Array
+    f: jax.Array
+    jac: jax.Array
+    aux: object
+    step: jax.Array
+    t: jax.Array
+    trial: jax.Array
 
 
-def newton_init(x0, active=True, stage=0) -> NewtonState:
+def _default_jacobian(fn):
+    def with_value(x, eps):
+        r = fn(x, eps)
+        return r, r
+
+    def jacobian(x, eps):
+        jac, f = jax.jacfwd(with_value, has_aux=True)(x, eps)
+        return jac, f, ()
+
+    return jacobian
+
+
+def newton_init(x0, active=True, stage=0, aux=()) -> NewtonState:
     """The state before the first iteration. `active` False marks the system done (a batched
     retry where only some elements need it then costs nothing for the others); `stage` is the
-    first continuation stage (a warm start near a last-stage root starts at the last stage)."""
+    first continuation stage (a warm start near a last-stage root starts at the last stage).
+    `aux`: the shapes (`jax.ShapeDtypeStruct` pytree) of the aux that the solver's `jacobian`
+    returns (declared, so that the model is not traced once more to find them)."""
+    d = x0.shape[0]
+    jac, f = jnp.zeros((d, d), x0.dtype), jnp.zeros((d,), x0.dtype)
+    aux = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), aux)
     return NewtonState(x=x0, iterations=jnp.asarray(0), done=~jnp.asarray(active),
                        best=jnp.asarray(jnp.inf, x0.dtype), stall=jnp.asarray(0),
-                       pinned=jnp.asarray(0), stage=jnp.asarray(stage, jnp.int32))
+                       pinned=jnp.asarray(0), stage=jnp.asarray(stage, jnp.int32),
+                       evaluated=jnp.asarray(False), f=f, jac=jac, aux=aux,
+                       step=jnp.zeros_like(x0), t=jnp.asarray(1.0, x0.dtype),
+                       trial=jnp.asarray(0))
 
 
 def _norm(r):
     # The 2-norm merit: the Newton direction is always a descent direction for it.
     return jnp.sqrt(jnp.sum(r * r))
+
+
+def _newton_step(jac, f, limits):
+    step = jnp.linalg.solve(jac, f)
+    step = jnp.where(jnp.all(jnp.isfinite(step)), step, jnp.zeros_like(step))
+    return step / jnp.maximum(jnp.max(jnp.abs(step) / limits), 1.0)
+
+
+def _select(flag, new, old):
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(flag, a, b), new, old)
 
 
 def newton_run(fn, state: NewtonState, schedule, max_steps, tol, project, step_limits,
@@ -73,79 +116,86 @@ def newton_run(fn, state: NewtonState, schedule, max_steps, tol, project, step_l
     can resume its unfinished elements (`newton_batch`).
 
     `fn(x, eps)` is the residual at stage parameter `eps = schedule[stage]` (`schedule` a 1-D
-    array; its last entry is the problem to solve); `jacobian(x, eps)` gives (∂fn/∂x, fn)
-    (default `jax.jacfwd`). `project(x)` maps onto the bounds and `step_limits` (d,) caps each
-    unknown's step. A stage hands over at ‖F‖₂ < max(`STAGE_TOL`, tol). Stops when the last
-    stage's ‖F‖₂ < tol, when ‖F‖₂ has not dropped by 10 % in `STALL_PATIENCE` iterations,
-    when the bounds have cut the step `PIN_PATIENCE` times in a row (the iterate creeps along
-    a bound toward a root outside: the caller classifies it), or after `max_steps`. Under
-    `vmap` every element pays for the slowest, so giving up early on hopeless ones matters.
+    array; its last entry is the problem to solve); `jacobian(x, eps)` gives (∂fn/∂x, fn,
+    aux), aux anything else the caller wants at the same point (default `jax.jacfwd`, no
+    aux). `project(x)` maps onto the bounds and `step_limits` (d,) caps each unknown's step.
+    A stage hands over at ‖F‖₂ < max(`STAGE_TOL`, tol). Stops when the last stage's
+    ‖F‖₂ < tol, when ‖F‖₂ has not dropped by 10 % in `STALL_PATIENCE` iterations, when the
+    bounds have cut the step `PIN_PATIENCE` times in a row (the iterate creeps along a bound
+    toward a root outside: the caller classifies it), or after `max_steps`. Under `vmap`
+    every element pays for the slowest, so giving up early on hopeless ones matters.
+
+    Each pass of the loop evaluates `jacobian` once, at one point: the start (or after a
+    stage hands over), or a line-search trial, whose Jacobian, once the trial is accepted,
+    gives the next step. So the compiled program holds one copy of the model, where a
+    Jacobian at the iterate and a residual at each trial would be two (XLA compiles each
+    call site anew; the model's compilation is most of a cold start). The iterates are
+    those of the textbook loop: a trial is accepted when ‖F‖₂ ≤ (1 − 1e-4·t)·‖F(x)‖₂, with
+    t = 1, 1/2, ..., and the last of `LINE_SEARCH_STEPS` trials is taken regardless.
     """
     schedule = jnp.asarray(schedule, state.x.dtype)
     last = schedule.shape[0] - 1
     limits = jnp.asarray(step_limits, state.x.dtype)
     first = state.iterations
     stage_tol = jnp.maximum(STAGE_TOL, tol)
-
-    def with_value(x, eps):
-        r = fn(x, eps)
-        return r, r
+    evaluate = _default_jacobian(fn) if jacobian is None else jacobian
 
     def cond(st):
         going = (~st.done) & (st.iterations < max_steps)
         return going if budget is None else going & (st.iterations - first < budget)
 
     def body(st):
-        x = st.x
         eps = schedule[st.stage]
-        if jacobian is None:
-            jac, f = jax.jacfwd(with_value, has_aux=True)(x, eps)
-        else:
-            jac, f = jacobian(x, eps)
-        step = jnp.linalg.solve(jac, f)
-        step = jnp.where(jnp.all(jnp.isfinite(step)), step, jnp.zeros_like(step))
-        step = step / jnp.maximum(jnp.max(jnp.abs(step) / limits), 1.0)
-        f_norm = _norm(f)
+        trial = st.x - st.t * st.step
+        point = jnp.where(st.evaluated, project(trial), st.x)
+        jac, f, aux = evaluate(point, eps)
+        new_norm = _norm(f)
+        fresh_step = _newton_step(jac, f, limits)
 
-        def ls_cond(ls):
-            t, _, f_new, k, _ = ls
-            accepted = _norm(f_new) <= (1.0 - 1e-4 * t) * f_norm
-            return (k == 0) | ((k < LINE_SEARCH_STEPS) & ~accepted)
+        # A first evaluation (or one after a stage handed over) at x: take its step next.
+        started = NewtonState(
+            x=st.x, iterations=st.iterations, done=st.done, best=st.best, stall=st.stall,
+            pinned=st.pinned, stage=st.stage, evaluated=jnp.asarray(True), f=f, jac=jac,
+            aux=aux, step=fresh_step, t=jnp.asarray(1.0, st.t.dtype), trial=jnp.asarray(0))
 
-        def ls_body(ls):
-            t, _, _, k, _ = ls
-            t = jnp.where(k == 0, 1.0, 0.5 * t)
-            trial = x - t * step
-            x_new = project(trial)
-            return t, x_new, fn(x_new, eps), k + 1, jnp.any(x_new != trial)
+        # A trial of the step: accept it, or halve the step and try again.
+        accepted = new_norm <= (1.0 - 1e-4 * st.t) * _norm(st.f)
+        moves = accepted | (st.trial + 1 >= LINE_SEARCH_STEPS)
+        backtracked = NewtonState(
+            x=st.x, iterations=st.iterations, done=st.done, best=st.best, stall=st.stall,
+            pinned=st.pinned, stage=st.stage, evaluated=st.evaluated, f=st.f, jac=st.jac,
+            aux=st.aux, step=st.step, t=0.5 * st.t, trial=st.trial + 1)
 
-        _, x_new, f_new, _, clipped = jax.lax.while_loop(
-            ls_cond, ls_body,
-            (jnp.asarray(1.0, x.dtype), x, f, jnp.asarray(0), jnp.asarray(False)))
-        new_norm = _norm(f_new)
+        # The Newton iteration ends at the trial point.
+        clipped = jnp.any(point != trial)
         improved = new_norm < 0.9 * st.best
         best = jnp.where(improved, new_norm, st.best)
         stall = jnp.where(improved, 0, st.stall + 1)
         pinned = jnp.where(clipped, st.pinned + 1, 0)
         final = st.stage == last
-        stuck_step = jnp.max(jnp.abs(x_new - x)) < 1e-15
+        stuck_step = jnp.max(jnp.abs(point - st.x)) < 1e-15
         reached = (new_norm < jnp.where(final, tol, stage_tol)) | stuck_step
         advance = reached & ~final
         done = (reached & final) | (stall >= STALL_PATIENCE) | (pinned >= PIN_PATIENCE)
         done = done & ~advance
-        return NewtonState(
-            x=x_new, iterations=st.iterations + 1, done=done,
+        moved = NewtonState(
+            x=point, iterations=st.iterations + 1, done=done,
             best=jnp.where(advance, jnp.inf, best), stall=jnp.where(advance, 0, stall),
-            pinned=jnp.where(advance, 0, pinned), stage=st.stage + advance.astype(st.stage.dtype))
+            pinned=jnp.where(advance, 0, pinned),
+            stage=st.stage + advance.astype(st.stage.dtype), evaluated=~advance, f=f,
+            jac=jac, aux=aux, step=fresh_step, t=jnp.asarray(1.0, st.t.dtype),
+            trial=jnp.asarray(0))
+        return _select(~st.evaluated, started, _select(moves, moved, backtracked))
 
     return jax.lax.while_loop(cond, body, state)
 
 
 def newton_solve(fn, x0, schedule, max_steps, tol, project, step_limits, active=True,
-                 stage=0, jacobian=None):
-    """`newton_run` from x0 to the end; returns (x, iterations)."""
-    state = newton_run(fn, newton_init(x0, active, stage), schedule, max_steps, tol, project,
-                       step_limits, None, jacobian)
+                 stage=0, jacobian=None, aux=()):
+    """`newton_run` from x0 to the end (`aux`: the shapes of `jacobian`'s aux, as in
+    `newton_init`); returns (x, iterations)."""
+    state = newton_run(fn, newton_init(x0, active, stage, aux), schedule, max_steps, tol,
+                       project, step_limits, None, jacobian)
     return state.x, state.iterations
 
 
@@ -159,10 +209,13 @@ LATER_SHARE = 8
 
 
 def newton_batch(fn, params, guesses, stages, schedule, max_steps, tol, project, step_limits,
-                 jacobian=None):
+                 jacobian=None, aux=()):
     """Newton on N independent systems fn(p, x, eps) = 0, p an element of the pytree `params`
     (leading axis N), from `guesses` (N, d) at first stages `stages` (N,) int;
-    `jacobian(p, x, eps)` as in `newton_run`. Returns (x (N, d), iterations (N,)).
+    `jacobian(p, x, eps)` and `aux` (its aux's shapes) as in `newton_run` and `newton_init`.
+    Returns the final `NewtonState` (leading axis
+    N): `x`, `iterations`, and where `evaluated` (and the last stage reached) the residual,
+    Jacobian and aux at `x`.
 
     Under `vmap` a while loop runs until its slowest element is done, and every element pays
     for every iteration. So a large batch gets `FIRST_ROUND` iterations for all, then rounds in
@@ -180,10 +233,9 @@ def newton_batch(fn, params, guesses, stages, schedule, max_steps, tol, project,
 
         return jax.vmap(one)
 
-    state = jax.vmap(lambda x0, k: newton_init(x0, True, k))(guesses, stages)
+    state = jax.vmap(lambda x0, k: newton_init(x0, True, k, aux))(guesses, stages)
     if n <= COMPACT_ABOVE:
-        state = run(None)(params, state)
-        return state.x, state.iterations
+        return run(None)(params, state)
     state = run(FIRST_ROUND)(params, state)
     size = -(-n // LATER_SHARE)
 
@@ -196,8 +248,7 @@ def newton_batch(fn, params, guesses, stages, schedule, max_steps, tol, project,
                         jax.tree_util.tree_map(lambda a: a[picked], st))
         return jax.tree_util.tree_map(lambda a, b: a.at[picked].set(b), st, sub)
 
-    state = jax.lax.while_loop(lambda st: jnp.any(pending(st)), body, state)
-    return state.x, state.iterations
+    return jax.lax.while_loop(lambda st: jnp.any(pending(st)), body, state)
 
 
 def _tangent_solve(g, y):
@@ -214,15 +265,15 @@ def implicit_root(fn, x, solve=None):
 
 
 def root_solve(fn, guess, schedule, max_steps, tol, project, step_limits, active=True,
-               stage=0, jacobian=None):
-    """Newton (`newton_solve` on `fn(x, eps)`) for the forward pass, `jax.lax.custom_root` on
-    the last stage's `fn(x, schedule[-1])` for the implicit gradients. Returns
-    (x, iterations as a float)."""
+               stage=0, jacobian=None, aux=()):
+    """Newton (`newton_solve` on `fn(x, eps)`; `jacobian` and `aux` as there) for the forward
+    pass, `jax.lax.custom_root` on the last stage's `fn(x, schedule[-1])` for the implicit
+    gradients. Returns (x, iterations as a float)."""
     target = jnp.asarray(schedule)[-1]
 
     def solve(_, x0):
         x, it = newton_solve(fn, x0, schedule, max_steps, tol, project, step_limits, active,
-                             stage, jacobian)
+                             stage, jacobian, aux)
         # custom_root's JVP rule wants a floating auxiliary output (no float0 tangents).
         return x, it.astype(x.dtype)
 

@@ -15,8 +15,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ._equilibrium import Equilibrium, solve_many
+from ._equilibrium import Equilibrium, solve_many_primal
 from ._errors import InputError
+from ._export import exported
 from ._params import Rover, Soil
 from ._quadrature import Quadrature
 from ._wheel import DEFAULT_QUADRATURE
@@ -39,17 +40,28 @@ class Sweep(eqx.Module):
     equilibrium: Equilibrium
 
 
-@eqx.filter_jit
-def _solve_chunk(rover, soil, slope, roll, mass, quadrature, max_steps, tol):
+def _solve_chunk(rover, soil, slope, roll, mass, quadrature, max_steps, tol, devices=1):
+    """One chunk's equilibria; on one device through the program kept across processes
+    (`exported`), on several through `eqx.filter_jit` (its sharding is the inputs')."""
+    args = (rover, soil, slope, roll, mass, quadrature, max_steps, tol)
+    if devices == 1:
+        return exported("sweep_chunk", _solve_chunk_traced, args, Equilibrium)
+    return _solve_chunk_jit(*args)
+
+
+def _solve_chunk_traced(rover, soil, slope, roll, mass, quadrature, max_steps, tol):
     def make(shared, b):
         rv, so = shared
         a, p, m = b
         return eqx.tree_at(lambda r: r.mass, rv, m), so, a, p, 0.0
 
     n = slope.shape[0]
-    return solve_many(make, (rover, soil), (slope, roll, mass),
-                       jnp.zeros((n, 4), slope.dtype), jnp.zeros(n, bool), quadrature,
-                       max_steps, tol)
+    return solve_many_primal(make, (rover, soil), (slope, roll, mass),
+                             jnp.zeros((n, 4), slope.dtype), jnp.zeros(n, bool), quadrature,
+                             max_steps, tol)
+
+
+_solve_chunk_jit = eqx.filter_jit(_solve_chunk_traced)
 
 
 def solve_conditions(rover: Rover, soil: Soil, slope, roll, mass, *,
@@ -92,7 +104,8 @@ def solve_conditions(rover: Rover, soil: Soil, slope, roll, mass, *,
         sl = slice(i * chunk, (i + 1) * chunk)
         args = [jax.device_put(jnp.asarray(v[sl], dtype), sharding)
                 for v in (slope_p, roll_p, mass_p)]
-        parts.append(jax.device_get(_solve_chunk(rover, soil, *args, quadrature, max_steps, tol)))
+        parts.append(jax.device_get(_solve_chunk(rover, soil, *args, quadrature, max_steps, tol,
+                                                 len(devices))))
         if progress is not None:
             progress(min((i + 1) * chunk, n), n)
     joined = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs)[:n], *parts)

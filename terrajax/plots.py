@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import matplotlib
-
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure
 
 __all__ = ["fig11_forces", "fig16_slip", "fig10_lateral_load", "fig23_traverse",
            "traverse_summary", "optimal_roll_figure", "design_figure", "tuning_figure"]
+
+
+def _subplots(rows, cols, figsize, **kwargs):
+    """A figure and its axes, without pyplot: no GUI backend, no figure kept alive by a
+    global registry, and 0.3 s less of import; `savefig` renders with Agg."""
+    fig = Figure(figsize=figsize, constrained_layout=True)
+    return fig, fig.subplots(rows, cols, **kwargs)
 
 
 def fig11_forces(slips, slip_angles_deg, drawbar_pull, side_force, title=""):
@@ -18,8 +22,8 @@ def fig11_forces(slips, slip_angles_deg, drawbar_pull, side_force, title=""):
 
     `drawbar_pull`, `side_force`: arrays of shape (n_slip_angles, n_slips).
     """
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), constrained_layout=True)
-    colors = plt.cm.viridis(np.linspace(0.0, 0.85, len(slip_angles_deg)))
+    fig, axes = _subplots(1, 2, (10, 4.2))
+    colors = matplotlib.colormaps["viridis"](np.linspace(0.0, 0.85, len(slip_angles_deg)))
     for i, beta in enumerate(slip_angles_deg):
         axes[0].plot(slips, drawbar_pull[i], color=colors[i], label=f"β = {beta:g}°")
         axes[1].plot(slips, side_force[i], color=colors[i], label=f"β = {beta:g}°")
@@ -47,8 +51,7 @@ def fig16_slip(panels, title=""):
     `meas_slip_err`, `meas_slip_angle_deg`, `meas_slip_angle_err`.
     """
     n = len(panels)
-    fig, axes = plt.subplots(2, n, figsize=(3.3 * n + 0.6, 6.0), squeeze=False,
-                             constrained_layout=True)
+    fig, axes = _subplots(2, n, (3.3 * n + 0.6, 6.0), squeeze=False)
     for k, p in enumerate(panels):
         ax_s, ax_b = axes[0, k], axes[1, k]
         ax_s.plot(p["roll_deg"], p["slip"], "-", color="C0", label="model")
@@ -83,8 +86,7 @@ def fig10_lateral_load(panels, title=""):
     `fy_up`, `fy_down` (N).
     """
     n = len(panels)
-    fig, axes = plt.subplots(1, n, figsize=(3.3 * n + 0.6, 3.6), squeeze=False,
-                             constrained_layout=True)
+    fig, axes = _subplots(1, n, (3.3 * n + 0.6, 3.6), squeeze=False)
     for k, p in enumerate(panels):
         ax = axes[0, k]
         ax.plot(p["roll_deg"], p["lateral_up"], "-", color="C0", label="uphill W·sin α'")
@@ -115,7 +117,7 @@ def fig23_traverse(runs, terrain_map, title=""):
     `terrain_map`: dict with `x` (nX,), `y` (nY,) [m], `height` (nY, nX) [m] and
     `looseness` (nY, nX) [-].
     """
-    fig = plt.figure(figsize=(12, 7.2), constrained_layout=True)
+    fig = Figure(figsize=(12, 7.2), constrained_layout=True)
     grid = fig.add_gridspec(2, 2, width_ratios=[1.25, 1])
     ax_path = fig.add_subplot(grid[:, 0])
     ax_roll = fig.add_subplot(grid[0, 1])
@@ -160,7 +162,7 @@ def traverse_summary(deviations, ratios, paper_ratios, title=""):
     `deviations`: dict name → (n_seeds,) [m]; `ratios`: dict name → (n_seeds,) [-] (for the
     controlled runs); `paper_ratios`: dict name → the paper's single-run ratio [-].
     """
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
+    fig, axes = _subplots(1, 2, (11, 4.2))
     names = list(deviations)
     rng = np.random.default_rng(0)
     for i, name in enumerate(names):
@@ -205,7 +207,7 @@ def optimal_roll_figure(slopes_deg, strategies, title=""):
     `strategies`: dict label → dict mass → dict of arrays over `slopes_deg`: `roll_deg`,
     `slip`, `slip_angle_deg`, `risk`.
     """
-    fig, axes = plt.subplots(1, 4, figsize=(15, 3.9), constrained_layout=True)
+    fig, axes = _subplots(1, 4, (15, 3.9))
     styles = ["-", "--", ":", "-."]
     colors = {"optimal": "C1", "levelled ψh = α": "C0", "ψh = 0": "C3"}
     for label, by_mass in strategies.items():
@@ -237,8 +239,7 @@ def design_figure(params, labels, stderrs, reference, design, runs, title=""):
     param → axis label; `reference`, `design`: (n, 3) of (mass [kg], slope [deg], roll [deg]);
     `runs`: (n_design,) run counts.
     """
-    fig, axes = plt.subplots(1, len(params) + 1, figsize=(4.0 * (len(params) + 1), 4.0),
-                             constrained_layout=True)
+    fig, axes = _subplots(1, len(params) + 1, (4.0 * (len(params) + 1), 4.0))
     series = list(stderrs)
     colors = ["0.55", "C0", "0.3", "C1", "0.75", "C2"]
     for k, p in enumerate(params):
@@ -278,7 +279,7 @@ def tuning_figure(loss_history, heldout, title=""):
 
     `loss_history`: (n,) [m²]; `heldout`: dict label → (n_dunes,) final |deviation| [m].
     """
-    fig, axes = plt.subplots(1, 2, figsize=(10.5, 4.0), constrained_layout=True)
+    fig, axes = _subplots(1, 2, (10.5, 4.0))
     axes[0].plot(np.arange(1, len(loss_history) + 1), loss_history, "o-", color="C1")
     axes[0].set(xlabel="iteration", ylabel="training loss (deviation² + traction) [m²]",
                 title="Training (smooth dead band)", yscale="log")

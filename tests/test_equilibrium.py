@@ -294,7 +294,8 @@ def test_structured_jacobian_equals_jacfwd_of_the_residual():
     for slope, roll, grade in ((0.3, 0.1, 0.0), (0.2, 0.3, 0.05), (0.1, -0.1, 0.0)):
         reference = jax.jacfwd(lambda z, a=slope, p=roll, g=grade: residual(
             ROVER, soil, a, p, z, grade=g))(x)
-        jac, res = _residual_and_jacobian(ROVER, soil, slope, roll, x, tj.Quadrature(), grade)
+        jac, res, _ = _residual_and_jacobian(ROVER, soil, slope, roll, x, tj.Quadrature(),
+                                             grade)
         np.testing.assert_allclose(jac, reference, rtol=0, atol=1e-12)
         # The same residual, compiled as another program (inside the tangent computation):
         # XLA may order its sums differently there, so equal to a few ulp, not bit for bit.

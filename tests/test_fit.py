@@ -243,11 +243,13 @@ def test_a_campaign_of_two_rovers_is_fitted_with_each_runs_own_rover(tmp_path):
     """Logs of El-Dorado-II-A (data/sandbox, `rover: el_dorado_2a`) and of the second rover
     (`rover: rover.toml`) in one folder: the command line gives the fit each run's own rover,
     and the fit's residuals are each run's own rover's equilibrium (its wheel radius, tread
-    and COG), checked exactly against `solve_equilibrium` for a run of each. (The fit's
-    residuals alone, forward: the whole fit would compile for a minute.)"""
+    and COG), checked exactly against `solve_equilibrium` for a run of each, and their
+    Jacobian against forward mode through `solve_equilibrium`'s implicit gradients. (The
+    fit's residuals alone: the whole fit would compile for a minute.)"""
     from types import SimpleNamespace
 
     import equinox as eqx
+    import jax
     import jax.numpy as jnp
 
     from terrajax import _fit
@@ -276,10 +278,9 @@ def test_a_campaign_of_two_rovers_is_fitted_with_each_runs_own_rover(tmp_path):
     u = jnp.log(jnp.array([0.025, 0.26]))
     u = u.at[1].set(0.26 / float(soil.phi))  # δ's coordinate is δ/φ
     cold = jnp.full((problem.n_conditions, 4), jnp.nan)
-    residuals, _ = eqx.filter_jit(_fit._residuals)(jnp.concatenate([u, jnp.zeros(2)]), soil,
-                                   problem.rover,
-                                   problem.data, params, problem.kinds, tj.Quadrature(), cold,
-                                   jnp.zeros(problem.n_conditions, bool))
+    residuals, jacobian, _ = eqx.filter_jit(_fit._residuals)(
+        jnp.concatenate([u, jnp.zeros(2)]), soil, problem.rover, problem.data, params,
+        problem.kinds, tj.Quadrature(), cold, jnp.zeros(problem.n_conditions, bool))
     predicted = np.asarray(residuals) * problem.sigma + problem.measured
     fitted = soil.replace(k=0.025, delta=0.26)
     for i in (0, len(campaign.runs) - 1):  # one run of each rover
@@ -288,5 +289,33 @@ def test_a_campaign_of_two_rovers_is_fitted_with_each_runs_own_rover(tmp_path):
         assert predicted[i] == pytest.approx(float(eq.slip), abs=1e-8)
         assert predicted[len(campaign.runs) + i] == pytest.approx(float(eq.slip_angle),
                                                                   abs=1e-8)
+
+        # The fit's Jacobian (implicit function theorem, assembled at the roots) is the one
+        # forward mode gives through the public solve's custom_root rule.
+        def slip_and_angle(v, i=i, run=run):
+            so = _fit._soil_of(v[:-2], soil, params, problem.kinds)
+            so = so.replace(k=so.k * jnp.exp(v[-2]), kphi=so.kphi * jnp.exp(v[-1]))
+            e = tj.solve_equilibrium(rovers[i].replace(mass=run.mass), so, run.slope, run.roll)
+            return jnp.stack([e.slip, e.slip_angle])
+
+        through_solve = jax.jacfwd(slip_and_angle)(jnp.concatenate([u, jnp.zeros(2)]))
+        rows = np.asarray(jacobian)[[i, len(campaign.runs) + i]]
+        rows = rows * problem.sigma[[i, len(campaign.runs) + i], None]
+        np.testing.assert_allclose(rows, through_solve, rtol=1e-6, atol=1e-12)
     with pytest.raises(ValueError, match="one per run"):
         tj.fit(campaign, soil, ("k",), rover=[tj.Rover.el_dorado_2a()])
+
+
+def test_chi2_survival_matches_scipy():
+    """The misfit test's p-value (plain Python, no compiled special function) against SciPy,
+    across the series and continued-fraction branches."""
+    from scipy.stats import chi2
+
+    from terrajax._fit import chi2_survival
+
+    for dof in (1, 2, 3, 7, 57, 117, 500):
+        for value in (1e-3, 0.5, 2.0, 9.0, 60.0, 85.0, 117.0, 160.0, 400.0, 900.0):
+            expected = chi2.sf(value, dof)
+            assert chi2_survival(value, dof) == pytest.approx(expected, rel=1e-12, abs=1e-300)
+    assert chi2_survival(0.0, 4) == 1.0 and chi2_survival(math.inf, 4) == 0.0
+    assert math.isnan(chi2_survival(math.nan, 4))

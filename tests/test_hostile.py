@@ -155,3 +155,86 @@ def test_the_api_refuses_values_outside_the_models_domain(build, words):
     with pytest.raises(tj.InputError) as info:
         build()
     assert words in str(info.value)
+
+
+class _Figure:
+    """A stand-in for a matplotlib figure: `savefig` writes `payload`, or is interrupted."""
+
+    def __init__(self, payload, interrupt=False):
+        self.payload, self.interrupt = payload, interrupt
+
+    def savefig(self, buffer, **_):
+        if self.interrupt:
+            raise KeyboardInterrupt
+        buffer.write(self.payload)
+
+
+def _old_set(folder):
+    folder.mkdir()
+    (folder / "fit.json").write_text("old json")
+    (folder / "fit.png").write_bytes(b"old png")
+    (folder / "notes.txt").write_text("the user's own")
+
+
+def test_outputs_interrupted_before_the_move_leave_the_old_set(tmp_path):
+    from terrajax.cli._common import InterruptedOutput, write_outputs
+
+    out = tmp_path / "out"
+    _old_set(out)
+    with pytest.raises(InterruptedOutput) as caught:
+        write_outputs(out, {"fit.json": "new json", "fit.png": _Figure(b"new", interrupt=True)})
+    assert not caught.value.committed
+    assert (out / "fit.json").read_text() == "old json"
+    assert (out / "fit.png").read_bytes() == b"old png"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no staging folder left
+    assert sorted(p.name for p in out.iterdir()) == ["fit.json", "fit.png", "notes.txt"]
+
+
+def test_a_signal_during_the_move_waits_until_the_new_set_is_in_place(tmp_path, monkeypatch):
+    """SIGINT and SIGTERM arriving while the files move into place are held until the last
+    rename: the new set is complete, and the interrupt says so."""
+    import signal
+
+    from terrajax.cli import _terminate
+    from terrajax.cli._common import InterruptedOutput, write_outputs
+
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        out = tmp_path / f"out{signum}"
+        _old_set(out)
+        real_replace, calls = os.replace, []
+
+        def replace_and_signal(src, dst, signum=signum, real=real_replace, calls=calls):
+            if not calls:
+                os.kill(os.getpid(), signum)  # held: the renames go on
+            calls.append(dst)
+            real(src, dst)
+
+        previous = signal.signal(signal.SIGTERM, _terminate)
+        monkeypatch.setattr(os, "replace", replace_and_signal)
+        try:
+            with pytest.raises(InterruptedOutput) as caught:
+                write_outputs(out, {"fit.json": "new json", "fit.png": _Figure(b"new png")})
+        finally:
+            monkeypatch.setattr(os, "replace", real_replace)
+            signal.signal(signal.SIGTERM, previous)
+        assert caught.value.committed and len(calls) == 2
+        assert (out / "fit.json").read_text() == "new json"
+        assert (out / "fit.png").read_bytes() == b"new png"
+        assert (out / "notes.txt").read_text() == "the user's own"
+    assert all(not p.name.startswith(".") for p in tmp_path.iterdir())
+
+
+def test_outputs_honour_the_umask(tmp_path):
+    from terrajax.cli._common import write_outputs
+
+    previous = os.umask(0o027)
+    try:
+        write_outputs(tmp_path / "new", {"a.csv": "x\n", "b.png": _Figure(b"png")})
+        _old_set(tmp_path / "old")
+        write_outputs(tmp_path / "old", {"fit.json": "{}"})
+    finally:
+        os.umask(previous)
+    for path in (tmp_path / "new" / "a.csv", tmp_path / "new" / "b.png",
+                 tmp_path / "old" / "fit.json"):
+        assert path.stat().st_mode & 0o777 == 0o640
+    assert (tmp_path / "new").stat().st_mode & 0o777 == 0o750

@@ -77,8 +77,9 @@ def test_batch_is_compacted_and_each_system_follows_its_own_iterations():
         return jnp.stack([x[0] ** 3 - c])
 
     guesses = jnp.ones((n, 1))
-    x, iterations = newton_batch(fn, targets, guesses, jnp.zeros(n, jnp.int32), jnp.array([0.0]),
-                                 60, 1e-12, no_bounds, (100.0,))
+    state = newton_batch(fn, targets, guesses, jnp.zeros(n, jnp.int32), jnp.array([0.0]), 60,
+                         1e-12, no_bounds, (100.0,))
+    x, iterations = state.x, state.iterations
     np.testing.assert_allclose(np.asarray(x[:, 0]), np.cbrt(np.asarray(targets)), rtol=1e-12)
     alone = [int(newton_solve(lambda z, e, c=c: fn(c, z, e), jnp.ones(1), jnp.array([0.0]), 60,
                               1e-12, no_bounds, (100.0,))[1]) for c in targets[::37]]

@@ -48,6 +48,10 @@ def main(argv=None):
     """Run the command line; returns the exit code."""
     import signal
 
+    from terrajax._fusion import fast_compilation
+
+    fast_compilation()  # before JAX's first computation: halves the compile time
+
     parser = build_parser()
     args = parser.parse_args(argv)
     start = time.perf_counter()
@@ -63,10 +67,12 @@ def main(argv=None):
         print(f"terrajax {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except InterruptedOutput as exc:
-        done = ", ".join(str(p) for p in exc.written) or "none"
-        left = ", ".join(str(p) for p in exc.pending)
-        print(f"terrajax {args.command}: interrupted while writing: new {done}; old or "
-              f"absent {left}.", file=sys.stderr)
+        names = ", ".join(exc.names)
+        if exc.committed:
+            said = f"the new {names} were all written to {exc.folder} before it stopped"
+        else:
+            said = f"nothing was written; {exc.folder} keeps its old {names} (if any)"
+        print(f"terrajax {args.command}: interrupted; {said}.", file=sys.stderr)
         return 130
     except KeyboardInterrupt:
         print(f"terrajax {args.command}: interrupted; no output was written.",

@@ -90,8 +90,11 @@ def setup_jax():
     cache = os.environ.get("TERRAJAX_CACHE_DIR",
                            os.path.join(os.path.expanduser("~"), ".cache", "terrajax", "jax"))
     if cache:
+        from terrajax._export import set_cache_dir
+
         jax.config.update("jax_compilation_cache_dir", cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+        set_cache_dir(cache)  # and the traced programs beside it
 
 
 def read_logs(args):
@@ -119,11 +122,13 @@ def fit_params(args):
 
 
 class InterruptedOutput(KeyboardInterrupt):
-    """An interrupt while the outputs were being written: `written` lists those in place."""
+    """An interrupt while the outputs were being written. `committed`: True when it came
+    during the move into place, which then finished (the new set is in place); False when it
+    came before (the old set, or none, is as it was)."""
 
-    def __init__(self, written, pending):
+    def __init__(self, folder, names, committed):
         super().__init__()
-        self.written, self.pending = written, pending
+        self.folder, self.names, self.committed = folder, names, committed
 
 
 def check_out(text):
@@ -152,39 +157,87 @@ def check_out(text):
 
 
 def write_outputs(out, files, dpi=110):
-    """Write each of `files` (name → text, or a matplotlib figure, saved as PNG at `dpi`)
-    into the folder `out` and say so. Figures are rendered first, then every file is written
-    atomically in one quick pass; an interrupt during that pass raises `InterruptedOutput`
-    with the files already in place (the others keep their old contents)."""
+    """Write `files` (name → text, or a matplotlib figure, saved as PNG at `dpi`) into the
+    folder `out` as one set, and say so.
+
+    The figures are rendered and every file written into a staging folder beside `out`
+    first; then all of them move into place by renames, with SIGINT and SIGTERM noted and
+    held off until the last one is done. So an interrupt leaves the old set (before the
+    move) or the new one (during it), never a mix, and no staging folder:
+    `InterruptedOutput` says which.
+    Files honour the umask; other files in `out` are left alone."""
     import io
+    import os
+    import shutil
+    import signal
+    import tempfile
     from pathlib import Path
 
-    from terrajax._io import atomic_write
-
     out = Path(out)
-    blobs = {}
-    for name, content in files.items():
-        if isinstance(content, str):
-            blobs[name] = content.encode("utf-8")
-        else:
-            buffer = io.BytesIO()
-            content.savefig(buffer, format="png", dpi=dpi)
-            blobs[name] = buffer.getvalue()
-    for name in blobs:
+    names = list(files)
+    for name in names:
         if (out / name).is_dir():
             raise UsageError(f"--out {out}: {out / name} is a folder; nothing was written.")
-    written = []
+    out.parent.mkdir(parents=True, exist_ok=True)
+    staging = None
     try:
+        blobs = {}
+        for name, content in files.items():
+            if isinstance(content, str):
+                blobs[name] = content.encode("utf-8")
+            else:
+                buffer = io.BytesIO()
+                content.savefig(buffer, format="png", dpi=dpi)
+                blobs[name] = buffer.getvalue()
+        staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.new-", dir=out.parent))
+        mode = 0o666 & ~_umask()
         for name, blob in blobs.items():
-            path = out / name
-            with atomic_write(path, "wb") as handle:
+            path = staging / name
+            with open(path, "wb") as handle:
                 handle.write(blob)
-            written.append(path)
+                handle.flush()
+                os.fsync(handle.fileno())
+            os.chmod(path, mode)
     except KeyboardInterrupt:
-        raise InterruptedOutput(written, [out / n for n in blobs if out / n not in written]
-                                ) from None
-    for path in written:
-        print(f"wrote {path}")
+        if staging is not None:
+            shutil.rmtree(staging, ignore_errors=True)
+        raise InterruptedOutput(out, names, committed=False) from None
+    except BaseException:
+        if staging is not None:
+            shutil.rmtree(staging, ignore_errors=True)
+        raise
+    # Python runs signal handlers in the main thread: these note a signal and let the
+    # renames finish (blocking the signal would not do: XLA's threads would take it).
+    arrived = []
+    previous = {}
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        try:
+            previous[signum] = signal.signal(signum, lambda n, frame: arrived.append(n))
+        except ValueError:  # not the main thread: nothing to hold
+            pass
+    try:
+        if not out.exists():
+            os.chmod(staging, 0o777 & ~_umask())
+            os.rename(staging, out)  # the whole folder in one step
+        else:
+            for name in names:
+                os.replace(staging / name, out / name)
+            os.rmdir(staging)
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+    if arrived:
+        raise InterruptedOutput(out, names, committed=True)
+    for name in names:
+        print(f"wrote {out / name}")
+
+
+def _umask():
+    import os
+
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def add_rover_soil_flags(parser, rover_default="el_dorado_2a", soil=True, logs=False):

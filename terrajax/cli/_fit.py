@@ -63,9 +63,22 @@ def cmd_fit(args):
         bar(done, planned)
 
     rover, rover_label, soil, soil_label = rover_and_soil(args, campaign, per_run=True)
+    run_rovers = rover if isinstance(rover, list) else [rover] * len(campaign.runs)
+    order = list(dict.fromkeys(map(id, run_rovers)))  # the distinct rovers, in log order
+    group = [order.index(id(r)) for r in run_rovers]
+    # the plot's model curves, one panel per (rover, slope, mass), evaluated by the fit itself
+    rolls = np.linspace(min(math.degrees(r.roll) for r in campaign.runs),
+                        max(math.degrees(r.roll) for r in campaign.runs), 21)
+    keys = sorted({(g, round(r.mass, 3), round(math.degrees(r.slope), 3))
+                   for g, r in zip(group, campaign.runs, strict=True)})
+    panel_runs = [[i for i, r in enumerate(campaign.runs) if group[i] == g and
+                   round(r.mass, 3) == m and round(math.degrees(r.slope), 3) == a]
+                  for g, m, a in keys]
+    curve_runs = np.repeat([here[0] for here in panel_runs], len(rolls))
+    curve_rolls = np.radians(np.tile(rolls, len(keys)))
     result = tj.fit(campaign, soil, params, rover=rover, starts=args.starts,
-                    robust=args.robust, weights=args.weights, progress=progress,
-                    profile_progress=profile_progress)
+                    robust=args.robust, weights=args.weights, curves=(curve_runs, curve_rolls),
+                    progress=progress, profile_progress=profile_progress)
     if not bar.shown:
         sys.stderr.write("\n")
     failed = fit_failure(result)
@@ -116,30 +129,19 @@ def cmd_fit(args):
         print("  warning: a profile point reached a lower loss than the fit; the fit may have "
               "stopped short of the minimum (try more --starts).")
     out = Path(args.out)
-    run_rovers = rover if isinstance(rover, list) else [rover] * len(campaign.runs)
-    order = list(dict.fromkeys(map(id, run_rovers)))  # the distinct rovers, in log order
-    group = [order.index(id(r)) for r in run_rovers]
     payload = result.to_dict(campaign)
     payload["rover"] = {"source": rover_label, "toml": [
         run_rovers[group.index(g)].to_toml() for g in range(len(order))]
         if len(order) > 1 else run_rovers[0].to_toml()}
     payload["soil"] = {"source": soil_label, "toml": soil.to_toml()}
-    # model curves at the fitted soil, one panel per (rover, slope, mass)
-    rolls = np.linspace(min(math.degrees(r.roll) for r in campaign.runs),
-                        max(math.degrees(r.roll) for r in campaign.runs), 21)
-    keys = sorted({(g, round(r.mass, 3), round(math.degrees(r.slope), 3))
-                   for g, r in zip(group, campaign.runs, strict=True)})
     panels = []
-    for g, m, a in keys:
-        here = [i for i, r in enumerate(campaign.runs) if group[i] == g and
-                round(r.mass, 3) == m and round(math.degrees(r.slope), 3) == a]
-        curve = tj.solve_conditions(run_rovers[here[0]], result.soil, np.radians(np.full_like(
-            rolls, a)), np.radians(rolls), np.full_like(rolls, m), chunk_size=len(rolls))
+    for p_index, ((_g, m, a), here) in enumerate(zip(keys, panel_runs, strict=True)):
+        part = slice(p_index * len(rolls), (p_index + 1) * len(rolls))
         runs = [campaign.runs[i] for i in here]
         # error bars: ±1.96 σ of the fit's weights (measurement and run-to-run scatter)
         panels.append(dict(
-            slope_deg=a, mass=m, roll_deg=rolls, slip=np.asarray(curve.slip),
-            slip_angle_deg=np.degrees(np.asarray(curve.slip_angle)),
+            slope_deg=a, mass=m, roll_deg=rolls, slip=result.curve_slip[part],
+            slip_angle_deg=np.degrees(result.curve_slip_angle[part]),
             meas_roll_deg=[math.degrees(r.roll) for r in runs],
             meas_slip=[r.slip for r in runs],
             meas_slip_err=[1.96 * float(result.sigma_slip[i]) for i in here],

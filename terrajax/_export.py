@@ -1,0 +1,104 @@
+"""Traced programs kept across processes: `jax.export` beside the compilation cache.
+
+JAX's persistent compilation cache saves XLA's compilation, but every process still traces and
+lowers each program (2 s of a fit's start). `exported(name, fn, args)` runs `fn(*args)` through
+a `jax.export.Exported` loaded from `<cache>/exports/` when one was made before, keyed by the
+program's name, the array shapes and dtypes, its static arguments, the JAX and jaxlib versions,
+the platform and a digest of terrajax's own source (a code change invalidates every entry); it
+exports and stores the program on a miss. Every process runs the exported program, so its
+compilation, cached by JAX, is shared too. Without a cache folder (`set_cache_dir(None)`, the
+default: only the command line sets one) it is `eqx.filter_jit(fn)(*args)`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import equinox as eqx
+import jax
+
+__all__ = ["exported", "set_cache_dir"]
+
+_CACHE_DIR: Path | None = None
+_LOADED: dict = {}
+_SOURCE_DIGEST: str | None = None
+
+
+def set_cache_dir(path):
+    """Keep exported programs under `path` / "exports" (None: do not)."""
+    global _CACHE_DIR
+    _CACHE_DIR = None if path is None else Path(path) / "exports"
+
+
+def _source_digest():
+    global _SOURCE_DIGEST
+    if _SOURCE_DIGEST is None:
+        digest = hashlib.sha256()
+        for f in sorted(Path(__file__).parent.rglob("*.py")):
+            digest.update(f.relative_to(Path(__file__).parent).as_posix().encode())
+            digest.update(f.read_bytes())
+        _SOURCE_DIGEST = digest.hexdigest()
+    return _SOURCE_DIGEST
+
+
+def _key(name, leaves, treedef, static):
+    import jaxlib
+
+    parts = [name, jax.__version__, jaxlib.__version__, jax.default_backend(),
+             str(jax.config.jax_enable_x64), _source_digest(), str(treedef),
+             repr(jax.tree_util.tree_flatten(static))]
+    parts += [f"{tuple(leaf.shape)}:{leaf.dtype}" for leaf in leaves]
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:32]
+
+
+def exported(name, fn, args, rebuild=tuple):
+    """`fn(*args)` (array leaves traced, everything else static, as `eqx.filter_jit`), whose
+    result is rebuilt from its flat list of arrays by `rebuild` (an exported program returns
+    arrays only: a tuple of arrays as it is, an `eqx.Module` of array fields by its class)."""
+    if _CACHE_DIR is None:
+        return eqx.filter_jit(fn)(*args)
+    dynamic, static = eqx.partition(args, eqx.is_array)
+    leaves, treedef = jax.tree_util.tree_flatten(dynamic)
+    key = _key(name, leaves, treedef, static)
+    call = _LOADED.get(key)
+    if call is None:
+        call = jax.jit(_load_or_export(key, name, fn, leaves, treedef, static).call)
+        _LOADED[key] = call
+    out = call(*leaves)
+    return rebuild(out) if rebuild is tuple else rebuild(*out)
+
+
+def _load_or_export(key, name, fn, leaves, treedef, static):
+    path = _CACHE_DIR / f"{name}-{key}.bin"
+    try:
+        return jax.export.deserialize(bytearray(path.read_bytes()))
+    except FileNotFoundError:
+        pass  # none yet
+    except Exception:  # noqa: BLE001 - unreadable or corrupt (any parser error): export anew
+        pass
+
+    def flat(*values):
+        dynamic = jax.tree_util.tree_unflatten(treedef, values)
+        return jax.tree_util.tree_leaves(fn(*eqx.combine(dynamic, static)))
+
+    shapes = [jax.ShapeDtypeStruct(leaf.shape, leaf.dtype) for leaf in leaves]
+    program = jax.export.export(jax.jit(flat))(*shapes)
+    payload = program.serialize()
+    try:
+        _CACHE_DIR.mkdir(parents=True, exist_ok=True)
+        handle, temporary = tempfile.mkstemp(dir=_CACHE_DIR, prefix=f".{name}-")
+    except OSError:
+        return program  # a read-only cache: the program still runs
+    try:
+        with os.fdopen(handle, "wb") as out:
+            out.write(payload)
+        os.replace(temporary, path)  # whole or not at all, also with several processes
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        if not isinstance(sys.exc_info()[1], OSError):
+            raise
+    return program

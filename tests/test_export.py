@@ -1,0 +1,58 @@
+"""Programs kept across processes (`terrajax._export`): exported once, loaded after, the same
+results; keyed by shapes and static arguments; a read-only or corrupt cache still runs."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import terrajax as tj
+from terrajax import _export
+
+
+def program(soil, x, power):
+    return (soil.k * x**power, jnp.sum(x) * soil.phi)
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setattr(_export, "_LOADED", {})
+    _export.set_cache_dir(tmp_path)
+    yield tmp_path / "exports"
+    _export.set_cache_dir(None)
+
+
+def test_exported_program_is_stored_reloaded_and_gives_the_same_results(cache):
+    soil = tj.Soil.toyoura()
+    x = jnp.linspace(0.0, 1.0, 5)
+    expected = program(soil, x, 2)
+    first = _export.exported("toy", program, (soil, x, 2))
+    files = sorted(cache.iterdir())
+    assert len(files) == 1 and files[0].name.startswith("toy-")
+    _export._LOADED.clear()  # as a new process: from the file
+    second = _export.exported("toy", program, (soil, x, 2))
+    for a, b, c in zip(first, second, expected, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(c))
+        np.testing.assert_array_equal(np.asarray(b), np.asarray(c))
+    # another static argument or shape is another program
+    _export.exported("toy", program, (soil, x, 3))
+    _export.exported("toy", program, (soil, jnp.ones(7), 2))
+    assert len(list(cache.iterdir())) == 3
+    assert not [p for p in cache.iterdir() if p.name.startswith(".")]  # no temporary left
+
+
+def test_a_corrupt_entry_is_exported_anew(cache):
+    soil = tj.Soil.toyoura()
+    x = jnp.arange(3.0)
+    _export.exported("toy", program, (soil, x, 2))
+    (entry,) = cache.iterdir()
+    entry.write_bytes(b"not a program")
+    _export._LOADED.clear()
+    out = _export.exported("toy", program, (soil, x, 2))
+    np.testing.assert_array_equal(np.asarray(out[0]), np.asarray(program(soil, x, 2)[0]))
+    assert entry.read_bytes() != b"not a program"
+
+
+def test_without_a_cache_folder_it_is_a_plain_jit():
+    soil = tj.Soil.toyoura()
+    out = _export.exported("toy", program, (soil, jnp.arange(3.0), 2))
+    np.testing.assert_allclose(np.asarray(out[1]), 3.0 * float(soil.phi))
