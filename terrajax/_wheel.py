@@ -288,10 +288,11 @@ def sinkage_for_load(soil: Soil, wheel: Wheel, load, slip, slip_angle, contact_a
 
     Broadcasts over its arguments. Fz rises monotonically with sinkage, so bisection on
     [0, max_sinkage] (default: the wheel radius) is robust; `iterations` halvings give
-    r·2^−iterations resolution. Loads beyond Fz(max_sinkage) return max_sinkage.
-    Gradients (with respect to the load, the state and every `Soil` and `Wheel` field) are
-    those of the implicit function h(load, ...) defined by Fz(h) = load
-    (`jax.lax.custom_root`), not of the bisection; zero where the sinkage is capped.
+    r·2^−iterations resolution. A load beyond what the wheel carries at max_sinkage,
+    Fz(max_sinkage), has no such sinkage: NaN there (under `jit` too), never the limit
+    passed off as the answer. Gradients (with respect to the load, the state and every
+    `Soil` and `Wheel` field) are those of the implicit function h(load, ...) defined by
+    Fz(h) = load (`jax.lax.custom_root`), not of the bisection; zero where it is NaN.
     """
     arrays, shape = _prepare(soil, wheel, (load, slip, slip_angle, contact_angle, slope),
                              quadrature, names=("load",) + STATE_NAMES[1:])
@@ -321,6 +322,6 @@ def _sinkage_batch(soil, wheel, quadrature, top, iterations, load, slip, slip_an
 
         h = implicit_root(vertical_imbalance, jnp.zeros((1,), load.dtype), bisect)[0]
         capped = jax.lax.stop_gradient(h) >= jax.lax.stop_gradient(top) * (1 - 1e-9)
-        return jnp.where(capped, jax.lax.stop_gradient(h), h)
+        return jnp.where(capped, jnp.nan, h)
 
     return jax.vmap(one)(load, slip, slip_angle, contact_angle, slope)

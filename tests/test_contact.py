@@ -259,7 +259,10 @@ def test_sinkage_for_load_has_the_implicit_gradients():
     check_grads(sinkage, args, order=1, modes=("fwd", "rev"), atol=1e-6, rtol=1e-4)
     # and they are not the bisection's zeros
     assert abs(float(jax.grad(sinkage)(*args))) > 1e-5
-    # a capped sinkage (load beyond Fz at the limit) has zero gradient, not a wrong one
-    capped = jax.grad(lambda w: tj.sinkage_for_load(soil, WHEEL, w, 0.2, 0.0,
-                                                    max_sinkage=0.01))(1e5)
-    assert float(capped) == 0.0
+    # a load beyond Fz at the limit has no sinkage: NaN (also under jit), and zero gradient
+    def beyond(w):
+        return tj.sinkage_for_load(soil, WHEEL, w, 0.2, 0.0, max_sinkage=0.01)
+
+    assert np.isnan(float(beyond(1e5))) and np.isnan(float(jax.jit(beyond)(1e5)))
+    assert float(jax.grad(beyond)(1e5)) == 0.0
+    assert np.isfinite(float(beyond(10.0)))

@@ -42,12 +42,14 @@ def cmd_forces(args):
             raise UsageError("--load must be positive (newtons).")
         sinkage = np.asarray(tj.sinkage_for_load(soil, wheel, args.load, s_grid, b_grid))
         condition = f"vertical load {args.load:.1f} N"
-    forces = np.asarray(tj.wheel_forces(soil, wheel, sinkage, s_grid, b_grid))
-    if args.sinkage_mm is None and np.any(np.abs(forces[..., 2] - args.load) > 1e-3 * args.load):
-        # sinkage_for_load stops at its deepest sinkage: the wheel cannot carry the load there
+    if not np.all(np.isfinite(sinkage)):
+        # sinkage_for_load's NaN: the load exceeds what the wheel carries at full sinkage
+        deepest = np.asarray(tj.wheel_forces(soil, wheel, np.full_like(s_grid, wheel.radius),
+                                             s_grid, b_grid))[..., 2]
         raise UsageError(f"--load {args.load:g} N: the wheel cannot carry it on this soil (at "
-                         f"most {float(np.min(forces[..., 2])):.4g} N at "
-                         f"{1e3 * float(np.max(sinkage)):.0f} mm of sinkage).")
+                         f"most {float(np.min(deepest)):.4g} N, sunk to its radius "
+                         f"{1e3 * float(wheel.radius):.0f} mm).")
+    forces = np.asarray(tj.wheel_forces(soil, wheel, sinkage, s_grid, b_grid))
     out = Path(args.out)
     rows = []
     for i, beta in enumerate(betas_deg):
