@@ -810,74 +810,29 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
     Returns:
         A `FitResult`.
     """
-    if not isinstance(campaign, Campaign):
-        raise InputError("campaign must be a terrajax Campaign (from read_campaign).")
-    if not isinstance(soil, Soil):
-        raise InputError(f"soil must be a terrajax.Soil, got {type(soil).__name__}.")
-    params = tuple(params)
-    if not params:
-        raise InputError("params must name at least one Soil field to fit.")
-    for name in params:
-        if name not in FITTABLE:
-            raise InputError(f"cannot fit '{name}': fittable fields are "
-                             f"{', '.join(FITTABLE)}.")
-    if len(set(params)) != len(params):
-        raise InputError("params lists a field twice.")
-    if method not in ("gauss-newton", "lbfgs"):
-        raise InputError(f"method must be 'gauss-newton' or 'lbfgs', got {method!r}.")
-    if weights not in ("soil-variation", "pooled"):
-        raise InputError(f"weights must be 'soil-variation' or 'pooled', got {weights!r}.")
-    if not isinstance(starts, int) or starts < 1:
-        raise InputError("starts must be a positive integer.")
+    params = _check_arguments(campaign, soil, params, method, weights, starts)
     n_runs = len(campaign.runs)
     rovers, run_rover = _distinct_rovers(rover, n_runs)
     if 2 * n_runs <= len(params):
         raise InputError(f"{n_runs} runs cannot determine {len(params)} parameters.")
-    if curves is not None:
-        curve_runs, curve_rolls = (np.asarray(v).reshape(-1) for v in curves)
-        if curve_runs.shape != curve_rolls.shape or not curve_runs.size or \
-                not np.issubdtype(curve_runs.dtype, np.integer) or \
-                np.any((curve_runs < 0) | (curve_runs >= n_runs)) or \
-                not np.all(np.abs(curve_rolls) < np.pi / 2):
-            raise InputError("curves must be (run indices, rolls [rad]) of one length, each "
-                             "index a run of the campaign and each roll within ±90°.")
+    curves = None if curves is None else _check_curves(curves, n_runs)
 
     problem = _prepare(campaign, soil, params, rovers, run_rover, robust, quadrature)
     # One batch width for the starts and the profile's grid, so one compiled evaluation
     # serves both (the padding repeats the first start).
     width = max(starts, 4)
-    u0 = _start_points(problem, starts, seed)
-    u0 = np.concatenate([u0, np.repeat(u0[:1], width - starts, axis=0)])
-    cold = np.full((width, problem.n_conditions, 4), np.nan)
-    run = _descend(problem, u0, cold, method=method, max_steps=max_steps, gtol=gtol,
-                   xtol=xtol, ftol=ftol, progress=progress)
-    best = _best_start(run, starts)
-    history, iterations, variation = list(run.history), run.iterations, None
-    reweighted = (_soil_variation_weights(problem, campaign, run.soil_jacobian[best])
-                  if weights == "soil-variation" else None)
-    if reweighted is not None:
-        # every start again from where it ended, with the per-condition weights
-        problem, variation = reweighted
-
-        def second_progress(it, total, loss):
-            progress(iterations + it, iterations + total, loss)
-
-        run = _descend(problem, run.u, run.unknowns, method=method, max_steps=max_steps,
-                       gtol=gtol, xtol=xtol, ftol=ftol,
-                       progress=None if progress is None else second_progress)
-        best = _best_start(run, starts)
-        history += run.history
-        iterations += run.iterations
+    descent = dict(method=method, max_steps=max_steps, gtol=gtol, xtol=xtol, ftol=ftol)
+    problem, run, best, history, iterations, variation = _two_passes(
+        problem, campaign, starts, width, seed, weights, descent, progress)
     u_best = run.u[best]
     theta, dtheta_du = np.array([_natural_and_slope(k, u_best[i], soil)
                                  for i, k in enumerate(problem.kinds)]).T
-    fitted_soil = soil.replace(**{p: float(theta[i]) for i, p in enumerate(params)})
     res = run.residuals[best]
-    jac = run.jacobian[best] / dtheta_du[None, :]
     code = CONVERGED if run.converged else MAX_STEPS_REACHED
     if not np.all(np.isfinite(res)) or np.any(np.abs(res) >= 1e3):
         code = MODEL_FAILED
-    unc = _uncertainty(problem, res, jac)
+    # the Jacobian in the natural parameters: chain rule through the bound transforms
+    unc = _uncertainty(problem, res, run.jacobian[best] / dtheta_du[None, :])
     se = unc.stderr
     wald = {p: _clip_to_domain(p, theta[i] - 1.96 * se[i], theta[i] + 1.96 * se[i], soil)
             for i, p in enumerate(params)}
@@ -885,22 +840,23 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
     if profile and code != MODEL_FAILED:
         model_var = np.diag(unc.model_covariance)
         scale = np.where(model_var > 0, se**2 / np.where(model_var > 0, model_var, 1.0), 1.0)
-        scale = np.maximum(scale, 1e-12)
-        profiled = _profile(problem, u_best, run.unknowns[best], theta, se, scale,
-                            float(run.value[best]), width, ftol, profile_progress)
+        profiled = _profile(problem, u_best, run.unknowns[best], theta, se,
+                            np.maximum(scale, 1e-12), float(run.value[best]), width, ftol,
+                            profile_progress)
     interval = wald if profiled is None else profiled.interval
     verdict, reason = _verdicts(params, theta, se, interval, unc.correlation, problem.scales,
                                 profiled is not None)
     predicted = res * problem.sigma + problem.measured
-    curve = (None, None) if curves is None else _curves(
-        problem, u_best, campaign, run_rover, curve_runs, curve_rolls, width)
+    curve = (None, None) if curves is None else _curves(problem, u_best, campaign, run_rover,
+                                                         *curves, width)
     return FitResult(
         params=params, estimate={p: float(theta[i]) for i, p in enumerate(params)},
         stderr={p: float(se[i]) for i, p in enumerate(params)}, covariance=unc.covariance,
         correlation=unc.correlation, interval95=interval, wald_interval95=wald,
         interval_kind="profile likelihood" if profiled is not None else "Wald",
         profile=None if profiled is None else profiled.values,
-        soil=fitted_soil, loss_history=np.array(history), loss=float(run.value[best]),
+        soil=soil.replace(**{p: float(theta[i]) for i, p in enumerate(params)}),
+        loss_history=np.array(history), loss=float(run.value[best]),
         chi2_per_dof=unc.chi2 / unc.dof, chi2=unc.chi2, dof=unc.dof, p_value=unc.p_value,
         misfit=unc.misfit, profile_found_lower_loss=bool(profiled is not None and
                                                          profiled.lower_loss),
@@ -932,6 +888,67 @@ def _curves(problem: _Problem, u_best, campaign, run_rover, runs, rolls, width):
         x = np.asarray(out[5])[0]  # (n, 4) the solver's unknowns (NaN: no equilibrium)
         slip[picked], slip_angle[picked] = x[:len(picked), 2], x[:len(picked), 3]
     return slip, slip_angle
+
+
+def _check_arguments(campaign, soil, params, method, weights, starts):
+    """`fit`'s arguments checked before any work; returns `params` as a tuple."""
+    if not isinstance(campaign, Campaign):
+        raise InputError("campaign must be a terrajax Campaign (from read_campaign).")
+    if not isinstance(soil, Soil):
+        raise InputError(f"soil must be a terrajax.Soil, got {type(soil).__name__}.")
+    params = tuple(params)
+    if not params:
+        raise InputError("params must name at least one Soil field to fit.")
+    for name in params:
+        if name not in FITTABLE:
+            raise InputError(f"cannot fit '{name}': fittable fields are "
+                             f"{', '.join(FITTABLE)}.")
+    if len(set(params)) != len(params):
+        raise InputError("params lists a field twice.")
+    if method not in ("gauss-newton", "lbfgs"):
+        raise InputError(f"method must be 'gauss-newton' or 'lbfgs', got {method!r}.")
+    if weights not in ("soil-variation", "pooled"):
+        raise InputError(f"weights must be 'soil-variation' or 'pooled', got {weights!r}.")
+    if not isinstance(starts, int) or starts < 1:
+        raise InputError("starts must be a positive integer.")
+    return params
+
+
+def _check_curves(curves, n_runs):
+    """`fit`'s `curves` as (run indices (M,) int, rolls (M,) [rad]), checked."""
+    runs, rolls = (np.asarray(v).reshape(-1) for v in curves)
+    if runs.shape != rolls.shape or not runs.size or not np.issubdtype(runs.dtype, np.integer) \
+            or np.any((runs < 0) | (runs >= n_runs)) or not np.all(np.abs(rolls) < np.pi / 2):
+        raise InputError("curves must be (run indices, rolls [rad]) of one length, each "
+                         "index a run of the campaign and each roll within ±90°.")
+    return runs, rolls
+
+
+def _two_passes(problem, campaign, starts, width, seed, weights, descent, progress):
+    """The descent from every start with the pooled weights, then (with `weights`
+    "soil-variation" and replicates to estimate v from) again from where each start ended
+    with the per-condition weights. Returns (the problem as last weighted, the last
+    `_Descent`, the best start, loss history, iterations, v or None)."""
+    u0 = _start_points(problem, starts, seed)
+    u0 = np.concatenate([u0, np.repeat(u0[:1], width - starts, axis=0)])
+    cold = np.full((width, problem.n_conditions, 4), np.nan)
+    run = _descend(problem, u0, cold, progress=progress, **descent)
+    best = _best_start(run, starts)
+    history, iterations, variation = list(run.history), run.iterations, None
+    reweighted = (_soil_variation_weights(problem, campaign, run.soil_jacobian[best])
+                  if weights == "soil-variation" else None)
+    if reweighted is not None:
+        problem, variation = reweighted
+
+        def second_progress(it, total, loss):
+            progress(iterations + it, iterations + total, loss)
+
+        run = _descend(problem, run.u, run.unknowns,
+                       progress=None if progress is None else second_progress, **descent)
+        best = _best_start(run, starts)
+        history += run.history
+        iterations += run.iterations
+    return problem, run, best, history, iterations, variation
 
 
 def _distinct_rovers(rover, n_runs):

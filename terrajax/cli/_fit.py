@@ -38,55 +38,103 @@ def fit_failure(result):
     return None
 
 
+#: How the report shows each fittable field: (unit, factor from SI).
+UNITS = {"k": ("m", 1.0), "delta": ("deg", 180 / math.pi), "ca": ("Pa", 1.0),
+         "c": ("Pa", 1.0), "phi": ("deg", 180 / math.pi)}
+
+
 def cmd_fit(args):
     campaign = read_logs(args)
     setup_jax()
 
-    import numpy as np
-
     import terrajax as tj
-    from terrajax import plots
 
     params = fit_params(args)
+    rover, rover_label, soil, soil_label = rover_and_soil(args, campaign, per_run=True)
+    run_rovers = rover if isinstance(rover, list) else [rover] * len(campaign.runs)
+    panels = _panels(campaign, run_rovers)
+    progress, profile_progress, end_progress = _progress_lines()
+    result = tj.fit(campaign, soil, params, rover=rover, starts=args.starts,
+                    robust=args.robust, weights=args.weights, curves=panels.curves,
+                    progress=progress, profile_progress=profile_progress)
+    end_progress()
+    failed = fit_failure(result)
+    if failed:
+        result = dataclasses.replace(result, verdict={p: "failed" for p in result.params},
+                                     reason={p: failed for p in result.params})
+    _report(result, campaign, params, rover_label, soil_label)
+    payload = result.to_dict(campaign)
+    distinct = list(dict.fromkeys(map(id, run_rovers)))
+    payload["rover"] = {"source": rover_label, "toml": [
+        run_rovers[panels.group.index(g)].to_toml() for g in range(len(distinct))]
+        if len(distinct) > 1 else run_rovers[0].to_toml()}
+    payload["soil"] = {"source": soil_label, "toml": soil.to_toml()}
+    payload["failed"] = failed
+    write_outputs(Path(args.out), {"fit.json": json_text(payload),
+                                   "fit.png": _figure(result, campaign, params, panels)})
+    if failed:
+        sys.stderr.write(f"terrajax fit: FAILED: {failed}; fit.json is marked failed (exit "
+                         f"{EXIT_FIT_FAILED}).\n")
+        return EXIT_FIT_FAILED
+    return 0
+
+
+class _Panels:
+    """The plot's panels, one per (rover, mass, slope): `keys` (rover group, mass [kg], slope
+    [deg]), `runs` (each panel's run indices), `rolls` [deg] of the model curves, `group`
+    (each run's rover group), and `curves` = (run index, roll [rad]) for `fit`'s `curves`."""
+
+    def __init__(self, keys, runs, rolls, group):
+        import numpy as np
+
+        self.keys, self.runs, self.rolls, self.group = keys, runs, rolls, group
+        self.curves = (np.repeat([here[0] for here in runs], len(rolls)),
+                       np.radians(np.tile(rolls, len(keys))))
+
+
+def _panels(campaign, run_rovers):
+    import numpy as np
+
+    distinct = list(dict.fromkeys(map(id, run_rovers)))  # the distinct rovers, in log order
+    group = [distinct.index(id(r)) for r in run_rovers]
+    rolls = np.linspace(min(math.degrees(r.roll) for r in campaign.runs),
+                        max(math.degrees(r.roll) for r in campaign.runs), 21)
+    keys = sorted({(g, round(r.mass, 3), round(math.degrees(r.slope), 3))
+                   for g, r in zip(group, campaign.runs, strict=True)})
+    runs = [[i for i, r in enumerate(campaign.runs) if group[i] == g and
+             round(r.mass, 3) == m and round(math.degrees(r.slope), 3) == a]
+            for g, m, a in keys]
+    return _Panels(keys, runs, rolls, group)
+
+
+def _progress_lines():
+    """(descent callback, profile callback, end): the descent on one line, then a bar."""
     start = time.perf_counter()
+    bar = ProgressBar("fit: profile intervals, fixed values", min_seconds=0.0)
 
     def progress(it, total, loss):
         elapsed = time.perf_counter() - start
         sys.stderr.write(f"\rfit: iteration {it}/{total}, loss {loss:.4g} ({elapsed:.0f} s)")
         sys.stderr.flush()
 
-    bar = ProgressBar("fit: profile intervals, fixed values", min_seconds=0.0)
-
     def profile_progress(done, planned):
         if not bar.shown:
             sys.stderr.write("\n")  # end the descent's line
         bar(done, planned)
 
-    rover, rover_label, soil, soil_label = rover_and_soil(args, campaign, per_run=True)
-    run_rovers = rover if isinstance(rover, list) else [rover] * len(campaign.runs)
-    order = list(dict.fromkeys(map(id, run_rovers)))  # the distinct rovers, in log order
-    group = [order.index(id(r)) for r in run_rovers]
-    # the plot's model curves, one panel per (rover, slope, mass), evaluated by the fit itself
-    rolls = np.linspace(min(math.degrees(r.roll) for r in campaign.runs),
-                        max(math.degrees(r.roll) for r in campaign.runs), 21)
-    keys = sorted({(g, round(r.mass, 3), round(math.degrees(r.slope), 3))
-                   for g, r in zip(group, campaign.runs, strict=True)})
-    panel_runs = [[i for i, r in enumerate(campaign.runs) if group[i] == g and
-                   round(r.mass, 3) == m and round(math.degrees(r.slope), 3) == a]
-                  for g, m, a in keys]
-    curve_runs = np.repeat([here[0] for here in panel_runs], len(rolls))
-    curve_rolls = np.radians(np.tile(rolls, len(keys)))
-    result = tj.fit(campaign, soil, params, rover=rover, starts=args.starts,
-                    robust=args.robust, weights=args.weights, curves=(curve_runs, curve_rolls),
-                    progress=progress, profile_progress=profile_progress)
-    if not bar.shown:
-        sys.stderr.write("\n")
-    failed = fit_failure(result)
-    if failed:
-        result = dataclasses.replace(result, verdict={p: "failed" for p in result.params},
-                                     reason={p: failed for p in result.params})
-    units = {"k": ("m", 1.0), "delta": ("deg", 180 / math.pi), "ca": ("Pa", 1.0),
-             "c": ("Pa", 1.0), "phi": ("deg", 180 / math.pi)}
+    def end():
+        if not bar.shown:
+            sys.stderr.write("\n")
+
+    return progress, profile_progress, end
+
+
+def _report(result, campaign, params, rover_label, soil_label):
+    """The fit's summary, weights, misfit warning and parameter table on stdout."""
+    import numpy as np
+
+    from terrajax import MISFIT_P_VALUE
+
     print(f"rover: {rover_label}; soil (the start, and every field not fitted): {soil_label}")
     print(f"{len(campaign.runs)} runs, {len(params)} parameters, {result.code} after "
           f"{result.iterations} iterations, chi2/dof = {result.chi2_per_dof:.2f} "
@@ -105,7 +153,7 @@ def cmd_fit(args):
               "error")
     if result.misfit:
         print(f"MISFIT: chi2/dof = {result.chi2_per_dof:.2f} is improbable for {result.dof} "
-              f"degrees of freedom (p = {result.p_value:.1e} < {tj.MISFIT_P_VALUE:g}): the model "
+              f"degrees of freedom (p = {result.p_value:.1e} < {MISFIT_P_VALUE:g}): the model "
               "does not describe these data; intervals are widened by sqrt(chi2/dof) and the "
               "estimates may be biased.")
     print(f"{'parameter':14s} {'estimate':>12s} {'std error':>12s} {'95 % profile interval':>24s} "
@@ -117,7 +165,7 @@ def cmd_fit(args):
         return f"[{one(lo)}, {one(hi)}]"
 
     for p in params:
-        unit, f = units.get(p, ("", 1.0))
+        unit, f = UNITS.get(p, ("", 1.0))
         label = f"{p} [{unit}]" if unit else p
         print(f"{label:14s} {result.estimate[p] * f:12.5g} {result.stderr[p] * f:12.3g} "
               f"{bracket(*result.interval95[p], f):>24s} "
@@ -128,19 +176,21 @@ def cmd_fit(args):
     if result.profile_found_lower_loss:
         print("  warning: a profile point reached a lower loss than the fit; the fit may have "
               "stopped short of the minimum (try more --starts).")
-    out = Path(args.out)
-    payload = result.to_dict(campaign)
-    payload["rover"] = {"source": rover_label, "toml": [
-        run_rovers[group.index(g)].to_toml() for g in range(len(order))]
-        if len(order) > 1 else run_rovers[0].to_toml()}
-    payload["soil"] = {"source": soil_label, "toml": soil.to_toml()}
-    panels = []
-    for p_index, ((_g, m, a), here) in enumerate(zip(keys, panel_runs, strict=True)):
-        part = slice(p_index * len(rolls), (p_index + 1) * len(rolls))
+
+
+def _figure(result, campaign, params, panels):
+    """Fig. 16's panels: the fitted model's curves (from the fit) and the measured runs with
+    ±1.96 σ of the fit's weights (measurement and run-to-run scatter)."""
+    import numpy as np
+
+    from terrajax import plots
+
+    drawn = []
+    for index, ((_g, m, a), here) in enumerate(zip(panels.keys, panels.runs, strict=True)):
+        part = slice(index * len(panels.rolls), (index + 1) * len(panels.rolls))
         runs = [campaign.runs[i] for i in here]
-        # error bars: ±1.96 σ of the fit's weights (measurement and run-to-run scatter)
-        panels.append(dict(
-            slope_deg=a, mass=m, roll_deg=rolls, slip=result.curve_slip[part],
+        drawn.append(dict(
+            slope_deg=a, mass=m, roll_deg=panels.rolls, slip=result.curve_slip[part],
             slip_angle_deg=np.degrees(result.curve_slip_angle[part]),
             meas_roll_deg=[math.degrees(r.roll) for r in runs],
             meas_slip=[r.slip for r in runs],
@@ -149,20 +199,11 @@ def cmd_fit(args):
             meas_slip_angle_err=[1.96 * math.degrees(float(result.sigma_slip_angle[i]))
                                  for i in here],
             **({"label": Path(runs[0].metadata.get("rover", "")).name}
-               if len(set(group)) > 1 else {})))
-    est = ", ".join(f"{p} = {result.estimate[p] * units.get(p, ('', 1.0))[1]:.4g} "
-                    f"{units.get(p, ('', 1.0))[0]}".rstrip() for p in params)
-    fig = plots.fig16_slip(panels, title=f"Fitted model ({est}) and measured slip, cf. Fig. 16"
+               if len(set(panels.group)) > 1 else {})))
+    est = ", ".join(f"{p} = {result.estimate[p] * UNITS.get(p, ('', 1.0))[1]:.4g} "
+                    f"{UNITS.get(p, ('', 1.0))[0]}".rstrip() for p in params)
+    return plots.fig16_slip(drawn, title=f"Fitted model ({est}) and measured slip, cf. Fig. 16"
                                          "; error bars ±1.96 σ of each run's weight")
-    payload["failed"] = failed
-    write_outputs(out, {
-        "fit.json": json_text(payload),
-        "fit.png": fig})
-    if failed:
-        sys.stderr.write(f"terrajax fit: FAILED: {failed}; fit.json is marked failed (exit "
-                         f"{EXIT_FIT_FAILED}).\n")
-        return EXIT_FIT_FAILED
-    return 0
 
 
 def add_parser(sub):
