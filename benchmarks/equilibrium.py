@@ -104,20 +104,25 @@ def main():
         name = jnp.dtype(dtype).name
         if dtype == jnp.float32:
             jax.config.update("jax_enable_x64", False)
+        # parameters made in the dtype of this pass (a float64 leaf under float32 would be
+        # truncated, with a warning)
+        rover, soil = tj.Rover.el_dorado_2a(), tj.Soil.toyoura()
         for label, cond in (("1", tuple(c[:1] for c in table2)), ("20 (Table 2)", table2),
                             (f"{n_big}", big)):
             chunk = len(cond[0])
             t0 = time.perf_counter()
             eq = tj.solve_conditions(rover, soil, *cond, chunk_size=chunk)
             first = time.perf_counter() - t0
-            dt, eq = timed(lambda cond=cond, chunk=chunk: tj.solve_conditions(
-                rover, soil, *cond, chunk_size=chunk), repeats=2 if chunk > 100 else 5)
+            dt, eq = timed(lambda cond=cond, chunk=chunk, rover=rover, soil=soil:
+                           tj.solve_conditions(rover, soil, *cond, chunk_size=chunk),
+                           repeats=2 if chunk > 100 else 5)
             conv = np.asarray(eq.converged)
             rates[(name, label)] = len(conv) / dt
             print(f"{name:8s} batch {label:>13s}: {dt * 1000:9.1f} ms = {len(conv) / dt:9,.0f} "
                   f"solves/s  (first call incl. compile {first:5.1f} s; converged "
                   f"{conv.mean() * 100:.1f} %, max iterations {int(np.max(eq.iterations))})")
         jax.config.update("jax_enable_x64", True)
+    rover, soil = tj.Rover.el_dorado_2a(), tj.Soil.toyoura()
 
     # the robustness grid
     slopes, rolls = np.radians(np.arange(0, 31.0)), np.radians(np.arange(-10, 32.0))
@@ -135,12 +140,24 @@ def main():
     # gradient of all slips with respect to the soil, against the forward sweep (Table 2)
     a, p, m = (jnp.asarray(v) for v in table2)
 
-    from terrajax._sweep import _solve_chunk
+    import equinox as eqx
+
+    from terrajax._equilibrium import solve_many
 
     quad = tj.Quadrature()
 
+    def solve(soil):
+        # the differentiable batch (implicit gradients), as the sweep's chunk without them
+        def make(shared, b):
+            rv, so = shared
+            slope, roll, mass = b
+            return eqx.tree_at(lambda r: r.mass, rv, mass), so, slope, roll, 0.0
+
+        return solve_many(make, (rover, soil), (a, p, m), jnp.zeros((len(a), 4)),
+                          jnp.zeros(len(a), bool), quad, 40, 1e-10)
+
     def slips(soil):
-        eq = _solve_chunk(rover, soil, a, p, m, quad, 40, 1e-10)
+        eq = solve(soil)
         return jnp.sum(eq.slip) + jnp.sum(eq.slip_angle)
 
     fwd = jax.jit(slips)
@@ -149,7 +166,7 @@ def main():
     jax.block_until_ready(grad(soil))
     t_fwd, _ = timed(lambda: fwd(soil).block_until_ready(), 5)
     t_grad, _ = timed(lambda: jax.block_until_ready(grad(soil)), 5)
-    jac = jax.jit(jax.jacrev(lambda s: _solve_chunk(rover, s, a, p, m, quad, 40, 1e-10).slip))
+    jac = jax.jit(jax.jacrev(lambda s: solve(s).slip))
     jax.block_until_ready(jac(soil))
     t_jac, _ = timed(lambda: jax.block_until_ready(jac(soil)), 3)
     print(f"Table-2 forward {t_fwd * 1000:.1f} ms; gradient of sum(s, beta) w.r.t. all Soil "

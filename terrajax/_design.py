@@ -215,9 +215,32 @@ def design_experiment(soil: Soil, params, reference_conditions, sigma_slip, sigm
         sign, logdet = np.linalg.slogdet(cov)
         return -logdet if sign > 0 else -np.inf
 
-    counts = np.zeros(len(candidates))
+    counts = _greedy_exchange(score, len(candidates), np.flatnonzero(usable), n_conditions,
+                              exchange_passes, progress)
+    unique = np.flatnonzero(counts)
+    cov_design = covariance(jac_c, soil_jac_c, counts)
+    cov_reference = covariance(jac_r, soil_jac_r, np.ones(len(reference)))
+
+    def stderr(cov):
+        return {p: float(math.sqrt(cov[i, i])) for i, p in enumerate(params)}
+
+    def log_det_precision(cov):
+        return float(-np.linalg.slogdet(cov / np.outer(scale, scale))[1])
+
+    return Design(params=params, conditions=candidates[unique],
+                  runs=(counts[unique] * runs).astype(int),
+                  stderr_reference=stderr(cov_reference), stderr_design=stderr(cov_design),
+                  log_det_reference=log_det_precision(cov_reference),
+                  log_det_design=log_det_precision(cov_design))
+
+
+def _greedy_exchange(score, n_candidates, candidates_ok, n_conditions, exchange_passes,
+                     progress):
+    """Counts (n_candidates,) of `n_conditions` choices among `candidates_ok` maximising
+    `score(counts)`: greedy additions, then Fedorov exchange passes (each slot swapped for the
+    best replacement) until a pass improves nothing. `progress(done, total)` per step."""
+    counts = np.zeros(n_candidates)
     steps = n_conditions + exchange_passes
-    candidates_ok = np.flatnonzero(usable)
 
     def best_addition(counts):
         scores = []
@@ -250,21 +273,7 @@ def design_experiment(soil: Soil, params, reference_conditions, sigma_slip, sigm
             break
     if progress is not None:
         progress(steps, steps)
-    unique = np.flatnonzero(counts)
-    cov_design = covariance(jac_c, soil_jac_c, counts)
-    cov_reference = covariance(jac_r, soil_jac_r, np.ones(len(reference)))
-
-    def stderr(cov):
-        return {p: float(math.sqrt(cov[i, i])) for i, p in enumerate(params)}
-
-    def log_det_precision(cov):
-        return float(-np.linalg.slogdet(cov / np.outer(scale, scale))[1])
-
-    return Design(params=params, conditions=candidates[unique],
-                  runs=(counts[unique] * runs).astype(int),
-                  stderr_reference=stderr(cov_reference), stderr_design=stderr(cov_design),
-                  log_det_reference=log_det_precision(cov_reference),
-                  log_det_design=log_det_precision(cov_design))
+    return counts
 
 
 class DesignCheck(eqx.Module):

@@ -39,6 +39,10 @@ class ContactForces(eqx.Module):
     - `wall_validity`: the passive face's Coulomb square-root argument [-], shape S.
     - `wall_valid`: False where the passive wedge is beyond its validity limit (the model stays
       finite there by lowering δ, but the numbers are not to be trusted), shape S.
+
+    A state outside the model's domain (sinkage in [0, 2r], |s| < 1, |β|, |γ|, |α| < 90°)
+    raises `InputError` when concrete; traced (under `jit`), its forces are NaN and
+    `wall_valid` False.
     """
 
     total: jax.Array
@@ -183,6 +187,18 @@ def contact_forces(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_
                              quadrature)
     flat = [a.reshape(-1) for a in arrays]
     result = _contact_batch(soil, wheel, quadrature, *flat)
+    # Traced states skip `_prepare`'s domain check: outside the domain the forces are NaN
+    # and `wall_valid` False (a flag under jit, never a number that looks like a result).
+    h, s, b, g, a = flat
+    inside = (h >= 0) & (h <= 2 * wheel.radius) & (jnp.abs(s) < 1) & \
+        (jnp.abs(b) < 0.5 * jnp.pi) & (jnp.abs(g) < 0.5 * jnp.pi) & (jnp.abs(a) < 0.5 * jnp.pi)
+
+    def flag(x):
+        if x.dtype == jnp.bool_:
+            return x & inside
+        return jnp.where(inside.reshape(inside.shape + (1,) * (x.ndim - 1)), x, jnp.nan)
+
+    result = jax.tree_util.tree_map(flag, result)
     return jax.tree_util.tree_map(lambda x: x.reshape(shape + x.shape[1:]), result)
 
 

@@ -238,3 +238,25 @@ def test_outputs_honour_the_umask(tmp_path):
                  tmp_path / "old" / "fit.json"):
         assert path.stat().st_mode & 0o777 == 0o640
     assert (tmp_path / "new").stat().st_mode & 0o777 == 0o750
+
+
+def test_states_outside_the_domain_are_flagged_under_jit():
+    """What raises for concrete arguments (sinkage above 2r, |s| ≥ 1, angles of 90°) is NaN
+    with `wall_valid` False inside `jit`; a state inside stays finite."""
+    import jax
+    import numpy as np
+
+    soil, wheel = tj.Soil.toyoura(), tj.Rover.el_dorado_2a().wheel
+
+    @jax.jit
+    def forces(h, s, b, g):
+        return tj.contact_forces(soil, wheel, h, s, b, g)
+
+    inside = forces(0.02, 0.2, -0.1, 0.1)
+    assert np.all(np.isfinite(np.asarray(inside.total)))
+    for state in ((0.5, 0.2, 0.0, 0.0), (-0.01, 0.2, 0.0, 0.0), (0.02, 1.5, 0.0, 0.0),
+                  (0.02, 0.2, 1.6, 0.0), (0.02, 0.2, 0.0, 1.6)):
+        out = forces(*state)
+        assert np.all(np.isnan(np.asarray(out.total))) and not bool(out.wall_valid), state
+        with pytest.raises(ValueError):
+            tj.contact_forces(soil, wheel, *state)

@@ -21,6 +21,12 @@ from ._common import (
     write_outputs,
 )
 
+#: Exit code when the fit of the logs, or a simulated campaign's fit, failed (not a result).
+EXIT_FAILED = 3
+#: How the report shows each fittable field: (unit, factor from SI).
+UNITS = {"k": ("mm", 1e3), "delta": ("deg", 180 / math.pi), "ca": ("Pa", 1.0),
+         "c": ("Pa", 1.0), "phi": ("deg", 180 / math.pi), "kphi": ("", 1.0), "n": ("", 1.0)}
+
 
 def cmd_design(args):
     if args.campaigns < 1:
@@ -32,17 +38,13 @@ def cmd_design(args):
     import numpy as np
 
     import terrajax as tj
-    from terrajax import plots
     from terrajax._design import RIG_LIMITS
     from terrajax._io import csv_text
 
+    from ._fit import fit_failure
+
     params = fit_params(args)
-    focus = params if args.focus is None else tuple(
-        f.strip() for f in args.focus.split(",") if f.strip())
-    if not focus:
-        raise UsageError("--focus: name at least one of --params, e.g. delta,ca.")
-    if not set(focus) <= set(params):
-        raise UsageError(f"--focus: {', '.join(focus)} must be among --params.")
+    focus = _focus(args, params)
     start = time.perf_counter()
 
     def fit_progress(label):
@@ -63,6 +65,12 @@ def cmd_design(args):
                      weights=weights,
                      progress=fit_progress("fit the logs"))
     sys.stderr.write("\n")
+    failed = fit_failure(current)
+    if failed:  # nothing to design around: no output
+        sys.stderr.write(f"terrajax design: FAILED: the fit of the logs is not a result "
+                         f"({failed}); nothing was designed or written (exit "
+                         f"{EXIT_FAILED}).\n")
+        return EXIT_FAILED
     keys = sorted({(round(float(m), 6), round(float(a), 8), round(float(p), 8))
                    for m, a, p in zip(campaign.mass, campaign.slope, campaign.roll, strict=True)})
     reference = np.array(keys)
@@ -98,10 +106,52 @@ def cmd_design(args):
                             start_soil=base, rover=rover, weights=weights,
                             progress=check_progress)
     sys.stderr.write("\n")
+    failed_fits = sum(fit_failure(f) is not None for kind in check.fits
+                      for f in check.fits[kind])
+    table = _report(args, params, focus, campaign, current, design, check, reference, runs,
+                    sigma_s, sigma_b, variation)
+    fig = _figure(params, focus, table, degrees, proposed, design)
+    payload = {"params": list(params), "current_estimate": current.estimate,
+               "sigma_slip": sigma_s, "sigma_slip_angle_rad": sigma_b,
+               "soil_variation": variation, "focus": list(focus),
+               "rig_limits": RIG_LIMITS,
+               "criterion": f"log det of the predicted covariance of {', '.join(focus)} "
+                            "(D-optimal, Ds with a focus), greedy then Fedorov exchange until "
+                            "no swap improves it",
+               "proposed": [{"mass_kg": c[0], "slope_deg": c[1], "roll_deg": c[2],
+                             "runs": int(n)} for c, n in zip(proposed, design.runs,
+                                                              strict=True)],
+               "stderr": table, "failed_simulated_fits": failed_fits}
+    write_outputs(Path(args.out), {
+        "design.csv": csv_text(["mass_kg", "slope_deg", "roll_deg", "runs"],
+                               [[c[0], c[1], c[2], int(n)]
+                                for c, n in zip(proposed, design.runs, strict=True)]),
+        "design.json": json_text(payload), "design.png": fig})
+    if failed_fits:
+        sys.stderr.write(f"terrajax design: FAILED: {failed_fits} of the simulated campaigns' "
+                         "fits did not converge, so the check's standard errors are not "
+                         f"results; design.json says so (exit {EXIT_FAILED}).\n")
+        return EXIT_FAILED
+    return 0
+
+
+def _focus(args, params):
+    """The parameters of --focus (default all of --params), checked."""
+    focus = params if args.focus is None else tuple(
+        f.strip() for f in args.focus.split(",") if f.strip())
+    if not focus:
+        raise UsageError("--focus: name at least one of --params, e.g. delta,ca.")
+    if not set(focus) <= set(params):
+        raise UsageError(f"--focus: {', '.join(focus)} must be among --params.")
+    return focus
+
+
+def _report(args, params, focus, campaign, current, design, check, reference, runs, sigma_s,
+            sigma_b, variation):
+    """Print the estimates, the proposal and the predicted against simulated standard errors;
+    returns the table per parameter (in the report's units)."""
     fits = check.fits
-    units = {"k": ("mm", 1e3), "delta": ("deg", 180 / math.pi), "ca": ("Pa", 1.0),
-             "c": ("Pa", 1.0), "phi": ("deg", 180 / math.pi), "kphi": ("", 1.0),
-             "n": ("", 1.0)}
+    units = UNITS
     print(f"current estimates from {len(campaign.runs)} runs: " + ", ".join(
         f"{p} = {current.estimate[p] * units.get(p, ('', 1.0))[1]:.4g} "
         f"{units.get(p, ('', 1.0))[0]}" for p in params))
@@ -141,9 +191,16 @@ def cmd_design(args):
     print("95 % intervals covering the generator's truth: " + "; ".join(
         f"{p} reference {table[p]['covered_reference']}/{args.campaigns}, design "
         f"{table[p]['covered_design']}/{args.campaigns}" for p in params))
-    out = Path(args.out)
-    fig = plots.design_figure(
-        params, {p: f"[{units.get(p, ('', 1.0))[0]}]" for p in params},
+    return table
+
+
+def _figure(params, focus, table, degrees, proposed, design):
+    import numpy as np
+
+    from terrajax import plots
+
+    return plots.design_figure(
+        params, {p: f"[{UNITS.get(p, ('', 1.0))[0]}]" for p in params},
         {"predicted, reference": {p: table[p]["predicted_reference"] for p in params},
          "predicted, design": {p: table[p]["predicted_design"] for p in params},
          "reported, reference": {p: table[p]["simulated_reference"] for p in params},
@@ -153,23 +210,6 @@ def cmd_design(args):
         np.array(degrees), np.array(proposed), design.runs,
         title=f"{'D' if set(focus) == set(params) else 'Ds'}-optimal sandbox campaign "
               f"(for {', '.join(focus)}) against the reference grid")
-    payload = {"params": list(params), "current_estimate": current.estimate,
-               "sigma_slip": sigma_s, "sigma_slip_angle_rad": sigma_b,
-               "soil_variation": variation, "focus": list(focus),
-               "rig_limits": RIG_LIMITS,
-               "criterion": f"log det of the predicted covariance of {', '.join(focus)} "
-                            "(D-optimal, Ds with a focus), greedy then Fedorov exchange until "
-                            "no swap improves it",
-               "proposed": [{"mass_kg": c[0], "slope_deg": c[1], "roll_deg": c[2],
-                             "runs": int(n)} for c, n in zip(proposed, design.runs,
-                                                              strict=True)],
-               "stderr": table}
-    write_outputs(out, {
-        "design.csv": csv_text(["mass_kg", "slope_deg", "roll_deg", "runs"],
-                               [[c[0], c[1], c[2], int(n)]
-                                for c, n in zip(proposed, design.runs, strict=True)]),
-        "design.json": json_text(payload), "design.png": fig})
-    return 0
 
 
 def add_parser(sub):

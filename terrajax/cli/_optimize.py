@@ -36,46 +36,94 @@ def cmd_optimize_roll(args):
         raise UsageError("--mass: masses must be positive.")
     setup_jax()
 
-    import numpy as np
-
     import terrajax as tj
     from terrajax import plots
     from terrajax._io import csv_text
 
     rover, rover_label, soil, soil_label = rover_and_soil(args, rover_default="el_dorado_2b")
+    strategies, report = _strategies(rover, soil, slopes, masses)
+    w = tj.CostWeights()
+    _print_roll(report, w, rover, rover_label, soil_label)
+    failed = [(e["mass_kg"], e["slope_deg"]) for e in report if not e["optimal"]["converged"]]
+    # ψh = 0 slips 10–50× more: it is in the table and the CSV, not on the same axes.
+    shown = {k: v for k, v in strategies.items() if k != "ψh = 0"}
+    fig = plots.optimal_roll_figure(slopes, shown, title=f"Optimal roll against the "
+                                    f"levelled heuristic ψh = α ({rover_label}, {soil_label})")
+    payload = {"rover": rover_label, "soil": soil_label,
+               "cost": {"slip_ref": w.slip, "slip_angle_ref_deg": math.degrees(w.slip_angle),
+                        "risk_ref": w.risk},
+               "stopping": "coarse grid (17 points over the roll range), then 30 bisection "
+                           "halvings of dJ/dψh over two grid spacings (bracket < 1e-8 rad)",
+               "conditions": report}
+    write_outputs(Path(args.out), {"optimize_roll.csv": csv_text(ROLL_COLUMNS, _roll_rows(report)),
+                                   "optimize_roll.json": json_text(payload),
+                                   "optimize_roll.png": fig})
+    if failed:
+        sys.stderr.write("terrajax optimize roll: FAILED: no converged optimum at " + ", ".join(
+            f"{m:g} kg on {a:g}°" for m, a in failed) + f"; marked in the CSV and JSON (exit "
+            f"{EXIT_FAILED}).\n")
+        return EXIT_FAILED
+    return 0
+
+
+#: The columns of optimize_roll.csv.
+ROLL_COLUMNS = ["mass_kg", "slope_deg", "optimal_roll_deg", "optimal_slip",
+                "optimal_slip_angle_deg", "optimal_risk", "optimal_cost", "levelled_roll_deg",
+                "levelled_slip", "levelled_slip_angle_deg", "levelled_risk", "levelled_cost",
+                "zero_roll_slip", "zero_roll_slip_angle_deg", "zero_roll_risk",
+                "zero_roll_cost", "optimal_converged"]
+_STRATEGY_KEYS = (("optimal", "optimal"), ("levelled ψh = α", "levelled"),
+                  ("ψh = 0", "zero_roll"))
+
+
+def _strategies(rover, soil, slopes, masses):
+    """The optimal roll, the levelled heuristic and zero roll at every (mass, slope):
+    (per strategy, per mass: arrays over the slopes (deg); one report entry per condition)."""
+    import numpy as np
+
+    import terrajax as tj
+
     low, high = float(rover.roll_min), float(rover.roll_max)
     a = np.radians(np.array(slopes))
     bar = ProgressBar("optimize roll (masses)", min_seconds=0.0)
     bar(0, len(masses))
-    strategies = {"optimal": {}, "levelled ψh = α": {}, "ψh = 0": {}}
-    rows, report = [], []
+    strategies = {label: {} for label, _ in _STRATEGY_KEYS}
+    report = []
     for k, m in enumerate(masses):
         opt = tj.optimal_roll(rover, soil, a, m)
         level = tj.evaluate_roll(rover, soil, a, np.clip(a, low, high), m)
         flat = tj.evaluate_roll(rover, soil, a, np.clip(0.0, low, high), m)
-        for label, r in (("optimal", opt), ("levelled ψh = α", level), ("ψh = 0", flat)):
+        for (label, _), r in zip(_STRATEGY_KEYS, (opt, level, flat), strict=True):
             strategies[label][m] = dict(roll_deg=np.degrees(np.asarray(r.roll)),
                                         slip=np.asarray(r.slip),
                                         slip_angle_deg=np.degrees(np.asarray(r.slip_angle)),
                                         risk=np.asarray(r.risk), cost=np.asarray(r.cost))
         for i, slope in enumerate(slopes):
             entry = {"mass_kg": m, "slope_deg": slope}
-            for label, key in (("optimal", "optimal"), ("levelled ψh = α", "levelled"),
-                               ("ψh = 0", "zero_roll")):
+            for label, key in _STRATEGY_KEYS:
                 v = strategies[label][m]
                 entry[key] = {f: float(v[f][i]) for f in ("roll_deg", "slip", "slip_angle_deg",
                                                            "risk", "cost")}
             entry["optimal"]["at_bound"] = bool(opt.at_bound[i])
             entry["optimal"]["converged"] = bool(opt.converged[i])
             report.append(entry)
-            o, lv = entry["optimal"], entry["levelled"]
-            rows.append([m, slope, o["roll_deg"], o["slip"], o["slip_angle_deg"], o["risk"],
-                         o["cost"], lv["roll_deg"], lv["slip"], lv["slip_angle_deg"],
-                         lv["risk"], lv["cost"], entry["zero_roll"]["slip"],
-                         entry["zero_roll"]["slip_angle_deg"], entry["zero_roll"]["risk"],
-                         entry["zero_roll"]["cost"], o["converged"]])
         bar(k + 1, len(masses))
-    w = tj.CostWeights()
+    return strategies, report
+
+
+def _roll_rows(report):
+    rows = []
+    for e in report:
+        o, lv, z = e["optimal"], e["levelled"], e["zero_roll"]
+        rows.append([e["mass_kg"], e["slope_deg"], o["roll_deg"], o["slip"],
+                     o["slip_angle_deg"], o["risk"], o["cost"], lv["roll_deg"], lv["slip"],
+                     lv["slip_angle_deg"], lv["risk"], lv["cost"], z["slip"],
+                     z["slip_angle_deg"], z["risk"], z["cost"], o["converged"]])
+    return rows
+
+
+def _print_roll(report, w, rover, rover_label, soil_label):
+    low, high = float(rover.roll_min), float(rover.roll_max)
     print(f"cost J = (s/{w.slip:g})² + (β/{math.degrees(w.slip_angle):g}°)² + "
           f"(risk/{w.risk:g})², risk = (Wd − Wu)/(Wd + Wu); {rover_label}, {soil_label}, "
           f"roll range [{math.degrees(low):g}°, {math.degrees(high):g}°]")
@@ -89,33 +137,6 @@ def cmd_optimize_roll(args):
               f"{lv['roll_deg']:6.2f}° {lv['slip']:7.4f} {lv['slip_angle_deg']:6.2f}° "
               f"{lv['risk']:6.3f} | {z['slip']:7.4f} {z['slip_angle_deg']:6.2f}°")
     print("* at the roll limit")
-    failed = [(e["mass_kg"], e["slope_deg"]) for e in report if not e["optimal"]["converged"]]
-    out = Path(args.out)
-    # ψh = 0 slips 10–50× more: it is in the table and the CSV, not on the same axes.
-    shown = {k: v for k, v in strategies.items() if k != "ψh = 0"}
-    fig = plots.optimal_roll_figure(slopes, shown, title=f"Optimal roll against the "
-                                    f"levelled heuristic ψh = α ({rover_label}, {soil_label})")
-    table = csv_text(
-        ["mass_kg", "slope_deg", "optimal_roll_deg", "optimal_slip", "optimal_slip_angle_deg",
-         "optimal_risk", "optimal_cost", "levelled_roll_deg", "levelled_slip",
-         "levelled_slip_angle_deg", "levelled_risk", "levelled_cost", "zero_roll_slip",
-         "zero_roll_slip_angle_deg", "zero_roll_risk", "zero_roll_cost", "optimal_converged"],
-        rows)
-    payload = {"rover": rover_label, "soil": soil_label,
-               "cost": {"slip_ref": w.slip, "slip_angle_ref_deg": math.degrees(w.slip_angle),
-                        "risk_ref": w.risk},
-               "stopping": "coarse grid (17 points over the roll range), then 30 bisection "
-                           "halvings of dJ/dψh over two grid spacings (bracket < 1e-8 rad)",
-               "conditions": report}
-    write_outputs(out, {"optimize_roll.csv": table,
-                        "optimize_roll.json": json_text(payload),
-                        "optimize_roll.png": fig})
-    if failed:
-        sys.stderr.write("terrajax optimize roll: FAILED: no converged optimum at " + ", ".join(
-            f"{m:g} kg on {a:g}°" for m, a in failed) + f"; marked in the CSV and JSON (exit "
-            f"{EXIT_FAILED}).\n")
-        return EXIT_FAILED
-    return 0
 
 
 def cmd_optimize_gains(args):
@@ -154,11 +175,38 @@ def cmd_optimize_gains(args):
                            dt=args.dt, goal_x=args.goal, iterations=args.iterations,
                            learning_rate=args.learning_rate, progress=progress)
     sys.stderr.write("\n")
-    heldout = tj.dunes(jnp.asarray(heldout_seeds), soils=soils)
+    deviations, statuses, both, reduction, reduction_both = _heldout(
+        args, rover, tj.dunes(jnp.asarray(heldout_seeds), soils=soils), table5, result.gains)
+    _print_gains(args, result, table5, train_seeds, heldout_seeds, deviations, statuses, both,
+                 reduction, reduction_both)
+    out = Path(args.out)
+    fig = plots.tuning_figure(result.loss_history, deviations,
+                              title="Roll and yaw gains tuned through batched rollouts")
+    payload = {"train_seeds": train_seeds.tolist(), "heldout_seeds": heldout_seeds.tolist(),
+               "table5": table5, "tuned": result.gains, "loss_history_m2":
+               result.loss_history.tolist(), "iterations": result.iterations,
+               "stopped": result.stopped,
+               "heldout_mean_abs_deviation_m": {k: float(v.mean())
+                                                for k, v in deviations.items()},
+               "heldout_reduction": float(reduction),
+               "heldout_reduction_both_arrived": float(reduction_both),
+               "heldout_both_arrived": int(both.sum()), "heldout_status": statuses,
+               "heldout_abs_deviation_m": {k: v.tolist() for k, v in deviations.items()}}
+    write_outputs(out, {"gains.json": json_text(payload), "gains.png": fig})
+    return 0
+
+
+def _heldout(args, rover, heldout, table5, tuned):
+    """Table 5's and the tuned gains' traverses of the held-out dunes: (|deviation| [m] per
+    label, status counts, dunes where both arrived, mean reduction, reduction there)."""
+    import numpy as np
+
+    import terrajax as tj
+
     pose = tj.Pose(0.0, 0.0, 0.0)
     deviations, statuses, arrived = {}, {}, {}
     bar = ProgressBar("held-out traverses (steps)", min_seconds=0.0)
-    for k, (label, gains) in enumerate((("Table 5", table5), ("tuned", result.gains))):
+    for k, (label, gains) in enumerate((("Table 5", table5), ("tuned", tuned))):
         def prog(done, total, k=k):
             bar(k * total + done, 2 * total)
 
@@ -172,6 +220,13 @@ def cmd_optimize_gains(args):
     both = arrived["Table 5"] & arrived["tuned"]
     reduction_both = (1 - deviations["tuned"][both].mean() / deviations["Table 5"][both].mean()
                       if both.any() else float("nan"))
+    return deviations, statuses, both, reduction, reduction_both
+
+
+def _print_gains(args, result, table5, train_seeds, heldout_seeds, deviations, statuses, both,
+                 reduction, reduction_both):
+    import terrajax as tj
+
     units = {"psi_d": ("deg", 180 / math.pi), "c_r": ("mm/deg", 1e3 * math.pi / 180),
              "psi_eps": ("deg", 180 / math.pi), "k_p": ("1/s", 1.0), "k_i": ("1/s²", 1.0),
              "k_d": ("-", 1.0)}
@@ -189,21 +244,6 @@ def cmd_optimize_gains(args):
           f"{100 * reduction_both:.1f} % lower")
     for label in deviations:
         print(f"  {label}: " + ", ".join(f"{s} {c}" for s, c in statuses[label].items()))
-    out = Path(args.out)
-    fig = plots.tuning_figure(result.loss_history, deviations,
-                              title="Roll and yaw gains tuned through batched rollouts")
-    payload = {"train_seeds": train_seeds.tolist(), "heldout_seeds": heldout_seeds.tolist(),
-               "table5": table5, "tuned": result.gains, "loss_history_m2":
-               result.loss_history.tolist(), "iterations": result.iterations,
-               "stopped": result.stopped,
-               "heldout_mean_abs_deviation_m": {k: float(v.mean())
-                                                for k, v in deviations.items()},
-               "heldout_reduction": float(reduction),
-               "heldout_reduction_both_arrived": float(reduction_both),
-               "heldout_both_arrived": int(both.sum()), "heldout_status": statuses,
-               "heldout_abs_deviation_m": {k: v.tolist() for k, v in deviations.items()}}
-    write_outputs(out, {"gains.json": json_text(payload), "gains.png": fig})
-    return 0
 
 
 def add_parser(sub):

@@ -25,6 +25,34 @@ PAPER_RATIOS = {"roll": 0.37, "roll+yaw": 0.45}  # §5.3, one run each
 
 
 def cmd_traverse(args):
+    names = _check(args)
+    setup_jax()
+
+    import jax.numpy as jnp
+    import numpy as np
+
+    import terrajax as tj
+
+    rover, rover_label = rover_and_soil(args, rover_default="el_dorado_2b", soil=False)
+    soils = dune_soils_from(args)
+    seeds = np.arange(args.first_seed, args.first_seed + args.seeds)
+    start = tj.Pose(0.0, 0.0, 0.0)
+    results, elapsed = _run(args, names, rover, tj.dunes(jnp.asarray(seeds), soils=soils),
+                            start)
+    deviation = {n: np.asarray(tj.downhill_deviation(results[n], start)) for n in names}
+    summary, ratios, rows = _summarise(args, names, results, deviation, seeds)
+    _print_table(args, names, summary, seeds, rover_label, elapsed)
+    payload = {"seeds": [int(s) for s in seeds], "steps": args.steps, "dt_s": args.dt,
+               "goal_m": args.goal, "speed_m_s": args.speed, "rover": rover_label,
+               "elapsed_s": elapsed, "controllers": summary}
+    write_outputs(Path(args.out), {
+        **_tables(args, names, results, seeds, rows), "traverse.json": json_text(payload),
+        **_figures(args, names, results, seeds, deviation, ratios, soils, rover_label)})
+    return 0
+
+
+def _check(args):
+    """The controllers named by --controller, every flag checked before any work."""
     names = [c.strip() for c in args.controller.split(",") if c.strip()]
     for name in names:
         if name not in CONTROLLERS:
@@ -41,22 +69,14 @@ def cmd_traverse(args):
         raise UsageError("--dt must be positive and --steps at least 1.")
     if not args.goal > 0:
         raise UsageError(f"--goal: the traverse length must be positive, got {args.goal:g}.")
-    setup_jax()
+    return names
 
-    import jax.numpy as jnp
-    import numpy as np
 
+def _run(args, names, rover, terrains, start):
+    """Every controller's batch of traverses, with one progress bar; (results, seconds)."""
     import terrajax as tj
-    from terrajax import plots
-    from terrajax._io import csv_text
 
-    rover, rover_label = rover_and_soil(args, rover_default="el_dorado_2b", soil=False)
-    soils = dune_soils_from(args)
-    speed = args.speed
-    controllers = tj.table5_controllers(rover, speed)
-    seeds = np.arange(args.first_seed, args.first_seed + args.seeds)
-    terrains = tj.dunes(jnp.asarray(seeds), soils=soils)
-    start = tj.Pose(0.0, 0.0, 0.0)
+    controllers = tj.table5_controllers(rover, args.speed)
     bar = ProgressBar(f"traverse ({args.seeds} dunes × {len(names)} controllers, steps)")
     results = {}
     for k, name in enumerate(names):
@@ -65,20 +85,25 @@ def cmd_traverse(args):
 
         results[name] = tj.traverse(rover, terrains, controllers[name], start, args.steps,
                                     args.dt, goal_x=args.goal, progress=progress)
-    elapsed = time.perf_counter() - bar.start
+    return results, time.perf_counter() - bar.start
 
-    summary, rows = {}, []
-    deviation = {n: np.asarray(tj.downhill_deviation(results[n], start)) for n in names}
+
+def _summarise(args, names, results, deviation, seeds):
+    """(per-controller summary, ratios to no control per dune, one table row per run)."""
+    import numpy as np
+
+    def spread(values):
+        return float(np.std(values, ddof=1)) if args.seeds > 1 else 0.0
+
+    summary, rows, ratios = {}, [], {}
     reference = deviation.get("none")
-    ratios = {}
     for name in names:
         tr = results[name]
         status = tr.status_names()
         heading = np.degrees(np.asarray(tr.heading))
         entry = {
             "deviation_m": {"mean": float(np.mean(deviation[name])),
-                            "std": float(np.std(deviation[name], ddof=1)) if args.seeds > 1
-                            else 0.0,
+                            "std": spread(deviation[name]),
                             "median": float(np.median(deviation[name]))},
             "final_heading_deg_abs_mean": float(np.mean(np.abs(heading[:, -1]))),
             "heading_deg_rms": float(np.sqrt(np.mean(heading**2))),
@@ -87,9 +112,7 @@ def cmd_traverse(args):
         if reference is not None and name != "none":
             ratio = deviation[name] / reference
             ratios[name] = ratio
-            entry["ratio_to_none"] = {"mean": float(np.mean(ratio)),
-                                      "std": float(np.std(ratio, ddof=1)) if args.seeds > 1
-                                      else 0.0,
+            entry["ratio_to_none"] = {"mean": float(np.mean(ratio)), "std": spread(ratio),
                                       "median": float(np.median(ratio)),
                                       "of_means": float(np.mean(deviation[name]) /
                                                         np.mean(reference))}
@@ -101,9 +124,12 @@ def cmd_traverse(args):
                          float(tr.x[i, -1]), float(tr.y[i, -1]), float(heading[i, -1]),
                          float(np.max(np.abs(heading[i]))),
                          float(ratios[name][i]) if name in ratios else float("nan")])
+    return summary, ratios, rows
 
+
+def _print_table(args, names, summary, seeds, rover_label, elapsed):
     print(f"{args.seeds} dunes (seeds {seeds[0]}..{seeds[-1]}), {rover_label} at "
-          f"{speed * 1e3:.0f} mm/s, {args.goal:g} m, dt = {args.dt:g} s: {elapsed:.1f} s")
+          f"{args.speed * 1e3:.0f} mm/s, {args.goal:g} m, dt = {args.dt:g} s: {elapsed:.1f} s")
     print(f"{'controller':10s} {'deviation [m]':>18s} {'ratio to none':>20s} {'paper':>6s} "
           f"{'|yaw| end':>10s}  status")
     for name in names:
@@ -119,52 +145,69 @@ def cmd_traverse(args):
         print(f"{name:10s} {dev:>18s} {ratio:>20s} {paper:>6s} "
               f"{e['final_heading_deg_abs_mean']:9.1f}°  {counts}")
 
-    out = Path(args.out)
-    i_plot = int(np.where(seeds == args.plot_seed)[0][0])
-    runs, series_rows = {}, []
+
+def _plotted(results, name, i):
+    """One run's series for the figure (dune index i), in degrees."""
+    import numpy as np
+
+    tr = results[name]
+    return dict(time=np.asarray(tr.time[i]), x=np.asarray(tr.x[i]), y=np.asarray(tr.y[i]),
+                heading_deg=np.degrees(np.asarray(tr.heading[i])),
+                roll_deg=np.degrees(np.asarray(tr.roll[i])),
+                slope_deg=np.degrees(np.asarray(tr.slope[i])),
+                status=str(tr.status_names()[i]))
+
+
+def _tables(args, names, results, seeds, rows):
+    """traverse_runs.csv (one row per run) and the plotted dune's time series."""
+    import numpy as np
+
+    import terrajax as tj
+    from terrajax._io import csv_text
+
+    i = int(np.where(seeds == args.plot_seed)[0][0])
+    series = []
     for name in names:
         tr = results[name]
-        runs[name] = dict(time=np.asarray(tr.time[i_plot]), x=np.asarray(tr.x[i_plot]),
-                          y=np.asarray(tr.y[i_plot]),
-                          heading_deg=np.degrees(np.asarray(tr.heading[i_plot])),
-                          roll_deg=np.degrees(np.asarray(tr.roll[i_plot])),
-                          slope_deg=np.degrees(np.asarray(tr.slope[i_plot])),
-                          status=str(tr.status_names()[i_plot]))
         for j in range(args.steps):
-            series_rows.append([name, float(tr.time[i_plot, j]), float(tr.x[i_plot, j]),
-                                float(tr.y[i_plot, j]), float(np.degrees(tr.heading[i_plot, j])),
-                                float(np.degrees(tr.roll[i_plot, j])),
-                                float(np.degrees(tr.slope[i_plot, j])),
-                                float(tr.slip[i_plot, j, 0]), float(tr.slip[i_plot, j, 1]),
-                                float(np.degrees(tr.slip_angle[i_plot, j, 0])),
-                                float(np.degrees(tr.slip_angle[i_plot, j, 1])),
-                                float(tr.legs[i_plot, j, 0] * 1e3),
-                                float(tr.legs[i_plot, j, 1] * 1e3),
-                                tj.STATUS_CODES[int(tr.status[i_plot, j])]])
+            series.append([name, float(tr.time[i, j]), float(tr.x[i, j]), float(tr.y[i, j]),
+                           float(np.degrees(tr.heading[i, j])), float(np.degrees(tr.roll[i, j])),
+                           float(np.degrees(tr.slope[i, j])), float(tr.slip[i, j, 0]),
+                           float(tr.slip[i, j, 1]), float(np.degrees(tr.slip_angle[i, j, 0])),
+                           float(np.degrees(tr.slip_angle[i, j, 1])),
+                           float(tr.legs[i, j, 0] * 1e3), float(tr.legs[i, j, 1] * 1e3),
+                           tj.STATUS_CODES[int(tr.status[i, j])]])
+    return {
+        "traverse_runs.csv": csv_text(
+            ["seed", "controller", "status", "downhill_deviation_m", "x_end_m", "y_end_m",
+             "heading_end_deg", "max_abs_heading_deg", "ratio_to_none"], rows),
+        f"traverse_seed{args.plot_seed}.csv": csv_text(
+            ["controller", "time_s", "x_m", "y_m", "heading_deg", "roll_deg", "slope_deg",
+             "slip_front", "slip_rear", "slip_angle_front_deg", "slip_angle_rear_deg",
+             "leg_right_mm", "leg_left_mm", "status"], series)}
+
+
+def _figures(args, names, results, seeds, deviation, ratios, soils, rover_label):
+    """Fig. 23 of the plotted dune and the summary over all dunes."""
+    import numpy as np
+
+    import terrajax as tj
+    from terrajax import plots
+
+    i = int(np.where(seeds == args.plot_seed)[0][0])
     terrain = tj.dune(int(args.plot_seed), soils=soils)
     (x0, x1), (y0, y1) = terrain.extent
     terrain_map = dict(x=np.linspace(x0, x1, terrain.height.shape[1]),
                        y=np.linspace(y0, y1, terrain.height.shape[0]),
                        height=np.asarray(terrain.height), looseness=np.asarray(terrain.looseness))
-    fig23 = plots.fig23_traverse(runs, terrain_map, title=f"Dune seed {args.plot_seed}: "
-                                 "traverses without and with control (cf. Fig. 23)")
-    fig_sum = plots.traverse_summary({n: deviation[n] for n in names}, ratios, PAPER_RATIOS,
-                                     title=f"{args.seeds} procedural dunes, {rover_label}")
-    payload = {"seeds": [int(s) for s in seeds], "steps": args.steps, "dt_s": args.dt,
-               "goal_m": args.goal, "speed_m_s": speed, "rover": rover_label,
-               "elapsed_s": elapsed, "controllers": summary}
-    runs_table = csv_text(
-        ["seed", "controller", "status", "downhill_deviation_m", "x_end_m", "y_end_m",
-         "heading_end_deg", "max_abs_heading_deg", "ratio_to_none"], rows)
-    series_table = csv_text(
-        ["controller", "time_s", "x_m", "y_m", "heading_deg", "roll_deg", "slope_deg",
-         "slip_front", "slip_rear", "slip_angle_front_deg", "slip_angle_rear_deg",
-         "leg_right_mm", "leg_left_mm", "status"], series_rows)
-    write_outputs(out, {"traverse_runs.csv": runs_table,
-                        f"traverse_seed{args.plot_seed}.csv": series_table,
-                        "traverse.json": json_text(payload),
-                        "traverse_fig23.png": fig23, "traverse_summary.png": fig_sum})
-    return 0
+    runs = {name: _plotted(results, name, i) for name in names}
+    return {
+        "traverse_fig23.png": plots.fig23_traverse(
+            runs, terrain_map, title=f"Dune seed {args.plot_seed}: traverses without and "
+                                     "with control (cf. Fig. 23)"),
+        "traverse_summary.png": plots.traverse_summary(
+            {n: deviation[n] for n in names}, ratios, PAPER_RATIOS,
+            title=f"{args.seeds} procedural dunes, {rover_label}")}
 
 
 def add_parser(sub):
