@@ -174,10 +174,15 @@ def design_experiment(soil: Soil, params, reference_conditions, sigma_slip, sigm
     base = np.array([sigma_slip, sigma_slip_angle]) ** 2
 
     def model(conds):
-        jac = np.asarray(_jacobians(rover, soil, params_t, *_columns(conds),
-                                    DEFAULT_QUADRATURE))
-        soil_jac = (soil_jacobian(rover, soil, conds) if soil_variation is not None
-                    else np.zeros((len(conds), 2, 2)))
+        # every set of conditions padded to the candidates' count (repeating its first), so
+        # the reference reuses the candidates' compiled Jacobians (each compiles for 8 s)
+        n = len(conds)
+        padded = np.concatenate([conds, np.repeat(conds[:1], max(len(candidates) - n, 0),
+                                                  axis=0)])
+        jac = np.asarray(_jacobians(rover, soil, params_t, *_columns(padded),
+                                    DEFAULT_QUADRATURE))[:n]
+        soil_jac = (soil_jacobian(rover, soil, padded)[:n] if soil_variation is not None
+                    else np.zeros((n, 2, 2)))
         return jac, soil_jac
 
     jac_c, soil_jac_c = model(candidates)

@@ -538,20 +538,7 @@ def _descend(problem: _Problem, u, init_x, *, fixed=None, method="gauss-newton",
             updates = np.array(updates) * moving
         else:
             new_state = state
-            updates = np.zeros_like(u)
-            for i in range(len(u)):
-                weights = 2.0 / (1.0 + r_now[i] ** 2) if p.robust else np.ones_like(r_now[i])
-                hess = j_now[i].T @ (weights[:, None] * j_now[i])
-                # A held coordinate gets a unit diagonal and no coupling: its update is zero.
-                held = ~moving[i]
-                hess[held, :] = 0.0
-                hess[:, held] = 0.0
-                hess[held, held] = 1.0
-                scale = np.diag(hess) + 1e-12 * max(np.max(np.diag(hess)), 1e-300)
-                try:
-                    updates[i] = -np.linalg.solve(hess + damping[i] * np.diag(scale), grad[i])
-                except np.linalg.LinAlgError:
-                    updates[i] = -grad[i]
+            updates = _marquardt_steps(j_now, r_now, grad, moving, damping, p.robust)
         slope_dir = np.sum(updates * grad, axis=1)
         # fall back to steepest descent where the direction is not a descent direction
         bad = ~(slope_dir < 0)
@@ -561,22 +548,9 @@ def _descend(problem: _Problem, u, init_x, *, fixed=None, method="gauss-newton",
         # Where the model predicts less gain than the loss's noise, stop without searching.
         settled = active & (predicted_gain < ftol * np.maximum(np.abs(value), 1e-300))
         searching = active & ~settled
-        t = np.ones(len(u))
-        accepted = np.zeros(len(u), bool)
-        cand_value, cand_grad, cand = value.copy(), grad.copy(), u.copy()
-        cand_r, cand_j, cand_sj, cand_x = r_now.copy(), j_now.copy(), sj_now.copy(), x_now.copy()
-        for _ in range(12 if np.any(searching) else 0):
-            trial = np.clip(u + t[:, None] * updates, *u_bounds)
-            v_t, g_t, r_t, j_t, sj_t, x_t = evaluate(trial, x_now)
-            ok = np.isfinite(v_t) & (v_t <= value + 1e-4 * t * slope_dir) & ~accepted & \
-                searching
-            cand[ok], cand_value[ok], cand_grad[ok] = trial[ok], v_t[ok], g_t[ok]
-            cand_r[ok], cand_j[ok], cand_x[ok] = r_t[ok], j_t[ok], x_t[ok]
-            cand_sj[ok] = sj_t[ok]
-            accepted |= ok
-            if np.all(accepted | ~searching):
-                break
-            t = np.where(accepted, t, 0.5 * t)
+        now = (u, value, grad, r_now, j_now, sj_now, x_now)
+        accepted, t, (cand, cand_value, cand_grad, cand_r, cand_j, cand_sj, cand_x) = \
+            _line_search(evaluate, now, updates, slope_dir, searching, u_bounds)
         # Marquardt's rule: trust the Gauss–Newton model more after a full step, less after a cut.
         damping = np.where(accepted & (t == 1.0), np.maximum(damping / 3.0, 1e-9),
                            np.minimum(damping * 4.0, 1e6))
@@ -601,6 +575,49 @@ def _descend(problem: _Problem, u, init_x, *, fixed=None, method="gauss-newton",
             break
     return _Descent(u=u, value=value, residuals=r_now, jacobian=j_now, soil_jacobian=sj_now,
                     unknowns=x_now, history=history, iterations=it, converged=converged_all)
+
+
+def _marquardt_steps(jacobian, residuals, grad, moving, damping, robust):
+    """Levenberg–Marquardt steps of every row (B, p): (JᵀWJ + λ·diag)⁻¹ times the negative
+    gradient, W the Cauchy loss's weights where `robust`; held coordinates (not `moving`) get
+    a unit diagonal and no coupling, so their step is zero."""
+    updates = np.zeros_like(grad)
+    for i in range(len(grad)):
+        weights = 2.0 / (1.0 + residuals[i] ** 2) if robust else np.ones_like(residuals[i])
+        hess = jacobian[i].T @ (weights[:, None] * jacobian[i])
+        held = ~moving[i]
+        hess[held, :] = 0.0
+        hess[:, held] = 0.0
+        hess[held, held] = 1.0
+        scale = np.diag(hess) + 1e-12 * max(np.max(np.diag(hess)), 1e-300)
+        try:
+            updates[i] = -np.linalg.solve(hess + damping[i] * np.diag(scale), grad[i])
+        except np.linalg.LinAlgError:
+            updates[i] = -grad[i]
+    return updates
+
+
+def _line_search(evaluate, now, updates, slope_dir, searching, u_bounds):
+    """Backtracking (t = 1, ½, ... at most 12 times, Armijo's condition with 1e-4) of every
+    `searching` row from `now` = (u, loss, gradient, residuals, Jacobian, soil Jacobian,
+    unknowns), all rows evaluated together. Returns (accepted (B,), t (B,), the rows'
+    new `now`: the accepted trial's, else the old)."""
+    u, value = now[0], now[1]
+    t = np.ones(len(u))
+    accepted = np.zeros(len(u), bool)
+    cand = tuple(a.copy() for a in now)
+    for _ in range(12 if np.any(searching) else 0):
+        trial = np.clip(u + t[:, None] * updates, *u_bounds)
+        out = evaluate(trial, now[6])
+        ok = np.isfinite(out[0]) & (out[0] <= value + 1e-4 * t * slope_dir) & ~accepted & \
+            searching
+        for c, new in zip(cand, (trial, *out), strict=True):
+            c[ok] = new[ok]
+        accepted |= ok
+        if np.all(accepted | ~searching):
+            break
+        t = np.where(accepted, t, 0.5 * t)
+    return accepted, t, cand
 
 
 class _Uncertainty(NamedTuple):
@@ -674,7 +691,7 @@ def _domain(name, soil):
 
 
 def _profile(problem: _Problem, u_best, x_best, theta, stderr, threshold_scale, loss_best,
-             width, ftol, progress=None):
+             width, ftol, progress=None, u_jacobian=None):
     """95 % profile-likelihood intervals: for each parameter, the loss minimised over the
     others at a grid of fixed values; the interval is where Δχ²/c ≤ χ²₁(0.95), c the ratio
     of the reported variance to the model-based one (so a sandwich or misfit-widened variance
@@ -683,7 +700,10 @@ def _profile(problem: _Problem, u_best, x_best, theta, stderr, threshold_scale, 
     crossings by linear interpolation of the signed root √(Δχ²/c). A side never crossed
     within the domain extends to the domain's bound (a boundary estimate such as c_a = 0 then
     gets [0, high]); one never crossed within 26 standard errors is open (±inf). The grid's
-    fits are independent: they run batched, `width` at a time, warm-started at the estimate."""
+    fits are independent: they run batched, `width` at a time, warm-started at the estimate
+    moved along the profile's linear prediction (the others' conditional optimum under the
+    Gauss–Newton model of `u_jacobian`, the whitened residuals' Jacobian in the descent
+    coordinates (2·n_runs, p)): the same minima, reached in fewer iterations."""
     soil, params = problem.soil, problem.params
     intervals, values, lower = {}, {}, False
     planned = 2 * len(_PROFILE_OFFSETS[0]) * len(params)  # the first round's points
@@ -709,7 +729,7 @@ def _profile(problem: _Problem, u_best, x_best, theta, stderr, threshold_scale, 
                     points.append(v)
             points = np.array(points)
             d = _profile_points(problem, i, points, u_best, x_best, threshold_scale[i],
-                                loss_best, width, ftol)
+                                loss_best, width, ftol, u_jacobian)
             done += len(points)
             planned = max(planned, done)
             if progress is not None:
@@ -752,17 +772,26 @@ def _crossing(grid, d, centre, side):
     return None
 
 
-def _profile_points(problem, i, points, u_best, x_best, scale, loss_best, width, ftol):
+def _profile_points(problem, i, points, u_best, x_best, scale, loss_best, width, ftol,
+                    u_jacobian=None):
     """Δχ²/c at fixed values `points` of parameter i (the others re-fitted), batched."""
     kind = problem.kinds[i]
     fixed = np.zeros(len(problem.params), bool)
     fixed[i] = True
     out = np.full(len(points), np.nan)
+    follow = np.zeros(len(problem.params))  # ∂u_others/∂u_i along the profile (linear model)
+    if u_jacobian is not None and np.all(np.isfinite(u_jacobian)):
+        cov = np.linalg.pinv(u_jacobian.T @ u_jacobian)
+        if cov[i, i] > 0:
+            follow = cov[:, i] / cov[i, i]
+    follow[i] = 0.0
+    low, high = _u_bounds(problem.kinds)
     for start in range(0, len(points), width):
         chunk = points[start:start + width]
-        u = np.repeat(u_best[None, :], width, axis=0)
         natural = np.concatenate([chunk, np.full(width - len(chunk), chunk[0])])
-        u[:, i] = [_to_unconstrained(kind, v, problem.soil) for v in natural]
+        moved = np.array([_to_unconstrained(kind, v, problem.soil) for v in natural])
+        u = np.clip(u_best[None, :] + np.outer(moved - u_best[i], follow), low, high)
+        u[:, i] = moved
         x0 = np.repeat(x_best[None], width, axis=0)
         run = _descend(problem, u, x0, fixed=fixed, ftol=ftol)
         # 2ΔL is Δχ² for the squared loss (for the Cauchy loss, its analogue)
@@ -842,7 +871,7 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         scale = np.where(model_var > 0, se**2 / np.where(model_var > 0, model_var, 1.0), 1.0)
         profiled = _profile(problem, u_best, run.unknowns[best], theta, se,
                             np.maximum(scale, 1e-12), float(run.value[best]), width, ftol,
-                            profile_progress)
+                            profile_progress, run.jacobian[best])
     interval = wald if profiled is None else profiled.interval
     verdict, reason = _verdicts(params, theta, se, interval, unc.correlation, problem.scales,
                                 profiled is not None)
