@@ -74,7 +74,7 @@ def solve_axles(rover, soils, slopes, rolls, grades, init_x, has_init, quadratur
     z, iterations = root_solve(fn, guess, stage_schedule(quadrature), max_steps, tol,
                                _project_axles,
                                (1.0, 1.0, 0.3, 1.0, 1.0, 0.3, 0.3), active,
-                               first_stage(warm))
+                               first_stage(warm), trials="residual")
     r = axle_residuals(z, quadrature.slip_speed_eps)
     longitudinal = 0.5 * (r[0, 2] + r[1, 2])
     res = r.at[:, 2].set(longitudinal)

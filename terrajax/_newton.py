@@ -110,7 +110,7 @@ def _select(flag, new, old):
 
 
 def newton_run(fn, state: NewtonState, schedule, max_steps, tol, project, step_limits,
-               budget=None, jacobian=None) -> NewtonState:
+               budget=None, jacobian=None, trials="jacobian") -> NewtonState:
     """Damped Newton with backtracking on ‖F‖₂ and projection onto the bounds, from `state`,
     for at most `budget` more iterations (None: no limit), returning the state so that a batch
     can resume its unfinished elements (`newton_batch`).
@@ -132,6 +132,13 @@ def newton_run(fn, state: NewtonState, schedule, max_steps, tol, project, step_l
     call site anew; the model's compilation is most of a cold start). The iterates are
     those of the textbook loop: a trial is accepted when ‖F‖₂ ≤ (1 − 1e-4·t)·‖F(x)‖₂, with
     t = 1, 1/2, ..., and the last of `LINE_SEARCH_STEPS` trials is taken regardless.
+
+    `trials="residual"` runs that textbook loop itself instead: the Jacobian at the iterate,
+    then the residual alone at each trial (two call sites, so a longer compilation, but a
+    rejected trial costs a residual, not a Jacobian; the rollout's coupled axles, whose
+    hopeless steps backtrack often and whose compilation is paid once per traverse, use
+    it). The iterates are the same; `f`, `jac` and `aux` are then not kept (`evaluated`
+    stays False).
     """
     schedule = jnp.asarray(schedule, state.x.dtype)
     last = schedule.shape[0] - 1
@@ -187,15 +194,57 @@ def newton_run(fn, state: NewtonState, schedule, max_steps, tol, project, step_l
             trial=jnp.asarray(0))
         return _select(~st.evaluated, started, _select(moves, moved, backtracked))
 
-    return jax.lax.while_loop(cond, body, state)
+    def textbook_body(st):
+        x = st.x
+        eps = schedule[st.stage]
+        jac, f, _ = evaluate(x, eps)
+        step = _newton_step(jac, f, limits)
+        f_norm = _norm(f)
+
+        def ls_cond(ls):
+            t, _, f_new, k, _ = ls
+            accepted = _norm(f_new) <= (1.0 - 1e-4 * t) * f_norm
+            return (k == 0) | ((k < LINE_SEARCH_STEPS) & ~accepted)
+
+        def ls_body(ls):
+            t, _, _, k, _ = ls
+            t = jnp.where(k == 0, 1.0, 0.5 * t)
+            trial = x - t * step
+            x_new = project(trial)
+            return t, x_new, fn(x_new, eps), k + 1, jnp.any(x_new != trial)
+
+        _, x_new, f_new, _, clipped = jax.lax.while_loop(
+            ls_cond, ls_body,
+            (jnp.asarray(1.0, x.dtype), x, f, jnp.asarray(0), jnp.asarray(False)))
+        new_norm = _norm(f_new)
+        improved = new_norm < 0.9 * st.best
+        best = jnp.where(improved, new_norm, st.best)
+        stall = jnp.where(improved, 0, st.stall + 1)
+        pinned = jnp.where(clipped, st.pinned + 1, 0)
+        final = st.stage == last
+        stuck_step = jnp.max(jnp.abs(x_new - x)) < 1e-15
+        reached = (new_norm < jnp.where(final, tol, stage_tol)) | stuck_step
+        advance = reached & ~final
+        done = (reached & final) | (stall >= STALL_PATIENCE) | (pinned >= PIN_PATIENCE)
+        done = done & ~advance
+        return NewtonState(
+            x=x_new, iterations=st.iterations + 1, done=done,
+            best=jnp.where(advance, jnp.inf, best), stall=jnp.where(advance, 0, stall),
+            pinned=jnp.where(advance, 0, pinned),
+            stage=st.stage + advance.astype(st.stage.dtype), evaluated=st.evaluated, f=st.f,
+            jac=st.jac, aux=st.aux, step=st.step, t=st.t, trial=st.trial)
+
+    if trials not in ("jacobian", "residual"):
+        raise ValueError(f"trials must be 'jacobian' or 'residual', got {trials!r}")
+    return jax.lax.while_loop(cond, body if trials == "jacobian" else textbook_body, state)
 
 
 def newton_solve(fn, x0, schedule, max_steps, tol, project, step_limits, active=True,
-                 stage=0, jacobian=None, aux=()):
+                 stage=0, jacobian=None, aux=(), trials="jacobian"):
     """`newton_run` from x0 to the end (`aux`: the shapes of `jacobian`'s aux, as in
     `newton_init`); returns (x, iterations)."""
     state = newton_run(fn, newton_init(x0, active, stage, aux), schedule, max_steps, tol,
-                       project, step_limits, None, jacobian)
+                       project, step_limits, None, jacobian, trials)
     return state.x, state.iterations
 
 
@@ -265,15 +314,15 @@ def implicit_root(fn, x, solve=None):
 
 
 def root_solve(fn, guess, schedule, max_steps, tol, project, step_limits, active=True,
-               stage=0, jacobian=None, aux=()):
-    """Newton (`newton_solve` on `fn(x, eps)`; `jacobian` and `aux` as there) for the forward
+               stage=0, jacobian=None, aux=(), trials="jacobian"):
+    """Newton (`newton_solve` on `fn(x, eps)`; `jacobian`, `aux`, `trials` as there) for the forward
     pass, `jax.lax.custom_root` on the last stage's `fn(x, schedule[-1])` for the implicit
     gradients. Returns (x, iterations as a float)."""
     target = jnp.asarray(schedule)[-1]
 
     def solve(_, x0):
         x, it = newton_solve(fn, x0, schedule, max_steps, tol, project, step_limits, active,
-                             stage, jacobian, aux)
+                             stage, jacobian, aux, trials)
         # custom_root's JVP rule wants a floating auxiliary output (no float0 tangents).
         return x, it.astype(x.dtype)
 

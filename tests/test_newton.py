@@ -103,3 +103,22 @@ def test_implicit_gradients_match_the_closed_form():
         return implicit_root(lambda x: x**3 - a, jnp.cbrt(jnp.array([a])))[0]
 
     check_grads(attached, (a,), order=1, modes=("fwd", "rev"))
+
+
+def test_both_trial_modes_take_the_same_iterates():
+    """`trials="jacobian"` (one evaluation per pass) and `"residual"` (the textbook loop:
+    the Jacobian at the iterate, the residual at each trial) are the same iteration: the
+    same roots and iteration counts, with backtracking, bounds and stages."""
+    def fn(x, eps):  # backtracks from the start below; the bound x0 ≥ 0 matters
+        return jnp.stack([jnp.arctan(4.0 * (x[0] - 1.0)) + eps, x[0] * x[1] - 2.0])
+
+    def project(x):
+        return jnp.stack([jnp.maximum(x[0], 0.0), x[1]])
+
+    schedule = jnp.array([0.3, 0.0])
+    for start in ([5.0, 1.0], [0.1, 3.0], [2.5, -1.0]):
+        results = [newton_solve(fn, jnp.array(start), schedule, 60, 1e-12, project, (2.0, 2.0),
+                                trials=mode) for mode in ("jacobian", "residual")]
+        (x_a, it_a), (x_b, it_b) = results
+        np.testing.assert_array_equal(np.asarray(x_a), np.asarray(x_b))
+        assert int(it_a) == int(it_b)
