@@ -178,59 +178,10 @@ def read_log(path) -> RunSlip:
     s = 1 − vx/(rω), β = atan(vy/vx), with standard errors by the delta method.
     """
     path, metadata, header, header_line, rows = _parse(path)
-    for key in REQUIRED_METADATA:
-        if key not in metadata:
-            raise LogError(path, None, f"is missing the metadata line '# {key}: <value>'.")
-    meta_values = {}
-    for key in REQUIRED_METADATA:
-        try:
-            meta_values[key] = float(metadata[key])
-        except ValueError:
-            raise LogError(path, None, f"metadata '{key}' = '{metadata[key]}' is not a "
-                                       "number.") from None
-    for key, (low, high) in PLAUSIBLE_METADATA.items():
-        value = meta_values[key]
-        if not (math.isfinite(value) and low < value <= high):
-            raise LogError(path, None,
-                           f"metadata {key} = {metadata[key]} is outside the plausible range "
-                           f"({low:g}, {high:g}].")
-    t_i, t_scale = _column(header, "time_", _TIME, path, header_line)
-    x_i, x_scale = _column(header, "x_", _LENGTH, path, header_line)
-    y_i, y_scale = _column(header, "y_", _LENGTH, path, header_line)
-    _column(header, "heading_", _ANGLE, path, header_line, required=False)
-    wheel_cols = []
-    for wheel in WHEELS:
-        i, scale = _column(header, f"omega_{wheel}_", _ANGULAR_SPEED, path, header_line)
-        wheel_cols.append((i, scale))
-    data = np.array([v for _, v in rows])
-    lines = np.array([n for n, _ in rows])
-    if len(data) < MIN_SAMPLES:
-        raise LogError(path, header_line, f"has only {len(data)} samples; at least "
-                                          f"{MIN_SAMPLES} are needed.")
-    t = data[:, t_i] * t_scale
-    steps = np.diff(t)
-    if np.any(steps <= 0):
-        k = int(np.argmax(steps <= 0)) + 1
-        raise LogError(path, int(lines[k]), f"time does not increase ({t[k - 1]:g} s, then "
-                                            f"{t[k]:g} s).")
-    x, y = data[:, x_i] * x_scale, data[:, y_i] * y_scale
-    omega = np.stack([data[:, i] * s for i, s in wheel_cols], axis=1)
-    if np.any(np.abs(data) > 1e12):
-        k = int(np.argmax(np.any(np.abs(data) > 1e12, axis=1)))
-        raise LogError(path, int(lines[k]), "has a value beyond 1e12: not a measurement.")
+    meta_values = _metadata_values(path, metadata)
+    t, x, y, omega = _series(path, header, header_line, rows)
     mean_speed = np.mean(omega, axis=1)
-    median = float(np.median(mean_speed))
-    if not median > 0:
-        raise LogError(path, None, "the wheels are not turning (median encoder speed is not "
-                                   "positive).")
-    on = np.flatnonzero(mean_speed >= 0.9 * median)
-    first, last = int(on[0]), int(on[-1])
-    span = t[last] - t[first]
-    t0, t1 = t[first] + 0.2 * span, t[last] - 0.05 * span
-    window = (t >= t0) & (t <= t1)
-    if np.count_nonzero(window) < MIN_SAMPLES:
-        raise LogError(path, None, f"the steady part has only {np.count_nonzero(window)} "
-                                   f"samples; at least {MIN_SAMPLES} are needed.")
+    window, (t0, t1) = _steady_part(path, t, mean_speed)
     tw = t[window]
     vx, vx_se = _slope(tw, x[window])
     vy, vy_se = _slope(tw, y[window])
@@ -238,19 +189,12 @@ def read_log(path) -> RunSlip:
     # rω from the slope of the integrated encoder angle: quantised counts telescope, so this is
     # far more precise than the scatter of the per-sample speeds suggests.
     travelled = r * np.concatenate([[0.0], np.cumsum(0.5 * (mean_speed[1:] + mean_speed[:-1])
-                                                     * steps)])
+                                                     * np.diff(t))])
     wheel_speed, wheel_speed_se = _slope(tw, travelled[window])
     if vx <= 0:
         raise LogError(path, None, "the rover does not move forward in the steady part "
                                    f"(vx = {vx:.3g} m/s).")
-    per_wheel = np.mean(omega[window], axis=0)
-    typical = float(np.median(per_wheel))
-    odd = np.abs(per_wheel - typical) > 0.5 * abs(typical)
-    if np.any(odd):
-        w = int(np.argmax(odd))
-        raise LogError(path, None, f"wheel {WHEELS[w]} turns at {per_wheel[w]:.3g} rad/s, the "
-                                   f"others at about {typical:.3g} rad/s: a reversed or stalled "
-                                   "encoder?")
+    _check_wheels(path, omega[window])
     slip = 1.0 - vx / wheel_speed
     slip_se = math.hypot(vx_se / wheel_speed, vx * wheel_speed_se / wheel_speed**2)
     slip_angle = math.atan2(vy, vx)
@@ -271,6 +215,84 @@ def read_log(path) -> RunSlip:
         vy_se=vy_se, wheel_speed=wheel_speed, wheel_speed_se=wheel_speed_se,
         window=(float(t0), float(t1)), samples=int(np.count_nonzero(window)),
         metadata=dict(metadata))
+
+
+def _metadata_values(path, metadata):
+    """The required metadata as numbers, each within its plausible range."""
+    for key in REQUIRED_METADATA:
+        if key not in metadata:
+            raise LogError(path, None, f"is missing the metadata line '# {key}: <value>'.")
+    values = {}
+    for key in REQUIRED_METADATA:
+        try:
+            values[key] = float(metadata[key])
+        except ValueError:
+            raise LogError(path, None, f"metadata '{key}' = '{metadata[key]}' is not a "
+                                       "number.") from None
+    for key, (low, high) in PLAUSIBLE_METADATA.items():
+        value = values[key]
+        if not (math.isfinite(value) and low < value <= high):
+            raise LogError(path, None,
+                           f"metadata {key} = {metadata[key]} is outside the plausible range "
+                           f"({low:g}, {high:g}].")
+    return values
+
+
+def _series(path, header, header_line, rows):
+    """(t [s], x [m], y [m], the four wheels' ω [rad/s] (n, 4)) in SI units, with enough
+    samples, increasing time and no absurd values."""
+    t_i, t_scale = _column(header, "time_", _TIME, path, header_line)
+    x_i, x_scale = _column(header, "x_", _LENGTH, path, header_line)
+    y_i, y_scale = _column(header, "y_", _LENGTH, path, header_line)
+    _column(header, "heading_", _ANGLE, path, header_line, required=False)
+    wheel_cols = [_column(header, f"omega_{wheel}_", _ANGULAR_SPEED, path, header_line)
+                  for wheel in WHEELS]
+    data = np.array([v for _, v in rows])
+    lines = np.array([n for n, _ in rows])
+    if len(data) < MIN_SAMPLES:
+        raise LogError(path, header_line, f"has only {len(data)} samples; at least "
+                                          f"{MIN_SAMPLES} are needed.")
+    t = data[:, t_i] * t_scale
+    steps = np.diff(t)
+    if np.any(steps <= 0):
+        k = int(np.argmax(steps <= 0)) + 1
+        raise LogError(path, int(lines[k]), f"time does not increase ({t[k - 1]:g} s, then "
+                                            f"{t[k]:g} s).")
+    x, y = data[:, x_i] * x_scale, data[:, y_i] * y_scale
+    omega = np.stack([data[:, i] * s for i, s in wheel_cols], axis=1)
+    if np.any(np.abs(data) > 1e12):
+        k = int(np.argmax(np.any(np.abs(data) > 1e12, axis=1)))
+        raise LogError(path, int(lines[k]), "has a value beyond 1e12: not a measurement.")
+    return t, x, y, omega
+
+
+def _steady_part(path, t, mean_speed):
+    """The steady part's mask and (t0, t1) [s] (the rule in `read_log`'s docstring)."""
+    median = float(np.median(mean_speed))
+    if not median > 0:
+        raise LogError(path, None, "the wheels are not turning (median encoder speed is not "
+                                   "positive).")
+    on = np.flatnonzero(mean_speed >= 0.9 * median)
+    first, last = int(on[0]), int(on[-1])
+    span = t[last] - t[first]
+    t0, t1 = t[first] + 0.2 * span, t[last] - 0.05 * span
+    window = (t >= t0) & (t <= t1)
+    if np.count_nonzero(window) < MIN_SAMPLES:
+        raise LogError(path, None, f"the steady part has only {np.count_nonzero(window)} "
+                                   f"samples; at least {MIN_SAMPLES} are needed.")
+    return window, (t0, t1)
+
+
+def _check_wheels(path, omega):
+    """Refuse a log whose wheels disagree (a reversed or stalled encoder): ω (n, 4)."""
+    per_wheel = np.mean(omega, axis=0)
+    typical = float(np.median(per_wheel))
+    odd = np.abs(per_wheel - typical) > 0.5 * abs(typical)
+    if np.any(odd):
+        w = int(np.argmax(odd))
+        raise LogError(path, None, f"wheel {WHEELS[w]} turns at {per_wheel[w]:.3g} rad/s, the "
+                                   f"others at about {typical:.3g} rad/s: a reversed or stalled "
+                                   "encoder?")
 
 
 def _slope(t, v):
