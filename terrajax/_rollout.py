@@ -164,30 +164,52 @@ class _Carry(NamedTuple):
     time: jax.Array  # () elapsed time [s]
 
 
+def _solve_with_retry(rover, quadrature, max_steps, tol, soils, crosses, grades,
+                      roll_relative, x0, has_init):
+    """Both axles' equilibrium (`solve_axles`), mirrored where the right side is uphill:
+    (the `Equilibrium` (2,), the mirror signs (2,)).
+
+    Attempt 0 starts from the previous step's solution. The branch followed from there can
+    end (a fold: e.g. a tilted uphill wheel barely touching); attempt 1 then starts from the
+    default guess, and the rover jumps to that equilibrium. Only a rover that still needs it
+    iterates (`active`); one traced solve serves both attempts."""
+    sides = jnp.where(crosses >= 0, 1.0, -1.0)
+    args = (rover, soils, sides * crosses, sides * roll_relative, grades)
+
+    def attempt(best, warm):
+        done = jnp.all(best.converged)
+        eq = solve_axles(*args, x0, warm & has_init, quadrature, max_steps, tol, active=~done)
+        best = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), best, eq)
+        return best, None
+
+    # The scan starts from an unconverged placeholder of the solution's structure.
+    shapes = jax.eval_shape(lambda: solve_axles(*args, x0, has_init, quadrature, max_steps,
+                                                 tol))
+    placeholder = jax.tree_util.tree_map(lambda v: jnp.zeros(v.shape, v.dtype), shapes)
+    eq, _ = jax.lax.scan(attempt, placeholder, jnp.array([True, False]))
+    return eq, sides
+
+
+def _next_status(eqs, status, inside, arrived):
+    """The rover's status after a step: a stopped rover keeps its status; off the map, a
+    failed solve (which balance failed, from the residual on the worse axle: the lateral one,
+    or the longitudinal one with too little drawbar pull, stuck, or too much, slid; tipped;
+    the solver's own failure), arrived, or still driving."""
+    res = jnp.where(jnp.isfinite(eqs.residual), eqs.residual, 0.0)
+    worst = res[jnp.argmax(jnp.max(jnp.abs(res), axis=1))]
+    lost = jnp.where((jnp.abs(worst[3]) >= jnp.abs(worst[2])) | (worst[2] > 0), SLID, STUCK)
+    codes = eqs.code
+    failure = jnp.where(jnp.any(codes == TIPPED), TIPPED_OVER,
+                        jnp.where(jnp.any(codes == NO_EQUILIBRIUM), lost, SOLVER_FAILED))
+    all_ok = jnp.all(eqs.converged)
+    return jnp.where(status != DRIVING, status,
+                     jnp.where(~inside, OFF_MAP,
+                               jnp.where(~all_ok, failure,
+                                         jnp.where(arrived, ARRIVED, DRIVING))))
+
+
 def _step_fn(rover, terrain, controller, dt, goal_x, quadrature, max_steps, tol):
     half_base = 0.5 * rover.wheelbase
-
-    def solve_with_retry(soils, crosses, grades, roll_relative, x0, has_init):
-        sides = jnp.where(crosses >= 0, 1.0, -1.0)  # mirror where the right side is uphill
-        args = (rover, soils, sides * crosses, sides * roll_relative, grades)
-
-        # Attempt 0 starts from the previous step's solution. The branch followed from there
-        # can end (a fold: e.g. a tilted uphill wheel barely touching); attempt 1 then starts
-        # from the default guess, and the rover jumps to that equilibrium. Only a rover that
-        # still needs it iterates (`active`); one traced solve serves both attempts.
-        def attempt(best, warm):
-            done = jnp.all(best.converged)
-            eq = solve_axles(*args, x0, warm & has_init, quadrature, max_steps, tol,
-                              active=~done)
-            best = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), best, eq)
-            return best, None
-
-        # The scan starts from an unconverged placeholder of the solution's structure.
-        shapes = jax.eval_shape(lambda: solve_axles(*args, x0, has_init, quadrature,
-                                                     max_steps, tol))
-        placeholder = jax.tree_util.tree_map(lambda v: jnp.zeros(v.shape, v.dtype), shapes)
-        eq, _ = jax.lax.scan(attempt, placeholder, jnp.array([True, False]))
-        return eq, sides
 
     def step(carry, _):
         pose, ctrl_state, legs, warm, warm_ok, status = carry[:6]
@@ -208,7 +230,8 @@ def _step_fn(rover, terrain, controller, dt, goal_x, quadrature, max_steps, tol)
         command, new_ctrl_state = controller.step(ctrl_state, measurement)
         roll_relative = jnp.arctan((command.leg_right - command.leg_left) / rover.tread)
 
-        eqs, sides = solve_with_retry(samples.soil, crosses, grades, roll_relative, warm, warm_ok)
+        eqs, sides = _solve_with_retry(rover, quadrature, max_steps, tol, samples.soil,
+                                       crosses, grades, roll_relative, warm, warm_ok)
         converged = eqs.converged
         all_ok = jnp.all(converged)
         slip = jnp.where(converged, eqs.slip, last_slip)
@@ -226,22 +249,8 @@ def _step_fn(rover, terrain, controller, dt, goal_x, quadrature, max_steps, tol)
                         y=pose.y + jnp.where(moving, dt * velocity[1], 0.0),
                         heading=pose.heading + jnp.where(moving, dt * yaw_rate, 0.0))
 
-        codes = eqs.code
-        # Which balance failed, from the residual where Newton gave up (on the worse axle):
-        # the lateral one, or the longitudinal one with too little drawbar pull (stuck) or
-        # too much (cannot brake: slid).
-        res = jnp.where(jnp.isfinite(eqs.residual), eqs.residual, 0.0)
-        worst = res[jnp.argmax(jnp.max(jnp.abs(res), axis=1))]
-        lost = jnp.where((jnp.abs(worst[3]) >= jnp.abs(worst[2])) | (worst[2] > 0), SLID,
-                         STUCK)
-        failure = jnp.where(jnp.any(codes == TIPPED), TIPPED_OVER,
-                            jnp.where(jnp.any(codes == NO_EQUILIBRIUM), lost, SOLVER_FAILED))
-        inside = jnp.all(samples.inside)
         arrived = False if goal_x is None else new_pose.x >= goal_x
-        new_status = jnp.where(
-            status != DRIVING, status,
-            jnp.where(~inside, OFF_MAP,
-                      jnp.where(~all_ok, failure, jnp.where(arrived, ARRIVED, DRIVING))))
+        new_status = _next_status(eqs, status, jnp.all(samples.inside), arrived)
         # A stopped rover keeps its legs and controller state (it is not driving any more).
         new_ctrl_state = jax.tree_util.tree_map(
             lambda new, old: jnp.where(status == DRIVING, new, old), new_ctrl_state, ctrl_state)

@@ -329,9 +329,6 @@ def rover_and_soil(args, campaign=None, rover_default="el_dorado_2a", soil=True,
     log, logs that disagree otherwise, a log that names no rover beside logs that do, and a
     log whose wheel_radius_m is not its rover's wheel radius are UsageErrors naming the file
     and both values."""
-    from pathlib import Path
-
-    from terrajax._errors import InputError
     from terrajax._toml import load_rover, load_soil
 
     loaders = {"rover": load_rover, "soil": load_soil}
@@ -339,31 +336,8 @@ def rover_and_soil(args, campaign=None, rover_default="el_dorado_2a", soil=True,
     runs = () if campaign is None else campaign.runs
     chosen = {}
     for kind in ("rover", "soil") if soil else ("rover",):
-        flag = getattr(args, kind, None)
-        value, label, source = None, None, None
-        if flag is not None:
-            try:
-                value, label, source = loaders[kind](flag), _title(flag), f"--{kind} {flag}"
-            except InputError as exc:
-                raise UsageError(f"--{kind}: {exc}") from None
-        named, cache = [], {}
-        for run in runs:
-            spec = _metadata_spec(run.metadata.get(kind))
-            if spec is None:
-                named.append(None)
-                continue
-            key = (spec, str(Path(run.path).parent))
-            if key not in cache:
-                try:
-                    cache[key] = loaders[kind](spec, base=Path(run.path).parent)
-                except InputError as exc:
-                    raise UsageError(f"{run.path}: {kind}: {exc}") from None
-            named.append((spec, cache[key]))
-        given = [(run, n) for run, n in zip(runs, named, strict=True) if n is not None]
-        if given and len(given) < len(runs):
-            unnamed = next(run for run, n in zip(runs, named, strict=True) if n is None)
-            raise UsageError(f"{unnamed.path}: names no {kind}, while {given[0][0].path} "
-                             f"names '{given[0][1][0]}'; name it in every log or pass --{kind}.")
+        value, label, source = _from_flag(args, kind, loaders[kind])
+        given = _named_in_logs(runs, kind, loaders[kind])
         if value is not None:
             for run, (spec, obj) in given:
                 differs = _difference(obj, value, mass=False)
@@ -371,22 +345,7 @@ def rover_and_soil(args, campaign=None, rover_default="el_dorado_2a", soil=True,
                     raise UsageError(f"{run.path}: the log's {kind} '{spec}' is not the {kind} "
                                      f"of {source}: {differs}.")
         elif given:
-            first_run, (first_spec, first) = given[0]
-            different = [(run, spec, obj) for run, (spec, obj) in given
-                         if _difference(obj, first, mass=False) is not None]
-            if not different:
-                value, label, source = first, _title(first_spec), first_run.path
-            elif kind == "rover" and per_run:
-                value = [obj for _, (_, obj) in given]
-                specs = list(dict.fromkeys(spec for _, (spec, _) in given))
-                label = ", ".join(_title(s) for s in specs) + " (each run its own)"
-                source = "the logs"
-            else:
-                run, spec, obj = different[0]
-                raise UsageError(f"{run.path}: the log's {kind} '{spec}' is not the {kind} "
-                                 f"of {first_run.path} ('{first_spec}'): "
-                                 f"{_difference(obj, first, mass=False)}; this command takes "
-                                 f"one {kind}.")
+            value, label, source = _agreed(given, kind, per_run)
         if value is None:
             value, label = loaders[kind](defaults[kind]), _title(defaults[kind])
             source = "the default"
@@ -401,3 +360,62 @@ def rover_and_soil(args, campaign=None, rover_default="el_dorado_2a", soil=True,
     if not soil:
         return rover, rover_label
     return rover, rover_label, chosen["soil"][0], chosen["soil"][1]
+
+
+def _from_flag(args, kind, loader):
+    """(value, label, source) from --rover/--soil, or Nones when the flag is not given."""
+    from terrajax._errors import InputError
+
+    flag = getattr(args, kind, None)
+    if flag is None:
+        return None, None, None
+    try:
+        return loader(flag), _title(flag), f"--{kind} {flag}"
+    except InputError as exc:
+        raise UsageError(f"--{kind}: {exc}") from None
+
+
+def _named_in_logs(runs, kind, loader):
+    """[(run, (spec, loaded))] of the runs whose log names a `kind` (each file loaded once,
+    relative to its log's folder); all runs or none of them must name one."""
+    from pathlib import Path
+
+    from terrajax._errors import InputError
+
+    named, cache = [], {}
+    for run in runs:
+        spec = _metadata_spec(run.metadata.get(kind))
+        if spec is None:
+            named.append(None)
+            continue
+        key = (spec, str(Path(run.path).parent))
+        if key not in cache:
+            try:
+                cache[key] = loader(spec, base=Path(run.path).parent)
+            except InputError as exc:
+                raise UsageError(f"{run.path}: {kind}: {exc}") from None
+        named.append((spec, cache[key]))
+    given = [(run, n) for run, n in zip(runs, named, strict=True) if n is not None]
+    if given and len(given) < len(runs):
+        unnamed = next(run for run, n in zip(runs, named, strict=True) if n is None)
+        raise UsageError(f"{unnamed.path}: names no {kind}, while {given[0][0].path} "
+                         f"names '{given[0][1][0]}'; name it in every log or pass --{kind}.")
+    return given
+
+
+def _agreed(given, kind, per_run):
+    """(value, label, source) from the logs' own `kind`: one if they agree, each run's rover
+    (a list) if they differ and the command takes that (`per_run`), else a UsageError."""
+    first_run, (first_spec, first) = given[0]
+    different = [(run, spec, obj) for run, (spec, obj) in given
+                 if _difference(obj, first, mass=False) is not None]
+    if not different:
+        return first, _title(first_spec), first_run.path
+    if kind == "rover" and per_run:
+        specs = list(dict.fromkeys(spec for _, (spec, _) in given))
+        return ([obj for _, (_, obj) in given],
+                ", ".join(_title(s) for s in specs) + " (each run its own)", "the logs")
+    run, spec, obj = different[0]
+    raise UsageError(f"{run.path}: the log's {kind} '{spec}' is not the {kind} of "
+                     f"{first_run.path} ('{first_spec}'): {_difference(obj, first, mass=False)}"
+                     f"; this command takes one {kind}.")
