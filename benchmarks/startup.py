@@ -31,7 +31,7 @@ COMMANDS = {
     "sweep": ["sweep"],
     "design": ["design", "data/sandbox"],
 }
-RUNS = {"fit": 3, "sweep": 3, "design": 1}
+RUNS = {"fit": 5, "sweep": 5, "design": 1}
 PROBE = """
 import logging, sys, time
 t0 = time.perf_counter()

@@ -31,7 +31,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from ._equilibrium import solve_many_sensitivity, unknowns_of
 from ._errors import InputError
@@ -511,7 +510,6 @@ def _descend(problem: _Problem, u, init_x, *, fixed=None, method="gauss-newton",
     p = problem
     free = np.ones(u.shape[1], bool) if fixed is None else ~np.asarray(fixed)
     u_bounds = _u_bounds(p.kinds)
-    optimizer = optax.lbfgs(learning_rate=1.0, linesearch=None)
 
     def evaluate(v, x0):
         out = _evaluate_starts(np.asarray(v, float), p.soil, p.rover, p.data, p.params,
@@ -519,9 +517,14 @@ def _descend(problem: _Problem, u, init_x, *, fixed=None, method="gauss-newton",
         value, grad, r, jac, soil_jac, x = (np.array(a) for a in out)
         return value, grad * free, r, jac * free, soil_jac, x
 
-    lbfgs = method == "lbfgs"  # its state only then: each small program compiles anew
-    direction = jax.jit(jax.vmap(lambda g, st, x: optimizer.update(g, st, x)))
-    state = jax.vmap(optimizer.init)(jnp.asarray(u)) if lbfgs else None
+    lbfgs = method == "lbfgs"  # optax and its state only then (imported, compiled on demand)
+    state = direction = None
+    if lbfgs:
+        import optax
+
+        optimizer = optax.lbfgs(learning_rate=1.0, linesearch=None)
+        direction = jax.jit(jax.vmap(lambda g, st, x: optimizer.update(g, st, x)))
+        state = jax.vmap(optimizer.init)(jnp.asarray(u))
     value, grad, r_now, j_now, sj_now, x_now = evaluate(u, init_x)
     u = np.array(u, dtype=float)
     damping = np.full(len(u), 1e-3)
@@ -849,7 +852,7 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
     problem = _prepare(campaign, soil, params, rovers, run_rover, robust, quadrature)
     # One batch width for the starts and the profile's grid, so one compiled evaluation
     # serves both (the padding repeats the first start).
-    width = max(starts, 4)
+    width = max(starts, 2)
     descent = dict(method=method, max_steps=max_steps, gtol=gtol, xtol=xtol, ftol=ftol)
     problem, run, best, history, iterations, variation = _two_passes(
         problem, campaign, starts, width, seed, weights, descent, progress)

@@ -127,16 +127,20 @@ def _parse(path):
             if twice:
                 raise LogError(path, number, f"column '{twice[0]}' appears twice.")
             continue
-        cells = [c.strip() for c in stripped.split(",")]
+        cells = stripped.split(",")
         if len(cells) != len(header):
             raise LogError(path, number, f"has {len(cells)} fields, the header has "
                                          f"{len(header)} (wrong delimiter or a broken row?).")
         try:
-            values = [float(c) if c else math.nan for c in cells]
+            values = [float(c) for c in cells]  # float() ignores surrounding blanks
         except ValueError:
-            bad = next(c for c in cells if not _is_float(c))
-            raise LogError(path, number, f"value '{bad[:20]}' is not a number.") from None
-        if not all(math.isfinite(v) for v in values):
+            cells = [c.strip() for c in cells]
+            bad = next((c for c in cells if c and not _is_float(c)), None)
+            if bad is not None:
+                raise LogError(path, number, f"value '{bad[:20]}' is not a number.") from None
+            raise LogError(path, number, "has an empty, NaN or infinite value.") from None
+        # one sum tells the finite rows (all of them, in a log) from the rest
+        if not math.isfinite(sum(values)) and not all(math.isfinite(v) for v in values):
             raise LogError(path, number, "has an empty, NaN or infinite value.")
         rows.append((number, values))
     if header is None:

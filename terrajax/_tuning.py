@@ -38,7 +38,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from ._control import combine, roll_controller, yaw_controller
 from ._errors import InputError
@@ -140,6 +139,8 @@ def tune_gains(rover: Rover, terrains: Terrain, initial: dict, *, steps: int, dt
         return jnp.mean(deviation + traction_weight * slip_penalty)
 
     value_and_grad = eqx.filter_jit(jax.value_and_grad(loss))
+    import optax  # here, not at import: the commands that do not tune skip its 0.1 s
+
     optimiser = optax.adam(learning_rate)
     u = jnp.asarray(_from_gains(initial))
     state = optimiser.init(u)

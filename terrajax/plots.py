@@ -17,6 +17,21 @@ def _subplots(rows, cols, figsize, **kwargs):
     return fig, fig.subplots(rows, cols, **kwargs)
 
 
+def _panel_grid(rows, cols, figsize, *, left=0.75, right=0.15, top=0.8, bottom=0.55,
+                wgap=0.9, hgap=0.5, **kwargs):
+    """A grid of panels with fixed margins and gaps in inches (room for tick labels, a
+    y label per panel, panel titles and a suptitle): the layout costs nothing at `savefig`,
+    where constrained layout measures every text (half of a panel figure's rendering)."""
+    width, height = figsize
+    fig = Figure(figsize=figsize)
+    axes = fig.subplots(rows, cols, **kwargs)
+    panel_w = (width - left - right - (cols - 1) * wgap) / cols
+    panel_h = (height - top - bottom - (rows - 1) * hgap) / rows
+    fig.subplots_adjust(left=left / width, right=1 - right / width, bottom=bottom / height,
+                        top=1 - top / height, wspace=wgap / panel_w, hspace=hgap / panel_h)
+    return fig, axes
+
+
 def fig11_forces(slips, slip_angles_deg, drawbar_pull, side_force, title=""):
     """Drawbar pull and side force [N] against slip ratio, one curve per slip angle (Fig. 11).
 
@@ -51,7 +66,7 @@ def fig16_slip(panels, title=""):
     `meas_slip_err`, `meas_slip_angle_deg`, `meas_slip_angle_err`.
     """
     n = len(panels)
-    fig, axes = _subplots(2, n, (3.3 * n + 0.6, 6.0), squeeze=False)
+    fig, axes = _panel_grid(2, n, (3.3 * n + 0.6, 6.0), squeeze=False)
     for k, p in enumerate(panels):
         ax_s, ax_b = axes[0, k], axes[1, k]
         ax_s.plot(p["roll_deg"], p["slip"], "-", color="C0", label="model")
@@ -86,7 +101,7 @@ def fig10_lateral_load(panels, title=""):
     `fy_up`, `fy_down` (N).
     """
     n = len(panels)
-    fig, axes = _subplots(1, n, (3.3 * n + 0.6, 3.6), squeeze=False)
+    fig, axes = _panel_grid(1, n, (3.3 * n + 0.6, 3.6), squeeze=False, top=0.75)
     for k, p in enumerate(panels):
         ax = axes[0, k]
         ax.plot(p["roll_deg"], p["lateral_up"], "-", color="C0", label="uphill W·sin α'")

@@ -17,7 +17,7 @@ import time
 from terrajax._errors import InputError
 
 from . import _design, _fit, _forces, _optimize, _sweep, _traverse
-from ._common import InterruptedOutput, UsageError, check_out
+from ._common import InterruptedOutput, UsageError, check_out, join_preloads
 
 __all__ = ["main", "build_parser"]
 
@@ -79,6 +79,7 @@ def main(argv=None):
               file=sys.stderr)
         return 130
     finally:
+        join_preloads()
         signal.signal(signal.SIGTERM, previous)
     if getattr(args, "verbose", False):
         print(f"done in {time.perf_counter() - start:.1f} s")

@@ -79,6 +79,28 @@ def finite_float(text):
     return value
 
 
+_PRELOADS = []
+
+
+def preload_plots():
+    """Import matplotlib (`terrajax.plots`) on a thread while the command computes: XLA's
+    compiled work releases the GIL, so the 0.3–0.5 s of import overlap it. `main` joins the
+    thread before it returns."""
+    import threading
+
+    def load():
+        import terrajax.plots  # noqa: F401
+
+    thread = threading.Thread(target=load, name="terrajax-preload-plots", daemon=True)
+    thread.start()
+    _PRELOADS.append(thread)
+
+
+def join_preloads(timeout=30.0):
+    while _PRELOADS:
+        _PRELOADS.pop().join(timeout)
+
+
 def setup_jax():
     import os
 

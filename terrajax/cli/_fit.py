@@ -15,6 +15,7 @@ from ._common import (
     add_rover_soil_flags,
     fit_params,
     positive_int,
+    preload_plots,
     read_logs,
     rover_and_soil,
     setup_jax,
@@ -51,6 +52,7 @@ def cmd_fit(args):
 
     params = fit_params(args)
     rover, rover_label, soil, soil_label = rover_and_soil(args, campaign, per_run=True)
+    preload_plots()  # the checks are done: the figure will be needed
     run_rovers = rover if isinstance(rover, list) else [rover] * len(campaign.runs)
     panels = _panels(campaign, run_rovers)
     progress, profile_progress, end_progress = _progress_lines()

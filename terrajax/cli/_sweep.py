@@ -11,6 +11,7 @@ from ._common import (
     add_rover_soil_flags,
     parse_list,
     positive_int,
+    preload_plots,
     rover_and_soil,
     setup_jax,
     write_outputs,
@@ -24,7 +25,6 @@ def cmd_sweep(args):
     import numpy as np
 
     import terrajax as tj
-    from terrajax import plots
     from terrajax._io import csv_text
 
     rolls = parse_list(args.roll, "roll")
@@ -42,6 +42,7 @@ def cmd_sweep(args):
     if any(abs(r) >= 60 for r in rolls):
         raise UsageError("--roll: rolls must lie in (-60, 60) degrees.")
     rover, rover_label, soil, soil_label = rover_and_soil(args)
+    preload_plots()  # the checks are done: the figures will be needed
     cond_mass = np.repeat([m for m, _ in panels], len(rolls))
     cond_slope = np.radians(np.repeat([a for _, a in panels], len(rolls)))
     cond_roll = np.radians(np.tile(rolls, len(panels)))
@@ -79,6 +80,8 @@ def cmd_sweep(args):
                                  lateral_up=lateral_up[sl], lateral_down=lateral_down[sl],
                                  fy_up=np.asarray(eq.forces_uphill[sl, 1]),
                                  fy_down=np.asarray(eq.forces_downhill[sl, 1])))
+    from terrajax import plots
+
     fig16 = plots.fig16_slip(fig_panels, title=f"{rover_label} on {soil_label}: simulated "
                                               "slip against roll (cf. Fig. 16)")
     fig10 = plots.fig10_lateral_load(fig10_panels, title="Lateral load per wheel against roll "
