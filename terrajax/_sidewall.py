@@ -245,7 +245,8 @@ def wall_resistance(depth, wall_angle, surface_angle, soil: Soil, *, passive: bo
     Returns:
         The resultant P [N/m] (wall-normal force / cos δ), shape S. µ* is found on the admissible
         interval (above the surface, below the wall, and below π/2 − φ for passive); gradients
-        hold µ* fixed (envelope theorem).
+        hold µ* fixed (envelope theorem). NaN for a passive face without an admissible failure
+        plane (surface angle + φ + δ − wall angle ≥ π/2, δ the face's saturated friction).
     """
     if pile and not passive:
         raise InputError("pile=True applies to passive resistance only (the bulldozed pile).")
@@ -262,7 +263,10 @@ def _resistance_batch(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
     """`wall_resistance` of flat batches (compiled once per shape: called eagerly, the µ
     search ran op by op)."""
     def one(h, w, a):
-        p, _, _ = optimal_resistance(h[None], w, a, soil, sign, pile, n_mu, n_refine)
-        return p[0]
+        p, _, degenerate = optimal_resistance(h[None], w, a, soil, sign, pile, n_mu, n_refine)
+        # A passive face with no admissible failure plane (the surface rises past the limit
+        # plane µ = π/2 − φ − δ + θw) has no finite resistance: NaN, not a number that looks
+        # like one. (The wheel model uses the widened interval and flags it `wall_valid`.)
+        return jnp.where(degenerate & (sign > 0), jnp.nan, p[0])
 
     return jax.vmap(one)(depth, wall, surf)

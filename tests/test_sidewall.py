@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 from jax.test_util import check_grads
 
@@ -49,14 +49,25 @@ def test_active_equals_coulomb(case):
 
 @settings(max_examples=60, deadline=None)
 @given(case=wall_cases)
+@example(case=(-0.515625, 0.40625, 0.0))  # no admissible plane: was −8.3e6 N/m (CI, 17:12)
 def test_passive_equals_coulomb_inside_validity(case):
     wall, surf, delta = case
     soil = tj.Soil.toyoura(delta=delta)
     depth = 0.03
     p = float(tj.wall_resistance(depth, wall, surf, soil, passive=True))
     if float(wedge_validity(wall, surf, PHI, delta)) > tj.VALIDITY_LIMIT:
-        # Outside the documented domain: finite, positive, and never below the limit's value.
-        assert math.isfinite(p) and p > 0
+        # Outside the documented domain: finite and positive where a failure plane is
+        # admissible above the surface (room below µ = π/2 − φ − δ + θw, with the face's δ
+        # saturated at most to 0), NaN where none is (no room even with δ = 0). In between,
+        # where it depends on the saturated δ, either.
+        room_without_delta = math.pi / 2 - PHI + wall - surf
+        room_with_delta = room_without_delta - delta
+        if room_without_delta <= 0:
+            assert math.isnan(p)
+        elif room_with_delta > 1e-3:
+            assert math.isfinite(p) and p > 0
+        else:
+            assert math.isnan(p) or (math.isfinite(p) and p > 0)
         return
     expected = 0.5 * coulomb_kp(PHI, delta, wall, surf) * 1490 * 9.81 * depth**2
     assert p == pytest.approx(expected, rel=1e-6)
