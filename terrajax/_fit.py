@@ -325,8 +325,10 @@ def chi2_survival(chi2, dof):
     Python (a series below a + 1, Lentz's continued fraction above; relative error ~1e-15):
     host arithmetic, where a compiled special function would cost a compilation per run."""
     a, x = 0.5 * dof, 0.5 * chi2
+    if x == math.inf:
+        return 0.0
     if not (a > 0 and x >= 0 and math.isfinite(x)):
-        return math.nan if not x >= 0 else (0.0 if x == math.inf else math.nan)
+        return math.nan
     if x == 0:
         return 1.0
     log_prefix = a * math.log(x) - x - math.lgamma(a)

@@ -8,7 +8,8 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["atomic_write", "atomic_write_text", "csv_text", "strict_json", "json_text"]
+__all__ = ["atomic_write", "atomic_write_text", "current_umask", "csv_text", "strict_json",
+           "json_text"]
 
 
 @contextlib.contextmanager
@@ -19,7 +20,7 @@ def atomic_write(path, mode="w", **kwargs):
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         # mkstemp makes the file private (0600); the result honours the umask as open() would
-        os.chmod(tmp, 0o666 & ~_umask())
+        os.chmod(tmp, 0o666 & ~current_umask())
         with os.fdopen(fd, mode, **kwargs) as handle:
             yield handle
             handle.flush()
@@ -31,7 +32,8 @@ def atomic_write(path, mode="w", **kwargs):
         raise
 
 
-def _umask():
+def current_umask():
+    """The process's umask (read by setting it and restoring it at once)."""
     mask = os.umask(0)
     os.umask(mask)
     return mask

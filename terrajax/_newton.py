@@ -15,6 +15,8 @@ Interface (used by `_equilibrium` and `_axles`): `NewtonState`, `newton_init`, `
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -160,18 +162,14 @@ def newton_run(fn, state: NewtonState, schedule, max_steps, tol, project, step_l
         fresh_step = _newton_step(jac, f, limits)
 
         # A first evaluation (or one after a stage handed over) at x: take its step next.
-        started = NewtonState(
-            x=st.x, iterations=st.iterations, done=st.done, best=st.best, stall=st.stall,
-            pinned=st.pinned, stage=st.stage, evaluated=jnp.asarray(True), f=f, jac=jac,
-            aux=aux, step=fresh_step, t=jnp.asarray(1.0, st.t.dtype), trial=jnp.asarray(0))
+        started = dataclasses.replace(st, evaluated=jnp.asarray(True), f=f, jac=jac, aux=aux,
+                                      step=fresh_step, t=jnp.asarray(1.0, st.t.dtype),
+                                      trial=jnp.asarray(0))
 
         # A trial of the step: accept it, or halve the step and try again.
         accepted = new_norm <= (1.0 - 1e-4 * st.t) * _norm(st.f)
         moves = accepted | (st.trial + 1 >= LINE_SEARCH_STEPS)
-        backtracked = NewtonState(
-            x=st.x, iterations=st.iterations, done=st.done, best=st.best, stall=st.stall,
-            pinned=st.pinned, stage=st.stage, evaluated=st.evaluated, f=st.f, jac=st.jac,
-            aux=st.aux, step=st.step, t=0.5 * st.t, trial=st.trial + 1)
+        backtracked = dataclasses.replace(st, t=0.5 * st.t, trial=st.trial + 1)
 
         # The Newton iteration ends at the trial point.
         clipped = jnp.any(point != trial)
@@ -185,13 +183,11 @@ def newton_run(fn, state: NewtonState, schedule, max_steps, tol, project, step_l
         advance = reached & ~final
         done = (reached & final) | (stall >= STALL_PATIENCE) | (pinned >= PIN_PATIENCE)
         done = done & ~advance
-        moved = NewtonState(
-            x=point, iterations=st.iterations + 1, done=done,
+        moved = dataclasses.replace(
+            started, x=point, iterations=st.iterations + 1, done=done,
             best=jnp.where(advance, jnp.inf, best), stall=jnp.where(advance, 0, stall),
             pinned=jnp.where(advance, 0, pinned),
-            stage=st.stage + advance.astype(st.stage.dtype), evaluated=~advance, f=f,
-            jac=jac, aux=aux, step=fresh_step, t=jnp.asarray(1.0, st.t.dtype),
-            trial=jnp.asarray(0))
+            stage=st.stage + advance.astype(st.stage.dtype), evaluated=~advance)
         return _select(~st.evaluated, started, _select(moves, moved, backtracked))
 
     def textbook_body(st):
@@ -227,12 +223,11 @@ def newton_run(fn, state: NewtonState, schedule, max_steps, tol, project, step_l
         advance = reached & ~final
         done = (reached & final) | (stall >= STALL_PATIENCE) | (pinned >= PIN_PATIENCE)
         done = done & ~advance
-        return NewtonState(
-            x=x_new, iterations=st.iterations + 1, done=done,
+        return dataclasses.replace(
+            st, x=x_new, iterations=st.iterations + 1, done=done,
             best=jnp.where(advance, jnp.inf, best), stall=jnp.where(advance, 0, stall),
             pinned=jnp.where(advance, 0, pinned),
-            stage=st.stage + advance.astype(st.stage.dtype), evaluated=st.evaluated, f=st.f,
-            jac=st.jac, aux=st.aux, step=st.step, t=st.t, trial=st.trial)
+            stage=st.stage + advance.astype(st.stage.dtype))
 
     if trials not in ("jacobian", "residual"):
         raise ValueError(f"trials must be 'jacobian' or 'residual', got {trials!r}")

@@ -187,18 +187,6 @@ def contact_forces(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_
                              quadrature)
     flat = [a.reshape(-1) for a in arrays]
     result = _contact_batch(soil, wheel, quadrature, *flat)
-    # Traced states skip `_prepare`'s domain check: outside the domain the forces are NaN
-    # and `wall_valid` False (a flag under jit, never a number that looks like a result).
-    h, s, b, g, a = flat
-    inside = (h >= 0) & (h <= 2 * wheel.radius) & (jnp.abs(s) < 1) & \
-        (jnp.abs(b) < 0.5 * jnp.pi) & (jnp.abs(g) < 0.5 * jnp.pi) & (jnp.abs(a) < 0.5 * jnp.pi)
-
-    def flag(x):
-        if x.dtype == jnp.bool_:
-            return x & inside
-        return jnp.where(inside.reshape(inside.shape + (1,) * (x.ndim - 1)), x, jnp.nan)
-
-    result = jax.tree_util.tree_map(flag, result)
     return jax.tree_util.tree_map(lambda x: x.reshape(shape + x.shape[1:]), result)
 
 
@@ -216,6 +204,26 @@ def _contact_batch(soil, wheel, quadrature, *flat_state):
     def one(state):
         return contact_scalar(soil, wheel, *state, quadrature)
 
+    return _flag_outside_domain(wheel, flat_state, _chunked(one, flat_state))
+
+
+def _flag_outside_domain(wheel, flat_state, result):
+    """Traced states skip `_prepare`'s domain check: outside the domain the forces are NaN
+    and `wall_valid` False (a flag under jit, never a number that looks like a result)."""
+    h, s, b, g, a = flat_state
+    inside = (h >= 0) & (h <= 2 * wheel.radius) & (jnp.abs(s) < 1) & \
+        (jnp.abs(b) < 0.5 * jnp.pi) & (jnp.abs(g) < 0.5 * jnp.pi) & (jnp.abs(a) < 0.5 * jnp.pi)
+
+    def flag(x):
+        if x.dtype == jnp.bool_:
+            return x & inside
+        return jnp.where(inside.reshape(inside.shape + (1,) * (x.ndim - 1)), x, jnp.nan)
+
+    return jax.tree_util.tree_map(flag, result)
+
+
+def _chunked(one, flat_state):
+    """`one` vmapped over the flat states, in equal chunks above `_CHUNK`."""
     size = flat_state[0].shape[0]
     if size <= _CHUNK:
         return jax.vmap(one)(flat_state)

@@ -195,6 +195,8 @@ def write_outputs(out, files, dpi=110):
     import tempfile
     from pathlib import Path
 
+    from terrajax._io import current_umask
+
     out = Path(out)
     names = list(files)
     for name in names:
@@ -212,14 +214,11 @@ def write_outputs(out, files, dpi=110):
                 content.savefig(buffer, format="png", dpi=dpi)
                 blobs[name] = buffer.getvalue()
         staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.new-", dir=out.parent))
-        mode = 0o666 & ~_umask()
         for name, blob in blobs.items():
-            path = staging / name
-            with open(path, "wb") as handle:
+            with open(staging / name, "wb") as handle:  # open() honours the umask
                 handle.write(blob)
                 handle.flush()
                 os.fsync(handle.fileno())
-            os.chmod(path, mode)
     except KeyboardInterrupt:
         if staging is not None:
             shutil.rmtree(staging, ignore_errors=True)
@@ -239,7 +238,7 @@ def write_outputs(out, files, dpi=110):
             pass
     try:
         if not out.exists():
-            os.chmod(staging, 0o777 & ~_umask())
+            os.chmod(staging, 0o777 & ~current_umask())  # mkdtemp made it 0700
             os.rename(staging, out)  # the whole folder in one step
         else:
             for name in names:
@@ -252,14 +251,6 @@ def write_outputs(out, files, dpi=110):
         raise InterruptedOutput(out, names, committed=True)
     for name in names:
         print(f"wrote {out / name}")
-
-
-def _umask():
-    import os
-
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def add_rover_soil_flags(parser, rover_default="el_dorado_2a", soil=True, logs=False):
