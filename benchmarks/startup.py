@@ -3,6 +3,7 @@ with a filled one, and where it goes.
 
     python benchmarks/startup.py            # fit, sweep (3 runs each), design (cold, once)
     python benchmarks/startup.py fit sweep  # only these
+    python benchmarks/startup.py testbed joint  # the test-bed fit, alone and with the rover
 
 Each run is `python -m terrajax.cli <command> ...` in its own process (as a user types it),
 with `TERRAJAX_CACHE_DIR` pointing at a folder of this script's: emptied before the cold
@@ -30,8 +31,12 @@ COMMANDS = {
     "fit": ["fit", "data/sandbox", "--params", "k,delta,ca"],
     "sweep": ["sweep"],
     "design": ["design", "data/sandbox"],
+    "testbed": ["fit", "data/testbed", "--params", "k,delta,ca,phi,kphi"],
+    "joint": ["fit", "data/sandbox", "data/testbed", "--params", "k,delta,ca"],
 }
-RUNS = {"fit": 5, "sweep": 5, "design": 1}
+RUNS = {"fit": 5, "sweep": 5, "design": 1, "testbed": 3, "joint": 3}
+#: Run when none is named (the test-bed fits on request: `startup.py testbed joint`).
+DEFAULT = ("fit", "sweep", "design")
 PROBE = """
 import logging, sys, time
 t0 = time.perf_counter()
@@ -98,4 +103,7 @@ def main(names):
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:] or list(COMMANDS))
+    unknown = [n for n in sys.argv[1:] if n not in COMMANDS]
+    if unknown:
+        sys.exit(f"unknown command {unknown[0]!r}; choose from {', '.join(COMMANDS)}")
+    main(sys.argv[1:] or list(DEFAULT))

@@ -68,6 +68,10 @@ from ._terrain import Terrain as Terrain
 from ._terrain import dune as dune
 from ._terrain import dune_soils as dune_soils
 from ._terrain import dunes as dunes
+from ._testbed import TestbedCampaign as TestbedCampaign
+from ._testbed import TestbedRun as TestbedRun
+from ._testbed import read_testbed as read_testbed
+from ._testbed import read_testbed_log as read_testbed_log
 from ._tuning import GAIN_NAMES as GAIN_NAMES
 from ._tuning import TuningResult as TuningResult
 from ._tuning import gains_controller as gains_controller

@@ -186,7 +186,8 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
                          quadrature: Quadrature):
     """Bottom forces (Fxb, Fyb, Fzb) [N] for one scalar wheel state (Eq. 10–13).
 
-    Also returns the effective width be [m] and plate dimension lw [m].
+    Also returns the driving torque T = r²∫∫τt dθ dy [N·m] (MODEL.md's extension of Eq. 10–13
+    for test beds that log it), the effective width be [m] and plate dimension lw [m].
     """
     r = wheel.radius
     y_lo, y_hi, plate = contact_geometry(soil, wheel, sinkage, slip, contact_angle)
@@ -223,4 +224,5 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
     tau_t = shear_per_speed * v_t
     fx_fz = jnp.sum(weights * (tau_t + 1j * sigma) * (cos_t + 1j * sin_t))
     fy = slice_.v_l * jnp.sum(weights * shear_per_speed)
-    return jnp.stack([jnp.real(fx_fz), fy, jnp.imag(fx_fz)]), y_hi - y_lo, plate
+    torque = r * jnp.sum(weights * tau_t)  # the weights hold r dθ dy
+    return jnp.stack([jnp.real(fx_fz), fy, jnp.imag(fx_fz)]), torque, y_hi - y_lo, plate

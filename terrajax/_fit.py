@@ -36,8 +36,9 @@ from ._equilibrium import solve_many_sensitivity, unknowns_of
 from ._errors import InputError
 from ._export import exported
 from ._logs import Campaign
-from ._params import Rover, Soil
-from ._wheel import DEFAULT_QUADRATURE
+from ._params import Rover, Soil, Wheel
+from ._testbed import TestbedCampaign, replicate_groups
+from ._wheel import DEFAULT_QUADRATURE, contact_scalar, sinkage_scalar
 
 __all__ = ["fit", "FitResult", "FITTABLE", "CONVERGED", "MAX_STEPS_REACHED", "MODEL_FAILED",
            "MISFIT_P_VALUE"]
@@ -74,9 +75,10 @@ class FitResult:
       0 ≤ δ ≤ φ, ...). `profile`: dict name → (grid values, Δχ²/c) of the profile, or None.
     - `soil`: the fitted `Soil`.
     - `loss_history`: loss (½χ²) per iteration of the best start; `loss`: its final value.
-    - `chi2`, `dof` (2·n_runs − p), `chi2_per_dof`, `p_value` (of χ² for its dof) and `misfit`:
-      True where p < `MISFIT_P_VALUE`: the model does not describe the data, the covariance
-      is widened by χ²/dof and the estimates may be biased.
+    - `chi2`, `dof` (residuals − p: 2 per rover run, 3 per test-bed run), `chi2_per_dof`,
+      `p_value` (of χ² for its dof) and `misfit`: True where p < `MISFIT_P_VALUE`: the model
+      does not describe the data, the covariance is widened by χ²/dof and the estimates may
+      be biased.
     - `profile_found_lower_loss`: a profile fit found a lower loss than the fit (a sign that
       the fit stopped short of the minimum).
     - `predicted_slip`, `predicted_slip_angle`: model at each run [-, rad], shape (n_runs,).
@@ -92,6 +94,18 @@ class FitResult:
       each run's σ in the residuals, shape (n_runs,).
     - `curve_slip` [-], `curve_slip_angle` [rad]: the fitted model at the conditions asked
       for by `fit`'s `curves` (NaN where no equilibrium), shape (M,); None without them.
+    - With test-bed runs (`fit`'s `testbed`): `predicted_drawbar_pull`, `predicted_side_force`
+      [N], `predicted_sinkage` [m], the model at each test-bed run, shape (n_bed,), and
+      `sigma_drawbar_pull`, `sigma_side_force`, `sigma_sinkage` their σ in the residuals;
+      `predicted_torque` [N·m] and `sigma_torque` where every test-bed log has the torque
+      (it is then fitted too), else None;
+      `testbed_soil_variation`: the test bed's run-to-run variation v of k and kφ [-] (None
+      with pooled weights). None without test-bed runs.
+    - `chi2_parts`: dict data set ("rover", "testbed") → (χ², residuals) of its runs at the
+      estimate (whether each data set is consistent with the joint fit).
+    - `inseparable`: ((name, name, correlation), ...) the pairs of fitted parameters the data
+      cannot separate (|correlation| > `INSEPARABLE_CORRELATION`, or the two largest
+      components of an information eigenvector near zero when the covariance is singular).
     """
 
     params: tuple
@@ -128,11 +142,24 @@ class FitResult:
     sigma_slip_angle: np.ndarray
     curve_slip: np.ndarray | None = None
     curve_slip_angle: np.ndarray | None = None
+    predicted_drawbar_pull: np.ndarray | None = None
+    predicted_side_force: np.ndarray | None = None
+    predicted_sinkage: np.ndarray | None = None
+    sigma_drawbar_pull: np.ndarray | None = None
+    sigma_side_force: np.ndarray | None = None
+    sigma_sinkage: np.ndarray | None = None
+    predicted_torque: np.ndarray | None = None
+    sigma_torque: np.ndarray | None = None
+    testbed_soil_variation: float | None = None
+    inseparable: tuple = ()
+    chi2_parts: dict = dataclasses.field(default_factory=dict)
 
-    def to_dict(self, campaign: Campaign | None = None) -> dict:
+    def to_dict(self, campaign: Campaign | None = None,
+                testbed: TestbedCampaign | None = None) -> dict:
         """The result as JSON-ready values (lists, floats, strings; SI units and radians;
-        the `soil` as its fitted fields only). With the `campaign` it was fitted to, each
-        run's measurement, prediction and σ, and the logs left out, are added."""
+        the `soil` as its fitted fields only). With the `campaign` (and `testbed`) it was
+        fitted to, each run's measurement, prediction and σ, and the logs left out, are
+        added."""
         def arr(v):
             return np.asarray(v).tolist()
 
@@ -156,8 +183,31 @@ class FitResult:
             "sigma_replicate": {"slip": self.sigma_replicate[0],
                                 "slip_angle_rad": self.sigma_replicate[1]},
             "weights": self.weights, "soil_variation": self.soil_variation,
+            "testbed_soil_variation": self.testbed_soil_variation,
+            "inseparable": [list(pair) for pair in self.inseparable],
+            "chi2_parts": {k: {"chi2": c, "residuals": n}
+                           for k, (c, n) in self.chi2_parts.items()},
         }
-        if campaign is not None:
+        if testbed is not None:
+            out["testbed_runs"] = [
+                {"run_id": r.run_id, "path": r.path, "slip": r.slip, "load_n": r.load,
+                 "slip_angle_rad": r.slip_angle, "contact_angle_rad": r.contact_angle,
+                 "drawbar_pull_n": r.drawbar_pull, "side_force_n": r.side_force,
+                 "sinkage_m": r.sinkage, "predicted_drawbar_pull_n": float(px),
+                 "predicted_side_force_n": float(py), "predicted_sinkage_m": float(ph),
+                 "sigma_drawbar_pull_n": float(sx), "sigma_side_force_n": float(sy),
+                 "sigma_sinkage_m": float(sh), "torque_nm": r.torque,
+                 "predicted_torque_nm": None if pt is None else float(pt),
+                 "sigma_torque_nm": None if st is None else float(st)}
+                for r, px, py, ph, sx, sy, sh, pt, st in zip(
+                    testbed.runs, self.predicted_drawbar_pull, self.predicted_side_force,
+                    self.predicted_sinkage, self.sigma_drawbar_pull, self.sigma_side_force,
+                    self.sigma_sinkage, *(([None] * len(testbed.runs),) * 2
+                                          if self.predicted_torque is None else
+                                          (self.predicted_torque, self.sigma_torque)),
+                    strict=True)]
+            out["testbed_skipped"] = [{"path": p, "reason": why} for p, why in testbed.skipped]
+        if campaign is not None and campaign.runs:
             out["runs"] = [
                 {"run_id": r.run_id, "path": r.path, "slip": r.slip, "slip_se": r.slip_se,
                  "slip_angle_rad": r.slip_angle, "slip_angle_se_rad": r.slip_angle_se,
@@ -169,12 +219,13 @@ class FitResult:
             out["skipped"] = [{"path": p, "reason": why} for p, why in campaign.skipped]
         return out
 
-    def to_json(self, campaign: Campaign | None = None, indent=2) -> str:
+    def to_json(self, campaign: Campaign | None = None, indent=2,
+                testbed: TestbedCampaign | None = None) -> str:
         """`to_dict` as strict JSON: a value that is not finite is null (an interval's null
         end is one the data do not bound)."""
         from ._io import json_text
 
-        return json_text(self.to_dict(campaign), indent)
+        return json_text(self.to_dict(campaign, testbed), indent)
 
 
 def _to_natural(kind, u, soil):
@@ -285,15 +336,65 @@ def _residuals(u, soil, rover, data, params, kinds, quadrature, init_x, has_init
     return residuals, jacobian, x
 
 
-def _objective(u, soil, rover, data, params, kinds, robust, quadrature, init_x, has_init):
+#: Halvings of the test-bed sinkage's bisection (r·2⁻⁴⁸ ≈ 4e-16 m for r = 0.1 m).
+BED_BISECTIONS = 48
+
+
+def _bed_residuals(u, soil, bed, params, kinds, quadrature):
+    """Whitened residuals of every test-bed run, (Fx, then Fy [N], then sinkage [m], then,
+    where the logs have it, the torque [N·m]) shape (channels·n_bed,), and their Jacobian in
+    `u` (channels·n_bed, p + 2) (`u` as in `_residuals`), and in the run's measured slip and
+    load (channels·n_bed, 2) (the inputs' errors, which `_soil_variation_weights` adds to σ).
+
+    A run's model: the central sinkage at which the wheel's Fz equals the measured load
+    (`sinkage_scalar`, implicit gradients), then Fx, Fy and T there at the run's slip, slip
+    angle, tilt and bin slope (Eq. 9–31; T = r²∫∫τt)."""
+    load, slip, slip_angle, contact, slope, radius, width = bed[:7]
+    channels = (len(bed) - 7) // 2
+    measured, sigma = bed[7:7 + channels], bed[7 + channels:]
+    template = Wheel(radius=1.0, width=1.0)
+
+    def one(w, s, b, g, a, r, wd):
+        def predict(z):  # z = (θ, the run's slip, its load): the inputs' errors count too
+            theta, s, w = z[:-2], z[-2], z[-1]
+            so = _soil_of(theta[:-2], soil, params, kinds)
+            so = eqx.tree_at(lambda z: (z.k, z.kphi), so,
+                             (so.k * jnp.exp(theta[-2]), so.kphi * jnp.exp(theta[-1])))
+            wheel = eqx.tree_at(lambda z: (z.radius, z.width), template, (r, wd))
+            sink = sinkage_scalar(so, wheel, w, s, b, g, a, quadrature, r, BED_BISECTIONS)
+            contact = contact_scalar(so, wheel, sink, s, b, g, a, quadrature)
+            out = jnp.stack([contact.total[0], contact.total[1], sink, contact.torque][:channels])
+            return out, out
+
+        return jax.jacfwd(predict, has_aux=True)(jnp.concatenate([u, jnp.stack([s, w])]))
+
+    jac, value = jax.vmap(one)(load, slip, slip_angle, contact, slope, radius, width)
+    sigma = jnp.concatenate(sigma)
+    residuals = (value.T.reshape(-1) - jnp.concatenate(measured)) / sigma
+    jacobian = jnp.concatenate([jac[:, j] for j in range(channels)]) / sigma[:, None]
+    return residuals, jacobian[:, :-2], jacobian[:, -2:]
+
+
+def _objective(u, soil, rover, data, bed, params, kinds, robust, quadrature, init_x,
+               has_init):
     """(loss, gradient, residuals, Jacobian of the residuals, their sensitivity to log k and
-    log kφ (2·n_runs, 2), solver unknowns) of one start, from one solve and one forward pass
+    log kφ and to a test-bed run's measured slip and load (residuals, 4; zero for the rover
+    runs), solver unknowns) of one start, from one solve and one forward pass
     of the residual at its roots (`_residuals`); the Jacobian also gives the covariance. The
     equilibria start from `init_x` where `has_init` (a previous evaluation nearby: fewer
     Newton iterations, the same root)."""
-    r, full, x = _residuals(jnp.concatenate([u, jnp.zeros(2, u.dtype)]), soil, rover, data,
-                            params, kinds, quadrature, init_x, has_init)
-    jac, soil_jac = full[:, :-2], full[:, -2:]
+    theta = jnp.concatenate([u, jnp.zeros(2, u.dtype)])
+    parts, x = [], init_x
+    if data[0].shape[0]:  # rover runs
+        r, full, x = _residuals(theta, soil, rover, data, params, kinds, quadrature, init_x,
+                                has_init)
+        parts.append((r, full, jnp.zeros((r.shape[0], 2), r.dtype)))
+    if bed is not None:  # test-bed runs
+        parts.append(_bed_residuals(theta, soil, bed, params, kinds, quadrature))
+    r = jnp.concatenate([q[0] for q in parts])
+    full = jnp.concatenate([q[1] for q in parts])
+    jac = full[:, :-2]
+    soil_jac = jnp.concatenate([full[:, -2:], jnp.concatenate([q[2] for q in parts])], axis=1)
     # NaN residuals (a condition without equilibrium at these parameters) make the loss large
     # but finite, so the line search backs off instead of failing.
     finite = jnp.isfinite(r) & jnp.all(jnp.isfinite(full), axis=1)
@@ -306,18 +407,20 @@ def _objective(u, soil, rover, data, params, kinds, robust, quadrature, init_x, 
     return 0.5 * jnp.sum(r * r), jac.T @ r, r, jac, soil_jac, x
 
 
-def _evaluate_starts(u, soil, rover, data, params, kinds, robust, quadrature, init_x):
+def _evaluate_starts(u, soil, rover, data, bed, params, kinds, robust, quadrature, init_x):
     """`_objective` for every start (rows of `u`), warm-started from `init_x` (starts,
     n_conditions, 4) where finite; compiled once per problem shape, so repeated fits
     (coverage studies, design checks) reuse it, and kept across processes (`exported`)."""
     return exported("fit_evaluation", _evaluate_starts_traced,
-                    (u, soil, rover, data, params, kinds, robust, quadrature, init_x))
+                    (u, soil, rover, data, bed, params, kinds, robust, quadrature, init_x))
 
 
-def _evaluate_starts_traced(u, soil, rover, data, params, kinds, robust, quadrature, init_x):
+def _evaluate_starts_traced(u, soil, rover, data, bed, params, kinds, robust, quadrature,
+                            init_x):
     has_init = jnp.all(jnp.isfinite(init_x), axis=-1)
-    return jax.vmap(lambda v, x0, has: _objective(v, soil, rover, data, params, kinds, robust,
-                                                  quadrature, x0, has))(u, init_x, has_init)
+    return jax.vmap(lambda v, x0, has: _objective(v, soil, rover, data, bed, params, kinds,
+                                                  robust, quadrature, x0, has))(
+        u, init_x, has_init)
 
 
 def chi2_survival(chi2, dof):
@@ -385,6 +488,15 @@ class _Problem(NamedTuple):
     sigma_replicate: tuple
     robust: bool
     quadrature: object
+    # test-bed runs (none: None, 0): their model inputs, measurements and σ (`_prepare_bed`),
+    # each run's condition (replicate group), the measurements' SE² (3·n_bed,), and the
+    # run-to-run soil variation estimated for them
+    bed: tuple | None = None
+    n_bed: int = 0
+    bed_index: np.ndarray | None = None
+    bed_se2: np.ndarray | None = None
+    bed_variation: float | None = None
+    bed_input_se: np.ndarray | None = None  # (2, n_bed) the measured slip's and load's SE
 
 
 class _Descent(NamedTuple):
@@ -394,23 +506,27 @@ class _Descent(NamedTuple):
     value: np.ndarray  # loss (B,)
     residuals: np.ndarray  # whitened residuals (B, 2·n_runs)
     jacobian: np.ndarray  # ∂residuals/∂u (B, 2·n_runs, p)
-    soil_jacobian: np.ndarray  # ∂residuals/∂(log k, log kφ) (B, 2·n_runs, 2)
+    soil_jacobian: np.ndarray  # ∂residuals/∂(log k, log kφ, bed slip, bed load) (B, rows, 4)
     unknowns: np.ndarray  # the equilibria's solver unknowns (B, n_conditions, 4)
     history: list  # best loss per iteration
     iterations: int
     converged: bool
 
 
-def _prepare(campaign, soil, params, rovers, run_rover, robust, quadrature) -> _Problem:
+def _prepare(campaign, soil, params, rovers, run_rover, robust, quadrature,
+             testbed=None) -> _Problem:
     """Conditions (a condition: rover, mass, slope, roll), the run → condition index, and
     the weights σ² = SE² + σ²_rep. `rovers`: the distinct rovers; `run_rover` (n_runs,) each
-    run's index into them."""
+    run's index into them. With `testbed` (a `TestbedCampaign`), its runs too
+    (`_prepare_bed`): the residuals are then the rover runs' (slip, slip angle) followed by
+    the test-bed runs' (Fx, Fy, sinkage)."""
+    campaign = Campaign(runs=()) if campaign is None else campaign
     mass, slope, roll = campaign.mass, campaign.slope, campaign.roll
     keys = list(zip(np.asarray(run_rover), np.round(mass, 6), np.round(slope, 8),
                     np.round(roll, 8), strict=True))
     unique = sorted(set(keys))
     index = np.array([unique.index(k) for k in keys])
-    cond = np.array(unique, dtype=float)
+    cond = np.array(unique, dtype=float).reshape(-1, 4)
     sig_rep = (_replicate_sigma(keys, campaign.slip), _replicate_sigma(keys, campaign.slip_angle))
     sigma_s = np.sqrt(campaign.slip_se**2 + sig_rep[0] ** 2)
     sigma_b = np.sqrt(campaign.slip_angle_se**2 + sig_rep[1] ** 2)
@@ -419,13 +535,55 @@ def _prepare(campaign, soil, params, rovers, run_rover, robust, quadrature) -> _
             np.asarray(campaign.slip_angle), sigma_s, sigma_b, cond[:, 0].astype(int))
     stacked = jax.tree_util.tree_map(lambda *leaves: np.stack([np.asarray(v) for v in leaves]),
                                      *rovers)
-    return _Problem(
+    problem = _Problem(
         soil=soil, rover=stacked, params=params, kinds=tuple(FITTABLE[p][0] for p in params),
         scales=np.array([FITTABLE[p][1] for p in params]), data=data,
         sigma=np.concatenate([sigma_s, sigma_b]),
         measured=np.concatenate([campaign.slip, campaign.slip_angle]),
         n_conditions=len(cond), n_runs=len(campaign.runs), sigma_replicate=sig_rep,
         robust=robust, quadrature=quadrature)
+    return problem if testbed is None else _prepare_bed(problem, testbed)
+
+
+#: The measurements of a test-bed run, in the residuals' order: (field, its SE's field);
+#: the torque only where every test-bed log has it.
+BED_MEASURED = (("drawbar_pull", "drawbar_pull_se"), ("side_force", "side_force_se"),
+                ("sinkage", "sinkage_se"), ("torque", "torque_se"))
+
+
+def bed_channels(testbed: TestbedCampaign):
+    """The measured quantities of `testbed` that the fit uses: Fx, Fy, sinkage, and the
+    torque where every run logged it."""
+    torque = all(math.isfinite(r.torque) and math.isfinite(r.torque_se) for r in testbed.runs)
+    return tuple(name for name, _ in BED_MEASURED[:4 if torque else 3])
+
+
+def _prepare_bed(problem: _Problem, testbed: TestbedCampaign) -> _Problem:
+    """`problem` with the test-bed runs appended: the model's inputs (measured load, slip;
+    the metadata's slip angle, tilt, slope, wheel), the measurements (Fx, Fy, sinkage) and
+    their σ² = SE² + the replicates' pooled scatter (`replicate_groups`); the torque too
+    where every run logged it (`bed_channels`)."""
+    runs = testbed.runs
+    labels = replicate_groups(runs)
+    index = np.array(labels)
+    used = bed_channels(testbed)
+    measured = [testbed.array(name) for name, _ in BED_MEASURED if name in used]
+    se2 = [testbed.array(se) ** 2 for name, se in BED_MEASURED if name in used]
+    sigma = [np.sqrt(e + _replicate_sigma(labels, y) ** 2)
+             for y, e in zip(measured, se2, strict=True)]
+    # The load is applied (a dead weight, the same for a condition's replicates) and
+    # measured by the force sensor, whose drift the mean's SE does not see: its error is the
+    # replicates' pooled scatter where that is larger.
+    load_error = np.maximum(testbed.array("load_se"),
+                            _replicate_sigma(labels, testbed.array("load")))
+    bed = tuple(testbed.array(n) for n in ("load", "slip", "slip_angle", "contact_angle",
+                                           "slope", "wheel_radius", "wheel_width"))
+    bed += tuple(measured) + tuple(sigma)
+    return problem._replace(
+        bed=bed, n_bed=len(runs), bed_index=index, bed_se2=np.concatenate(se2),
+        bed_input_se=np.stack([testbed.array("slip_se"), load_error]),
+        sigma=np.concatenate([problem.sigma, *sigma]),
+        measured=np.concatenate([problem.measured, *measured]))
 
 
 def _soil_variation_weights(problem: _Problem, campaign, soil_jacobian):
@@ -441,30 +599,122 @@ def _soil_variation_weights(problem: _Problem, campaign, soil_jacobian):
     (Σ_c Σ_i (y_i − ȳ_c)² − Σ_c (1 − 1/n_c)·Σ_i SE_i²) / Σ_c (n_c − 1)·spread_c, which is
     unbiased when the model holds. Diagonal weights: the s–β correlation within a run is left
     to the cluster-robust covariance, which does not rely on the model for it."""
-    n = problem.n_runs
-    spread = np.sum((soil_jacobian * problem.sigma[:, None]) ** 2, axis=1)  # (2·n_runs,)
-    index = np.asarray(problem.data[3])
-    se2 = np.concatenate([campaign.slip_se, campaign.slip_angle_se]) ** 2
-    counts = np.bincount(index, minlength=problem.n_conditions)
-    if not np.all(np.isfinite(spread)) or not np.any(counts > 1):
+    n, m = problem.n_runs, problem.n_bed
+    spread = np.sum((soil_jacobian[:, :2] * problem.sigma[:, None]) ** 2, axis=1)
+    if not np.all(np.isfinite(spread)):
         return None
-    estimates = []
-    for part in (slice(0, n), slice(n, 2 * n)):
-        y, sp, se = problem.measured[part], spread[part], se2[part]
-        num, den = 0.0, 0.0
-        for c in np.flatnonzero(counts > 1):
-            runs = index == c
-            num += np.sum((y[runs] - y[runs].mean()) ** 2) - (1 - 1 / counts[c]) * se[runs].sum()
-            den += (counts[c] - 1) * sp[runs][0]
-        estimates.append(max(num, 0.0) / den if den > 0 else math.nan)
-    v2 = float(np.mean(estimates))
-    if not math.isfinite(v2):
-        return None
-    sigma = np.sqrt(se2 + v2 * spread)
+    sigma, v_rover, v_bed = problem.sigma.copy(), None, None
+    if n:
+        index = np.asarray(problem.data[3])
+        se2 = np.concatenate([campaign.slip_se, campaign.slip_angle_se]) ** 2
+        counts = np.bincount(index, minlength=problem.n_conditions)
+        if not np.any(counts > 1):
+            return None
+        estimates = []
+        for part in (slice(0, n), slice(n, 2 * n)):
+            y, sp, se = problem.measured[part], spread[part], se2[part]
+            num, den = 0.0, 0.0
+            for c in np.flatnonzero(counts > 1):
+                runs = index == c
+                num += np.sum((y[runs] - y[runs].mean()) ** 2) - \
+                    (1 - 1 / counts[c]) * se[runs].sum()
+                den += (counts[c] - 1) * sp[runs][0]
+            estimates.append(max(num, 0.0) / den if den > 0 else math.nan)
+        v2 = float(np.mean(estimates))
+        if not math.isfinite(v2):
+            return None
+        sigma[:2 * n] = np.sqrt(se2 + v2 * spread[:2 * n])
+        v_rover = math.sqrt(v2)
+    if m:
+        bed_rows = slice(2 * n, None)
+        # the measured slip's and load's errors, carried through the model
+        inputs2 = np.sum((soil_jacobian[bed_rows, 2:] * problem.sigma[bed_rows, None]
+                          * np.tile(problem.bed_input_se.T, (len(problem.bed_se2) // m, 1)))
+                         ** 2, axis=1)
+        if not np.all(np.isfinite(inputs2)):
+            return None
+        known2 = problem.bed_se2 + inputs2
+        found = _bed_variation(problem, spread[bed_rows], known2)
+        if found is None:
+            return None
+        v2, offsets2 = found
+        sigma[bed_rows] = np.sqrt(known2 + np.repeat(offsets2, m) + v2 * spread[bed_rows])
+        v_bed = math.sqrt(v2)
     if not np.all(sigma > 0):
         return None
-    data = problem.data[:6] + (sigma[:n], sigma[n:]) + problem.data[8:]
-    return problem._replace(data=data, sigma=sigma), math.sqrt(v2)
+    data = problem.data[:6] + (sigma[:n], sigma[n:2 * n]) + problem.data[8:]
+    bed = problem.bed
+    if m:
+        channels = (len(bed) - 7) // 2
+        bed = bed[:7 + channels] + tuple(sigma[2 * n + j * m:2 * n + (j + 1) * m]
+                                         for j in range(channels))
+    return problem._replace(data=data, sigma=sigma, bed=bed, bed_variation=v_bed), v_rover
+
+
+def _bed_variation(problem: _Problem, spread, known2):
+    """(v², the sensor's run-to-run offsets² per channel (Fx, Fy, sinkage) (3,)) of the
+    test-bed runs from their replicates, or None (no replicates).
+
+    A test bed's replicate scatter has two sources: the soil (v, as for the rover runs) and
+    the sensor, whose zero drifts between runs (a six-axis sensor's offset; the steady
+    means' standard errors do not see it). So each condition c with n_c > 1 runs gives a
+    moment equation per channel j: (Σ_i (y_i − ȳ_c)² − (1 − 1/n_c)·Σ_i k_i) / (n_c − 1)
+    = o_j² + v²·spread_c, with k_i = `known2`, the variance the run's own data give (SE² of the
+    mean, and the measured slip's and load's SE² carried through the model), solved by
+    least squares with v², o_j² ≥ 0, each equation weighted by 1 / its predicted variance
+    (iterated from one scale per channel; `REWEIGHTINGS`)."""
+    m = problem.n_bed
+    channels = (len(problem.bed) - 7) // 2
+    index, se2, y = problem.bed_index, known2, problem.measured[2 * problem.n_runs:]
+    counts = np.bincount(index)
+    groups = np.flatnonzero(counts > 1)
+    if not len(groups):
+        return None
+    rows, target, floor, weight = [], [], [], []
+    for j in range(channels):
+        part = slice(j * m, (j + 1) * m)
+        yj, kj, spj = y[part], se2[part], spread[part]
+        lhs = []
+        for c in groups:
+            runs = index == c
+            lhs.append((np.sum((yj[runs] - yj[runs].mean()) ** 2)
+                        - (1 - 1 / counts[c]) * kj[runs].sum()) / (counts[c] - 1))
+            rows.append([spj[runs][0]] + [1.0 if k == j else 0.0 for k in range(channels)])
+            floor.append(kj[runs].mean())
+        target += lhs
+        weight += [1.0 / max(float(np.mean(np.abs(lhs))), 1e-300)] * len(groups)
+    a, b, floor, weight = np.array(rows), np.array(target), np.array(floor), np.array(weight)
+    found = None
+    # A replicate variance's error is proportional to the variance itself: iteratively
+    # reweighted (each equation by 1 / its predicted variance), from one scale per channel.
+    for _ in range(REWEIGHTINGS):
+        found = _nonnegative_lstsq(a * weight[:, None], b * weight)
+        if found is None:
+            return None
+        weight = 1.0 / np.maximum(floor + a @ found, 1e-300)
+    return float(found[0]), found[1:]
+
+
+#: Reweightings of `_bed_variation`'s least squares (the estimate settles within three).
+REWEIGHTINGS = 4
+
+
+def _nonnegative_lstsq(a, b):
+    """argmin ‖a x − b‖ over x ≥ 0 (a few unknowns: the best of the non-negative solutions on
+    every active set), or None."""
+    best = None
+    unknowns = a.shape[1]
+    for mask in range(1, 2**unknowns):
+        free = [k for k in range(unknowns) if mask >> k & 1]
+        coef, *_ = np.linalg.lstsq(a[:, free], b, rcond=None)
+        if np.any(coef < 0):
+            continue
+        full = np.zeros(unknowns)
+        full[free] = coef
+        cost = float(np.sum((a @ full - b) ** 2))
+        if best is None or cost < best[0]:
+            best = (cost, full)
+    return None if best is None else best[1]
 
 
 def _start_points(problem: _Problem, starts, seed):
@@ -514,7 +764,7 @@ def _descend(problem: _Problem, u, init_x, *, fixed=None, method="gauss-newton",
     u_bounds = _u_bounds(p.kinds)
 
     def evaluate(v, x0):
-        out = _evaluate_starts(np.asarray(v, float), p.soil, p.rover, p.data, p.params,
+        out = _evaluate_starts(np.asarray(v, float), p.soil, p.rover, p.data, p.bed, p.params,
                                p.kinds, p.robust, p.quadrature, np.asarray(x0, float))
         value, grad, r, jac, soil_jac, x = (np.array(a) for a in out)
         return value, grad * free, r, jac * free, soil_jac, x
@@ -651,17 +901,17 @@ def _uncertainty(problem: _Problem, residuals, jacobian) -> _Uncertainty:
     covariance is then also multiplied by χ²/dof (intervals √(χ²/dof) wider: deliberately
     conservative, since part of a misfit is bias).
     """
-    n_runs, n_par = problem.n_runs, len(problem.params)
+    n_par = len(problem.params)
     dof = max(len(residuals) - n_par, 1)
     chi2 = float(np.sum(residuals**2))
     p_value = chi2_survival(chi2, dof)
     misfit = bool(p_value < MISFIT_P_VALUE)
     info = jacobian.T @ jacobian
     bread = np.linalg.pinv(info)
-    scores = jacobian[:n_runs] * residuals[:n_runs, None] + \
-        jacobian[n_runs:] * residuals[n_runs:, None]
-    meat = scores.T @ scores * n_runs / max(n_runs - n_par, 1)
-    if n_runs >= 5 * n_par:
+    scores = _cluster_scores(problem, jacobian * residuals[:, None])
+    clusters = len(scores)
+    meat = scores.T @ scores * clusters / max(clusters - n_par, 1)
+    if clusters >= 5 * n_par:
         cov, kind = bread @ meat @ bread, "cluster-robust sandwich (per run)"
     else:
         cov, kind = bread * max(1.0, chi2 / dof), "Gauss-Newton (J'J)^-1, scaled by chi2/dof " \
@@ -675,6 +925,19 @@ def _uncertainty(problem: _Problem, residuals, jacobian) -> _Uncertainty:
     return _Uncertainty(covariance=cov, model_covariance=bread, stderr=se, correlation=corr,
                         kind=kind, chi2=chi2, dof=dof, p_value=p_value, misfit=misfit,
                         information_eigenvalues=np.linalg.eigvalsh(scaled))
+
+
+def _cluster_scores(problem: _Problem, rows):
+    """Per-row scores (residuals × Jacobian rows, (residuals, p)) summed per run (a cluster:
+    a rover run's slip and slip angle; a test-bed run's Fx, Fy and sinkage), (runs, p)."""
+    n, m = problem.n_runs, problem.n_bed
+    parts = []
+    if n:
+        parts.append(rows[:n] + rows[n:2 * n])
+    if m:
+        bed = rows[2 * n:]
+        parts.append(bed.reshape(-1, m, bed.shape[1]).sum(axis=0))
+    return np.concatenate(parts)
 
 
 class _Profile(NamedTuple):
@@ -809,11 +1072,13 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         max_steps: int = 200, gtol: float = 1e-6,
         xtol: float = 1e-9, ftol: float = 1e-10, seed: int = 0, quadrature=DEFAULT_QUADRATURE,
         profile: bool = True, weights: str = "soil-variation", curves=None, progress=None,
-        profile_progress=None) -> FitResult:
-    """Fit `params` (fields of `soil`) to the measured slip ratio and slip angle of `campaign`.
+        profile_progress=None, testbed: TestbedCampaign | None = None) -> FitResult:
+    """Fit `params` (fields of `soil`) to the measured slip ratio and slip angle of `campaign`,
+    and/or the measured forces and sinkage of single-wheel `testbed` runs.
 
     Args:
-        campaign: runs from `read_campaign` (or a `Campaign` built by hand).
+        campaign: runs from `read_campaign` (or a `Campaign` built by hand); None for a fit of
+            test-bed runs alone.
         soil: the starting soil; fields not in `params` stay fixed at its values.
         params: names of scalar `Soil` fields to fit (see `FITTABLE`).
         rover: the rover (default El-Dorado-II-A), or a sequence of one per run (a campaign
@@ -840,23 +1105,29 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
             no compilation.
         progress: optional callback(iteration, max_steps, best_loss) of the descent.
         profile_progress: optional callback(points done, points planned) of the profiles.
+        testbed: optional test-bed runs from `read_testbed`: their residuals (Fx, Fy,
+            sinkage, each whitened by its σ) join the rover runs' in one weighted least-squares
+            problem (one soil for both; the test bed's run-to-run soil variation is
+            estimated apart from the sandbox's).
 
     Returns:
         A `FitResult`.
     """
-    params = _check_arguments(campaign, soil, params, method, weights, starts)
+    params = _check_arguments(campaign, soil, params, method, weights, starts, testbed)
+    campaign = Campaign(runs=()) if campaign is None else campaign
     n_runs = len(campaign.runs)
+    n_bed = 0 if testbed is None else len(testbed.runs)
     rovers, run_rover = _distinct_rovers(rover, n_runs)
-    if 2 * n_runs <= len(params):
-        raise InputError(f"{n_runs} runs cannot determine {len(params)} parameters.")
+    if 2 * n_runs + 3 * n_bed <= len(params):
+        raise InputError(f"{n_runs + n_bed} runs cannot determine {len(params)} parameters.")
     curves = None if curves is None else _check_curves(curves, n_runs)
 
-    problem = _prepare(campaign, soil, params, rovers, run_rover, robust, quadrature)
+    problem = _prepare(campaign, soil, params, rovers, run_rover, robust, quadrature, testbed)
     # One batch width for the starts and the profile's grid, so one compiled evaluation
     # serves both (the padding repeats the first start).
     width = max(starts, 2)
     descent = dict(method=method, max_steps=max_steps, gtol=gtol, xtol=xtol, ftol=ftol)
-    problem, run, best, history, iterations, variation = _two_passes(
+    problem, run, best, history, iterations, variation, reweighted = _two_passes(
         problem, campaign, starts, width, seed, weights, descent, progress)
     u_best = run.u[best]
     theta, dtheta_du = np.array([_natural_and_slope(k, u_best[i], soil)
@@ -881,6 +1152,9 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
     verdict, reason = _verdicts(params, theta, se, interval, unc.correlation, problem.scales,
                                 profiled is not None)
     predicted = res * problem.sigma + problem.measured
+    channels = 0 if testbed is None else len(bed_channels(testbed))
+    bed_predicted = predicted[2 * n_runs:].reshape(channels, n_bed)
+    bed_sigma = problem.sigma[2 * n_runs:].reshape(channels, n_bed)
     curve = (None, None) if curves is None else _curves(problem, u_best, campaign, run_rover,
                                                          *curves, width)
     return FitResult(
@@ -894,13 +1168,26 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         chi2_per_dof=unc.chi2 / unc.dof, chi2=unc.chi2, dof=unc.dof, p_value=unc.p_value,
         misfit=unc.misfit, profile_found_lower_loss=bool(profiled is not None and
                                                          profiled.lower_loss),
-        predicted_slip=predicted[:n_runs], predicted_slip_angle=predicted[n_runs:],
+        predicted_slip=predicted[:n_runs], predicted_slip_angle=predicted[n_runs:2 * n_runs],
         code=_CODES[code], iterations=iterations,
         information_eigenvalues=unc.information_eigenvalues, verdict=verdict, reason=reason,
         sigma_replicate=problem.sigma_replicate, starts=starts, covariance_kind=unc.kind,
-        weights="soil variation" if variation is not None else "pooled",
+        weights="soil variation" if reweighted else "pooled",
         soil_variation=variation, sigma_slip=problem.sigma[:n_runs],
-        sigma_slip_angle=problem.sigma[n_runs:], curve_slip=curve[0], curve_slip_angle=curve[1])
+        sigma_slip_angle=problem.sigma[n_runs:2 * n_runs], curve_slip=curve[0],
+        curve_slip_angle=curve[1],
+        **({} if not n_bed else dict(
+            predicted_drawbar_pull=bed_predicted[0], predicted_side_force=bed_predicted[1],
+            predicted_sinkage=bed_predicted[2], sigma_drawbar_pull=bed_sigma[0],
+            sigma_side_force=bed_sigma[1], sigma_sinkage=bed_sigma[2],
+            **({} if channels < 4 else dict(predicted_torque=bed_predicted[3],
+                                            sigma_torque=bed_sigma[3])),
+            testbed_soil_variation=problem.bed_variation)),
+        inseparable=_inseparable(params, unc),
+        chi2_parts={kind: (float(np.sum(res[rows] ** 2)), len(res[rows]))
+                    for kind, rows in (("rover", slice(0, 2 * n_runs)),
+                                       ("testbed", slice(2 * n_runs, None)))
+                    if len(res[rows])})
 
 
 def _curves(problem: _Problem, u_best, campaign, run_rover, runs, rolls, width):
@@ -917,16 +1204,21 @@ def _curves(problem: _Problem, u_best, campaign, run_rover, runs, rolls, width):
         r = runs[fill]
         data = (np.asarray(campaign.mass[r], float), np.asarray(campaign.slope[r], float),
                 np.asarray(rolls[fill], float), *problem.data[3:8], np.asarray(run_rover)[r])
-        out = _evaluate_starts(u, problem.soil, problem.rover, data, problem.params,
-                               problem.kinds, problem.robust, problem.quadrature, cold)
+        out = _evaluate_starts(u, problem.soil, problem.rover, data, problem.bed,
+                               problem.params, problem.kinds, problem.robust,
+                               problem.quadrature, cold)
         x = np.asarray(out[5])[0]  # (n, 4) the solver's unknowns (NaN: no equilibrium)
         slip[picked], slip_angle[picked] = x[:len(picked), 2], x[:len(picked), 3]
     return slip, slip_angle
 
 
-def _check_arguments(campaign, soil, params, method, weights, starts):
+def _check_arguments(campaign, soil, params, method, weights, starts, testbed=None):
     """`fit`'s arguments checked before any work; returns `params` as a tuple."""
-    if not isinstance(campaign, Campaign):
+    if testbed is not None and not isinstance(testbed, TestbedCampaign):
+        raise InputError("testbed must be a terrajax TestbedCampaign (from read_testbed).")
+    if campaign is None and testbed is None:
+        raise InputError("fit needs rover runs (campaign), test-bed runs (testbed), or both.")
+    if campaign is not None and not isinstance(campaign, Campaign):
         raise InputError("campaign must be a terrajax Campaign (from read_campaign).")
     if not isinstance(soil, Soil):
         raise InputError(f"soil must be a terrajax.Soil, got {type(soil).__name__}.")
@@ -962,7 +1254,8 @@ def _two_passes(problem, campaign, starts, width, seed, weights, descent, progre
     """The descent from every start with the pooled weights, then (with `weights`
     "soil-variation" and replicates to estimate v from) again from where each start ended
     with the per-condition weights. Returns (the problem as last weighted, the last
-    `_Descent`, the best start, loss history, iterations, v or None)."""
+    `_Descent`, the best start, loss history, iterations, the rover runs' v or None, whether
+    the soil-variation weights were used)."""
     u0 = _start_points(problem, starts, seed)
     u0 = np.concatenate([u0, np.repeat(u0[:1], width - starts, axis=0)])
     cold = np.full((width, problem.n_conditions, 4), np.nan)
@@ -972,7 +1265,7 @@ def _two_passes(problem, campaign, starts, width, seed, weights, descent, progre
     reweighted = (_soil_variation_weights(problem, campaign, run.soil_jacobian[best])
                   if weights == "soil-variation" else None)
     if reweighted is not None:
-        problem, variation = reweighted
+        problem, variation = reweighted  # the test bed's own v: problem.bed_variation
 
         def second_progress(it, total, loss):
             progress(iterations + it, iterations + total, loss)
@@ -982,7 +1275,7 @@ def _two_passes(problem, campaign, starts, width, seed, weights, descent, progre
         best = _best_start(run, starts)
         history += run.history
         iterations += run.iterations
-    return problem, run, best, history, iterations, variation
+    return problem, run, best, history, iterations, variation, reweighted is not None
 
 
 def _distinct_rovers(rover, n_runs):
@@ -1046,11 +1339,33 @@ def _verdicts(params, theta, se, interval, corr, scales, profiled):
             reason[p] = f"{what} {100 * rel:.0f} % of its scale"
         else:
             verdict[p] = "not determined"
-            reason[p] = (f"{what} {rel:.1f}× its scale: the slips of these runs barely change "
-                         "with it")
+            reason[p] = (f"{what} {rel:.1f}× its scale: the measurements barely change with "
+                         "it")
         if partner is not None and verdict[p] != "determined":
             reason[p] += f"; correlated with {partner[0]} (r = {partner[1]:+.2f})"
     return verdict, reason
+
+
+#: |correlation| above which two fitted parameters are reported as not separable by the data.
+INSEPARABLE_CORRELATION = 0.95
+
+
+def _inseparable(params, unc: _Uncertainty):
+    """The pairs of `params` that the data cannot separate: ((a, b, correlation), ...)."""
+    corr, pairs = unc.correlation, []
+    if np.all(np.isfinite(corr)):
+        for i in range(len(params)):
+            for j in range(i + 1, len(params)):
+                if abs(corr[i, j]) > INSEPARABLE_CORRELATION:
+                    pairs.append((params[i], params[j], float(corr[i, j])))
+    elif len(params) > 1:  # a singular covariance: the flat direction's two largest parts
+        info = np.linalg.pinv(unc.model_covariance)
+        _, vectors = np.linalg.eigh(info)
+        flat = np.abs(vectors[:, 0])
+        i, j = np.argsort(flat)[-2:][::-1]
+        if flat[j] >= 0.3 * flat[i]:  # else one parameter alone is unmoved (its verdict says)
+            pairs.append((params[i], params[j], math.nan))
+    return tuple(pairs)
 
 
 def _clip_to_domain(name, low, high, soil):

@@ -33,6 +33,8 @@ class ContactForces(eqx.Module):
     - `total`: (Fx, Fy, Fz) [N], shape S + (3,): bottom + sidewall (Eq. 9).
     - `bottom`: bottom forces (Fxb, Fyb, Fzb) [N], shape S + (3,) (Eq. 10–13).
     - `sidewall`: sidewall forces (Fxs, Fys, Fzs) [N], shape S + (3,) (Eq. 31).
+    - `torque`: the driving torque on the wheel T = r²∫∫τt dθ dy [N·m] of the bottom shear
+      (MODEL.md's Eq. 10–13 extended; the sidewalls' earth pressure adds none), shape S.
     - `passive_face`, `active_face`: Fsp and Fsa [N], shape S (Eq. 28–30).
     - `effective_width`: be, the contact width across the wheel [m], shape S.
     - `plate_width`: lw = min(lc, be) [m], shape S.
@@ -48,6 +50,7 @@ class ContactForces(eqx.Module):
     total: jax.Array
     bottom: jax.Array
     sidewall: jax.Array
+    torque: jax.Array
     passive_face: jax.Array
     active_face: jax.Array
     effective_width: jax.Array
@@ -73,7 +76,7 @@ def _face_force(soil, wheel, edge_sinkage, wall_angle, surface_angle, sign, quad
 
 
 def contact_scalar(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope, quadrature):
-    bottom, effective_width, plate = bottom_forces_scalar(
+    bottom, torque, effective_width, plate = bottom_forces_scalar(
         soil, wheel, sinkage, slip, slip_angle, contact_angle, quadrature)
     half_tan = 0.5 * wheel.width * jnp.tan(contact_angle)
     wall_tilt = contact_angle - slope  # γ' = γ − α; the downhill face's wall angle
@@ -104,7 +107,8 @@ def contact_scalar(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope,
     degenerate = jnp.where(downhill_passive, degen_down, degen_up)
     valid = ~(passive_in_soil & ((validity > VALIDITY_LIMIT) | degenerate))
     return ContactForces(
-        total=bottom + sidewall, bottom=bottom, sidewall=sidewall, passive_face=passive,
+        total=bottom + sidewall, bottom=bottom, sidewall=sidewall, torque=torque,
+        passive_face=passive,
         active_face=active, effective_width=effective_width, plate_width=plate,
         wall_validity=validity, wall_valid=valid)
 
@@ -329,23 +333,32 @@ def sinkage_for_load(soil: Soil, wheel: Wheel, load, slip, slip_angle, contact_a
 def _sinkage_batch(soil, wheel, quadrature, top, iterations, load, slip, slip_angle,
                    contact_angle, slope):
     def one(w, s, b, g, a):
-        def vertical_imbalance(h):  # (1,) → (1,) [N]
-            return contact_scalar(soil, wheel, h[0], s, b, g, a, quadrature).total[2:] - w
-
-        def bisect(_, h0):
-            # custom_root never differentiates its solve: the gradients are the implicit ones.
-            def body(_, bracket):
-                lo, hi = bracket
-                mid = 0.5 * (lo + hi)
-                fz = contact_scalar(soil, wheel, mid, s, b, g, a, quadrature).total[2]
-                return jnp.where(fz > w, lo, mid), jnp.where(fz > w, mid, hi)
-
-            lo, hi = jax.lax.fori_loop(0, iterations, body,
-                                       (jnp.zeros_like(w), jnp.full_like(w, top)))
-            return (0.5 * (lo + hi))[None]
-
-        h = implicit_root(vertical_imbalance, jnp.zeros((1,), load.dtype), bisect)[0]
-        capped = jax.lax.stop_gradient(h) >= jax.lax.stop_gradient(top) * (1 - 1e-9)
-        return jnp.where(capped, jnp.nan, h)
+        return sinkage_scalar(soil, wheel, w, s, b, g, a, quadrature, top, iterations)
 
     return jax.vmap(one)(load, slip, slip_angle, contact_angle, slope)
+
+
+def sinkage_scalar(soil, wheel, load, slip, slip_angle, contact_angle, slope, quadrature, top,
+                   iterations):
+    """`sinkage_for_load` of one scalar state (traceable: bisection on [0, top] [m], implicit
+    gradients, NaN beyond the capacity Fz(top))."""
+    def vertical_imbalance(h):  # (1,) → (1,) [N]
+        return contact_scalar(soil, wheel, h[0], slip, slip_angle, contact_angle, slope,
+                              quadrature).total[2:] - load
+
+    def bisect(_, h0):
+        # custom_root never differentiates its solve: the gradients are the implicit ones.
+        def body(_, bracket):
+            lo, hi = bracket
+            mid = 0.5 * (lo + hi)
+            fz = contact_scalar(soil, wheel, mid, slip, slip_angle, contact_angle, slope,
+                                quadrature).total[2]
+            return jnp.where(fz > load, lo, mid), jnp.where(fz > load, mid, hi)
+
+        lo, hi = jax.lax.fori_loop(0, iterations, body,
+                                   (jnp.zeros_like(load), jnp.full_like(load, top)))
+        return (0.5 * (lo + hi))[None]
+
+    h = implicit_root(vertical_imbalance, jnp.zeros((1,), jnp.result_type(load)), bisect)[0]
+    capped = jax.lax.stop_gradient(h) >= jax.lax.stop_gradient(top) * (1 - 1e-9)
+    return jnp.where(capped, jnp.nan, h)

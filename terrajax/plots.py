@@ -7,7 +7,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 __all__ = ["fig11_forces", "fig16_slip", "fig10_lateral_load", "fig23_traverse",
-           "traverse_summary", "optimal_roll_figure", "design_figure", "tuning_figure"]
+           "traverse_summary", "optimal_roll_figure", "design_figure", "tuning_figure",
+           "testbed_forces"]
 
 
 def _subplots(rows, cols, figsize, **kwargs):
@@ -51,6 +52,46 @@ def fig11_forces(slips, slip_angles_deg, drawbar_pull, side_force, title=""):
     axes[1].legend(loc="best", fontsize=8)
     if title:
         fig.suptitle(title)
+    return fig
+
+
+def testbed_forces(rows, title=""):
+    """Single-wheel test-bed runs against the fitted model, in Fig. 11's style: per row (a
+    load and wheel tilt) the drawbar pull, side force [N] and sinkage [mm] against slip, one
+    colour per slip angle; the measured runs as points with ±1.96 σ bars, the model at each
+    run as a line.
+
+    `rows`: list of dicts with `label` and `series`, a list of dicts with `slip_angle_deg`,
+    `slip` (n,), `measured`, `error`, `fitted` (each (3, n): Fx [N], Fy [N], sinkage [mm]).
+    """
+    n_rows = len(rows)
+    fig, axes = _panel_grid(n_rows, 3, (12, 0.6 + 2.3 * n_rows + 0.55), top=0.75, squeeze=False)
+    angles = sorted({s["slip_angle_deg"] for r in rows for s in r["series"]})
+    colors = dict(zip(angles, matplotlib.colormaps["viridis"](np.linspace(0.0, 0.85,
+                                                                           len(angles))),
+                      strict=True))
+    names = ("drawbar pull Fx [N]", "side force Fy [N]", "sinkage [mm]")
+    for i, row in enumerate(rows):
+        for j in range(3):
+            ax = axes[i, j]
+            for series in row["series"]:
+                color = colors[series["slip_angle_deg"]]
+                order = np.argsort(series["slip"])
+                slip = np.asarray(series["slip"])[order]
+                ax.plot(slip, np.asarray(series["fitted"][j])[order], color=color, lw=1.2,
+                        label=f"β = {series['slip_angle_deg']:g}°")
+                ax.errorbar(slip, np.asarray(series["measured"][j])[order],
+                            yerr=np.asarray(series["error"][j])[order], fmt="o", ms=2.5,
+                            color=color, elinewidth=0.8, capsize=0)
+            ax.grid(alpha=0.3)
+            ax.set_ylabel(names[j], fontsize=8)
+            ax.tick_params(labelsize=8)
+            ax.set_title(row["label"], fontsize=9)
+            if i == n_rows - 1:
+                ax.set_xlabel("slip ratio s [-]", fontsize=8)
+    axes[0, 1].legend(loc="best", fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
     return fig
 
 

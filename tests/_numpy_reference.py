@@ -70,11 +70,13 @@ def _patch(p, r, b, hc, s, t):
     return y_lo, y_hi, lam, lw, big_k
 
 
-def _bottom(p, r, b, hc, s, beta, gamma, tol):
+def _bottom(p, r, b, hc, s, beta, gamma, tol, components=3):
+    """(Fxb, Fyb, Fzb) [N] by adaptive quadrature; with `components=4` also the torque
+    T = r²∫∫τt dθ dy [N·m]."""
     t = math.tan(gamma)
     patch = _patch(p, r, b, hc, s, t)
     if patch is None:
-        return np.zeros(3)
+        return np.zeros(components)
     y_lo, y_hi, lam, lw, big_k = patch
 
     def slice_integrands(y, comp):
@@ -104,6 +106,8 @@ def _bottom(p, r, b, hc, s, beta, gamma, tol):
                 return r * (taut * math.cos(theta) - sigma * math.sin(theta))
             if comp == 1:
                 return r * taul
+            if comp == 3:
+                return r * r * taut
             return r * (taut * math.sin(theta) + sigma * math.cos(theta))
 
         total = 0.0
@@ -114,7 +118,12 @@ def _bottom(p, r, b, hc, s, beta, gamma, tol):
         return total
 
     return np.array([quad(slice_integrands, y_lo, y_hi, args=(comp,), epsabs=tol, epsrel=tol,
-                          limit=200)[0] for comp in range(3)])
+                          limit=200)[0] for comp in range(components)])
+
+
+def wheel_torque(p, r, b, hc, s, beta, gamma, tol=1e-10):
+    """The driving torque T = r²∫∫τt dθ dy [N·m] by adaptive quadrature."""
+    return float(_bottom(p, r, b, hc, s, beta, gamma, tol, components=4)[3])
 
 
 def wedge_normal_force(p, depth, wall, surf, mu, passive, pile):
@@ -218,11 +227,12 @@ def _gl(n, lo, hi):
     return lo + 0.5 * (hi - lo) * (x + 1), 0.5 * (hi - lo) * w
 
 
-def _bottom_fast(p, r, b, hc, s, beta, gamma, n=32):
+def _bottom_fast(p, r, b, hc, s, beta, gamma, n=32, torque=False):
+    """(Fxb, Fyb, Fzb) [N] with fixed Gauss rules; with `torque`, also T [N·m] (4 values)."""
     t = math.tan(gamma)
     patch = _patch(p, r, b, hc, s, t)
     if patch is None:
-        return np.zeros(3)
+        return np.zeros(4 if torque else 3)
     y_lo, y_hi, lam, lw, big_k = patch
     y, wy = _gl(n, y_lo, y_hi)
     h = np.maximum(hc + y * t, 1e-15)
@@ -236,7 +246,7 @@ def _bottom_fast(p, r, b, hc, s, beta, gamma, n=32):
         extra[1] = -extra[1]
     edges = np.sort(np.column_stack([tr, tm, tf] + [np.clip(np.full_like(tf, e), tr, tf)
                                                     for e in extra]), axis=1)
-    total = np.zeros(3)
+    total = np.zeros(4)
     tf2, tr2, tm2 = tf[:, None], tr[:, None], tm[:, None]
     for k in range(edges.shape[1] - 1):
         th, wt = _gl(n, edges[:, k], edges[:, k + 1])
@@ -252,8 +262,13 @@ def _bottom_fast(p, r, b, hc, s, beta, gamma, n=32):
         taut, taul = tau * dt, tau * dl
         w = r * wy[:, None] * wt
         total += [np.sum(w * (taut * np.cos(th) - sig * np.sin(th))), np.sum(w * taul),
-                  np.sum(w * (taut * np.sin(th) + sig * np.cos(th)))]
-    return total
+                  np.sum(w * (taut * np.sin(th) + sig * np.cos(th))), np.sum(w * r * taut)]
+    return total if torque else total[:3]
+
+
+def wheel_torque_fast(p, r, b, hc, s, beta, gamma, n=32):
+    """The driving torque T = r²∫∫τt dθ dy [N·m] with fixed Gauss rules."""
+    return float(_bottom_fast(p, r, b, hc, s, beta, gamma, n, torque=True)[3])
 
 
 def _wedge_vectorised(p, depth, wall, surf, mu, passive, pile):

@@ -333,6 +333,35 @@ def _difference(a, b, mass=True):
     return None
 
 
+def _choose(args, kind, runs, per_run, default):
+    """(value, label, source) of the rover or soil (`kind`): --rover/--soil, which every
+    log's own line must agree with, else the logs' lines (agreeing, or per run), else
+    `default`."""
+    from terrajax._toml import load_rover, load_soil
+
+    loader = {"rover": load_rover, "soil": load_soil}[kind]
+    value, label, source = _from_flag(args, kind, loader)
+    given = _named_in_logs(runs, kind, loader)
+    if value is not None:
+        for run, (spec, obj) in given:
+            differs = _difference(obj, value, mass=False)
+            if differs is not None:
+                raise UsageError(f"{run.path}: the log's {kind} '{spec}' is not the {kind} "
+                                 f"of {source}: {differs}.")
+    elif given:
+        value, label, source = _agreed(given, kind, per_run)
+    if value is None:
+        value, label, source = loader(default), _title(default), "the default"
+    return value, label, source
+
+
+def choose_soil(args, runs):
+    """(soil, label) for `runs` of any kind (rover and test-bed logs): --soil, else their
+    `soil:` lines, which must agree, else Toyoura sand."""
+    value, label, _ = _choose(args, "soil", runs, False, "toyoura")
+    return value, label
+
+
 def rover_and_soil(args, campaign=None, rover_default="el_dorado_2a", soil=True,
                    per_run=False):
     """The rover and soil a command uses, with a label each: from --rover/--soil, else from
@@ -342,27 +371,11 @@ def rover_and_soil(args, campaign=None, rover_default="el_dorado_2a", soil=True,
     log, logs that disagree otherwise, a log that names no rover beside logs that do, and a
     log whose wheel_radius_m is not its rover's wheel radius are UsageErrors naming the file
     and both values."""
-    from terrajax._toml import load_rover, load_soil
 
-    loaders = {"rover": load_rover, "soil": load_soil}
-    defaults = {"rover": rover_default, "soil": "toyoura"}
     runs = () if campaign is None else campaign.runs
-    chosen = {}
-    for kind in ("rover", "soil") if soil else ("rover",):
-        value, label, source = _from_flag(args, kind, loaders[kind])
-        given = _named_in_logs(runs, kind, loaders[kind])
-        if value is not None:
-            for run, (spec, obj) in given:
-                differs = _difference(obj, value, mass=False)
-                if differs is not None:
-                    raise UsageError(f"{run.path}: the log's {kind} '{spec}' is not the {kind} "
-                                     f"of {source}: {differs}.")
-        elif given:
-            value, label, source = _agreed(given, kind, per_run)
-        if value is None:
-            value, label = loaders[kind](defaults[kind]), _title(defaults[kind])
-            source = "the default"
-        chosen[kind] = (value, label, source)
+    chosen = {"rover": _choose(args, "rover", runs, per_run, rover_default)}
+    if soil:
+        chosen["soil"] = _choose(args, "soil", runs, per_run, "toyoura")
     rover, rover_label, rover_source = chosen["rover"]
     for i, run in enumerate(runs):
         radius = float((rover[i] if isinstance(rover, list) else rover).wheel.radius)

@@ -12,11 +12,12 @@ from terrajax._io import json_text
 from terrajax._progress import ProgressBar
 
 from ._common import (
+    UsageError,
     add_rover_soil_flags,
+    choose_soil,
     fit_params,
     positive_int,
     preload_plots,
-    read_logs,
     rover_and_soil,
     setup_jax,
     write_outputs,
@@ -45,40 +46,77 @@ UNITS = {"k": ("m", 1.0), "delta": ("deg", 180 / math.pi), "ca": ("Pa", 1.0),
 
 
 def cmd_fit(args):
-    campaign = read_logs(args)
+    campaign, testbed = _read_folders(args)
     setup_jax()
 
     import terrajax as tj
 
     params = fit_params(args)
-    rover, rover_label, soil, soil_label = rover_and_soil(args, campaign, per_run=True)
+    rover, rover_label, run_rovers, panels = None, "none (test-bed runs only)", [], None
+    if campaign is not None:
+        rover, rover_label = rover_and_soil(args, campaign, soil=False, per_run=True)
+        run_rovers = rover if isinstance(rover, list) else [rover] * len(campaign.runs)
+        panels = _panels(campaign, run_rovers)
+    runs = (campaign.runs if campaign else ()) + (testbed.runs if testbed else ())
+    soil, soil_label = choose_soil(args, runs)
     preload_plots()  # the checks are done: the figure will be needed
-    run_rovers = rover if isinstance(rover, list) else [rover] * len(campaign.runs)
-    panels = _panels(campaign, run_rovers)
     progress, profile_progress, end_progress = _progress_lines()
     result = tj.fit(campaign, soil, params, rover=rover, starts=args.starts,
-                    robust=args.robust, weights=args.weights, curves=panels.curves,
-                    progress=progress, profile_progress=profile_progress)
+                    robust=args.robust, weights=args.weights,
+                    curves=None if panels is None else panels.curves, progress=progress,
+                    profile_progress=profile_progress, testbed=testbed)
     end_progress()
     failed = fit_failure(result)
     if failed:
         result = dataclasses.replace(result, verdict={p: "failed" for p in result.params},
                                      reason={p: failed for p in result.params})
-    _report(result, campaign, params, rover_label, soil_label)
-    payload = result.to_dict(campaign)
-    distinct = list(dict.fromkeys(map(id, run_rovers)))
-    payload["rover"] = {"source": rover_label, "toml": [
-        run_rovers[panels.group.index(g)].to_toml() for g in range(len(distinct))]
-        if len(distinct) > 1 else run_rovers[0].to_toml()}
+    _report(result, campaign, testbed, params, rover_label, soil_label)
+    payload = result.to_dict(campaign, testbed)
+    if campaign is not None:
+        distinct = list(dict.fromkeys(map(id, run_rovers)))
+        payload["rover"] = {"source": rover_label, "toml": [
+            run_rovers[panels.group.index(g)].to_toml() for g in range(len(distinct))]
+            if len(distinct) > 1 else run_rovers[0].to_toml()}
     payload["soil"] = {"source": soil_label, "toml": soil.to_toml()}
     payload["failed"] = failed
-    write_outputs(Path(args.out), {"fit.json": json_text(payload),
-                                   "fit.png": _figure(result, campaign, params, panels)})
+    outputs = {"fit.json": json_text(payload)}
+    if campaign is not None:
+        outputs["fit.png"] = _figure(result, campaign, params, panels)
+    if testbed is not None:
+        outputs["testbed.png"] = _testbed_figure(result, testbed, params)
+    write_outputs(Path(args.out), outputs)
     if failed:
         sys.stderr.write(f"terrajax fit: FAILED: {failed}; fit.json is marked failed (exit "
                          f"{EXIT_FIT_FAILED}).\n")
         return EXIT_FIT_FAILED
     return 0
+
+
+def _read_folders(args):
+    """(rover campaign or None, test-bed campaign or None) from the folders named: each
+    folder holds one kind of log, told by its logs' `# rig: single-wheel` line; at most one
+    folder of each kind."""
+    from terrajax._logs import LogError, read_campaign
+    from terrajax._testbed import is_testbed, read_testbed
+
+    found = {}
+    for folder in args.folders:
+        path = Path(folder)
+        first = sorted(path.glob("*.csv"))[:1] if path.is_dir() else []
+        try:
+            kind = "testbed" if first and is_testbed(first[0]) else "rover"
+            if kind in found:
+                what = "test-bed" if kind == "testbed" else "rover"
+                raise UsageError(f"{folder}: a second folder of {what} logs (after "
+                                 f"{found[kind][0]}); give one folder of each kind.")
+            reader = read_testbed if kind == "testbed" else read_campaign
+            found[kind] = (folder, reader(folder, skip_bad=args.skip_bad))
+        except LogError as exc:
+            raise UsageError(str(exc)) from None
+        for _path, reason in found[kind][1].skipped:
+            print(f"skipped {reason}", file=sys.stderr)
+    return (found["rover"][1] if "rover" in found else None,
+            found["testbed"][1] if "testbed" in found else None)
 
 
 class _Panels:
@@ -131,17 +169,29 @@ def _progress_lines():
     return progress, profile_progress, end
 
 
-def _report(result, campaign, params, rover_label, soil_label):
+def _report(result, campaign, testbed, params, rover_label, soil_label):
     """The fit's summary, weights, misfit warning and parameter table on stdout."""
     import numpy as np
 
     from terrajax import MISFIT_P_VALUE
 
     print(f"rover: {rover_label}; soil (the start, and every field not fitted): {soil_label}")
-    print(f"{len(campaign.runs)} runs, {len(params)} parameters, {result.code} after "
+    counts = ([f"{len(campaign.runs)} rover runs"] if campaign else []) + \
+        ([f"{len(testbed.runs)} test-bed runs"] if testbed else [])
+    print(f"{' + '.join(counts)}, {len(params)} parameters, {result.code} after "
           f"{result.iterations} iterations, chi2/dof = {result.chi2_per_dof:.2f} "
           f"({result.dof} dof, p = {result.p_value:.2g})")
-    if result.soil_variation is not None:
+    if len(result.chi2_parts) > 1:
+        print("per data set: " + "; ".join(
+            f"{kind} chi2/residuals = {c / n:.2f} ({n} residuals)"
+            for kind, (c, n) in result.chi2_parts.items()))
+    if result.testbed_soil_variation is not None:
+        print(f"test bed: per condition weights from a run-to-run soil variation of "
+              f"{100 * result.testbed_soil_variation:.1f} % in k and kphi and the sensors' "
+              "run-to-run offsets (estimated from the replicates)")
+    if campaign is None:
+        pass  # no rover runs: no rover weights to describe
+    elif result.soil_variation is not None:
         print(f"weights: per condition, from a run-to-run soil variation of "
               f"{100 * result.soil_variation:.1f} % in k and kphi (estimated from the "
               f"replicates); each run's sigma: slip {np.min(result.sigma_slip):.4f}–"
@@ -175,6 +225,14 @@ def _report(result, campaign, params, rover_label, soil_label):
     for p in params:
         if result.verdict[p] != "determined":
             print(f"  {p}: {result.reason[p]}")
+    for a, b, r in result.inseparable:
+        if math.isfinite(r):
+            print(f"  {a} and {b}: correlation {r:+.2f}, the data separate them poorly (fix "
+                  "one, or add runs that move them apart: another wheel width, load or slip "
+                  "angle).")
+        else:
+            print(f"  the data cannot separate {a} and {b} (a flat direction of the loss): fix "
+                  "one, or add runs that move them apart.")
     if result.profile_found_lower_loss:
         print("  warning: a profile point reached a lower loss than the fit; the fit may have "
               "stopped short of the minimum (try more --starts).")
@@ -208,10 +266,44 @@ def _figure(result, campaign, params, panels):
                                          "; error bars ±1.96 σ of each run's weight")
 
 
+def _testbed_figure(result, testbed, params):
+    """The test-bed runs against the fitted model (`plots.testbed_forces`), a row per
+    (load, tilt), error bars ±1.96 σ of each run's weight."""
+    import numpy as np
+
+    from terrajax import plots
+
+    load = np.round(testbed.array("load"), -1)
+    tilt = np.degrees(testbed.array("contact_angle")).round(1)
+    beta = np.degrees(testbed.array("slip_angle")).round(1)
+    measured = np.stack([testbed.array("drawbar_pull"), testbed.array("side_force"),
+                         1000 * testbed.array("sinkage")])
+    fitted = np.stack([result.predicted_drawbar_pull, result.predicted_side_force,
+                       1000 * result.predicted_sinkage])
+    error = 1.96 * np.stack([result.sigma_drawbar_pull, result.sigma_side_force,
+                             1000 * result.sigma_sinkage])
+    slip = testbed.array("slip")
+    rows = []
+    for w, g in sorted(set(zip(load, tilt, strict=True))):
+        here = (load == w) & (tilt == g)
+        series = [dict(slip_angle_deg=b, slip=slip[here & (beta == b)],
+                       measured=measured[:, here & (beta == b)],
+                       error=error[:, here & (beta == b)], fitted=fitted[:, here & (beta == b)])
+                  for b in sorted(set(beta[here]))]
+        rows.append(dict(label=f"load ≈ {w:g} N, tilt {g:g}°", series=series))
+    est = ", ".join(f"{p} = {result.estimate[p] * UNITS.get(p, ('', 1.0))[1]:.4g} "
+                    f"{UNITS.get(p, ('', 1.0))[0]}".rstrip() for p in params)
+    return plots.testbed_forces(rows, title=f"Test-bed runs and the fitted model ({est}); "
+                                            "error bars ±1.96 σ of each run's weight")
+
+
 def add_parser(sub):
     """Add this command's parser to the subparsers `sub`."""
-    p = sub.add_parser("fit", help="fit soil parameters to sandbox logs (slip and slip angle)")
-    p.add_argument("folder", help="folder of sandbox logs (*.csv), e.g. data/sandbox")
+    p = sub.add_parser("fit", help="fit soil parameters to sandbox logs (slip and slip angle) "
+                                   "and/or single-wheel test-bed logs (forces, sinkage)")
+    p.add_argument("folders", nargs="+", metavar="folder",
+                   help="folder of sandbox logs (*.csv), e.g. data/sandbox, or of single-wheel "
+                        "test-bed logs, e.g. data/testbed; one of each for a joint fit")
     p.add_argument("--params", default="k,delta,ca", help="Soil fields to fit (comma list)")
     p.add_argument("--starts", type=positive_int, default=2, help="starting points, batched")
     p.add_argument("--robust", action="store_true", help="Cauchy loss instead of squares")

@@ -1,0 +1,279 @@
+"""Single-wheel test-bed logs: the reader, the model of a run (against the NumPy reference),
+its implicit gradients, the weights' variance model, and the fits (alone and joint)."""
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+
+import terrajax as tj
+from terrajax._fit import _bed_residuals, _bed_variation, _Problem
+from terrajax._testbed import replicate_groups
+
+from . import _numpy_reference as ref
+
+ROOT = Path(__file__).parents[1]
+TESTBED = ROOT / "data" / "testbed"
+SANDBOX = ROOT / "data" / "sandbox"
+TRUE = {"k": 0.025, "delta": math.radians(15.0), "ca": 250.0, "phi": math.radians(38.0),
+        "kphi": 122.73}  # data/README.md
+TRUE_SOIL = tj.Soil.toyoura(k=0.025, delta=math.radians(15.0), ca=250.0)
+sys.path.insert(0, str(ROOT))  # experiments/make_testbed.py's root finder
+
+
+def _log(**changes):
+    """A small valid test-bed log's text, with `changes`: metadata key → value (None drops
+    the line), "header" → the header row, "rows" → the data rows."""
+    meta = {"rig": "single-wheel", "wheel_radius_m": "0.1", "wheel_width_m": "0.1",
+            "slip_angle_deg": "10", "contact_angle_deg": "0", "slope_deg": "0"}
+    for key, value in changes.items():
+        if key not in ("header", "rows"):
+            meta[key] = value
+    t = np.arange(0.0, 10.0, 0.1)
+    rows = changes.get("rows") or [
+        f"{ti:.2f},{20 * 0.7:.4f},0.2,40.0,5.0,-8.0,20.0,1.0" for ti in t]
+    header = changes.get("header",
+                         "time_s,carriage_speed_mm_s,omega_rad_s,fz_N,fx_N,fy_N,sinkage_mm,"
+                         "torque_Nm")
+    lines = [f"# {k}: {v}" for k, v in meta.items() if v is not None] + [header] + rows
+    return "\n".join(lines) + "\n"
+
+
+def test_the_shipped_campaign_reads_with_its_design():
+    """data/testbed: 288 runs, 96 conditions of three replicates (by their `condition` labels
+    and, without them, by the tolerance rule, alike); each run's measured slip and load
+    within the sensors' noise of the condition it names, and every mean with an SE."""
+    campaign = tj.read_testbed(TESTBED)
+    assert len(campaign.runs) == 288
+    groups = replicate_groups(campaign.runs)
+    assert np.all(np.bincount(groups) == 3)
+    unlabelled = [dict(r.__dict__, condition="") for r in campaign.runs]
+    again = replicate_groups([type(campaign.runs[0])(**r) for r in unlabelled])
+    assert len(set(zip(groups, again, strict=True))) == 96  # the same partition
+    for run in campaign.runs:
+        slip, load = run.condition.split("_")[0], run.condition.split("_")[2]
+        assert abs(run.slip - float(slip[1:])) < 0.003, run.path
+        assert abs(run.load - float(load[1:])) < 1.5, run.path
+        assert math.isfinite(run.torque) and run.torque_se > 0
+        assert 0 < run.drawbar_pull_se < 0.5 and 0 < run.sinkage_se < 2e-4
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"rig": None}, "is not a test-bed log"),
+    ({"wheel_width_m": None}, "missing the metadata line '# wheel_width_m"),
+    ({"slip_angle_deg": "ten"}, "'slip_angle_deg' = 'ten' is not a number"),
+    ({"contact_angle_deg": "80"}, "outside the plausible range"),
+    ({"header": "time_s,carriage_speed_mm_s,omega_rad_s,fz_N,fx_lbf,fy_N,sinkage_mm,torque_Nm"},
+     "unknown unit 'lbf'"),
+    ({"header": "time_s,carriage_speed_mm_s,omega_rad_s,fz_N,fy_N,sinkage_mm,torque_Nm,x_m"},
+     "missing a 'fx_<unit>' column"),
+    ({"rows": ["0.0,14,0.2,40,5,-8,20,1"] * 5}, "only 5 samples"),
+    ({"rows": [f"{t:.1f},14,0.2,-40,5,-8,20,1" for t in np.arange(0, 10, 0.1)]},
+     "vertical load Fz is -40"),
+    ({"rows": [f"{t:.1f},14,0.2,40,5,-8,200,1" for t in np.arange(0, 10, 0.1)]},
+     "sinkage 200 mm is outside"),
+    ({"rows": [f"{t:.1f},40,0.2,40,5,-8,20,1" for t in np.arange(0, 10, 0.1)]},
+     "slip ratio -1 is outside"),
+])
+def test_malformed_logs_are_refused_with_the_file_and_the_reason(tmp_path, changes, message):
+    path = tmp_path / "bad.csv"
+    path.write_text(_log(**changes))
+    with pytest.raises(tj.LogError, match="bad.csv") as info:
+        tj.read_testbed_log(path)
+    assert message in str(info.value)
+
+
+def test_a_good_small_log_reads_its_steady_means(tmp_path):
+    path = tmp_path / "good.csv"
+    path.write_text(_log())
+    run = tj.read_testbed_log(path)
+    assert run.slip == pytest.approx(0.3, abs=1e-12)
+    assert (run.load, run.drawbar_pull, run.side_force) == pytest.approx((40.0, 5.0, -8.0))
+    assert run.sinkage == pytest.approx(0.02) and run.torque == pytest.approx(1.0)
+    assert run.slip_angle == pytest.approx(math.radians(10.0))
+
+
+def test_the_command_line_refuses_a_bad_testbed_folder_in_one_line(tmp_path, capsys,
+                                                                    monkeypatch):
+    """A malformed log among good ones: exit 2, one line naming the file, nothing written;
+    two test-bed folders: exit 2 too."""
+    from terrajax.cli import main
+
+    monkeypatch.setenv("TERRAJAX_CACHE_DIR", "")
+    folder = tmp_path / "bed"
+    folder.mkdir()
+    (folder / "a.csv").write_text(_log())
+    (folder / "b.csv").write_text(_log(fz="x").replace("40.0,5.0", "40.0,five"))
+    out = tmp_path / "out"
+    assert main(["fit", str(folder), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "b.csv" in err[0] and "is not a number" in err[0]
+    assert not out.exists()
+    assert main(["fit", str(TESTBED), str(TESTBED), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "a second folder of test-bed logs" in err and not out.exists()
+
+
+def _secant_sinkage(p, load, slip, beta, gamma):
+    from experiments.make_testbed import _secant  # the generator's root finder
+
+    return _secant(lambda h: ref.wheel_forces_fast(p, 0.1, 0.1, h, slip, beta, gamma, 0.0)[2]
+                   - load, 1e-4, 0.09)
+
+
+
+@pytest.mark.parametrize("load, slip, beta_deg, gamma_deg", [
+    (40.0, 0.1, 0.0, 0.0), (80.0, 0.45, 20.0, 10.0), (40.0, 0.6, 30.0, 0.0),
+    (80.0, 0.0, 10.0, 10.0), (40.0, 0.2, -15.0, 5.0)])
+def test_a_testbed_run_matches_the_numpy_reference(load, slip, beta_deg, gamma_deg):
+    """The model of a run (the sinkage where Fz equals the load, then Fx, Fy and T there)
+    against MODEL.md as written (the NumPy reference, unregularised shear direction, its own
+    root finder). Not at s = 0 with β = 0, where the library's regularised shear direction
+    (ε = 1e-4) differs from the unregularised one by 10 % of the bottom Fx, 4 % of T
+    (MODEL.md's regularisation note)."""
+    p = ref.soil_dict(TRUE_SOIL)
+    wheel = tj.Wheel(radius=0.1, width=0.1)
+    beta, gamma = math.radians(beta_deg), math.radians(gamma_deg)
+    h_ref = _secant_sinkage(p, load, slip, beta, gamma)
+    f_ref = ref.wheel_forces_fast(p, 0.1, 0.1, h_ref, slip, beta, gamma, 0.0)
+    t_ref = ref.wheel_torque(p, 0.1, 0.1, h_ref, slip, beta, gamma)
+    h = float(tj.sinkage_for_load(TRUE_SOIL, wheel, load, slip, beta, gamma))
+    contact = tj.contact_forces(TRUE_SOIL, wheel, h, slip, beta, gamma)
+    assert h == pytest.approx(h_ref, rel=5e-4)
+    assert np.asarray(contact.total[:2]) == pytest.approx(f_ref[:2], rel=2e-3, abs=2e-3)
+    assert float(contact.torque) == pytest.approx(t_ref, rel=1e-3)
+
+
+def _small_bed():
+    """Model inputs, measurements and σ of four runs, in `_bed_residuals`' layout (4
+    channels)."""
+    load = np.array([40.0, 80.0, 40.0, 80.0])
+    slip = np.array([0.1, 0.3, 0.6, 0.2])
+    beta = np.radians([0.0, 10.0, 30.0, -20.0])
+    gamma = np.radians([0.0, 10.0, 0.0, 5.0])
+    inputs = (load, slip, beta, gamma, np.zeros(4), np.full(4, 0.1), np.full(4, 0.1))
+    measured = (np.array([3.0, 10.0, 5.0, 8.0]), np.array([0.0, -20.0, -15.0, 30.0]),
+                np.full(4, 0.02), np.full(4, 1.0))
+    sigma = (np.full(4, 0.3), np.full(4, 0.3), np.full(4, 3e-4), np.full(4, 0.02))
+    return tuple(jnp.asarray(a) for a in inputs + measured + sigma)
+
+
+def test_the_testbed_residuals_have_the_implicit_gradients():
+    """`_bed_residuals`' Jacobian (parameters, soil multipliers, and the measured slip and
+    load) is the forward-mode derivative of its residuals, and that derivative (through the
+    sinkage's `custom_root`) matches float64 central differences (`check_grads`)."""
+    params, kinds = ("k", "delta", "ca", "phi", "kphi"), ("positive", "delta", "nonnegative",
+                                                        "angle", "positive")
+    soil = TRUE_SOIL
+    bed = _small_bed()
+    from terrajax._fit import _to_unconstrained
+
+    u = jnp.asarray([_to_unconstrained(k, float(getattr(soil, p)), soil)
+                     for p, k in zip(params, kinds, strict=True)] + [0.0, 0.0])
+    q = tj.Quadrature()
+
+    def residuals(v):
+        return _bed_residuals(v, soil, bed, params, kinds, q)[0]
+
+    r, jac, inputs = jax.jit(lambda v: _bed_residuals(v, soil, bed, params, kinds, q))(u)
+    assert r.shape == (16,) and jac.shape == (16, 7) and inputs.shape == (16, 2)
+    assert np.allclose(jac, jax.jacfwd(residuals)(u), rtol=1e-9, atol=1e-9)
+    check_grads(residuals, (u,), order=1, modes=["fwd"], eps=1e-6, atol=1e-4, rtol=1e-4)
+
+    def with_inputs(z):  # z = (the runs' slips (4,), their loads (4,))
+        return _bed_residuals(u, soil, (z[4:], z[:4]) + bed[2:], params, kinds, q)[0]
+
+    z = jnp.concatenate([jnp.asarray(bed[1]), jnp.asarray(bed[0])])
+    by_inputs = jax.jacfwd(with_inputs)(z)  # (16, 8): slips, then loads
+    for run in range(4):
+        assert np.allclose(inputs[run::4, 0], by_inputs[run::4, run], rtol=1e-8, atol=1e-10)
+        assert np.allclose(inputs[run::4, 1], by_inputs[run::4, 4 + run], rtol=1e-8,
+                           atol=1e-10)
+
+
+def _replicates(seed, n_cond=200, reps=4):
+    """Replicate measurements with σ² = known + o_j² + v²·spread (4 channels, the soil's
+    share v²·spread between 0.1 and 3 times the sensor's o_j²), in `_bed_variation`'s layout."""
+    rng = np.random.default_rng(seed)
+    v2, offsets2 = 0.03**2, np.array([0.2, 0.1, 1e-8, 4e-4])
+    index = np.repeat(np.arange(n_cond), reps)
+    m = len(index)
+    spread = np.concatenate([np.repeat(rng.uniform(0.1, 3.0, n_cond) * o / v2, reps)
+                             for o in offsets2])
+    known = np.concatenate([np.full(m, 0.1 * o) for o in offsets2])
+    var = known + np.repeat(offsets2, m) + v2 * spread
+    y = np.concatenate([np.repeat(rng.normal(0, 10, n_cond), reps) for _ in offsets2])
+    y = y + rng.normal(0, 1, len(y)) * np.sqrt(var)
+    problem = _Problem(soil=None, rover=None, params=("k",), kinds=("positive",),
+                       scales=np.ones(1), data=(None,) * 9, sigma=np.ones(len(y)),
+                       measured=y, n_conditions=0, n_runs=0, sigma_replicate=(0.0, 0.0),
+                       robust=False, quadrature=None, bed=(None,) * 15, n_bed=m,
+                       bed_index=index, bed_se2=known)
+    return problem, spread, known, v2, offsets2
+
+
+def test_the_testbed_variance_model_recovers_soil_variation_and_sensor_offsets():
+    """Over 20 synthetic replicate sets (200 conditions × 4 runs each), `_bed_variation`'s
+    v² and each channel's sensor offset o² are unbiased (the mean ratio to the truth within
+    three of its standard errors of 1; one set's ratio scatters by 13–16 %), each within
+    50 % in every set. Pure arithmetic: no model."""
+    found = []
+    for seed in range(20):
+        problem, spread, known, v2, offsets2 = _replicates(seed)
+        estimate, offsets = _bed_variation(problem, spread, known)
+        found.append(np.concatenate([[estimate], offsets]) / np.concatenate([[v2], offsets2]))
+    found = np.array(found)
+    # unbiased: each mean ratio within 3 of its standard errors of 1 (about 0.1)
+    error = found.std(axis=0, ddof=1) / np.sqrt(len(found))
+    assert np.all(np.abs(found.mean(axis=0) - 1) < 3 * error), (found.mean(axis=0), error)
+    assert np.all(np.abs(found - 1) < 0.5), found
+    problem, spread, known, *_ = _replicates(0)
+    single = problem._replace(bed_index=np.arange(problem.n_bed))
+    assert _bed_variation(single, spread, known) is None  # no replicates, no estimate
+
+
+def test_the_testbed_fit_recovers_the_shipped_truth():
+    """data/testbed alone (truth from the NumPy reference): k, δ, c_a, φ, kφ from a start
+    away from the truth (φ = 35°, kφ = 100), each 95 % interval (profile) covering the
+    generator's truth, χ² consistent, and every verdict 'determined'."""
+    start = tj.Soil.toyoura(phi=math.radians(35.0), kphi=100.0)
+    result = tj.fit(None, start, tuple(TRUE), testbed=tj.read_testbed(TESTBED), starts=2)
+    assert result.code == "converged" and not result.misfit
+    assert 0.85 < result.chi2_per_dof < 1.2
+    for p, value in TRUE.items():
+        lo, hi = result.interval95[p]
+        assert lo <= value <= hi, (p, result.estimate[p], result.interval95[p])
+        assert result.verdict[p] == "determined", (p, result.reason[p])
+    assert result.predicted_torque is not None and result.testbed_soil_variation > 0
+    assert set(result.chi2_parts) == {"testbed"}
+
+
+def test_the_joint_fit_determines_ca_which_the_rover_logs_alone_do_not(tmp_path, capsys,
+                                                                       monkeypatch):
+    """`terrajax fit data/sandbox data/testbed --params k,delta,ca` (the command line, in
+    this process): c_a's standard error below a third of its value (the rover logs alone:
+    the README's interval [0, 395] Pa), every interval covering the truth, the rover runs'
+    residuals as consistent as in the rover fit, and the three outputs written."""
+    from terrajax.cli import main
+
+    monkeypatch.setenv("TERRAJAX_CACHE_DIR", "")
+    out = tmp_path / "joint"
+    assert main(["fit", str(SANDBOX), str(TESTBED), "--params", "k,delta,ca", "--out",
+                 str(out)]) == 0
+    report = capsys.readouterr().out
+    assert "60 rover runs + 288 test-bed runs" in report
+    payload = json.loads((out / "fit.json").read_text())
+    assert {p.name for p in out.iterdir()} == {"fit.json", "fit.png", "testbed.png"}
+    assert payload["stderr"]["ca"] < payload["estimate"]["ca"] / 3
+    for p in ("k", "delta", "ca"):
+        lo, hi = payload["interval95"][p]
+        assert lo <= TRUE[p] <= hi, (p, payload["estimate"][p])
+    rover = payload["chi2_parts"]["rover"]
+    assert 0.5 < rover["chi2"] / rover["residuals"] < 1.5
+    assert len(payload["runs"]) == 60 and len(payload["testbed_runs"]) == 288
