@@ -20,7 +20,7 @@ wheel tilts (0° and 10°), three repeats each (288 runs), on a level bin.
   forces come from a six-axis sensor with 1 N of white noise and a 0.3 N drift (a random
   walk); the sinkage from a laser with 1 mm of noise; the wheel torque (T = r²∫∫τt, MODEL.md's
   extension of Eq. 10–13) from a torque sensor with 0.05 N·m of noise and 0.01 N·m of drift;
-  50 Hz sampling.
+  logged at 10 Hz.
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ SLIP_ANGLES_DEG = (0.0, 10.0, 20.0, 30.0)
 LOADS_N = (40.0, 80.0)
 TILTS_DEG = (0.0, 10.0)
 REPEATS = 3
-RATE_HZ = 50.0
+RATE_HZ = 10.0  # decimated, as a lab would ship its logs (the data stay small)
 DURATION_S = 32.0
 OMEGA = 0.2  # [rad/s]
 FORCE_NOISE_N, FORCE_DRIFT_N, SINKAGE_NOISE_M = 1.0, 0.3, 0.001

@@ -31,10 +31,10 @@ PLAUSIBLE_METADATA = {"mass_kg": (0.0, 1000.0), "slope_deg": (-60.0, 60.0),
 SLIP_RANGE = (-0.5, 0.95)
 SLIP_ANGLE_MAX = math.radians(60.0)
 
-_LENGTH = {"m": 1.0, "cm": 0.01, "mm": 0.001}
-_TIME = {"s": 1.0, "ms": 0.001}
-_ANGLE = {"deg": math.pi / 180, "rad": 1.0}
-_ANGULAR_SPEED = {"rad_s": 1.0, "deg_s": math.pi / 180, "rpm": 2 * math.pi / 60}
+LENGTH_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+TIME_UNITS = {"s": 1.0, "ms": 0.001}
+ANGLE_UNITS = {"deg": math.pi / 180, "rad": 1.0}
+ANGULAR_SPEED_UNITS = {"rad_s": 1.0, "deg_s": math.pi / 180, "rpm": 2 * math.pi / 60}
 
 
 class LogError(InputError):
@@ -85,7 +85,7 @@ def _unit_of(name, prefix, table, path, line):
     return table[unit]
 
 
-def _parse(path):
+def parse_log(path):
     path = Path(path)
     if not path.is_file():  # a FIFO or device would block or never end
         raise LogError(path, None, "is not a regular file.")
@@ -158,7 +158,7 @@ def _is_float(text):
         return False
 
 
-def _column(header, prefix, table, path, line, required=True):
+def find_column(header, prefix, table, path, line, required=True):
     matches = [i for i, name in enumerate(header) if name.startswith(prefix)]
     if not matches:
         if required:
@@ -181,20 +181,20 @@ def read_log(path) -> RunSlip:
     standard errors; rω is the least-squares slope of r times the integrated encoder angle;
     s = 1 − vx/(rω), β = atan(vy/vx), with standard errors by the delta method.
     """
-    path, metadata, header, header_line, rows = _parse(path)
+    path, metadata, header, header_line, rows = parse_log(path)
     meta_values = _metadata_values(path, metadata)
     t, x, y, omega = _series(path, header, header_line, rows)
     mean_speed = np.mean(omega, axis=1)
-    window, (t0, t1) = _steady_part(path, t, mean_speed)
+    window, (t0, t1) = steady_part(path, t, mean_speed)
     tw = t[window]
-    vx, vx_se = _slope(tw, x[window])
-    vy, vy_se = _slope(tw, y[window])
+    vx, vx_se = least_squares_slope(tw, x[window])
+    vy, vy_se = least_squares_slope(tw, y[window])
     r = meta_values["wheel_radius_m"]
     # rω from the slope of the integrated encoder angle: quantised counts telescope, so this is
     # far more precise than the scatter of the per-sample speeds suggests.
     travelled = r * np.concatenate([[0.0], np.cumsum(0.5 * (mean_speed[1:] + mean_speed[:-1])
                                                      * np.diff(t))])
-    wheel_speed, wheel_speed_se = _slope(tw, travelled[window])
+    wheel_speed, wheel_speed_se = least_squares_slope(tw, travelled[window])
     if vx <= 0:
         raise LogError(path, None, "the rover does not move forward in the steady part "
                                    f"(vx = {vx:.3g} m/s).")
@@ -245,11 +245,11 @@ def _metadata_values(path, metadata):
 def _series(path, header, header_line, rows):
     """(t [s], x [m], y [m], the four wheels' ω [rad/s] (n, 4)) in SI units, with enough
     samples, increasing time and no absurd values."""
-    t_i, t_scale = _column(header, "time_", _TIME, path, header_line)
-    x_i, x_scale = _column(header, "x_", _LENGTH, path, header_line)
-    y_i, y_scale = _column(header, "y_", _LENGTH, path, header_line)
-    _column(header, "heading_", _ANGLE, path, header_line, required=False)
-    wheel_cols = [_column(header, f"omega_{wheel}_", _ANGULAR_SPEED, path, header_line)
+    t_i, t_scale = find_column(header, "time_", TIME_UNITS, path, header_line)
+    x_i, x_scale = find_column(header, "x_", LENGTH_UNITS, path, header_line)
+    y_i, y_scale = find_column(header, "y_", LENGTH_UNITS, path, header_line)
+    find_column(header, "heading_", ANGLE_UNITS, path, header_line, required=False)
+    wheel_cols = [find_column(header, f"omega_{wheel}_", ANGULAR_SPEED_UNITS, path, header_line)
                   for wheel in WHEELS]
     data = np.array([v for _, v in rows])
     lines = np.array([n for n, _ in rows])
@@ -270,7 +270,7 @@ def _series(path, header, header_line, rows):
     return t, x, y, omega
 
 
-def _steady_part(path, t, mean_speed):
+def steady_part(path, t, mean_speed):
     """The steady part's mask and (t0, t1) [s] (the rule in `read_log`'s docstring)."""
     median = float(np.median(mean_speed))
     if not median > 0:
@@ -299,7 +299,7 @@ def _check_wheels(path, omega):
                                    "encoder?")
 
 
-def _slope(t, v):
+def least_squares_slope(t, v):
     """Least-squares slope of v(t) and its standard error (white residuals)."""
     tc = t - t.mean()
     sxx = float(np.sum(tc**2))
@@ -356,20 +356,27 @@ class Campaign:
 def read_campaign(folder, *, skip_bad=False) -> Campaign:
     """Read every `*.csv` log in `folder` (sorted by name). With `skip_bad`, malformed logs are
     left out and listed in `Campaign.skipped`; otherwise the first one raises `LogError`."""
+    runs, skipped = read_folder(folder, read_log, "sandbox", skip_bad)
+    return Campaign(runs=runs, skipped=skipped)
+
+
+def read_folder(folder, reader, kind, skip_bad):
+    """(runs, skipped (path, reason)) of every `*.csv` in `folder` (sorted by name), each
+    read by `reader`; `kind` names the logs in the errors ("sandbox", "test-bed")."""
     folder = Path(folder)
     if not folder.is_dir():
-        raise LogError(folder, None, "is not a folder of sandbox logs.")
+        raise LogError(folder, None, f"is not a folder of {kind} logs.")
     files = sorted(folder.glob("*.csv"))
     if not files:
-        raise LogError(folder, None, "holds no *.csv sandbox logs.")
+        raise LogError(folder, None, f"holds no *.csv {kind} logs.")
     runs, skipped = [], []
     for f in files:
         try:
-            runs.append(read_log(f))
+            runs.append(reader(f))
         except LogError as exc:
             if not skip_bad:
                 raise
             skipped.append((str(f), str(exc)))
     if not runs:
-        raise LogError(folder, None, "holds no readable sandbox log.")
-    return Campaign(runs=tuple(runs), skipped=tuple(skipped))
+        raise LogError(folder, None, f"holds no readable {kind} log.")
+    return tuple(runs), tuple(skipped)

@@ -23,16 +23,16 @@ from pathlib import Path
 import numpy as np
 
 from ._logs import (
-    _ANGLE,  # noqa: F401 (documented units, shared)
-    _ANGULAR_SPEED,
-    _LENGTH,
-    _TIME,
+    ANGULAR_SPEED_UNITS,
+    LENGTH_UNITS,
     MIN_SAMPLES,
+    TIME_UNITS,
     LogError,
-    _column,
-    _parse,
-    _slope,
-    _steady_part,
+    find_column,
+    least_squares_slope,
+    parse_log,
+    read_folder,
+    steady_part,
 )
 
 __all__ = ["TestbedRun", "TestbedCampaign", "read_testbed_log", "read_testbed", "is_testbed"]
@@ -93,9 +93,23 @@ class TestbedRun:
 
 
 def is_testbed(path) -> bool:
-    """Whether the log at `path` declares itself a test-bed log (`# rig: single-wheel`)."""
-    _, metadata, *_ = _parse(path)
-    return metadata.get("rig", "").strip().lower() == RIG
+    """Whether the log at `path` declares itself a test-bed log (`# rig: single-wheel` among
+    its leading `#` lines). Never raises: an unreadable or malformed file is not one (its
+    reader reports it)."""
+    if not Path(path).is_file():  # a FIFO or device would block (its reader reports it)
+        return False
+    try:
+        with open(path, encoding="utf-8-sig", errors="replace") as f:
+            for _, line in zip(range(200), f, strict=False):
+                text = line.strip()
+                if text and not text.startswith("#"):
+                    return False
+                key, _, value = text[1:].partition(":")
+                if key.strip().lower() == "rig":
+                    return value.strip().lower() == RIG
+    except OSError:
+        return False
+    return False
 
 
 def _batch_mean(v):
@@ -114,16 +128,16 @@ def read_testbed_log(path) -> TestbedRun:
     s = 1 − v̄/(r·ω̄), ω̄ the least-squares slope of the integrated encoder angle (the rover
     logs' rule for rω), its standard error by the delta method.
     """
-    path, metadata, header, header_line, rows = _parse(path)
+    path, metadata, header, header_line, rows = parse_log(path)
     if metadata.get("rig", "").strip().lower() != RIG:
         raise LogError(path, None, f"is not a test-bed log (no '# rig: {RIG}' line).")
     meta = _metadata_values(path, metadata)
-    columns = {"time": ("time_", _TIME), "speed": ("carriage_speed_", _SPEED),
-               "omega": ("omega_", _ANGULAR_SPEED), "fz": ("fz_", _FORCE),
-               "fx": ("fx_", _FORCE), "fy": ("fy_", _FORCE), "sinkage": ("sinkage_", _LENGTH)}
-    found = {k: _column(header, prefix, table, path, header_line)
+    columns = {"time": ("time_", TIME_UNITS), "speed": ("carriage_speed_", _SPEED),
+               "omega": ("omega_", ANGULAR_SPEED_UNITS), "fz": ("fz_", _FORCE),
+               "fx": ("fx_", _FORCE), "fy": ("fy_", _FORCE), "sinkage": ("sinkage_", LENGTH_UNITS)}
+    found = {k: find_column(header, prefix, table, path, header_line)
              for k, (prefix, table) in columns.items()}
-    found["torque"] = _column(header, "torque_", _TORQUE, path, header_line, required=False)
+    found["torque"] = find_column(header, "torque_", _TORQUE, path, header_line, required=False)
     data = np.array([v for _, v in rows])
     lines = np.array([n for n, _ in rows])
     if len(data) < MIN_SAMPLES:
@@ -139,7 +153,7 @@ def read_testbed_log(path) -> TestbedRun:
         k = int(np.argmax(steps <= 0)) + 1
         raise LogError(path, int(lines[k]), f"time does not increase ({t[k - 1]:g} s, then "
                                             f"{t[k]:g} s).")
-    window, (t0, t1) = _steady_part(path, t, series["omega"])
+    window, (t0, t1) = steady_part(path, t, series["omega"])
     means = {k: _batch_mean(v[window]) for k, v in series.items() if k not in ("time", "omega")}
     r = meta["wheel_radius_m"]
     # ω from the slope of the integrated encoder angle, as the rover logs' rω: quantised
@@ -147,7 +161,7 @@ def read_testbed_log(path) -> TestbedRun:
     # (0.03 % of ω with 2048 counts per revolution at 0.2 rad/s: 0.0003 in slip).
     omega = series["omega"]
     angle = np.concatenate([[0.0], np.cumsum(0.5 * (omega[1:] + omega[:-1]) * np.diff(t))])
-    (v, v_se), (w, w_se) = means["speed"], _slope(t[window], angle[window])
+    (v, v_se), (w, w_se) = means["speed"], least_squares_slope(t[window], angle[window])
     slip = 1.0 - v / (r * w)
     slip_se = math.hypot(v_se / (r * w), v * w_se / (r * w * w))
     if not SLIP_RANGE[0] <= slip <= SLIP_RANGE[1]:
@@ -249,20 +263,5 @@ def read_testbed(folder, *, skip_bad=False) -> TestbedCampaign:
     """Read every `*.csv` test-bed log in `folder` (sorted by name). With `skip_bad`,
     malformed logs are left out and listed in `skipped`; otherwise the first raises
     `LogError`."""
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise LogError(folder, None, "is not a folder of test-bed logs.")
-    files = sorted(folder.glob("*.csv"))
-    if not files:
-        raise LogError(folder, None, "holds no *.csv test-bed logs.")
-    runs, skipped = [], []
-    for f in files:
-        try:
-            runs.append(read_testbed_log(f))
-        except LogError as exc:
-            if not skip_bad:
-                raise
-            skipped.append((str(f), str(exc)))
-    if not runs:
-        raise LogError(folder, None, "holds no readable test-bed log.")
-    return TestbedCampaign(runs=tuple(runs), skipped=tuple(skipped))
+    runs, skipped = read_folder(folder, read_testbed_log, "test-bed", skip_bad)
+    return TestbedCampaign(runs=runs, skipped=skipped)

@@ -55,24 +55,26 @@ def fig11_forces(slips, slip_angles_deg, drawbar_pull, side_force, title=""):
     return fig
 
 
-def testbed_forces(rows, title=""):
+def testbed_forces(rows, title="", torque=False):
     """Single-wheel test-bed runs against the fitted model, in Fig. 11's style: per row (a
-    load and wheel tilt) the drawbar pull, side force [N] and sinkage [mm] against slip, one
-    colour per slip angle; the measured runs as points with ±1.96 σ bars, the model at each
-    run as a line.
+    load and wheel tilt) the drawbar pull, side force [N], sinkage [mm] and, with `torque`,
+    the torque [N·m] against slip, one colour per slip angle; the measured runs as points
+    with ±1.96 σ bars, the model at each run as a line.
 
     `rows`: list of dicts with `label` and `series`, a list of dicts with `slip_angle_deg`,
-    `slip` (n,), `measured`, `error`, `fitted` (each (3, n): Fx [N], Fy [N], sinkage [mm]).
+    `slip` (n,), `measured`, `error`, `fitted` (each (3 or 4, n): Fx [N], Fy [N], sinkage
+    [mm], torque [N·m]).
     """
-    n_rows = len(rows)
-    fig, axes = _panel_grid(n_rows, 3, (12, 0.6 + 2.3 * n_rows + 0.55), top=0.75, squeeze=False)
+    n_rows, n_cols = len(rows), 4 if torque else 3
+    fig, axes = _panel_grid(n_rows, n_cols, (4 * n_cols, 0.6 + 2.3 * n_rows + 0.55), top=0.75,
+                            squeeze=False)
     angles = sorted({s["slip_angle_deg"] for r in rows for s in r["series"]})
     colors = dict(zip(angles, matplotlib.colormaps["viridis"](np.linspace(0.0, 0.85,
                                                                            len(angles))),
                       strict=True))
-    names = ("drawbar pull Fx [N]", "side force Fy [N]", "sinkage [mm]")
+    names = ("drawbar pull Fx [N]", "side force Fy [N]", "sinkage [mm]", "torque T [N·m]")
     for i, row in enumerate(rows):
-        for j in range(3):
+        for j in range(n_cols):
             ax = axes[i, j]
             for series in row["series"]:
                 color = colors[series["slip_angle_deg"]]

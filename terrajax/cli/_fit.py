@@ -94,17 +94,17 @@ def cmd_fit(args):
 
 def _read_folders(args):
     """(rover campaign or None, test-bed campaign or None) from the folders named: each
-    folder holds one kind of log, told by its logs' `# rig: single-wheel` line; at most one
-    folder of each kind."""
+    folder holds one kind of log, a test-bed folder told by a `# rig: single-wheel` line in
+    its logs (then every log must have it); at most one folder of each kind."""
     from terrajax._logs import LogError, read_campaign
     from terrajax._testbed import is_testbed, read_testbed
 
     found = {}
     for folder in args.folders:
         path = Path(folder)
-        first = sorted(path.glob("*.csv"))[:1] if path.is_dir() else []
+        logs = sorted(path.glob("*.csv")) if path.is_dir() else []
         try:
-            kind = "testbed" if first and is_testbed(first[0]) else "rover"
+            kind = "testbed" if any(is_testbed(f) for f in logs) else "rover"
             if kind in found:
                 what = "test-bed" if kind == "testbed" else "rover"
                 raise UsageError(f"{folder}: a second folder of {what} logs (after "
@@ -276,12 +276,13 @@ def _testbed_figure(result, testbed, params):
     load = np.round(testbed.array("load"), -1)
     tilt = np.degrees(testbed.array("contact_angle")).round(1)
     beta = np.degrees(testbed.array("slip_angle")).round(1)
+    torque = result.predicted_torque is not None
     measured = np.stack([testbed.array("drawbar_pull"), testbed.array("side_force"),
-                         1000 * testbed.array("sinkage")])
+                         1000 * testbed.array("sinkage")] + [testbed.array("torque")] * torque)
     fitted = np.stack([result.predicted_drawbar_pull, result.predicted_side_force,
-                       1000 * result.predicted_sinkage])
+                       1000 * result.predicted_sinkage] + [result.predicted_torque] * torque)
     error = 1.96 * np.stack([result.sigma_drawbar_pull, result.sigma_side_force,
-                             1000 * result.sigma_sinkage])
+                             1000 * result.sigma_sinkage] + [result.sigma_torque] * torque)
     slip = testbed.array("slip")
     rows = []
     for w, g in sorted(set(zip(load, tilt, strict=True))):
@@ -294,7 +295,8 @@ def _testbed_figure(result, testbed, params):
     est = ", ".join(f"{p} = {result.estimate[p] * UNITS.get(p, ('', 1.0))[1]:.4g} "
                     f"{UNITS.get(p, ('', 1.0))[0]}".rstrip() for p in params)
     return plots.testbed_forces(rows, title=f"Test-bed runs and the fitted model ({est}); "
-                                            "error bars ±1.96 σ of each run's weight")
+                                            "error bars ±1.96 σ of each run's weight",
+                                torque=torque)
 
 
 def add_parser(sub):
