@@ -7,10 +7,11 @@ per-run weights the fit ends with, in the same unconstrained coordinates, from t
 start): terrajax with `terrajax.fit` (its two passes: pooled, then per-condition weights; Levenberg–
 Marquardt with the Jacobian through the implicit equilibrium; `profile=False`, the point
 estimate and its covariance only, like the baseline), the baseline with
-`scipy.optimize.minimize(method="Nelder-Mead")` on a
-jitted forward-only loss. Reported: wall time (including compilation, each in this process),
-loss evaluations, and the time the baseline needs to reach terrajax's final loss (+1e-6
-relative). Then, separately, the cost of the profile-likelihood intervals (the default of
+`scipy.optimize.minimize(method="Nelder-Mead")` on a jitted forward-only loss, restarted from
+where it stops until it reaches terrajax's loss (it stops early, its simplex collapsed, at a
+higher loss) or 4000 evaluations. Reported: wall time (including compilation, each in this
+process), loss evaluations, and the time the baseline needs to reach terrajax's final loss
+(+1e-6 relative). Then, separately, the cost of the profile-likelihood intervals (the default of
 `fit` and the CLI) once compiled.
 """
 
@@ -41,6 +42,23 @@ from terrajax._fit import (  # noqa: E402
 
 PARAMS = ("k", "delta", "ca")
 KINDS = ("positive", "delta", "nonnegative")
+
+
+def _nelder_mead_to(f, start, target, trace, budget=4000):
+    """Nelder–Mead from `start`, restarted from where it stopped (a fresh simplex: it often
+    stops early, collapsed, at a higher loss) until the loss reaches `target` or `budget`
+    evaluations are spent; returns the last `OptimizeResult`."""
+    from scipy.optimize import minimize
+
+    x = start
+    while True:
+        res = minimize(f, x, method="Nelder-Mead",
+                       options={"xatol": 1e-8, "fatol": 1e-10,
+                                "maxfev": max(budget - len(trace), 1)})
+        if res.fun <= target or len(trace) >= budget or np.allclose(res.x, x, rtol=0,
+                                                                      atol=1e-12):
+            return res
+        x = res.x
 
 
 def main():
@@ -84,7 +102,6 @@ def main():
         r = jnp.where(jnp.isfinite(r), r, 1e3)
         return 0.5 * jnp.sum(r * r)
 
-    from scipy.optimize import minimize
 
     start = np.array([_to_unconstrained(k, v, soil) for k, v in zip(
         KINDS, (float(soil.k), 0.1 * float(soil.phi), 20.0), strict=True)])
@@ -97,15 +114,16 @@ def main():
         trace.append((time.perf_counter() - t0, value))
         return value
 
-    res = minimize(f, start, method="Nelder-Mead",
-                   options={"xatol": 1e-8, "fatol": 1e-10, "maxfev": 4000})
+    res = _nelder_mead_to(f, start, target, trace)
     t_nm = time.perf_counter() - t0
     reached = next(((t, i + 1) for i, (t, v) in enumerate(trace) if v <= target), None)
-    print(f"Nelder-Mead: {t_nm:.1f} s including compilation, {res.nfev} loss evaluations, "
-          f"final loss {res.fun:.6f}")
+    print(f"Nelder-Mead: {t_nm:.1f} s including compilation, {len(trace)} loss evaluations "
+          f"(restarts included), final loss {res.fun:.6f}")
     if reached is None:
+        # a lower bound: the baseline's whole run, which ended at a higher loss
         print(f"Nelder-Mead never reached terrajax's loss {result.loss:.6f} "
-              f"(best {min(v for _, v in trace):.6f})")
+              f"(best {min(v for _, v in trace):.6f}): terrajax is at least "
+              f"{t_nm / t_tj:.1f}x faster, compilation included")
     else:
         print(f"Nelder-Mead reached terrajax's loss after {reached[1]} evaluations, "
               f"{reached[0]:.1f} s: terrajax is {reached[0] / t_tj:.1f}x faster")
@@ -115,8 +133,7 @@ def main():
     t_tj_warm = time.perf_counter() - t0
     trace.clear()
     t0 = time.perf_counter()
-    minimize(f, start, method="Nelder-Mead",
-             options={"xatol": 1e-8, "fatol": 1e-10, "maxfev": 4000})
+    _nelder_mead_to(f, start, target, trace)
     warm = next(((t, i + 1) for i, (t, v) in enumerate(trace) if v <= target), None)
     if warm is not None:
         print(f"compiled (second run of each): terrajax {t_tj_warm:.1f} s, Nelder-Mead to the "

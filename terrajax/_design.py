@@ -35,7 +35,7 @@ import numpy as np
 
 from ._equilibrium import solve_one
 from ._errors import InputError
-from ._fit import FITTABLE
+from ._fit import FITTABLE, field_value, with_fields
 from ._params import Rover, Soil
 from ._wheel import DEFAULT_QUADRATURE
 
@@ -73,13 +73,13 @@ class Design(eqx.Module):
 @eqx.filter_jit
 def _jacobians(rover, soil, params, mass, slope, roll, quadrature):
     def outputs(theta, m, a, p):
-        s = eqx.tree_at(lambda s: tuple(getattr(s, n) for n in params), soil, tuple(theta))
+        s = with_fields(soil, params, tuple(theta))
         r = eqx.tree_at(lambda rv: rv.mass, rover, m)
         eq = solve_one(r, s, a, p, jnp.zeros(4, a.dtype), jnp.asarray(False), quadrature,
                        40, 1e-10)
         return jnp.stack([eq.slip, eq.slip_angle])
 
-    theta = jnp.stack([getattr(soil, n) for n in params])
+    theta = jnp.stack([field_value(soil, n) for n in params])
     return jax.vmap(jax.jacfwd(outputs), in_axes=(None, 0, 0, 0))(theta, mass, slope, roll)
 
 

@@ -56,7 +56,31 @@ FITTABLE = {
     "a1": ("free", 0.1),
     "phi": ("angle", 0.1),
     "delta": ("delta", 0.1),
+    # the exit-angle polynomial's coefficients λ(s) = lam[0] + lam[1]·s + lam[2]·s²
+    "lam0": ("free", 0.5),
+    "lam1": ("free", 0.5),
+    "lam2": ("free", 0.5),
 }
+
+
+def field_value(soil: Soil, name):
+    """A fittable field's value: a `Soil` field, or `lamK` the K-th λ coefficient."""
+    if name.startswith("lam"):
+        return soil.lam[int(name[3:])]
+    return getattr(soil, name)
+
+
+def with_fields(soil: Soil, names, values):
+    """`soil` with the fittable fields `names` set to `values` (traceable)."""
+    scalar = [(n, v) for n, v in zip(names, values, strict=True) if not n.startswith("lam")]
+    if scalar:
+        soil = eqx.tree_at(lambda s: tuple(getattr(s, n) for n, _ in scalar), soil,
+                           tuple(v for _, v in scalar))
+    lam = soil.lam
+    for n, v in zip(names, values, strict=True):
+        if n.startswith("lam"):
+            lam = lam.at[int(n[3:])].set(v)
+    return soil if lam is soil.lam else eqx.tree_at(lambda s: s.lam, soil, lam)
 
 CONVERGED, MAX_STEPS_REACHED, MODEL_FAILED = 0, 1, 2
 _CODES = {CONVERGED: "converged", MAX_STEPS_REACHED: "max_steps", MODEL_FAILED: "model_failed"}
@@ -299,7 +323,7 @@ def _replicate_sigma(keys, values):
 def _soil_of(u, soil, params, kinds):
     """The soil with `params` set from unconstrained coordinates `u` (shape (p,))."""
     values = tuple(_to_natural(k, u[i], soil) for i, k in enumerate(kinds))
-    return eqx.tree_at(lambda s: tuple(getattr(s, p) for p in params), soil, values)
+    return with_fields(soil, params, values)
 
 
 def _residuals(u, soil, rover, data, params, kinds, quadrature, init_x, has_init):
@@ -734,12 +758,12 @@ def _start_points(problem: _Problem, starts, seed):
             return max(value, 0.2 * scale)
         return value
 
-    points = [np.array([_to_unconstrained(k, start_value(p, float(getattr(soil, p))), soil)
+    points = [np.array([_to_unconstrained(k, start_value(p, float(field_value(soil, p))), soil)
                         for p, k in zip(params, kinds, strict=True)])]
     for _ in range(starts - 1):
         factors = np.exp(rng.uniform(math.log(1 / 3), math.log(3), len(params)))
-        natural = [float(getattr(soil, p)) * f if FITTABLE[p][0] != "delta" else
-                   min(float(getattr(soil, p)) * f + 0.05 * f, 0.95 * float(soil.phi))
+        natural = [float(field_value(soil, p)) * f if FITTABLE[p][0] != "delta" else
+                   min(float(field_value(soil, p)) * f + 0.05 * f, 0.95 * float(soil.phi))
                    for p, f in zip(params, factors, strict=True)]
         natural = [start_value(p, max(v, 1e-3 * FITTABLE[p][1]))
                    for v, p in zip(natural, params, strict=True)]
@@ -1165,7 +1189,7 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         correlation=unc.correlation, interval95=interval, wald_interval95=wald,
         interval_kind="profile likelihood" if profiled is not None else "Wald",
         profile=None if profiled is None else profiled.values,
-        soil=soil.replace(**{p: float(theta[i]) for i, p in enumerate(params)}),
+        soil=with_fields(soil, params, [float(v) for v in theta]),
         loss_history=np.array(history), loss=float(run.value[best]),
         chi2_per_dof=unc.chi2 / unc.dof, chi2=unc.chi2, dof=unc.dof, p_value=unc.p_value,
         misfit=unc.misfit, profile_found_lower_loss=bool(profiled is not None and
@@ -1233,6 +1257,11 @@ def _check_arguments(campaign, soil, params, method, weights, starts, testbed=No
                              f"{', '.join(FITTABLE)}.")
     if len(set(params)) != len(params):
         raise InputError("params lists a field twice.")
+    for name in params:
+        if name.startswith("lam") and int(name[3:]) >= soil.lam.shape[-1]:
+            count = soil.lam.shape[-1]
+            raise InputError(f"cannot fit '{name}': the soil's λ(s) has {count} "
+                             f"coefficient{'s' if count > 1 else ''} (lam0 to lam{count - 1}).")
     if method not in ("gauss-newton", "lbfgs"):
         raise InputError(f"method must be 'gauss-newton' or 'lbfgs', got {method!r}.")
     if weights not in ("soil-variation", "pooled"):

@@ -299,3 +299,19 @@ def test_the_fits_regula_falsi_finds_the_bisections_sinkage():
                                                  method)))(*states))
 
     assert np.max(np.abs(solve("illinois", BED_SINKAGE_STEPS) - solve("bisection", 48))) < 1e-15
+
+
+def test_the_exit_angle_coefficients_can_be_fitted_from_the_test_bed():
+    """λ(s)'s coefficients as fit parameters (`lam1`, `lam2`), from a start away from the
+    truth (Toyoura's −1.9494, 2.1033): each 95 % (Wald) interval covers it, the fitted soil
+    carries them, and a coefficient the soil does not have is refused before any work."""
+    start = TRUE_SOIL.replace(lam=[0.8151, -1.8, 1.9])
+    bed = tj.read_testbed(TESTBED)
+    result = tj.fit(None, start, ("lam1", "lam2"), testbed=bed, starts=1, profile=False)
+    assert result.code == "converged"
+    for name, value in (("lam1", -1.9494), ("lam2", 2.1033)):
+        lo, hi = result.interval95[name]
+        assert lo <= value <= hi, (name, result.estimate[name], result.interval95[name])
+    assert float(result.soil.lam[1]) == pytest.approx(result.estimate["lam1"])
+    with pytest.raises(ValueError, match="has 1 coefficient"):
+        tj.fit(None, start.replace(lam=[0.8]), ("lam2",), testbed=bed)
