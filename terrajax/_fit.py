@@ -99,7 +99,7 @@ class FitResult:
       0 ≤ δ ≤ φ, ...). `profile`: dict name → (grid values, Δχ²/c) of the profile, or None.
     - `soil`: the fitted `Soil`.
     - `loss_history`: loss (½χ²) per iteration of the best start; `loss`: its final value.
-    - `chi2`, `dof` (residuals − p: 2 per rover run, 3 per test-bed run), `chi2_per_dof`,
+    - `chi2`, `dof` (residuals − p: 2 per rover run, 3 or 4 per test-bed run), `chi2_per_dof`,
       `p_value` (of χ² for its dof) and `misfit`: True where p < `MISFIT_P_VALUE`: the model
       does not describe the data, the covariance is widened by χ²/dof and the estimates may
       be biased.
@@ -326,6 +326,15 @@ def _soil_of(u, soil, params, kinds):
     return with_fields(soil, params, values)
 
 
+def _soil_with_multipliers(theta, soil, params, kinds):
+    """`_soil_of` the descent coordinates `theta[:-2]`, with k and kφ then multiplied by
+    exp(theta[-2]) and exp(theta[-1]) (zero in every call: their derivatives are the
+    soil-variation model's sensitivities)."""
+    s = _soil_of(theta[:-2], soil, params, kinds)
+    return eqx.tree_at(lambda z: (z.k, z.kphi), s,
+                       (s.k * jnp.exp(theta[-2]), s.kphi * jnp.exp(theta[-1])))
+
+
 def _residuals(u, soil, rover, data, params, kinds, quadrature, init_x, has_init):
     """Whitened residuals (slip, then slip angle) of every run, shape (2·n_runs,), their
     Jacobian in `u` (2·n_runs, p + 2), and each condition's solver unknowns (n_conditions, 4)
@@ -343,9 +352,7 @@ def _residuals(u, soil, rover, data, params, kinds, quadrature, init_x, has_init
     def make(shared, theta, b):
         rovers, so = shared
         mi, ai, pi, ri = b
-        s = _soil_of(theta[:-2], so, params, kinds)
-        s = eqx.tree_at(lambda s: (s.k, s.kphi), s,
-                        (s.k * jnp.exp(theta[-2]), s.kphi * jnp.exp(theta[-1])))
+        s = _soil_with_multipliers(theta, so, params, kinds)
         rv = jax.tree_util.tree_map(lambda leaf: leaf[ri], rovers)
         return eqx.tree_at(lambda r: r.mass, rv, mi), s, ai, pi, 0.0
 
@@ -365,6 +372,14 @@ def _residuals(u, soil, rover, data, params, kinds, quadrature, init_x, has_init
 BED_SINKAGE_STEPS = 20
 
 
+def _bed_parts(bed):
+    """(the model's inputs (load, slip, slip angle, tilt, slope, wheel radius, width), the
+    measurements, their σ) of `_Problem.bed`: 7 arrays, then one measurement per channel
+    (Fx, Fy, sinkage, and the torque where logged), then one σ per channel, each (n_bed,)."""
+    channels = (len(bed) - 7) // 2
+    return bed[:7], bed[7:7 + channels], bed[7 + channels:]
+
+
 def _bed_residuals(u, soil, bed, params, kinds, quadrature):
     """Whitened residuals of every test-bed run, (Fx, then Fy [N], then sinkage [m], then,
     where the logs have it, the torque [N·m]) shape (channels·n_bed,), and their Jacobian in
@@ -374,17 +389,14 @@ def _bed_residuals(u, soil, bed, params, kinds, quadrature):
     A run's model: the central sinkage at which the wheel's Fz equals the measured load
     (`sinkage_scalar`, implicit gradients), then Fx, Fy and T there at the run's slip, slip
     angle, tilt and bin slope (Eq. 9–31; T = r²∫∫τt)."""
-    load, slip, slip_angle, contact, slope, radius, width = bed[:7]
-    channels = (len(bed) - 7) // 2
-    measured, sigma = bed[7:7 + channels], bed[7 + channels:]
+    (load, slip, slip_angle, contact, slope, radius, width), measured, sigma = _bed_parts(bed)
+    channels = len(measured)
     template = Wheel(radius=1.0, width=1.0)
 
     def one(w, s, b, g, a, r, wd):
         def predict(z):  # z = (θ, the run's slip, its load): the inputs' errors count too
             theta, s, w = z[:-2], z[-2], z[-1]
-            so = _soil_of(theta[:-2], soil, params, kinds)
-            so = eqx.tree_at(lambda z: (z.k, z.kphi), so,
-                             (so.k * jnp.exp(theta[-2]), so.kphi * jnp.exp(theta[-1])))
+            so = _soil_with_multipliers(theta, soil, params, kinds)
             wheel = eqx.tree_at(lambda z: (z.radius, z.width), template, (r, wd))
             sink = sinkage_scalar(so, wheel, w, s, b, g, a, quadrature, r, BED_SINKAGE_STEPS,
                                   "illinois")
@@ -514,9 +526,9 @@ class _Problem(NamedTuple):
     sigma_replicate: tuple
     robust: bool
     quadrature: object
-    # test-bed runs (none: None, 0): their model inputs, measurements and σ (`_prepare_bed`),
-    # each run's condition (replicate group), the measurements' SE² (3·n_bed,), and the
-    # run-to-run soil variation estimated for them
+    # test-bed runs (none: None, 0): their model inputs, measurements and σ (`_bed_parts`),
+    # each run's condition (replicate group), the measurements' SE² (channels·n_bed,), and
+    # the run-to-run soil variation estimated for them
     bed: tuple | None = None
     n_bed: int = 0
     bed_index: np.ndarray | None = None
@@ -545,7 +557,7 @@ def _prepare(campaign, soil, params, rovers, run_rover, robust, quadrature,
     the weights σ² = SE² + σ²_rep. `rovers`: the distinct rovers; `run_rover` (n_runs,) each
     run's index into them. With `testbed` (a `TestbedCampaign`), its runs too
     (`_prepare_bed`): the residuals are then the rover runs' (slip, slip angle) followed by
-    the test-bed runs' (Fx, Fy, sinkage)."""
+    the test-bed runs' (Fx, Fy, sinkage, and the torque where logged)."""
     campaign = Campaign(runs=()) if campaign is None else campaign
     mass, slope, roll = campaign.mass, campaign.slope, campaign.roll
     keys = list(zip(np.asarray(run_rover), np.round(mass, 6), np.round(slope, 8),
@@ -671,15 +683,15 @@ def _soil_variation_weights(problem: _Problem, campaign, soil_jacobian):
     data = problem.data[:6] + (sigma[:n], sigma[n:2 * n]) + problem.data[8:]
     bed = problem.bed
     if m:
-        channels = (len(bed) - 7) // 2
-        bed = bed[:7 + channels] + tuple(sigma[2 * n + j * m:2 * n + (j + 1) * m]
-                                         for j in range(channels))
+        inputs, measured, _ = _bed_parts(bed)
+        bed = inputs + measured + tuple(sigma[2 * n + j * m:2 * n + (j + 1) * m]
+                                        for j in range(len(measured)))
     return problem._replace(data=data, sigma=sigma, bed=bed, bed_variation=v_bed), v_rover
 
 
 def _bed_variation(problem: _Problem, spread, known2):
-    """(v², the sensor's run-to-run offsets² per channel (Fx, Fy, sinkage) (3,)) of the
-    test-bed runs from their replicates, or None (no replicates).
+    """(v², the sensors' run-to-run offsets² per channel (Fx, Fy, sinkage, torque where
+    logged) (channels,)) of the test-bed runs from their replicates, or None (no replicates).
 
     A test bed's replicate scatter has two sources: the soil (v, as for the rover runs) and
     the sensor, whose zero drifts between runs (a six-axis sensor's offset; the steady
@@ -690,7 +702,7 @@ def _bed_variation(problem: _Problem, spread, known2):
     least squares with v², o_j² ≥ 0, each equation weighted by 1 / its predicted variance
     (iterated from one scale per channel; `REWEIGHTINGS`)."""
     m = problem.n_bed
-    channels = (len(problem.bed) - 7) // 2
+    channels = len(_bed_parts(problem.bed)[1])
     index, se2, y = problem.bed_index, known2, problem.measured[2 * problem.n_runs:]
     counts = np.bincount(index)
     groups = np.flatnonzero(counts > 1)
@@ -955,7 +967,7 @@ def _uncertainty(problem: _Problem, residuals, jacobian) -> _Uncertainty:
 
 def _cluster_scores(problem: _Problem, rows):
     """Per-row scores (residuals × Jacobian rows, (residuals, p)) summed per run (a cluster:
-    a rover run's slip and slip angle; a test-bed run's Fx, Fy and sinkage), (runs, p)."""
+    a rover run's slip and slip angle; a test-bed run's channels), (runs, p)."""
     n, m = problem.n_runs, problem.n_bed
     parts = []
     if n:
@@ -1228,6 +1240,8 @@ def _curves(problem: _Problem, u_best, campaign, run_rover, runs, rolls, width):
         picked = np.arange(start, min(start + n, len(runs)))
         fill = np.concatenate([picked, np.full(n - len(picked), picked[0])])
         r = runs[fill]
+        # the descent's compiled program, test-bed part and all: evaluating that part too
+        # (tens of ms a call with 288 runs) costs less than compiling a rover-only program
         data = (np.asarray(campaign.mass[r], float), np.asarray(campaign.slope[r], float),
                 np.asarray(rolls[fill], float), *problem.data[3:8], np.asarray(run_rover)[r])
         out = _evaluate_starts(u, problem.soil, problem.rover, data, problem.bed,

@@ -20,11 +20,10 @@ from ._errors import InputError
 
 __all__ = ["LogError", "RunSlip", "read_log", "read_campaign", "Campaign"]
 
-REQUIRED_METADATA = ("mass_kg", "slope_deg", "roll_deg", "wheel_radius_m")
 OPTIONAL_METADATA = ("rover", "soil", "run_id", "date", "generator")
 WHEELS = ("fl", "fr", "rl", "rr")
 MIN_SAMPLES = 20
-#: (lowest excluded, highest allowed) value of each required metadata entry.
+#: The required metadata: (lowest excluded, highest allowed) value of each.
 PLAUSIBLE_METADATA = {"mass_kg": (0.0, 1000.0), "slope_deg": (-60.0, 60.0),
                       "roll_deg": (-60.0, 60.0), "wheel_radius_m": (0.0, 2.0)}
 #: The slip ratio and slip angle [rad] a driving rover can show; outside, a log is refused.
@@ -182,7 +181,7 @@ def read_log(path) -> RunSlip:
     s = 1 − vx/(rω), β = atan(vy/vx), with standard errors by the delta method.
     """
     path, metadata, header, header_line, rows = parse_log(path)
-    meta_values = _metadata_values(path, metadata)
+    meta_values = metadata_values(path, metadata, PLAUSIBLE_METADATA)
     t, x, y, omega = _series(path, header, header_line, rows)
     mean_speed = np.mean(omega, axis=1)
     window, (t0, t1) = steady_part(path, t, mean_speed)
@@ -221,19 +220,21 @@ def read_log(path) -> RunSlip:
         metadata=dict(metadata))
 
 
-def _metadata_values(path, metadata):
-    """The required metadata as numbers, each within its plausible range."""
-    for key in REQUIRED_METADATA:
+def metadata_values(path, metadata, plausible):
+    """The metadata named by `plausible` (key → (lowest excluded, highest allowed)), all
+    required, as numbers within their ranges; a `LogError` for the first missing, then the
+    first not a number, then the first out of range."""
+    for key in plausible:
         if key not in metadata:
             raise LogError(path, None, f"is missing the metadata line '# {key}: <value>'.")
     values = {}
-    for key in REQUIRED_METADATA:
+    for key in plausible:
         try:
             values[key] = float(metadata[key])
         except ValueError:
             raise LogError(path, None, f"metadata '{key}' = '{metadata[key]}' is not a "
                                        "number.") from None
-    for key, (low, high) in PLAUSIBLE_METADATA.items():
+    for key, (low, high) in plausible.items():
         value = values[key]
         if not (math.isfinite(value) and low < value <= high):
             raise LogError(path, None,

@@ -30,6 +30,7 @@ from ._logs import (
     LogError,
     find_column,
     least_squares_slope,
+    metadata_values,
     parse_log,
     read_folder,
     steady_part,
@@ -38,9 +39,7 @@ from ._logs import (
 __all__ = ["TestbedRun", "TestbedCampaign", "read_testbed_log", "read_testbed", "is_testbed"]
 
 RIG = "single-wheel"
-REQUIRED_METADATA = ("wheel_radius_m", "wheel_width_m", "slip_angle_deg", "contact_angle_deg",
-                     "slope_deg")
-#: (lowest excluded, highest allowed) value of each required metadata entry.
+#: The required metadata: (lowest excluded, highest allowed) value of each.
 PLAUSIBLE_METADATA = {"wheel_radius_m": (0.0, 2.0), "wheel_width_m": (0.0, 2.0),
                       "slip_angle_deg": (-60.0, 60.0), "contact_angle_deg": (-45.0, 45.0),
                       "slope_deg": (-45.0, 45.0)}
@@ -131,7 +130,7 @@ def read_testbed_log(path) -> TestbedRun:
     path, metadata, header, header_line, rows = parse_log(path)
     if metadata.get("rig", "").strip().lower() != RIG:
         raise LogError(path, None, f"is not a test-bed log (no '# rig: {RIG}' line).")
-    meta = _metadata_values(path, metadata)
+    meta = metadata_values(path, metadata, PLAUSIBLE_METADATA)
     columns = {"time": ("time_", TIME_UNITS), "speed": ("carriage_speed_", _SPEED),
                "omega": ("omega_", ANGULAR_SPEED_UNITS), "fz": ("fz_", _FORCE),
                "fx": ("fx_", _FORCE), "fy": ("fy_", _FORCE), "sinkage": ("sinkage_", LENGTH_UNITS)}
@@ -188,24 +187,6 @@ def read_testbed_log(path) -> TestbedRun:
         sinkage_se=sinkage_se, torque=torque[0], torque_se=torque[1], condition=condition,
         window=(float(t0), float(t1)), samples=int(np.count_nonzero(window)),
         metadata=dict(metadata))
-
-
-def _metadata_values(path, metadata):
-    """The required metadata as numbers, each within its plausible range."""
-    values = {}
-    for key in REQUIRED_METADATA:
-        if key not in metadata:
-            raise LogError(path, None, f"is missing the metadata line '# {key}: <value>'.")
-        try:
-            values[key] = float(metadata[key])
-        except ValueError:
-            raise LogError(path, None, f"metadata '{key}' = '{metadata[key]}' is not a "
-                                       "number.") from None
-        low, high = PLAUSIBLE_METADATA[key]
-        if not (math.isfinite(values[key]) and low < values[key] <= high):
-            raise LogError(path, None, f"metadata {key} = {metadata[key]} is outside the "
-                                       f"plausible range ({low:g}, {high:g}].")
-    return values
 
 
 #: Runs without a `condition` label are replicates when their wheel, slip angle, tilt and

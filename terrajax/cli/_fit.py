@@ -189,16 +189,14 @@ def _report(result, campaign, testbed, params, rover_label, soil_label):
         print(f"test bed: per condition weights from a run-to-run soil variation of "
               f"{100 * result.testbed_soil_variation:.1f} % in k and kphi and the sensors' "
               "run-to-run offsets (estimated from the replicates)")
-    if campaign is None:
-        pass  # no rover runs: no rover weights to describe
-    elif result.soil_variation is not None:
+    if campaign is not None and result.soil_variation is not None:
         print(f"weights: per condition, from a run-to-run soil variation of "
               f"{100 * result.soil_variation:.1f} % in k and kphi (estimated from the "
               f"replicates); each run's sigma: slip {np.min(result.sigma_slip):.4f}–"
               f"{np.max(result.sigma_slip):.4f}, slip angle "
               f"{math.degrees(np.min(result.sigma_slip_angle)):.3f}–"
               f"{math.degrees(np.max(result.sigma_slip_angle)):.3f} deg")
-    else:
+    elif campaign is not None:
         print(f"weights: pooled, one run-to-run scatter for every condition (slip "
               f"{result.sigma_replicate[0]:.4f}, slip angle "
               f"{math.degrees(result.sigma_replicate[1]):.3f} deg) with each run's standard "
@@ -260,8 +258,7 @@ def _figure(result, campaign, params, panels):
                                  for i in here],
             **({"label": Path(runs[0].metadata.get("rover", "")).name}
                if len(set(panels.group)) > 1 else {})))
-    est = ", ".join(f"{p} = {result.estimate[p] * UNITS.get(p, ('', 1.0))[1]:.4g} "
-                    f"{UNITS.get(p, ('', 1.0))[0]}".rstrip() for p in params)
+    est = _estimates_text(result, params)
     return plots.fig16_slip(drawn, title=f"Fitted model ({est}) and measured slip, cf. Fig. 16"
                                          "; error bars ±1.96 σ of each run's weight")
 
@@ -292,11 +289,16 @@ def _testbed_figure(result, testbed, params):
                        error=error[:, here & (beta == b)], fitted=fitted[:, here & (beta == b)])
                   for b in sorted(set(beta[here]))]
         rows.append(dict(label=f"load ≈ {w:g} N, tilt {g:g}°", series=series))
-    est = ", ".join(f"{p} = {result.estimate[p] * UNITS.get(p, ('', 1.0))[1]:.4g} "
-                    f"{UNITS.get(p, ('', 1.0))[0]}".rstrip() for p in params)
+    est = _estimates_text(result, params)
     return plots.testbed_forces(rows, title=f"Test-bed runs and the fitted model ({est}); "
                                             "error bars ±1.96 σ of each run's weight",
                                 torque=torque)
+
+
+def _estimates_text(result, params):
+    """'k = 0.02487 m, delta = 15.28 deg, ...' for a figure's title."""
+    return ", ".join(f"{p} = {result.estimate[p] * UNITS.get(p, ('', 1.0))[1]:.4g} "
+                     f"{UNITS.get(p, ('', 1.0))[0]}".rstrip() for p in params)
 
 
 def add_parser(sub):
