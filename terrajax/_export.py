@@ -26,6 +26,7 @@ __all__ = ["exported", "set_cache_dir"]
 _CACHE_DIR: Path | None = None
 _LOADED: dict = {}
 _SOURCE_DIGEST: str | None = None
+_LAPACK_LOADED = False
 
 
 def set_cache_dir(path):
@@ -66,10 +67,57 @@ def exported(name, fn, args, rebuild=tuple):
     key = _key(name, leaves, treedef, static)
     call = _LOADED.get(key)
     if call is None:
+        _load_lapack_kernels()
         call = jax.jit(_load_or_export(key, name, fn, leaves, treedef, static).call)
         _LOADED[key] = call
     out = call(*leaves)
     return rebuild(out) if rebuild is tuple else rebuild(*out)
+
+
+def _load_lapack_kernels():
+    """Initialise jaxlib's LAPACK kernels (once) without importing all of `scipy.linalg`.
+
+    An exported program's first call on the CPU initialises jaxlib's LAPACK kernels, which
+    jaxlib takes from SciPy's `cython_blas` and `cython_lapack`, imported by name: that
+    imports all of `scipy.linalg` first (0.2-0.3 s of a warm `terrajax fit`'s 3 s,
+    `benchmarks/README.md`). The two extension modules need nothing else of it: they are
+    loaded from their files and entered in `sys.modules` for the initialisation only, then
+    taken out again, so that a later `import scipy.linalg` is SciPy's own. Anything unexpected
+    (another SciPy layout, another jaxlib) leaves it to jaxlib's own import.
+    """
+    global _LAPACK_LOADED
+    if _LAPACK_LOADED:
+        return
+    _LAPACK_LOADED = True
+    if "scipy.linalg" in sys.modules:
+        return  # imported already: nothing to save
+    added = []
+    try:
+        import importlib.machinery
+        import importlib.util
+
+        import scipy
+        from jax._src.lax.linalg import initialize_lapack
+
+        folder = Path(scipy.__file__).parent / "linalg"
+        for name in ("cython_blas", "cython_lapack"):
+            full = f"scipy.linalg.{name}"
+            files = [folder / (name + suffix)
+                     for suffix in importlib.machinery.EXTENSION_SUFFIXES]
+            found = next((f for f in files if f.is_file()), None)
+            if found is None:
+                return
+            spec = importlib.util.spec_from_file_location(full, found)
+            module = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(module)
+            sys.modules[full] = module
+            added.append(full)
+        initialize_lapack()  # jaxlib keeps the kernels' addresses, not the modules
+    except Exception:  # noqa: BLE001 - only a shortcut: jaxlib imports them itself
+        return
+    finally:
+        for full in added:
+            sys.modules.pop(full, None)
 
 
 def _load_or_export(key, name, fn, leaves, treedef, static):

@@ -56,3 +56,42 @@ def test_without_a_cache_folder_it_is_a_plain_jit():
     soil = tj.Soil.toyoura()
     out = _export.exported("toy", program, (soil, jnp.arange(3.0), 2))
     np.testing.assert_allclose(np.asarray(out[1]), 3.0 * float(soil.phi))
+
+
+LAPACK_PROBE = """
+import sys
+import jax
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp
+import numpy as np
+from terrajax import _export
+_export.set_cache_dir(sys.argv[1])
+a = np.array([[4.0, 1.0, 0.5], [1.0, 3.0, 1.0], [0.5, 1.0, 2.0]])
+b = np.array([1.0, -2.0, 3.0])
+solved, eigenvalues = _export.exported(
+    "lapack", lambda a, b: (jnp.linalg.solve(a, b), jnp.linalg.eigh(a)[0]), (a, b))
+print("scipy.linalg imported:", "scipy.linalg" in sys.modules)
+print("left in sys.modules:", [m for m in sys.modules if m.startswith("scipy.linalg")])
+np.testing.assert_allclose(np.asarray(solved), np.linalg.solve(a, b), rtol=1e-14)
+np.testing.assert_allclose(np.asarray(eigenvalues), np.linalg.eigvalsh(a), rtol=1e-14)
+import scipy.linalg
+import scipy.linalg.cython_lapack  # SciPy's own import still works after the shortcut
+np.testing.assert_allclose(scipy.linalg.lu_solve(scipy.linalg.lu_factor(a), b), solved,
+                           rtol=1e-14)
+print("ok")
+"""
+
+
+def test_lapack_kernels_load_without_importing_scipy_linalg(tmp_path):
+    """An exported program's LAPACK calls (solve, eigh) give NumPy's values in a fresh process
+    that never imported `scipy.linalg` (the start-up shortcut of `_load_lapack_kernels`), and
+    SciPy's own import works afterwards."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", LAPACK_PROBE, str(tmp_path)],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "scipy.linalg imported: False" in done.stdout
+    assert "left in sys.modules: []" in done.stdout
+    assert done.stdout.strip().endswith("ok")
