@@ -100,9 +100,11 @@ class FitResult:
     - `soil`: the fitted `Soil`.
     - `loss_history`: loss (½χ²) per iteration of the best start; `loss`: its final value.
     - `chi2`, `dof` (residuals − p: 2 per rover run, 3 or 4 per test-bed run), `chi2_per_dof`,
-      `p_value` (of χ² for its dof) and `misfit`: True where p < `MISFIT_P_VALUE`: the model
-      does not describe the data, the covariance is widened by χ²/dof and the estimates may
-      be biased.
+      `p_value` and `misfit`: True where p < `MISFIT_P_VALUE`: the model does not describe
+      the data, the covariance is widened by χ²/dof and the estimates may be biased. The
+      p-value is χ²/dof's against F(dof, `sigma_dof`) (`misfit_reference`).
+    - `sigma_dof`: the effective degrees of freedom of the σ the replicates estimated (inf,
+      and the χ²(dof) reference, where none was; JSON: null).
     - `profile_found_lower_loss`: a profile fit found a lower loss than the fit (a sign that
       the fit stopped short of the minimum).
     - `predicted_slip`, `predicted_slip_angle`: model at each run [-, rad], shape (n_runs,).
@@ -177,6 +179,7 @@ class FitResult:
     testbed_soil_variation: float | None = None
     inseparable: tuple = ()
     chi2_parts: dict = dataclasses.field(default_factory=dict)
+    sigma_dof: float = math.inf
 
     def to_dict(self, campaign: Campaign | None = None,
                 testbed: TestbedCampaign | None = None) -> dict:
@@ -201,7 +204,9 @@ class FitResult:
             "information_eigenvalues": arr(self.information_eigenvalues),
             "loss": self.loss, "loss_history": arr(self.loss_history),
             "chi2_per_dof": self.chi2_per_dof, "chi2": self.chi2, "dof": self.dof,
-            "p_value": self.p_value, "misfit": self.misfit,
+            "p_value": self.p_value,
+            "sigma_dof": self.sigma_dof if math.isfinite(self.sigma_dof) else None,
+            "misfit": self.misfit,
             "profile_found_lower_loss": self.profile_found_lower_loss, "code": self.code,
             "iterations": self.iterations, "starts": self.starts,
             "sigma_replicate": {"slip": self.sigma_replicate[0],
@@ -318,6 +323,95 @@ def _replicate_sigma(keys, values):
             ss += float(np.sum((np.asarray(vs) - np.mean(vs)) ** 2))
             dof += len(vs) - 1
     return math.sqrt(ss / dof) if dof > 0 else 0.0
+
+
+def _replicate_dof(index):
+    """Σ_c (n_c − 1) over the conditions (`index`: each run's) with replicates: the degrees
+    of freedom of a variance estimated from the replicates' scatter."""
+    counts = np.bincount(np.asarray(index, dtype=int))
+    return int(np.sum(counts[counts > 1] - 1))
+
+
+def _estimated_variance(parts):
+    """`_Problem.estimated_variance` from [(share of each residual's σ² that one replicate
+    estimate makes (rows,), that estimate's degrees of freedom), ...] in the residuals'
+    order."""
+    share = np.concatenate([np.asarray(sh, dtype=float) for sh, _ in parts])
+    share = np.clip(np.nan_to_num(share, nan=0.0), 0.0, 1.0)  # a σ of 0 shares nothing
+    group = np.concatenate([np.full(len(sh), g) for g, (sh, _) in enumerate(parts)])
+    return share, group, np.array([nu for _, nu in parts], dtype=float)
+
+
+def misfit_reference(dof, estimated_variance):
+    """(ν, b): the misfit test refers χ²/dof / b to F(dof, ν)·ν/(ν − 2), where part of the
+    residuals' σ² was estimated from the replicates; (inf, 1), the χ²(dof) reference, where
+    none was. ν: the effective degrees of freedom of the estimated σ (`FitResult.sigma_dof`).
+
+    A σ² of which the part `share` is a replicate estimate with ν_g degrees of freedom
+    carries that estimate's relative error (variance 2/ν_g) into every residual of its group
+    g. That adds Σ_g (S_g/dof)²·2/ν_g to the variance 2/dof of χ²/dof (S_g the sum of group
+    g's shares), and ν = 1 / Σ_g (S_g/dof)²/ν_g gives F(dof, ν) that variance
+    (Satterthwaite's approximation); it raises χ²/dof's mean by the factor
+    b = mean over the residuals of 1 + 2·share²/(ν_g − 2) (1/σ̂² overestimates 1/σ²), which
+    the test divides out, F's own mean ν/(ν − 2) put back. Where one estimate makes all of
+    σ² this is the F test. Matching both moments keeps the false-alarm rate within
+    0.85–1.2 % of the nominal 1 % over the cases of `tests/test_fit.py` (the variance alone:
+    up to 1.4 %). Without it, a test bed whose σ are mostly the replicates' (ν_g = 192 per
+    channel) raised the misfit flag in 3 of 20 campaigns of its own model
+    (`benchmarks/README.md`)."""
+    if estimated_variance is None:
+        return math.inf, 1.0
+    share, group, dofs = estimated_variance
+    inverse, inflation = 0.0, np.ones_like(share)
+    for g, nu in enumerate(dofs):
+        if nu > 0:
+            inverse += (float(np.sum(share[group == g])) / dof) ** 2 / nu
+        if nu > 2:
+            inflation[group == g] += 2 * share[group == g] ** 2 / (nu - 2)
+    return (1.0 / inverse if inverse > 0 else math.inf), float(np.mean(inflation))
+
+
+def f_survival(ratio, dof1, dof2):
+    """P(F(dof1, dof2) > ratio) in plain Python (the regularised incomplete beta
+    I_{dof2/(dof2 + dof1·ratio)}(dof2/2, dof1/2) by its continued fraction); χ²(dof1)/dof1's
+    where dof2 is inf."""
+    if math.isinf(dof2):
+        return chi2_survival(ratio * dof1, dof1)
+    if not (dof1 > 0 and dof2 > 0) or math.isnan(ratio):
+        return math.nan
+    if ratio <= 0:
+        return 1.0
+    if math.isinf(ratio):
+        return 0.0
+    return _incomplete_beta(0.5 * dof2, 0.5 * dof1, dof2 / (dof2 + dof1 * ratio))
+
+
+def _incomplete_beta(a, b, x):
+    """The regularised incomplete beta I_x(a, b), 0 ≤ x ≤ 1 (Lentz's continued fraction, on
+    the side of x where it converges fast; relative error ~1e-14)."""
+    if x <= 0:
+        return 0.0
+    if x >= 1:
+        return 1.0
+    log_front = (math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b)
+                 + a * math.log(x) + b * math.log1p(-x))
+    if x > (a + 1) / (a + b + 2):
+        return 1.0 - _incomplete_beta(b, a, 1.0 - x)
+    tiny = 1e-300
+    c, d = 1.0, 1.0 - (a + b) * x / (a + 1)
+    d = 1.0 / (tiny if abs(d) < tiny else d)
+    h = d
+    for m in range(1, 10_000):
+        for numerator in (m * (b - m) * x / ((a + 2 * m - 1) * (a + 2 * m)),
+                          -(a + m) * (a + b + m) * x / ((a + 2 * m) * (a + 2 * m + 1))):
+            d = 1.0 + numerator * d
+            d = 1.0 / (tiny if abs(d) < tiny else d)
+            c = 1.0 + numerator / c
+            c = tiny if abs(c) < tiny else c
+            h *= d * c
+        if abs(d * c - 1.0) < 1e-16:
+            break
+    return math.exp(log_front) * h / a
 
 
 def _soil_of(u, soil, params, kinds):
@@ -535,6 +629,9 @@ class _Problem(NamedTuple):
     bed_se2: np.ndarray | None = None
     bed_variation: float | None = None
     bed_input_se: np.ndarray | None = None  # (2, n_bed) the measured slip's and load's SE
+    # which part of each residual's σ² the replicates estimated (`misfit_reference`): (share of σ²
+    # (rows,), its estimate's group (rows,), each group's replicate degrees of freedom)
+    estimated_variance: tuple | None = None
 
 
 class _Descent(NamedTuple):
@@ -579,7 +676,10 @@ def _prepare(campaign, soil, params, rovers, run_rover, robust, quadrature,
         sigma=np.concatenate([sigma_s, sigma_b]),
         measured=np.concatenate([campaign.slip, campaign.slip_angle]),
         n_conditions=len(cond), n_runs=len(campaign.runs), sigma_replicate=sig_rep,
-        robust=robust, quadrature=quadrature)
+        robust=robust, quadrature=quadrature,
+        estimated_variance=_estimated_variance(
+            [(sig_rep[0] ** 2 / sigma_s**2, _replicate_dof(index)),
+             (sig_rep[1] ** 2 / sigma_b**2, _replicate_dof(index))]) if len(index) else None)
     return problem if testbed is None else _prepare_bed(problem, testbed)
 
 
@@ -607,8 +707,8 @@ def _prepare_bed(problem: _Problem, testbed: TestbedCampaign) -> _Problem:
     used = bed_channels(testbed)
     measured = [testbed.array(name) for name, _ in BED_MEASURED if name in used]
     se2 = [testbed.array(se) ** 2 for name, se in BED_MEASURED if name in used]
-    sigma = [np.sqrt(e + _replicate_sigma(labels, y) ** 2)
-             for y, e in zip(measured, se2, strict=True)]
+    scatter2 = [_replicate_sigma(labels, y) ** 2 for y in measured]
+    sigma = [np.sqrt(e + r) for e, r in zip(se2, scatter2, strict=True)]
     # The load is applied (a dead weight, the same for a condition's replicates) and
     # measured by the force sensor, whose drift the mean's SE does not see: its error is the
     # replicates' pooled scatter where that is larger.
@@ -617,8 +717,15 @@ def _prepare_bed(problem: _Problem, testbed: TestbedCampaign) -> _Problem:
     bed = tuple(testbed.array(n) for n in ("load", "slip", "slip_angle", "contact_angle",
                                            "slope", "wheel_radius", "wheel_width"))
     bed += tuple(measured) + tuple(sigma)
+    estimated = [(r / sg**2, _replicate_dof(index)) for r, sg in zip(scatter2, sigma,
+                                                                    strict=True)]
+    if problem.n_runs:
+        rover_share, rover_group, rover_dofs = problem.estimated_variance
+        estimated = [(rover_share[rover_group == g], nu)
+                     for g, nu in enumerate(rover_dofs)] + estimated
     return problem._replace(
         bed=bed, n_bed=len(runs), bed_index=index, bed_se2=np.concatenate(se2),
+        estimated_variance=_estimated_variance(estimated),
         bed_input_se=np.stack([testbed.array("slip_se"), load_error]),
         sigma=np.concatenate([problem.sigma, *sigma]),
         measured=np.concatenate([problem.measured, *measured]))
@@ -642,6 +749,7 @@ def _soil_variation_weights(problem: _Problem, campaign, soil_jacobian):
     if not np.all(np.isfinite(spread)):
         return None
     sigma, v_rover, v_bed = problem.sigma.copy(), None, None
+    estimated = []  # the replicate estimates' shares of σ² (`misfit_reference`)
     if n:
         index = np.asarray(problem.data[3])
         se2 = np.concatenate([campaign.slip_se, campaign.slip_angle_se]) ** 2
@@ -663,6 +771,8 @@ def _soil_variation_weights(problem: _Problem, campaign, soil_jacobian):
             return None
         sigma[:2 * n] = np.sqrt(se2 + v2 * spread[:2 * n])
         v_rover = math.sqrt(v2)
+        # one v² for both components (from the same runs' soils: counted once)
+        estimated.append((v2 * spread[:2 * n] / sigma[:2 * n] ** 2, _replicate_dof(index)))
     if m:
         bed_rows = slice(2 * n, None)
         # the measured slip's and load's errors, carried through the model
@@ -678,6 +788,10 @@ def _soil_variation_weights(problem: _Problem, campaign, soil_jacobian):
         v2, offsets2 = found
         sigma[bed_rows] = np.sqrt(known2 + np.repeat(offsets2, m) + v2 * spread[bed_rows])
         v_bed = math.sqrt(v2)
+        # per channel: its offset and v² from that channel's replicate scatter
+        share = (np.repeat(offsets2, m) + v2 * spread[bed_rows]) / sigma[bed_rows] ** 2
+        estimated += [(share[j * m:(j + 1) * m], _replicate_dof(problem.bed_index))
+                      for j in range(len(offsets2))]
     if not np.all(sigma > 0):
         return None
     data = problem.data[:6] + (sigma[:n], sigma[n:2 * n]) + problem.data[8:]
@@ -686,7 +800,8 @@ def _soil_variation_weights(problem: _Problem, campaign, soil_jacobian):
         inputs, measured, _ = _bed_parts(bed)
         bed = inputs + measured + tuple(sigma[2 * n + j * m:2 * n + (j + 1) * m]
                                         for j in range(len(measured)))
-    return problem._replace(data=data, sigma=sigma, bed=bed, bed_variation=v_bed), v_rover
+    return problem._replace(data=data, sigma=sigma, bed=bed, bed_variation=v_bed,
+                            estimated_variance=_estimated_variance(estimated)), v_rover
 
 
 def _bed_variation(problem: _Problem, spread, known2):
@@ -924,6 +1039,7 @@ class _Uncertainty(NamedTuple):
     p_value: float
     misfit: bool
     information_eigenvalues: np.ndarray
+    sigma_dof: float
 
 
 def _uncertainty(problem: _Problem, residuals, jacobian) -> _Uncertainty:
@@ -934,7 +1050,9 @@ def _uncertainty(problem: _Problem, residuals, jacobian) -> _Uncertainty:
     that run's soil, so their errors are correlated, which (JᵀJ)⁻¹ ignores: it came out 1.5×
     too narrow over repeated synthetic campaigns) where there are at least 5 runs per
     parameter, else Gauss–Newton (JᵀJ)⁻¹ scaled by max(1, χ²/dof). **Misfit**: where χ² is
-    improbably large for its degrees of freedom (p < `MISFIT_P_VALUE`), the model does not
+    improbably large (p < `MISFIT_P_VALUE`; χ²/dof against F(dof, ν), ν the effective
+    degrees of freedom of the σ estimated from the replicates, `misfit_reference`), the model
+    does not
     describe the data; a misfit cannot be told from noise by the covariance alone, so the
     covariance is then also multiplied by χ²/dof (intervals √(χ²/dof) wider: deliberately
     conservative, since part of a misfit is bias).
@@ -942,7 +1060,9 @@ def _uncertainty(problem: _Problem, residuals, jacobian) -> _Uncertainty:
     n_par = len(problem.params)
     dof = max(len(residuals) - n_par, 1)
     chi2 = float(np.sum(residuals**2))
-    p_value = chi2_survival(chi2, dof)
+    reference, inflation = misfit_reference(dof, problem.estimated_variance)
+    f_mean = reference / (reference - 2) if 2 < reference < math.inf else 1.0  # F's mean
+    p_value = f_survival(chi2 / dof / inflation * f_mean, dof, reference)
     misfit = bool(p_value < MISFIT_P_VALUE)
     info = jacobian.T @ jacobian
     bread = np.linalg.pinv(info)
@@ -962,7 +1082,8 @@ def _uncertainty(problem: _Problem, residuals, jacobian) -> _Uncertainty:
     scaled = np.diag(problem.scales) @ info @ np.diag(problem.scales)
     return _Uncertainty(covariance=cov, model_covariance=bread, stderr=se, correlation=corr,
                         kind=kind, chi2=chi2, dof=dof, p_value=p_value, misfit=misfit,
-                        information_eigenvalues=np.linalg.eigvalsh(scaled))
+                        information_eigenvalues=np.linalg.eigvalsh(scaled),
+                        sigma_dof=reference)
 
 
 def _cluster_scores(problem: _Problem, rows):
@@ -1204,6 +1325,7 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         soil=with_fields(soil, params, [float(v) for v in theta]),
         loss_history=np.array(history), loss=float(run.value[best]),
         chi2_per_dof=unc.chi2 / unc.dof, chi2=unc.chi2, dof=unc.dof, p_value=unc.p_value,
+        sigma_dof=unc.sigma_dof,
         misfit=unc.misfit, profile_found_lower_loss=bool(profiled is not None and
                                                          profiled.lower_loss),
         predicted_slip=predicted[:n_runs], predicted_slip_angle=predicted[n_runs:2 * n_runs],

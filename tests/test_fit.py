@@ -319,3 +319,62 @@ def test_chi2_survival_matches_scipy():
             assert chi2_survival(value, dof) == pytest.approx(expected, rel=1e-12, abs=1e-300)
     assert chi2_survival(0.0, 4) == 1.0 and chi2_survival(math.inf, 4) == 0.0
     assert math.isnan(chi2_survival(math.nan, 4))
+
+
+def test_f_survival_matches_scipy():
+    """F's survival function (plain Python incomplete beta) against SciPy, both sides of
+    the continued fraction's switch, and χ²'s where the second dof is inf."""
+    from scipy.stats import f as f_dist
+
+    from terrajax._fit import chi2_survival, f_survival
+
+    for d1 in (1, 3, 40.5, 117, 1147):
+        for d2 in (2, 7.3, 45.2, 192, 520, 5000):
+            for ratio in (1e-3, 0.3, 0.73, 1.0, 1.15, 1.6, 4.0, 30.0):
+                expected = f_dist.sf(ratio, d1, d2)
+                assert f_survival(ratio, d1, d2) == pytest.approx(expected, rel=1e-10,
+                                                                  abs=1e-300), (d1, d2, ratio)
+    assert f_survival(1.1, 117, math.inf) == chi2_survival(1.1 * 117, 117)
+    assert f_survival(0.0, 3, 5) == 1.0 and f_survival(math.inf, 3, 5) == 0.0
+    assert math.isnan(f_survival(math.nan, 3, 5))
+
+
+@pytest.mark.parametrize("groups, size, nu, share", [
+    (4, 288, 192, 0.9),  # a test bed's four channels: 96 conditions × 3 runs
+    (1, 117, 40, 0.8),  # the sandbox: 20 conditions × 3 runs
+    (2, 60, 40, 0.75),
+    (4, 288, 192, 0.3),
+    (1, 100, 10, 1.0),  # the F test itself
+])
+def test_misfit_reference_counts_the_sigma_estimated_from_replicates(groups, size, nu, share):
+    """Residuals whitened by σ̂ of which `share` is a replicate estimate with `nu` degrees of
+    freedom per group (`groups` of `size`): against the reference of `misfit_reference` the
+    misfit test's false-alarm rate is its nominal 1 % (20,000 campaigns); treating σ as
+    known (χ² for the residual count) it fires more often (up to 31 %)."""
+    from terrajax._fit import _estimated_variance, chi2_survival, f_survival, misfit_reference
+
+    dof = groups * size
+    nu_eff, inflation = misfit_reference(
+        dof, _estimated_variance([(np.full(size, share), nu)] * groups))
+    assert nu_eff == pytest.approx(groups * nu / share**2)
+    rng = np.random.default_rng(0)
+    draws = 20_000
+    scale = 1 - share + share * rng.chisquare(nu, (draws, groups)) / nu  # σ̂² / σ²
+    ratio = np.sum(rng.chisquare(size, (draws, groups)) / scale, axis=1) / dof
+    with_f = np.array([f_survival(r / inflation * nu_eff / (nu_eff - 2), dof, nu_eff)
+                       for r in ratio])
+    as_known = np.array([chi2_survival(r * dof, dof) for r in ratio])
+    rate = np.mean(with_f < 0.01)
+    assert 0.0075 < rate < 0.0125, rate  # ±2.5 binomial standard errors of 1 %
+    assert np.mean(as_known < 0.01) > 1.4 * rate
+
+
+def test_misfit_reference_without_estimated_sigma_is_chi2():
+    """Nothing estimated: (inf, 1), the χ² reference; one estimate making all of σ²: its own
+    degrees of freedom and the F test's mean."""
+    from terrajax._fit import _estimated_variance, misfit_reference
+
+    assert misfit_reference(100, None) == (math.inf, 1.0)
+    assert misfit_reference(100, _estimated_variance([(np.zeros(100), 30)])) == (math.inf, 1.0)
+    nu, inflation = misfit_reference(100, _estimated_variance([(np.ones(100), 30)]))
+    assert nu == pytest.approx(30) and inflation == pytest.approx(30 / 28)

@@ -242,9 +242,9 @@ def test_the_testbed_fit_recovers_the_shipped_truth():
     """data/testbed alone (truth from the NumPy reference): k, δ, c_a, φ, kφ from a start
     away from the truth (φ = 35°, kφ = 100), each 95 % interval (profile) covering the
     generator's truth, χ²/dof within 0.85–1.2 and every parameter at least weakly
-    determined (c_a's standard error is 11 % of its value here). The misfit test fires on
-    this campaign (χ²/dof = 1.15, p = 4e-4): its χ² reference treats the σ estimated from
-    the replicates as known (README, "Single-wheel test-bed logs"); not asserted either way."""
+    determined (c_a's standard error is 10 % of its value here). No misfit: χ²/dof = 1.15
+    against F(1147, ν), ν the effective degrees of freedom of the σ that the replicates
+    estimated (p = 0.019; the χ² reference, which treats those σ as known, gave 4e-4)."""
     start = tj.Soil.toyoura(phi=math.radians(35.0), kphi=100.0)
     result = tj.fit(None, start, tuple(TRUE), testbed=tj.read_testbed(TESTBED), starts=2)
     assert result.code == "converged"
@@ -255,6 +255,7 @@ def test_the_testbed_fit_recovers_the_shipped_truth():
         assert result.verdict[p] in ("determined", "weakly determined"), (p, result.reason[p])
     assert result.predicted_torque is not None and result.testbed_soil_variation > 0
     assert set(result.chi2_parts) == {"testbed"}
+    assert not result.misfit and 500 < result.sigma_dof < result.dof
 
 
 def test_the_joint_fit_determines_ca_which_the_rover_logs_alone_do_not(tmp_path, capsys,

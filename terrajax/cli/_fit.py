@@ -169,6 +169,14 @@ def _progress_lines():
     return progress, profile_progress, end
 
 
+def _reference_text(result):
+    """How the p-value counts the σ that the replicates estimated (nothing where none was)."""
+    if not math.isfinite(result.sigma_dof):
+        return ""
+    return (f"; F reference: the replicates estimated part of sigma, {result.sigma_dof:.0f} "
+            "effective dof")
+
+
 def _report(result, campaign, testbed, params, rover_label, soil_label):
     """The fit's summary, weights, misfit warning and parameter table on stdout."""
     import numpy as np
@@ -180,7 +188,7 @@ def _report(result, campaign, testbed, params, rover_label, soil_label):
         ([f"{len(testbed.runs)} test-bed runs"] if testbed else [])
     print(f"{' + '.join(counts)}, {len(params)} parameters, {result.code} after "
           f"{result.iterations} iterations, chi2/dof = {result.chi2_per_dof:.2f} "
-          f"({result.dof} dof, p = {result.p_value:.2g})")
+          f"({result.dof} dof, p = {result.p_value:.2g}{_reference_text(result)})")
     if len(result.chi2_parts) > 1:
         print("per data set: " + "; ".join(
             f"{kind} chi2/residuals = {c / n:.2f} ({n} residuals)"
@@ -203,7 +211,8 @@ def _report(result, campaign, testbed, params, rover_label, soil_label):
               "error")
     if result.misfit:
         print(f"MISFIT: chi2/dof = {result.chi2_per_dof:.2f} is improbable for {result.dof} "
-              f"degrees of freedom (p = {result.p_value:.1e} < {MISFIT_P_VALUE:g}): the model "
+              f"degrees of freedom (p = {result.p_value:.1e} < {MISFIT_P_VALUE:g}"
+              f"{_reference_text(result)}): the model "
               "does not describe these data; intervals are widened by sqrt(chi2/dof) and the "
               "estimates may be biased.")
     print(f"{'parameter':14s} {'estimate':>12s} {'std error':>12s} {'95 % profile interval':>24s} "
