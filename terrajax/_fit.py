@@ -731,7 +731,7 @@ def _prepare_bed(problem: _Problem, testbed: TestbedCampaign) -> _Problem:
         measured=np.concatenate([problem.measured, *measured]))
 
 
-def _soil_variation_weights(problem: _Problem, campaign, soil_jacobian):
+def _soil_variation_weights(problem: _Problem, campaign, soil_jacobian, residuals):
     """The problem re-weighted by the run-to-run soil-variation model, and its v [-]; or None
     where it cannot be estimated (no replicates, or a condition without sensitivities).
 
@@ -739,7 +739,8 @@ def _soil_variation_weights(problem: _Problem, campaign, soil_jacobian):
     a run's (s, β) by v²·(∂y/∂log k)² + v²·(∂y/∂log kφ)² (the model `design` uses): a rover
     sliding far downhill scatters more than a levelled one, which one pooled σ misjudges
     both ways. Each run gets σ² = SE² + v²·spread of its condition, the spread from the fit's
-    own Jacobian (`soil_jacobian`, whitened, (2·n_runs, 2)) at the first estimate. v² is the
+    own Jacobian (`soil_jacobian`, whitened, (2·n_runs, 2)) at the first estimate (and its
+    whitened `residuals`, (rows,), for the test bed's replicates: `_bed_variation`). v² is the
     moment estimate from the replicates, per component (slip, slip angle), then averaged:
     (Σ_c Σ_i (y_i − ȳ_c)² − Σ_c (1 − 1/n_c)·Σ_i SE_i²) / Σ_c (n_c − 1)·spread_c, which is
     unbiased when the model holds. Diagonal weights: the s–β correlation within a run is left
@@ -782,7 +783,8 @@ def _soil_variation_weights(problem: _Problem, campaign, soil_jacobian):
         if not np.all(np.isfinite(inputs2)):
             return None
         known2 = problem.bed_se2 + inputs2
-        found = _bed_variation(problem, spread[bed_rows], known2)
+        errors = residuals[bed_rows] * problem.sigma[bed_rows]  # measured − model, unwhitened
+        found = _bed_variation(problem, errors, spread[bed_rows], known2)
         if found is None:
             return None
         v2, offsets2 = found
@@ -804,21 +806,27 @@ def _soil_variation_weights(problem: _Problem, campaign, soil_jacobian):
                             estimated_variance=_estimated_variance(estimated)), v_rover
 
 
-def _bed_variation(problem: _Problem, spread, known2):
+def _bed_variation(problem: _Problem, errors, spread, known2):
     """(v², the sensors' run-to-run offsets² per channel (Fx, Fy, sinkage, torque where
     logged) (channels,)) of the test-bed runs from their replicates, or None (no replicates).
 
     A test bed's replicate scatter has two sources: the soil (v, as for the rover runs) and
     the sensor, whose zero drifts between runs (a six-axis sensor's offset; the steady
     means' standard errors do not see it). So each condition c with n_c > 1 runs gives a
-    moment equation per channel j: (Σ_i (y_i − ȳ_c)² − (1 − 1/n_c)·Σ_i k_i) / (n_c − 1)
+    moment equation per channel j: (Σ_i (e_i − ē_c)² − (1 − 1/n_c)·Σ_i k_i) / (n_c − 1)
     = o_j² + v²·spread_c, with k_i = `known2`, the variance the run's own data give (SE² of the
-    mean, and the measured slip's and load's SE² carried through the model), solved by
+    mean, and the measured slip's and load's SE² carried through the model), and e = `errors`
+    (channels·n_bed,), each run's measured − model at the first estimate, the model at the
+    run's own measured slip and load. The residuals' scatter, not the measurements': the
+    inputs' measurement errors move the model, not what was measured (the measurements'
+    scatter left them out, while k_i counts them: with the steep model at s = 0, β = 0 the
+    torque's o² came out 0 and its χ² per residual 2.5 where the soil did not vary), and what
+    the replicates' own inputs explain is not scatter. Solved by
     least squares with v², o_j² ≥ 0, each equation weighted by 1 / its predicted variance
     (iterated from one scale per channel; `REWEIGHTINGS`)."""
     m = problem.n_bed
     channels = len(_bed_parts(problem.bed)[1])
-    index, se2, y = problem.bed_index, known2, problem.measured[2 * problem.n_runs:]
+    index, se2, y = problem.bed_index, known2, errors
     counts = np.bincount(index)
     groups = np.flatnonzero(counts > 1)
     if not len(groups):
@@ -1429,7 +1437,8 @@ def _two_passes(problem, campaign, starts, width, seed, weights, descent, progre
     run = _descend(problem, u0, cold, progress=progress, **descent)
     best = _best_start(run, starts)
     history, iterations, variation = list(run.history), run.iterations, None
-    reweighted = (_soil_variation_weights(problem, campaign, run.soil_jacobian[best])
+    reweighted = (_soil_variation_weights(problem, campaign, run.soil_jacobian[best],
+                                          run.residuals[best])
                   if weights == "soil-variation" else None)
     if reweighted is not None:
         problem, variation = reweighted  # the test bed's own v: problem.bed_variation

@@ -193,13 +193,15 @@ def test_soil_variation_estimate_is_unbiased_on_known_scatter():
                        sigma=pooled, measured=y, n_conditions=n_cond, n_runs=n,
                        sigma_replicate=(0.1, 0.1), robust=False, quadrature=None)
     campaign = SimpleNamespace(slip_se=se[:n], slip_angle_se=se[n:])
-    reweighted, estimate = _soil_variation_weights(problem, campaign, g / pooled[:, None])
+    unused = np.zeros(2 * n)  # the residuals: only the test bed's replicates use them
+    reweighted, estimate = _soil_variation_weights(problem, campaign, g / pooled[:, None],
+                                                   unused)
     assert estimate == pytest.approx(v, rel=0.1)
     assert np.allclose(reweighted.sigma, np.sqrt(se**2 + estimate**2 * spread), rtol=1e-12)
     # without replicates there is nothing to estimate it from
     single = problem._replace(data=(None,) * 3 + (jnp.arange(n),) + (None,) * 5,
                               n_conditions=n)
-    assert _soil_variation_weights(single, campaign, g / pooled[:, None]) is None
+    assert _soil_variation_weights(single, campaign, g / pooled[:, None], unused) is None
 
 
 def test_cli_fits_a_second_rover_from_its_toml_and_refuses_the_wrong_rover(

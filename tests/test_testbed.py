@@ -226,7 +226,7 @@ def test_the_testbed_variance_model_recovers_soil_variation_and_sensor_offsets()
     found = []
     for seed in range(20):
         problem, spread, known, v2, offsets2 = _replicates(seed)
-        estimate, offsets = _bed_variation(problem, spread, known)
+        estimate, offsets = _bed_variation(problem, problem.measured, spread, known)
         found.append(np.concatenate([[estimate], offsets]) / np.concatenate([[v2], offsets2]))
     found = np.array(found)
     # unbiased: each mean ratio within 3 of its standard errors of 1 (about 0.1)
@@ -235,7 +235,8 @@ def test_the_testbed_variance_model_recovers_soil_variation_and_sensor_offsets()
     assert np.all(np.abs(found - 1) < 0.5), found
     problem, spread, known, *_ = _replicates(0)
     single = problem._replace(bed_index=np.arange(problem.n_bed))
-    assert _bed_variation(single, spread, known) is None  # no replicates, no estimate
+    # no replicates, no estimate
+    assert _bed_variation(single, single.measured, spread, known) is None
 
 
 def test_the_testbed_fit_recovers_the_shipped_truth():
