@@ -784,6 +784,8 @@ def _soil_variation_weights(problem: _Problem, campaign, soil_jacobian, residual
             return None
         known2 = problem.bed_se2 + inputs2
         errors = residuals[bed_rows] * problem.sigma[bed_rows]  # measured − model, unwhitened
+        if not np.all(np.isfinite(errors)):
+            return None
         found = _bed_variation(problem, errors, spread[bed_rows], known2)
         if found is None:
             return None

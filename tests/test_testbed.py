@@ -243,9 +243,10 @@ def test_the_testbed_fit_recovers_the_shipped_truth():
     """data/testbed alone (truth from the NumPy reference): k, δ, c_a, φ, kφ from a start
     away from the truth (φ = 35°, kφ = 100), each 95 % interval (profile) covering the
     generator's truth, χ²/dof within 0.85–1.2 and every parameter at least weakly
-    determined (c_a's standard error is 10 % of its value here). No misfit: χ²/dof = 1.15
+    determined (c_a's standard error is 10 % of its value here). No misfit: χ²/dof = 1.07
     against F(1147, ν), ν the effective degrees of freedom of the σ that the replicates
-    estimated (p = 0.019; the χ² reference, which treats those σ as known, gave 4e-4)."""
+    estimated (p = 0.17; before the variance model took the residuals' scatter and the test
+    counted ν: 1.15, p = 4e-4)."""
     start = tj.Soil.toyoura(phi=math.radians(35.0), kphi=100.0)
     result = tj.fit(None, start, tuple(TRUE), testbed=tj.read_testbed(TESTBED), starts=2)
     assert result.code == "converged"
