@@ -334,12 +334,10 @@ def _replicate_dof(index):
 
 def _estimated_variance(parts):
     """`_Problem.estimated_variance` from [(share of each residual's σ² that one replicate
-    estimate makes (rows,), that estimate's degrees of freedom), ...] in the residuals'
-    order."""
-    share = np.concatenate([np.asarray(sh, dtype=float) for sh, _ in parts])
-    share = np.clip(np.nan_to_num(share, nan=0.0), 0.0, 1.0)  # a σ of 0 shares nothing
-    group = np.concatenate([np.full(len(sh), g) for g, (sh, _) in enumerate(parts)])
-    return share, group, np.array([nu for _, nu in parts], dtype=float)
+    estimate makes (its rows,), that estimate's degrees of freedom), ...]: the same pairs,
+    the shares as floats in [0, 1] (a σ of 0 shares nothing)."""
+    return tuple((np.clip(np.nan_to_num(np.asarray(sh, dtype=float), nan=0.0), 0.0, 1.0),
+                  float(nu)) for sh, nu in parts)
 
 
 def misfit_reference(dof, estimated_variance):
@@ -361,14 +359,12 @@ def misfit_reference(dof, estimated_variance):
     (`benchmarks/README.md`)."""
     if estimated_variance is None:
         return math.inf, 1.0
-    share, group, dofs = estimated_variance
-    inverse, inflation = 0.0, np.ones_like(share)
-    for g, nu in enumerate(dofs):
-        if nu > 0:
-            inverse += (float(np.sum(share[group == g])) / dof) ** 2 / nu
-        if nu > 2:
-            inflation[group == g] += 2 * share[group == g] ** 2 / (nu - 2)
-    return (1.0 / inverse if inverse > 0 else math.inf), float(np.mean(inflation))
+    inverse = sum((float(np.sum(share)) / dof) ** 2 / nu
+                  for share, nu in estimated_variance if nu > 0)
+    rows = sum(len(share) for share, _ in estimated_variance)
+    inflation = 1.0 + sum(float(np.sum(2 * share**2 / (nu - 2)))
+                          for share, nu in estimated_variance if nu > 2) / max(rows, 1)
+    return (1.0 / inverse if inverse > 0 else math.inf), inflation
 
 
 def f_survival(ratio, dof1, dof2):
@@ -393,10 +389,10 @@ def _incomplete_beta(a, b, x):
         return 0.0
     if x >= 1:
         return 1.0
-    log_front = (math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b)
-                 + a * math.log(x) + b * math.log1p(-x))
     if x > (a + 1) / (a + b + 2):
         return 1.0 - _incomplete_beta(b, a, 1.0 - x)
+    log_front = (math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b)
+                 + a * math.log(x) + b * math.log1p(-x))
     tiny = 1e-300
     c, d = 1.0, 1.0 - (a + b) * x / (a + 1)
     d = 1.0 / (tiny if abs(d) < tiny else d)
@@ -629,8 +625,8 @@ class _Problem(NamedTuple):
     bed_se2: np.ndarray | None = None
     bed_variation: float | None = None
     bed_input_se: np.ndarray | None = None  # (2, n_bed) the measured slip's and load's SE
-    # which part of each residual's σ² the replicates estimated (`misfit_reference`): (share of σ²
-    # (rows,), its estimate's group (rows,), each group's replicate degrees of freedom)
+    # which part of each residual's σ² the replicates estimated (`misfit_reference`): one
+    # (share of σ² (its rows,), replicate degrees of freedom) per estimate, all rows covered
     estimated_variance: tuple | None = None
 
 
@@ -679,7 +675,7 @@ def _prepare(campaign, soil, params, rovers, run_rover, robust, quadrature,
         robust=robust, quadrature=quadrature,
         estimated_variance=_estimated_variance(
             [(sig_rep[0] ** 2 / sigma_s**2, _replicate_dof(index)),
-             (sig_rep[1] ** 2 / sigma_b**2, _replicate_dof(index))]) if len(index) else None)
+             (sig_rep[1] ** 2 / sigma_b**2, _replicate_dof(index))]) if len(index) else ())
     return problem if testbed is None else _prepare_bed(problem, testbed)
 
 
@@ -719,13 +715,9 @@ def _prepare_bed(problem: _Problem, testbed: TestbedCampaign) -> _Problem:
     bed += tuple(measured) + tuple(sigma)
     estimated = [(r / sg**2, _replicate_dof(index)) for r, sg in zip(scatter2, sigma,
                                                                     strict=True)]
-    if problem.n_runs:
-        rover_share, rover_group, rover_dofs = problem.estimated_variance
-        estimated = [(rover_share[rover_group == g], nu)
-                     for g, nu in enumerate(rover_dofs)] + estimated
     return problem._replace(
         bed=bed, n_bed=len(runs), bed_index=index, bed_se2=np.concatenate(se2),
-        estimated_variance=_estimated_variance(estimated),
+        estimated_variance=problem.estimated_variance + _estimated_variance(estimated),
         bed_input_se=np.stack([testbed.array("slip_se"), load_error]),
         sigma=np.concatenate([problem.sigma, *sigma]),
         measured=np.concatenate([problem.measured, *measured]))
@@ -794,8 +786,8 @@ def _soil_variation_weights(problem: _Problem, campaign, soil_jacobian, residual
         v_bed = math.sqrt(v2)
         # per channel: its offset and v² from that channel's replicate scatter
         share = (np.repeat(offsets2, m) + v2 * spread[bed_rows]) / sigma[bed_rows] ** 2
-        estimated += [(share[j * m:(j + 1) * m], _replicate_dof(problem.bed_index))
-                      for j in range(len(offsets2))]
+        bed_dof = _replicate_dof(problem.bed_index)
+        estimated += [(share[j * m:(j + 1) * m], bed_dof) for j in range(len(offsets2))]
     if not np.all(sigma > 0):
         return None
     data = problem.data[:6] + (sigma[:n], sigma[n:2 * n]) + problem.data[8:]
