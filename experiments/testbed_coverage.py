@@ -1,6 +1,7 @@
 """Coverage of the test-bed fit's 95 % intervals over fresh synthetic test-bed campaigns.
 
     python experiments/testbed_coverage.py [--campaigns 20] [--seed 100] [--truth library]
+                                           [--variation 0.03]
 
 Each campaign is `experiments/make_testbed.py`'s design (288 runs: slips 0–0.6, slip angles
 0–30°, loads 40 and 80 N, tilts 0° and 10°, three repeats; 3 % run-to-run variation of k and
@@ -8,9 +9,11 @@ kphi; 1 N force noise with 0.3 N drift, 1 mm sinkage noise) with a new seed, wri
 read back and fitted (k, δ, c_a, φ, kφ; profile intervals, 2 starts, as the command line)
 from a soil away from the truth (φ = 35°, kφ = 100; k, δ, c_a from Toyoura's preset). The
 truth is `terrajax._synthetic.TRUE` on Toyoura sand (φ = 38°, kφ = 122.73). Printed: each
-parameter's coverage, mean estimate and mean standard error, the χ²/dof range and the
-misfit flags; exit 1 if a fit failed. `--truth library` (the default) makes the forces with
-terrajax (40× faster); `--truth reference` with the independent NumPy reference.
+parameter's coverage, mean estimate and mean standard error, the χ²/dof range and mean and
+the misfit flags; exit 1 if a fit failed. `--truth library` (the default) makes the forces
+with terrajax (40× faster); `--truth reference` with the independent NumPy reference.
+`--variation` sets the run-to-run variation of k and kphi (default the generator's 3 %; 0:
+none, where the sensors' offsets and the inputs' errors make all the replicate scatter).
 """
 
 from __future__ import annotations
@@ -40,7 +43,9 @@ def main(argv=None):
     parser.add_argument("--campaigns", type=int, default=20)
     parser.add_argument("--seed", type=int, default=100)
     parser.add_argument("--truth", choices=("reference", "library"), default="library")
+    parser.add_argument("--variation", type=float, default=make_testbed.VARIATION)
     args = parser.parse_args(argv)
+    make_testbed.VARIATION = args.variation  # what run_soils perturbs k and kphi by
     tj.fast_compilation()
     truth_soil = tj.Soil.toyoura(**TRUE)
     truth = {p: float(getattr(truth_soil, p)) for p in PARAMS}
@@ -70,7 +75,8 @@ def main(argv=None):
               f"{result.chi2_per_dof:.2f}, covers "
               f"{', '.join(p for p in PARAMS if covered[p][-1]) or 'none'} "
               f"({time.perf_counter() - began:.0f} s)", flush=True)
-    print(f"\n{args.campaigns} campaigns ({args.truth} truth), {failed} failed, "
+    print(f"\n{args.campaigns} campaigns ({args.truth} truth, soil variation "
+          f"{100 * args.variation:g} %), {failed} failed, "
           f"{time.perf_counter() - began:.0f} s")
     print("| parameter | truth | coverage of the 95 % interval | mean estimate | "
           "mean standard error |")
@@ -82,8 +88,8 @@ def main(argv=None):
               f"({sum(covered[p])}/{n}) | {np.mean(estimates[p]) * scale:.5g} | "
               f"{np.mean(stderrs[p]) * scale:.3g} |")
     if chi2:
-        print(f"chi2/dof {min(chi2):.2f}–{max(chi2):.2f}, misfit flagged in {misfits}/"
-              f"{len(chi2)}")
+        print(f"chi2/dof {min(chi2):.2f}–{max(chi2):.2f} (mean {np.mean(chi2):.3f}), misfit "
+              f"flagged in {misfits}/{len(chi2)}")
     return 1 if failed else 0
 
 
