@@ -2,10 +2,10 @@
 
 Residuals per run i: (s_model − s_i)/σ_s,i and (β_model − β_i)/σ_β,i, the model being the
 rover equilibrium at the run's (mass, slope, roll). The weights combine each run's standard
-error with the run-to-run scatter of the soil (a sandbox's soil varies between runs more than
-the motion capture's noise): σ² = SE² + v²·spread of the run's condition, v the relative
-variation of k and kφ estimated from the replicates and the spread how far that moves the
-condition's (s, β) (`_soil_variation_weights`), or one pooled scatter for every condition
+error with the run-to-run scatter the replicates show: σ² = SE² + σ0² + v²·spread of the run's
+condition, σ0 a scatter that is the same at every condition and v the relative variation of
+k and kφ, whose spread is how far it moves the condition's (s, β), both estimated from the
+replicates (`_component_weights`, `_variance`), or one pooled scatter for every condition
 (`weights="pooled"`), so intervals are honest when replicates exist. Bounds are kept by the
 coordinates (log for positive fields) or by projection (c, c_a ≥ 0 and 0 ≤ δ ≤ φ,
 `_U_BOUNDS`); several starts run batched under `vmap`; gradients come through the implicit
@@ -16,7 +16,7 @@ slip and slip angle share its soil, so their errors are correlated), widened whe
 the model misfits; 95 % intervals from the profile of the loss.
 
 Steps: `_prepare` (conditions, pooled weights), `_start_points`, `_descend` (the batched
-descent; it runs again with `_soil_variation_weights` from the first estimate, and re-fits
+descent; it runs again with `_component_weights` from the first estimate, and re-fits
 the others at fixed values of one for the profile), `_uncertainty` (covariance, misfit test),
 `_profile` (profile-likelihood intervals), `_verdicts`.
 """
@@ -37,11 +37,18 @@ from ._errors import InputError
 from ._export import exported
 from ._logs import Campaign
 from ._params import Rover, Soil, Wheel
+from ._statistics import estimated_variance, f_survival, misfit_reference
 from ._testbed import TestbedCampaign, replicate_groups
+from ._variance import (
+    lack_of_fit,
+    replicate_dof,
+    replicate_sigma,
+    variance_components,
+)
 from ._wheel import DEFAULT_QUADRATURE, contact_scalar, sinkage_scalar
 
-__all__ = ["fit", "FitResult", "FITTABLE", "CONVERGED", "MAX_STEPS_REACHED", "MODEL_FAILED",
-           "MISFIT_P_VALUE"]
+__all__ = ["fit", "FitResult", "FITTABLE", "WEIGHTS", "CONVERGED", "MAX_STEPS_REACHED",
+           "MODEL_FAILED", "MISFIT_P_VALUE"]
 
 #: Fields that can be fitted, their bound transform and a typical scale for the verdict.
 FITTABLE = {
@@ -82,6 +89,13 @@ def with_fields(soil: Soil, names, values):
             lam = lam.at[int(n[3:])].set(v)
     return soil if lam is soil.lam else eqx.tree_at(lambda s: s.lam, soil, lam)
 
+#: `fit`'s weightings: the variance model estimated from the replicates (default), its
+#: soil-variation part alone, or one pooled replicate scatter per channel.
+WEIGHTS = ("components", "soil-variation", "pooled")
+#: The `weights` each weighting reports in `FitResult.weights`.
+_WEIGHTS_LABEL = {"components": "variance components", "soil-variation": "soil variation",
+                  "pooled": "pooled"}
+
 CONVERGED, MAX_STEPS_REACHED, MODEL_FAILED = 0, 1, 2
 _CODES = {CONVERGED: "converged", MAX_STEPS_REACHED: "max_steps", MODEL_FAILED: "model_failed"}
 
@@ -109,15 +123,21 @@ class FitResult:
       the fit stopped short of the minimum).
     - `predicted_slip`, `predicted_slip_angle`: model at each run [-, rad], shape (n_runs,).
     - `code`: convergence code (`converged`, `max_steps`, `model_failed`); `iterations`.
+    - `failure`: why the fit is not a result (not converged, or no finite covariance), or
+      None; every verdict is then "failed".
     - `information_eigenvalues`: eigenvalues of the scaled information matrix DJᵀJD, with
-      D the typical scales of FITTABLE; `verdict`: dict name → 'determined', 'weakly determined'
-      or 'not determined'; `reason`: dict name → a sentence.
+      D the typical scales of FITTABLE; `verdict`: dict name → 'determined', 'weakly
+      determined', 'not determined', 'at bound' (the estimate on a bound of its domain) or
+      'failed' (see `failure`); `reason`: dict name → a sentence.
     - `sigma_replicate`: the replicates' pooled run-to-run scatter of (slip, slip angle).
     - `covariance_kind`: which estimate `covariance` is (see `_uncertainty`).
-    - `weights`: "soil variation" (each run's σ from the run-to-run soil-variation model, see
-      `fit`'s `weights`) or "pooled"; `soil_variation`: the estimated relative variation v of
-      k and kφ [-] (None with pooled weights); `sigma_slip` [-], `sigma_slip_angle` [rad]:
-      each run's σ in the residuals, shape (n_runs,).
+    - `weights`: "variance components", "soil variation" (each run's σ from the variance
+      model estimated from the replicates, see `fit`'s `weights`) or "pooled";
+      `soil_variation`: the rover runs' estimated relative variation v of k and kφ [-] (None
+      with pooled weights); `variance`: the estimated components per data set with their
+      uncertainty and whether the replicates separate them (`_variance_report`);
+      `sigma_slip` [-], `sigma_slip_angle` [rad]: each run's σ in the residuals, shape
+      (n_runs,).
     - `curve_slip` [-], `curve_slip_angle` [rad]: the fitted model at the conditions asked
       for by `fit`'s `curves` (NaN where no equilibrium), shape (M,); None without them.
     - With test-bed runs (`fit`'s `testbed`): `predicted_drawbar_pull`, `predicted_side_force`
@@ -180,6 +200,10 @@ class FitResult:
     inseparable: tuple = ()
     chi2_parts: dict = dataclasses.field(default_factory=dict)
     sigma_dof: float = math.inf
+    failure: str | None = None
+    variance: dict = dataclasses.field(default_factory=dict)
+    lack_of_fit: tuple | None = None
+    misfit_kind: str | None = None
 
     def to_dict(self, campaign: Campaign | None = None,
                 testbed: TestbedCampaign | None = None) -> dict:
@@ -216,6 +240,11 @@ class FitResult:
             "inseparable": [list(pair) for pair in self.inseparable],
             "chi2_parts": {k: {"chi2": c, "residuals": n}
                            for k, (c, n) in self.chi2_parts.items()},
+            "failure": self.failure, "variance": self.variance,
+            "lack_of_fit": None if self.lack_of_fit is None else dict(zip(
+                ("f", "dof_lack_of_fit", "dof_pure_error", "p_value"), self.lack_of_fit,
+                strict=True)),
+            "misfit_kind": self.misfit_kind,
         }
         if testbed is not None:
             out["testbed_runs"] = [
@@ -312,104 +341,6 @@ def _to_unconstrained(kind, value, soil):
     return value
 
 
-def _replicate_sigma(keys, values):
-    """Pooled within-condition standard deviation of `values` grouped by `keys`."""
-    groups = {}
-    for k, v in zip(keys, values, strict=True):
-        groups.setdefault(k, []).append(v)
-    ss, dof = 0.0, 0
-    for vs in groups.values():
-        if len(vs) > 1:
-            ss += float(np.sum((np.asarray(vs) - np.mean(vs)) ** 2))
-            dof += len(vs) - 1
-    return math.sqrt(ss / dof) if dof > 0 else 0.0
-
-
-def _replicate_dof(index):
-    """Σ_c (n_c − 1) over the conditions (`index`: each run's) with replicates: the degrees
-    of freedom of a variance estimated from the replicates' scatter."""
-    counts = np.bincount(np.asarray(index, dtype=int))
-    return int(np.sum(counts[counts > 1] - 1))
-
-
-def _estimated_variance(parts):
-    """`_Problem.estimated_variance` from [(share of each residual's σ² that one replicate
-    estimate makes (its rows,), that estimate's degrees of freedom), ...]: the same pairs,
-    the shares as floats in [0, 1] (a σ of 0 shares nothing)."""
-    return tuple((np.clip(np.nan_to_num(np.asarray(sh, dtype=float), nan=0.0), 0.0, 1.0),
-                  float(nu)) for sh, nu in parts)
-
-
-def misfit_reference(dof, estimated_variance):
-    """(ν, b): the misfit test refers χ²/dof / b to F(dof, ν)·ν/(ν − 2), where part of the
-    residuals' σ² was estimated from the replicates; (inf, 1), the χ²(dof) reference, where
-    none was. ν: the effective degrees of freedom of the estimated σ (`FitResult.sigma_dof`).
-
-    A σ² of which the part `share` is a replicate estimate with ν_g degrees of freedom
-    carries that estimate's relative error (variance 2/ν_g) into every residual of its group
-    g. That adds Σ_g (S_g/dof)²·2/ν_g to the variance 2/dof of χ²/dof (S_g the sum of group
-    g's shares), and ν = 1 / Σ_g (S_g/dof)²/ν_g gives F(dof, ν) that variance
-    (Satterthwaite's approximation); it raises χ²/dof's mean by the factor
-    b = mean over the residuals of 1 + 2·share²/(ν_g − 2) (1/σ̂² overestimates 1/σ²), which
-    the test divides out, F's own mean ν/(ν − 2) put back. Where one estimate makes all of
-    σ² this is the F test. Matching both moments keeps the false-alarm rate within
-    0.85–1.2 % of the nominal 1 % over the cases of `tests/test_fit.py` (the variance alone:
-    up to 1.4 %). Without it, a test bed whose σ are mostly the replicates' (ν_g = 192 per
-    channel) raised the misfit flag in 3 of 20 campaigns of its own model
-    (`benchmarks/README.md`)."""
-    if estimated_variance is None:
-        return math.inf, 1.0
-    inverse = sum((float(np.sum(share)) / dof) ** 2 / nu
-                  for share, nu in estimated_variance if nu > 0)
-    rows = sum(len(share) for share, _ in estimated_variance)
-    inflation = 1.0 + sum(float(np.sum(2 * share**2 / (nu - 2)))
-                          for share, nu in estimated_variance if nu > 2) / max(rows, 1)
-    return (1.0 / inverse if inverse > 0 else math.inf), inflation
-
-
-def f_survival(ratio, dof1, dof2):
-    """P(F(dof1, dof2) > ratio) in plain Python (the regularised incomplete beta
-    I_{dof2/(dof2 + dof1·ratio)}(dof2/2, dof1/2) by its continued fraction); χ²(dof1)/dof1's
-    where dof2 is inf."""
-    if math.isinf(dof2):
-        return chi2_survival(ratio * dof1, dof1)
-    if not (dof1 > 0 and dof2 > 0) or math.isnan(ratio):
-        return math.nan
-    if ratio <= 0:
-        return 1.0
-    if math.isinf(ratio):
-        return 0.0
-    return _incomplete_beta(0.5 * dof2, 0.5 * dof1, dof2 / (dof2 + dof1 * ratio))
-
-
-def _incomplete_beta(a, b, x):
-    """The regularised incomplete beta I_x(a, b), 0 ≤ x ≤ 1 (Lentz's continued fraction, on
-    the side of x where it converges fast; relative error ~1e-14)."""
-    if x <= 0:
-        return 0.0
-    if x >= 1:
-        return 1.0
-    if x > (a + 1) / (a + b + 2):
-        return 1.0 - _incomplete_beta(b, a, 1.0 - x)
-    log_front = (math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b)
-                 + a * math.log(x) + b * math.log1p(-x))
-    tiny = 1e-300
-    c, d = 1.0, 1.0 - (a + b) * x / (a + 1)
-    d = 1.0 / (tiny if abs(d) < tiny else d)
-    h = d
-    for m in range(1, 10_000):
-        for numerator in (m * (b - m) * x / ((a + 2 * m - 1) * (a + 2 * m)),
-                          -(a + m) * (a + b + m) * x / ((a + 2 * m) * (a + 2 * m + 1))):
-            d = 1.0 + numerator * d
-            d = 1.0 / (tiny if abs(d) < tiny else d)
-            c = 1.0 + numerator / c
-            c = tiny if abs(c) < tiny else c
-            h *= d * c
-        if abs(d * c - 1.0) < 1e-16:
-            break
-    return math.exp(log_front) * h / a
-
-
 def _soil_of(u, soil, params, kinds):
     """The soil with `params` set from unconstrained coordinates `u` (shape (p,))."""
     values = tuple(_to_natural(k, u[i], soil) for i, k in enumerate(kinds))
@@ -434,7 +365,7 @@ def _residuals(u, soil, rover, data, params, kinds, quadrature, init_x, has_init
 
     `u` (p + 2,) holds the descent coordinates, then two log-multipliers of the soil's k and
     kφ (zero in every call): their Jacobian columns are the sensitivities of the run-to-run
-    soil-variation model (`_soil_variation_weights`), had in the same pass. The Jacobian is
+    soil-variation model (`_component_weights`), had in the same pass. The Jacobian is
     the implicit function's (`solve_many_sensitivity`): s and β are two of the solver's
     unknowns."""
     mass, slope, roll, index, slip, slip_angle, sigma_s, sigma_b, rover_index = data
@@ -474,7 +405,7 @@ def _bed_residuals(u, soil, bed, params, kinds, quadrature):
     """Whitened residuals of every test-bed run, (Fx, then Fy [N], then sinkage [m], then,
     where the logs have it, the torque [N·m]) shape (channels·n_bed,), and their Jacobian in
     `u` (channels·n_bed, p + 2) (`u` as in `_residuals`), and in the run's measured slip and
-    load (channels·n_bed, 2) (the inputs' errors, which `_soil_variation_weights` adds to σ).
+    load (channels·n_bed, 2) (the inputs' errors, which `_component_weights` adds to σ).
 
     A run's model: the central sinkage at which the wheel's Fz equals the measured load
     (`sinkage_scalar`, implicit gradients), then Fx, Fy and T there at the run's slip, slip
@@ -551,45 +482,6 @@ def _evaluate_starts_traced(u, soil, rover, data, bed, params, kinds, robust, qu
         u, init_x, has_init)
 
 
-def chi2_survival(chi2, dof):
-    """P(χ²(dof) > chi2), the regularised upper incomplete gamma Q(dof/2, chi2/2), in plain
-    Python (a series below a + 1, Lentz's continued fraction above; relative error ~1e-15):
-    host arithmetic, where a compiled special function would cost a compilation per run."""
-    a, x = 0.5 * dof, 0.5 * chi2
-    if x == math.inf:
-        return 0.0
-    if not (a > 0 and x >= 0 and math.isfinite(x)):
-        return math.nan
-    if x == 0:
-        return 1.0
-    log_prefix = a * math.log(x) - x - math.lgamma(a)
-    if x < a + 1:
-        term = total = 1.0 / a
-        for n in range(1, 10_000):
-            term *= x / (a + n)
-            total += term
-            if abs(term) < abs(total) * 1e-17:
-                break
-        return max(0.0, 1.0 - math.exp(log_prefix) * total)
-    tiny = 1e-300
-    b = x + 1.0 - a
-    c, d = 1.0 / tiny, 1.0 / b
-    h = d
-    for n in range(1, 10_000):
-        an = -n * (n - a)
-        b += 2.0
-        d = an * d + b
-        d = tiny if abs(d) < tiny else d
-        c = b + an / c
-        c = tiny if abs(c) < tiny else c
-        d = 1.0 / d
-        delta = d * c
-        h *= delta
-        if abs(delta - 1.0) < 1e-16:
-            break
-    return math.exp(log_prefix) * h
-
-
 #: p-value of χ² below which the fit reports that the model does not describe the data.
 MISFIT_P_VALUE = 0.01
 #: χ²(1) quantile of a 95 % interval.
@@ -658,7 +550,7 @@ def _prepare(campaign, soil, params, rovers, run_rover, robust, quadrature,
     unique = sorted(set(keys))
     index = np.array([unique.index(k) for k in keys])
     cond = np.array(unique, dtype=float).reshape(-1, 4)
-    sig_rep = (_replicate_sigma(keys, campaign.slip), _replicate_sigma(keys, campaign.slip_angle))
+    sig_rep = (replicate_sigma(keys, campaign.slip), replicate_sigma(keys, campaign.slip_angle))
     sigma_s = np.sqrt(campaign.slip_se**2 + sig_rep[0] ** 2)
     sigma_b = np.sqrt(campaign.slip_angle_se**2 + sig_rep[1] ** 2)
     # NumPy arrays: the compiled evaluation takes them as they are (no transfer programs)
@@ -673,9 +565,9 @@ def _prepare(campaign, soil, params, rovers, run_rover, robust, quadrature,
         measured=np.concatenate([campaign.slip, campaign.slip_angle]),
         n_conditions=len(cond), n_runs=len(campaign.runs), sigma_replicate=sig_rep,
         robust=robust, quadrature=quadrature,
-        estimated_variance=_estimated_variance(
-            [(sig_rep[0] ** 2 / sigma_s**2, _replicate_dof(index)),
-             (sig_rep[1] ** 2 / sigma_b**2, _replicate_dof(index))]) if len(index) else ())
+        estimated_variance=estimated_variance(
+            [(sig_rep[0] ** 2 / sigma_s**2, replicate_dof(index)),
+             (sig_rep[1] ** 2 / sigma_b**2, replicate_dof(index))]) if len(index) else ())
     return problem if testbed is None else _prepare_bed(problem, testbed)
 
 
@@ -703,69 +595,55 @@ def _prepare_bed(problem: _Problem, testbed: TestbedCampaign) -> _Problem:
     used = bed_channels(testbed)
     measured = [testbed.array(name) for name, _ in BED_MEASURED if name in used]
     se2 = [testbed.array(se) ** 2 for name, se in BED_MEASURED if name in used]
-    scatter2 = [_replicate_sigma(labels, y) ** 2 for y in measured]
+    scatter2 = [replicate_sigma(labels, y) ** 2 for y in measured]
     sigma = [np.sqrt(e + r) for e, r in zip(se2, scatter2, strict=True)]
     # The load is applied (a dead weight, the same for a condition's replicates) and
     # measured by the force sensor, whose drift the mean's SE does not see: its error is the
     # replicates' pooled scatter where that is larger.
     load_error = np.maximum(testbed.array("load_se"),
-                            _replicate_sigma(labels, testbed.array("load")))
+                            replicate_sigma(labels, testbed.array("load")))
     bed = tuple(testbed.array(n) for n in ("load", "slip", "slip_angle", "contact_angle",
                                            "slope", "wheel_radius", "wheel_width"))
     bed += tuple(measured) + tuple(sigma)
-    estimated = [(r / sg**2, _replicate_dof(index)) for r, sg in zip(scatter2, sigma,
+    estimated = [(r / sg**2, replicate_dof(index)) for r, sg in zip(scatter2, sigma,
                                                                     strict=True)]
     return problem._replace(
         bed=bed, n_bed=len(runs), bed_index=index, bed_se2=np.concatenate(se2),
-        estimated_variance=problem.estimated_variance + _estimated_variance(estimated),
+        estimated_variance=problem.estimated_variance + estimated_variance(estimated),
         bed_input_se=np.stack([testbed.array("slip_se"), load_error]),
         sigma=np.concatenate([problem.sigma, *sigma]),
         measured=np.concatenate([problem.measured, *measured]))
 
 
-def _soil_variation_weights(problem: _Problem, campaign, soil_jacobian, residuals):
-    """The problem re-weighted by the run-to-run soil-variation model, and its v [-]; or None
-    where it cannot be estimated (no replicates, or a condition without sensitivities).
+def _component_weights(problem: _Problem, campaign, soil_jacobian, residuals, weights):
+    """The problem re-weighted by the variance model estimated from the replicates
+    (`_variance.variance_components`), and the components of each data set ({"rover": ...,
+    "testbed": ...}); or None where they cannot be estimated (no replicates, or a condition
+    without sensitivities).
 
-    A sandbox's soil differs from run to run; a relative variation v of its k and kφ scatters
-    a run's (s, β) by v²·(∂y/∂log k)² + v²·(∂y/∂log kφ)² (the model `design` uses): a rover
-    sliding far downhill scatters more than a levelled one, which one pooled σ misjudges
-    both ways. Each run gets σ² = SE² + v²·spread of its condition, the spread from the fit's
-    own Jacobian (`soil_jacobian`, whitened, (2·n_runs, 2)) at the first estimate (and its
-    whitened `residuals`, (rows,), for the test bed's replicates: `_bed_variation`). v² is the
-    moment estimate from the replicates, per component (slip, slip angle), then averaged:
-    (Σ_c Σ_i (y_i − ȳ_c)² − Σ_c (1 − 1/n_c)·Σ_i SE_i²) / Σ_c (n_c − 1)·spread_c, which is
-    unbiased when the model holds. Diagonal weights: the s–β correlation within a run is left
-    to the cluster-robust covariance, which does not rely on the model for it."""
+    Each run's σ² = SE² + σ0²_j + v²·spread of its condition, per channel j: σ0² the scatter
+    that is the same at every condition, v the run-to-run variation of k and kφ, its spread
+    v²·(∂y/∂log k)² + v²·(∂y/∂log kφ)² (the model `design` uses: a rover sliding far downhill
+    scatters more than a levelled one), from the fit's own Jacobian (`soil_jacobian`,
+    whitened, (rows, 4)) at the first estimate, and e = measured − model there (`residuals`,
+    whitened, (rows,)). `weights` "components" estimates both kinds for the rover runs,
+    "soil-variation" v alone; the test-bed runs always have both (σ0² their sensors'
+    run-to-run offsets), and their known variance adds the measured slip's and load's errors
+    carried through the model. Diagonal weights: the s–β correlation within a run is left to
+    the cluster-robust covariance, which does not rely on the model for it."""
     n, m = problem.n_runs, problem.n_bed
     spread = np.sum((soil_jacobian[:, :2] * problem.sigma[:, None]) ** 2, axis=1)
-    if not np.all(np.isfinite(spread)):
+    errors = residuals * problem.sigma  # measured − model, unwhitened (sign aside)
+    if not (np.all(np.isfinite(spread)) and np.all(np.isfinite(errors))):
         return None
-    sigma, v_rover, v_bed = problem.sigma.copy(), None, None
+    sigma = problem.sigma.copy()
     estimated = []  # the replicate estimates' shares of σ² (`misfit_reference`)
+    components = {}
+    parts = []
     if n:
-        index = np.asarray(problem.data[3])
         se2 = np.concatenate([campaign.slip_se, campaign.slip_angle_se]) ** 2
-        counts = np.bincount(index, minlength=problem.n_conditions)
-        if not np.any(counts > 1):
-            return None
-        estimates = []
-        for part in (slice(0, n), slice(n, 2 * n)):
-            y, sp, se = problem.measured[part], spread[part], se2[part]
-            num, den = 0.0, 0.0
-            for c in np.flatnonzero(counts > 1):
-                runs = index == c
-                num += np.sum((y[runs] - y[runs].mean()) ** 2) - \
-                    (1 - 1 / counts[c]) * se[runs].sum()
-                den += (counts[c] - 1) * sp[runs][0]
-            estimates.append(max(num, 0.0) / den if den > 0 else math.nan)
-        v2 = float(np.mean(estimates))
-        if not math.isfinite(v2):
-            return None
-        sigma[:2 * n] = np.sqrt(se2 + v2 * spread[:2 * n])
-        v_rover = math.sqrt(v2)
-        # one v² for both components (from the same runs' soils: counted once)
-        estimated.append((v2 * spread[:2 * n] / sigma[:2 * n] ** 2, _replicate_dof(index)))
+        parts.append(("rover", slice(0, 2 * n), np.asarray(problem.data[3]), se2, 2,
+                      weights == "components"))
     if m:
         bed_rows = slice(2 * n, None)
         # the measured slip's and load's errors, carried through the model
@@ -774,20 +652,26 @@ def _soil_variation_weights(problem: _Problem, campaign, soil_jacobian, residual
                          ** 2, axis=1)
         if not np.all(np.isfinite(inputs2)):
             return None
-        known2 = problem.bed_se2 + inputs2
-        errors = residuals[bed_rows] * problem.sigma[bed_rows]  # measured − model, unwhitened
-        if not np.all(np.isfinite(errors)):
-            return None
-        found = _bed_variation(problem, errors, spread[bed_rows], known2)
+        channels = len(problem.bed_se2) // m
+        parts.append(("testbed", bed_rows, problem.bed_index, problem.bed_se2 + inputs2,
+                      channels, True))
+    for name, rows, index, known2, channels, fixed in parts:
+        found = variance_components(index, errors[rows], spread[rows], known2, channels,
+                                    fixed=fixed)
         if found is None:
             return None
-        v2, offsets2 = found
-        sigma[bed_rows] = np.sqrt(known2 + np.repeat(offsets2, m) + v2 * spread[bed_rows])
-        v_bed = math.sqrt(v2)
-        # per channel: its offset and v² from that channel's replicate scatter
-        share = (np.repeat(offsets2, m) + v2 * spread[bed_rows]) / sigma[bed_rows] ** 2
-        bed_dof = _replicate_dof(problem.bed_index)
-        estimated += [(share[j * m:(j + 1) * m], bed_dof) for j in range(len(offsets2))]
+        runs = len(index)
+        extra = np.repeat(found.fixed2, runs) + found.soil2 * spread[rows]
+        sigma[rows] = np.sqrt(known2 + extra)
+        components[name] = found
+        dof = replicate_dof(index)
+        if name == "rover":  # one v² for both channels (the same runs' soils), σ0² each
+            estimated.append((found.soil2 * spread[rows] / sigma[rows] ** 2, dof))
+            estimated += [(np.full(runs, found.fixed2[j]) / sigma[rows][j * runs:(j + 1) * runs]
+                           ** 2, dof) for j in range(channels) if found.fixed2[j] > 0]
+        else:  # per channel: its offset and v² from that channel's replicate scatter
+            share = extra / sigma[rows] ** 2
+            estimated += [(share[j * runs:(j + 1) * runs], dof) for j in range(channels)]
     if not np.all(sigma > 0):
         return None
     data = problem.data[:6] + (sigma[:n], sigma[n:2 * n]) + problem.data[8:]
@@ -796,80 +680,9 @@ def _soil_variation_weights(problem: _Problem, campaign, soil_jacobian, residual
         inputs, measured, _ = _bed_parts(bed)
         bed = inputs + measured + tuple(sigma[2 * n + j * m:2 * n + (j + 1) * m]
                                         for j in range(len(measured)))
-    return problem._replace(data=data, sigma=sigma, bed=bed, bed_variation=v_bed,
-                            estimated_variance=_estimated_variance(estimated)), v_rover
-
-
-def _bed_variation(problem: _Problem, errors, spread, known2):
-    """(v², the sensors' run-to-run offsets² per channel (Fx, Fy, sinkage, torque where
-    logged) (channels,)) of the test-bed runs from their replicates, or None (no replicates).
-
-    A test bed's replicate scatter has two sources: the soil (v, as for the rover runs) and
-    the sensor, whose zero drifts between runs (a six-axis sensor's offset; the steady
-    means' standard errors do not see it). So each condition c with n_c > 1 runs gives a
-    moment equation per channel j: (Σ_i (e_i − ē_c)² − (1 − 1/n_c)·Σ_i k_i) / (n_c − 1)
-    = o_j² + v²·spread_c, with k_i = `known2`, the variance the run's own data give (SE² of the
-    mean, and the measured slip's and load's SE² carried through the model), and e = `errors`
-    (channels·n_bed,), each run's measured − model at the first estimate, the model at the
-    run's own measured slip and load. The residuals' scatter, not the measurements': the
-    inputs' measurement errors move the model, not what was measured (the measurements'
-    scatter left them out, while k_i counts them: with the steep model at s = 0, β = 0 the
-    torque's o² came out 0 and its χ² per residual 2.5 where the soil did not vary), and what
-    the replicates' own inputs explain is not scatter. Solved by
-    least squares with v², o_j² ≥ 0, each equation weighted by 1 / its predicted variance
-    (iterated from one scale per channel; `REWEIGHTINGS`)."""
-    m = problem.n_bed
-    channels = len(_bed_parts(problem.bed)[1])
-    index, se2, y = problem.bed_index, known2, errors
-    counts = np.bincount(index)
-    groups = np.flatnonzero(counts > 1)
-    if not len(groups):
-        return None
-    rows, target, floor, weight = [], [], [], []
-    for j in range(channels):
-        part = slice(j * m, (j + 1) * m)
-        yj, kj, spj = y[part], se2[part], spread[part]
-        lhs = []
-        for c in groups:
-            runs = index == c
-            lhs.append((np.sum((yj[runs] - yj[runs].mean()) ** 2)
-                        - (1 - 1 / counts[c]) * kj[runs].sum()) / (counts[c] - 1))
-            rows.append([spj[runs][0]] + [1.0 if k == j else 0.0 for k in range(channels)])
-            floor.append(kj[runs].mean())
-        target += lhs
-        weight += [1.0 / max(float(np.mean(np.abs(lhs))), 1e-300)] * len(groups)
-    a, b, floor, weight = np.array(rows), np.array(target), np.array(floor), np.array(weight)
-    found = None
-    # A replicate variance's error is proportional to the variance itself: iteratively
-    # reweighted (each equation by 1 / its predicted variance), from one scale per channel.
-    for _ in range(REWEIGHTINGS):
-        found = _nonnegative_lstsq(a * weight[:, None], b * weight)
-        if found is None:
-            return None
-        weight = 1.0 / np.maximum(floor + a @ found, 1e-300)
-    return float(found[0]), found[1:]
-
-
-#: Reweightings of `_bed_variation`'s least squares (the estimate settles within three).
-REWEIGHTINGS = 4
-
-
-def _nonnegative_lstsq(a, b):
-    """argmin ‖a x − b‖ over x ≥ 0 (a few unknowns: the best of the non-negative solutions on
-    every active set), or None."""
-    best = None
-    unknowns = a.shape[1]
-    for mask in range(1, 2**unknowns):
-        free = [k for k in range(unknowns) if mask >> k & 1]
-        coef, *_ = np.linalg.lstsq(a[:, free], b, rcond=None)
-        if np.any(coef < 0):
-            continue
-        full = np.zeros(unknowns)
-        full[free] = coef
-        cost = float(np.sum((a @ full - b) ** 2))
-        if best is None or cost < best[0]:
-            best = (cost, full)
-    return None if best is None else best[1]
+    bed_variation = math.sqrt(components["testbed"].soil2) if m else None
+    return problem._replace(data=data, sigma=sigma, bed=bed, bed_variation=bed_variation,
+                            estimated_variance=estimated_variance(estimated)), components
 
 
 def _start_points(problem: _Problem, starts, seed):
@@ -1042,6 +855,23 @@ class _Uncertainty(NamedTuple):
     misfit: bool
     information_eigenvalues: np.ndarray
     sigma_dof: float
+    lack_of_fit: tuple | None  # (F, dof of the lack of fit, dof of the pure error, p)
+    misfit_kind: str | None  # "lack of fit", "scatter", "unknown" (no replicates) or None
+
+
+def _residual_groups(problem: _Problem):
+    """Each residual row's replicate group (a channel of one condition), (rows,)."""
+    n, m = problem.n_runs, problem.n_bed
+    parts = []
+    if n:
+        index = np.asarray(problem.data[3])
+        parts += [index, index + problem.n_conditions]
+    if m:
+        offset = 2 * problem.n_conditions
+        groups = int(np.max(problem.bed_index)) + 1
+        for j in range(len(problem.bed_se2) // m):
+            parts.append(offset + j * groups + np.asarray(problem.bed_index))
+    return np.concatenate(parts)
 
 
 def _uncertainty(problem: _Problem, residuals, jacobian) -> _Uncertainty:
@@ -1051,21 +881,29 @@ def _uncertainty(problem: _Problem, residuals, jacobian) -> _Uncertainty:
     The cluster-robust sandwich with one cluster per run (a run's slip and slip angle share
     that run's soil, so their errors are correlated, which (JᵀJ)⁻¹ ignores: it came out 1.5×
     too narrow over repeated synthetic campaigns) where there are at least 5 runs per
-    parameter, else Gauss–Newton (JᵀJ)⁻¹ scaled by max(1, χ²/dof). **Misfit**: where χ² is
-    improbably large (p < `MISFIT_P_VALUE`; χ²/dof against F(dof, ν), ν the effective
-    degrees of freedom of the σ estimated from the replicates, `misfit_reference`), the model
-    does not
-    describe the data; a misfit cannot be told from noise by the covariance alone, so the
-    covariance is then also multiplied by χ²/dof (intervals √(χ²/dof) wider: deliberately
-    conservative, since part of a misfit is bias).
+    parameter, else Gauss–Newton (JᵀJ)⁻¹ scaled by max(1, χ²/dof). **Misfit**, two tests at
+    p < `MISFIT_P_VALUE`: the condition means do not fit (`lack_of_fit`: their scatter about
+    the model against the replicates' own scatter, kind "lack of fit": the model does not
+    describe these data), or χ² is improbably large (χ²/dof against F(dof, ν), ν the effective
+    degrees of freedom of the σ estimated from the replicates, `misfit_reference`) while the
+    condition means fit (kind "scatter": the runs scatter otherwise than the weights assumed;
+    "unknown" without replicates to tell). A misfit cannot be told from noise by the
+    covariance alone, so the covariance is then also multiplied by the larger of χ²/dof and
+    the lack of fit's F (deliberately conservative, since part of a misfit is bias).
     """
     n_par = len(problem.params)
     dof = max(len(residuals) - n_par, 1)
     chi2 = float(np.sum(residuals**2))
-    reference, inflation = misfit_reference(dof, problem.estimated_variance)
+    reference, inflation = misfit_reference(dof, problem.estimated_variance, len(residuals))
     f_mean = reference / (reference - 2) if 2 < reference < math.inf else 1.0  # F's mean
     p_value = f_survival(chi2 / dof / inflation * f_mean, dof, reference)
-    misfit = bool(p_value < MISFIT_P_VALUE)
+    lof = lack_of_fit(residuals, _residual_groups(problem), n_par)
+    lof_flagged = lof is not None and lof[3] < MISFIT_P_VALUE
+    misfit = bool(p_value < MISFIT_P_VALUE or lof_flagged)
+    misfit_kind = None
+    if misfit:
+        misfit_kind = "lack of fit" if lof_flagged else ("scatter" if lof is not None
+                                                         else "unknown")
     info = jacobian.T @ jacobian
     bread = np.linalg.pinv(info)
     scores = _cluster_scores(problem, jacobian * residuals[:, None])
@@ -1076,16 +914,18 @@ def _uncertainty(problem: _Problem, residuals, jacobian) -> _Uncertainty:
     else:
         cov, kind = bread * max(1.0, chi2 / dof), "Gauss-Newton (J'J)^-1, scaled by chi2/dof " \
             "when above 1"
+    widen = max(chi2 / dof, lof[0] if lof_flagged else 1.0, 1.0)
     if misfit:
-        cov = cov * (chi2 / dof)
-        kind += ", widened by chi2/dof for the misfit"
+        cov = cov * widen
+        kind += (", widened by the lack of fit's F" if widen > chi2 / dof else
+                 ", widened by chi2/dof") + " for the misfit"
     se = np.sqrt(np.clip(np.diag(cov), 0, None))
     corr = cov / np.outer(se, se) if np.all(se > 0) else np.full_like(cov, np.nan)
     scaled = np.diag(problem.scales) @ info @ np.diag(problem.scales)
     return _Uncertainty(covariance=cov, model_covariance=bread, stderr=se, correlation=corr,
                         kind=kind, chi2=chi2, dof=dof, p_value=p_value, misfit=misfit,
                         information_eigenvalues=np.linalg.eigvalsh(scaled),
-                        sigma_dof=reference)
+                        sigma_dof=reference, lack_of_fit=lof, misfit_kind=misfit_kind)
 
 
 def _cluster_scores(problem: _Problem, rows):
@@ -1232,7 +1072,7 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         *, robust: bool = False, starts: int = 3, method: str = "gauss-newton",
         max_steps: int = 200, gtol: float = 1e-6,
         xtol: float = 1e-9, ftol: float = 1e-10, seed: int = 0, quadrature=DEFAULT_QUADRATURE,
-        profile: bool = True, weights: str = "soil-variation", curves=None, progress=None,
+        profile: bool = True, weights: str = "components", curves=None, progress=None,
         profile_progress=None, testbed: TestbedCampaign | None = None) -> FitResult:
     """Fit `params` (fields of `soil`) to the measured slip ratio and slip angle of `campaign`,
     and/or the measured forces and sinkage of single-wheel `testbed` runs.
@@ -1255,11 +1095,13 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
             the step's quadratic model predicts below `ftol` times the loss.
         profile: compute profile-likelihood intervals (`interval95`; without it they are the
             Wald intervals).
-        weights: "soil-variation" (default): each run's σ² = SE² + v²·spread of its
-            condition, v the run-to-run variation of k and kφ estimated from the replicates
-            (`_soil_variation_weights`; the descent runs twice, the second time from the
-            first's end with these weights); "pooled": σ² = SE² + the replicates' pooled
-            scatter, the same at every condition. Without replicates both are SE² alone.
+        weights: "components" (default): each run's σ² = SE² + σ0² + v²·spread of its
+            condition, σ0² a scatter per channel that is the same at every condition and v
+            the run-to-run variation of k and kφ, both estimated from the replicates
+            (`_component_weights`; the descent runs twice, the second time from the first's
+            end with these weights); "soil-variation": the same with σ0 = 0 for the rover
+            runs; "pooled": σ² = SE² + the replicates' pooled scatter, the same at every
+            condition. Without replicates all three are SE² alone.
         curves: optional (run index (M,), roll [rad] (M,)): the fitted model is also
             evaluated at each run's rover, mass and slope with these rolls (a plot's curves;
             `FitResult.curve_slip`), with the fit's own compiled evaluation, so a plot adds
@@ -1288,7 +1130,7 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
     # serves both (the padding repeats the first start).
     width = max(starts, 2)
     descent = dict(method=method, max_steps=max_steps, gtol=gtol, xtol=xtol, ftol=ftol)
-    problem, run, best, history, iterations, variation, reweighted = _two_passes(
+    problem, run, best, history, iterations, components = _two_passes(
         problem, campaign, starts, width, seed, weights, descent, progress)
     u_best = run.u[best]
     theta, dtheta_du = np.array([_natural_and_slope(k, u_best[i], soil)
@@ -1310,8 +1152,9 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
                             np.maximum(scale, 1e-12), float(run.value[best]), width, ftol,
                             profile_progress, run.jacobian[best])
     interval = wald if profiled is None else profiled.interval
+    failure = _failure(code, iterations, unc)
     verdict, reason = _verdicts(params, theta, se, interval, unc.correlation, problem.scales,
-                                profiled is not None)
+                                profiled is not None, soil, failure)
     predicted = res * problem.sigma + problem.measured
     channels = 0 if testbed is None else len(bed_channels(testbed))
     bed_predicted = predicted[2 * n_runs:].reshape(channels, n_bed)
@@ -1331,11 +1174,15 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         misfit=unc.misfit, profile_found_lower_loss=bool(profiled is not None and
                                                          profiled.lower_loss),
         predicted_slip=predicted[:n_runs], predicted_slip_angle=predicted[n_runs:2 * n_runs],
-        code=_CODES[code], iterations=iterations,
+        code=_CODES[code], iterations=iterations, failure=failure,
         information_eigenvalues=unc.information_eigenvalues, verdict=verdict, reason=reason,
         sigma_replicate=problem.sigma_replicate, starts=starts, covariance_kind=unc.kind,
-        weights="soil variation" if reweighted else "pooled",
-        soil_variation=variation, sigma_slip=problem.sigma[:n_runs],
+        weights=_WEIGHTS_LABEL[weights] if components is not None else "pooled",
+        soil_variation=(math.sqrt(components["rover"].soil2)
+                        if components is not None and "rover" in components else None),
+        variance=_variance_report(components, problem),
+        lack_of_fit=unc.lack_of_fit, misfit_kind=unc.misfit_kind,
+        sigma_slip=problem.sigma[:n_runs],
         sigma_slip_angle=problem.sigma[n_runs:2 * n_runs], curve_slip=curve[0],
         curve_slip_angle=curve[1],
         **({} if not n_bed else dict(
@@ -1402,8 +1249,9 @@ def _check_arguments(campaign, soil, params, method, weights, starts, testbed=No
                              f"coefficient{'s' if count > 1 else ''} (lam0 to lam{count - 1}).")
     if method not in ("gauss-newton", "lbfgs"):
         raise InputError(f"method must be 'gauss-newton' or 'lbfgs', got {method!r}.")
-    if weights not in ("soil-variation", "pooled"):
-        raise InputError(f"weights must be 'soil-variation' or 'pooled', got {weights!r}.")
+    if weights not in WEIGHTS:
+        raise InputError(f"weights must be one of {', '.join(map(repr, WEIGHTS))}, got "
+                         f"{weights!r}.")
     if not isinstance(starts, int) or starts < 1:
         raise InputError("starts must be a positive integer.")
     return params
@@ -1421,21 +1269,21 @@ def _check_curves(curves, n_runs):
 
 def _two_passes(problem, campaign, starts, width, seed, weights, descent, progress):
     """The descent from every start with the pooled weights, then (with `weights`
-    "soil-variation" and replicates to estimate v from) again from where each start ended
-    with the per-condition weights. Returns (the problem as last weighted, the last
-    `_Descent`, the best start, loss history, iterations, the rover runs' v or None, whether
-    the soil-variation weights were used)."""
+    "components" or "soil-variation" and replicates to estimate the variance model from)
+    again from where each start ended with the per-run weights (`_component_weights`).
+    Returns (the problem as last weighted, the last `_Descent`, the best start, loss history,
+    iterations, the variance components per data set (None: pooled weights))."""
     u0 = _start_points(problem, starts, seed)
     u0 = np.concatenate([u0, np.repeat(u0[:1], width - starts, axis=0)])
     cold = np.full((width, problem.n_conditions, 4), np.nan)
     run = _descend(problem, u0, cold, progress=progress, **descent)
     best = _best_start(run, starts)
-    history, iterations, variation = list(run.history), run.iterations, None
-    reweighted = (_soil_variation_weights(problem, campaign, run.soil_jacobian[best],
-                                          run.residuals[best])
-                  if weights == "soil-variation" else None)
+    history, iterations, components = list(run.history), run.iterations, None
+    reweighted = (_component_weights(problem, campaign, run.soil_jacobian[best],
+                                     run.residuals[best], weights)
+                  if weights != "pooled" else None)
     if reweighted is not None:
-        problem, variation = reweighted  # the test bed's own v: problem.bed_variation
+        problem, components = reweighted
 
         def second_progress(it, total, loss):
             progress(iterations + it, iterations + total, loss)
@@ -1445,7 +1293,7 @@ def _two_passes(problem, campaign, starts, width, seed, weights, descent, progre
         best = _best_start(run, starts)
         history += run.history
         iterations += run.iterations
-    return problem, run, best, history, iterations, variation, reweighted is not None
+    return problem, run, best, history, iterations, components
 
 
 def _distinct_rovers(rover, n_runs):
@@ -1478,11 +1326,79 @@ def _best_start(run: _Descent, starts):
     return int(np.nanargmin(np.where(np.isfinite(value), value, np.inf)))
 
 
-def _verdicts(params, theta, se, interval, corr, scales, profiled):
-    """'determined' (the interval's half-width below 1.96 × 10 % of the parameter's scale),
-    'weakly determined' (below 1.96 × 50 %) or 'not determined' (wider, or open), with a
-    sentence each. With profile intervals the half-width is the profile's (it differs from
-    the Wald one at a bound or in a curved valley such as δ–c_a)."""
+def _failure(code, iterations, unc: _Uncertainty):
+    """Why a fit is not a result (None if it is one): not converged, or no finite covariance."""
+    if code != CONVERGED:
+        return f"the fit ended with code '{_CODES[code]}' after {iterations} iterations"
+    if not np.all(np.isfinite(unc.covariance)) or not np.all(
+            (unc.stderr > 0) & np.isfinite(unc.stderr)):
+        return "the covariance is singular or not finite (a parameter the data cannot move)"
+    return None
+
+
+#: Channel names of each data set's fixed scatter, with their SI unit (the report's keys).
+_CHANNELS = {"rover": ("slip", "slip_angle_rad"),
+             "testbed": ("drawbar_pull_n", "side_force_n", "sinkage_m", "torque_nm")}
+
+
+def _variance_report(components, problem: _Problem):
+    """{data set: {component: {"value", "stderr", "upper95"}, "separable", "correlation"}} of
+    the variance components estimated from the replicates (standard deviations: v relative,
+    σ0 in the channel's SI unit; stderr by the delta method, NaN at 0; upper95 the one-sided
+    95 % bound √(σ̂² + 1.645·SE(σ̂²))), or {} with pooled weights."""
+    if components is None:
+        return {}
+    out = {}
+    for name, found in components.items():
+        channels = _CHANNELS[name][:len(found.fixed2)]
+        keys = ["soil_variation"] + [("fixed_" if name == "rover" else "offset_") + c
+                                     for c in channels]
+        values = np.concatenate([[found.soil2], found.fixed2])
+        se2 = np.sqrt(np.clip(np.diag(found.covariance), 0, None))
+        report = {}
+        for key, value2, err2, row in zip(keys, values, se2, found.covariance, strict=True):
+            if not np.any(row):  # a component this weighting leaves out
+                continue
+            sd = math.sqrt(max(value2, 0.0))
+            report[key] = {"value": sd, "stderr": err2 / (2 * sd) if sd > 0 else math.nan,
+                           "upper95": math.sqrt(max(value2 + 1.645 * err2, 0.0))}
+        report["separable"] = found.separable
+        report["correlation"] = found.correlation
+        out[name] = report
+    return out
+
+
+#: How close (in units of its FITTABLE scale) an estimate must be to a bound of its domain to
+#: be reported "at bound".
+AT_BOUND = 1e-6
+
+
+def _verdicts(params, theta, se, interval, corr, scales, profiled, soil, failure=None):
+    """'failed' for every parameter of a fit that is not a result (`failure`: why); else
+    'at bound' (the estimate on a bound of its domain, e.g. c_a = 0, δ = φ, n → 0: its
+    interval is one-sided and its standard error means nothing), 'determined' (the
+    interval's half-width below 1.96 × 10 % of the parameter's scale), 'weakly determined'
+    (below 1.96 × 50 %) or 'not determined' (wider, or open), with a sentence each. With
+    profile intervals the half-width is the profile's (it differs from the Wald one at a
+    bound or in a curved valley such as δ–c_a)."""
+    if failure is not None:
+        return {p: "failed" for p in params}, {p: failure for p in params}
+    verdict, reason = _quality_verdicts(params, theta, se, interval, corr, scales, profiled)
+    for i, p in enumerate(params):
+        lowest, highest = _domain(p, soil)
+        tol = AT_BOUND * scales[i]
+        side = ("lower" if math.isfinite(lowest) and theta[i] - lowest <= tol else
+                "upper" if math.isfinite(highest) and highest - theta[i] <= tol else None)
+        if side is not None:
+            verdict[p] = "at bound"
+            bound = lowest if side == "lower" else highest
+            reason[p] = (f"the estimate sits at the {side} bound of its domain ({bound:.6g}); "
+                         f"the data push it there, so read its interval as one-sided")
+    return verdict, reason
+
+
+def _quality_verdicts(params, theta, se, interval, corr, scales, profiled):
+    """`_verdicts` of a fit that is a result and away from the bounds."""
     verdict, reason = {}, {}
     for i, p in enumerate(params):
         ref = max(abs(theta[i]), scales[i])

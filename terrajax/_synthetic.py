@@ -51,12 +51,16 @@ def true_soil():
 
 def simulate_campaign(seed, out=None, conditions=None, runs_per_condition=None, truth=None,
                       rover=None, rover_name="el_dorado_2a",
-                      generator="experiments/make_sandbox.py"):
+                      generator="experiments/make_sandbox.py", variation=VARIATION,
+                      run_scatter=(0.0, 0.0)):
     """Simulate a campaign: `RUNS` runs (or `runs_per_condition[i]`) of each (mass [kg],
     slope [deg], roll [deg]) in `conditions` (default Table 2), on the soil `truth` (default
     `true_soil()`), with `rover` (default El-Dorado-II-A; each run's mass replaces its own),
     which the logs name as `rover_name` (a preset, or a file relative to the log folder), and
-    `generator` the script named in their metadata.
+    `generator` the script named in their metadata. `variation`: the relative run-to-run
+    variation of k and kφ (σ, default 3 %); `run_scatter`: (slip [-], slip angle [rad]) σ of a
+    scatter of each run's true slip and slip angle that is the same at every condition (the
+    rig's: motion-capture alignment, start-up, the operator; default none).
     Writes the logs into `out` if given.
 
     Returns (logs, true slips, true slip angles [rad]): logs as (file name, text) pairs."""
@@ -67,8 +71,8 @@ def simulate_campaign(seed, out=None, conditions=None, runs_per_condition=None, 
     counts = [RUNS] * len(conditions) if runs_per_condition is None else runs_per_condition
     runs = [(m, a, p, k) for (m, a, p), n in zip(conditions, counts, strict=True)
             for k in range(n)]
-    k_run = base.k * (1 + VARIATION * rng.standard_normal(len(runs)))
-    kphi_run = base.kphi * (1 + VARIATION * rng.standard_normal(len(runs)))
+    k_run = base.k * (1 + variation * rng.standard_normal(len(runs)))
+    kphi_run = base.kphi * (1 + variation * rng.standard_normal(len(runs)))
     soils = jax.vmap(lambda k, kp: base.replace(k=k, kphi=kp))(k_run, kphi_run)
     mass = np.array([r[0] for r in runs])
     slope = np.radians([r[1] for r in runs])
@@ -77,9 +81,13 @@ def simulate_campaign(seed, out=None, conditions=None, runs_per_condition=None, 
     eq = _equilibria(rover, soils, mass, slope, roll)
     if not np.all(np.asarray(eq.converged)):
         raise RuntimeError("an equilibrium of the synthetic campaign did not converge")
+    slip, slip_angle = np.asarray(eq.slip), np.asarray(eq.slip_angle)
+    if any(run_scatter):  # drawn only when asked for: the default campaign's stream unchanged
+        slip = slip + run_scatter[0] * rng.standard_normal(len(runs))
+        slip_angle = slip_angle + run_scatter[1] * rng.standard_normal(len(runs))
     logs = []
     for i, (m, a, p, k) in enumerate(runs):
-        text = _log_text(rng, m, a, p, k, float(eq.slip[i]), float(eq.slip_angle[i]), seed,
+        text = _log_text(rng, m, a, p, k, float(slip[i]), float(slip_angle[i]), seed,
                          float(rover.wheel.radius), rover_name, generator)
         logs.append((f"m{m:g}_a{a:02.0f}_r{p:02.0f}_{k + 1}.csv", text))
     if out is not None:
@@ -87,7 +95,7 @@ def simulate_campaign(seed, out=None, conditions=None, runs_per_condition=None, 
         out.mkdir(parents=True, exist_ok=True)
         for name, text in logs:
             (out / name).write_text(text)
-    return logs, np.asarray(eq.slip), np.asarray(eq.slip_angle)
+    return logs, slip, slip_angle
 
 
 def _log_text(rng, mass, slope_deg, roll_deg, run, slip, slip_angle, seed, r, rover_name,

@@ -101,7 +101,7 @@ def test_misfit_is_flagged_for_a_different_model_and_not_for_the_same(tmp_path):
     # conditions x 3 runs: seeds 7, 8, 9 give 2.1, 2.4, 3.8 %; the estimator itself is checked
     # on known scatter above); a run's σ is at least its standard error and differs between
     # conditions. The pooled weights, the other option, estimate none and land nearby.
-    assert same.weights == "soil variation"
+    assert same.weights == "variance components"
     assert 0.5 * VARIATION < same.soil_variation < 1.5 * VARIATION
     assert np.all(same.sigma_slip >= campaign.slip_se)
     assert np.ptp(same.sigma_slip) > 0.5 * np.min(same.sigma_slip)
@@ -165,18 +165,21 @@ def test_profile_grid_may_reach_the_open_bound_of_a_positive_field():
     assert 0.0 < float(_to_natural("positive", u, tj.Soil.toyoura())) < 1e-300
 
 
-def test_soil_variation_estimate_is_unbiased_on_known_scatter():
-    """The moment estimate of the run-to-run variation v: on replicates drawn with
-    σ² = SE² + v²·spread (40 conditions × 5 runs, spreads over two decades), v comes back
-    within 10 % and each run's σ is the model's at that v. Pure arithmetic: no equilibrium."""
+def test_variance_components_are_recovered_on_known_scatter():
+    """The variance model on replicates drawn with σ² = SE² + σ0²_j + v²·spread (40
+    conditions × 5 runs, spreads over two decades, a fixed scatter σ0 as large as the median
+    soil term): v and both σ0 come back within 20 %, each run's σ is the model's at the
+    estimate, and the soil-variation weighting alone (σ0 = 0) estimates a larger v to make up
+    for the fixed scatter. Pure arithmetic: no equilibrium."""
     from types import SimpleNamespace
 
     import jax.numpy as jnp
 
-    from terrajax._fit import _Problem, _soil_variation_weights
+    from terrajax._fit import _component_weights, _Problem
 
     rng = np.random.default_rng(5)
     n_cond, reps, v = 40, 5, 0.05
+    fixed = np.array([0.02, 0.03])
     index = np.repeat(np.arange(n_cond), reps)
     n = len(index)
     # sensitivities ∂(s, β)/∂(log k, log kφ) per condition, repeated per run
@@ -185,23 +188,32 @@ def test_soil_variation_estimate_is_unbiased_on_known_scatter():
                                                                                index + n_cond])]
     se = np.concatenate([rng.uniform(0.5e-3, 2e-3, n), rng.uniform(0.5e-3, 2e-3, n)])
     spread = np.sum(g**2, axis=1)
+    variance = se**2 + np.repeat(fixed**2, n) + v**2 * spread
     y = np.concatenate([rng.normal(0, 1, n_cond)[index], rng.normal(0, 1, n_cond)[index]]) + \
-        rng.normal(0, 1, 2 * n) * np.sqrt(se**2 + v**2 * spread)
+        rng.normal(0, 1, 2 * n) * np.sqrt(variance)
     pooled = np.full(2 * n, 0.1)  # the first pass's σ, which the Jacobian is whitened by
     problem = _Problem(soil=None, rover=None, params=("k",), kinds=("positive",),
                        scales=np.ones(1), data=(None,) * 3 + (jnp.asarray(index),) + (None,) * 5,
                        sigma=pooled, measured=y, n_conditions=n_cond, n_runs=n,
                        sigma_replicate=(0.1, 0.1), robust=False, quadrature=None)
     campaign = SimpleNamespace(slip_se=se[:n], slip_angle_se=se[n:])
-    unused = np.zeros(2 * n)  # the residuals: only the test bed's replicates use them
-    reweighted, estimate = _soil_variation_weights(problem, campaign, g / pooled[:, None],
-                                                   unused)
-    assert estimate == pytest.approx(v, rel=0.1)
-    assert np.allclose(reweighted.sigma, np.sqrt(se**2 + estimate**2 * spread), rtol=1e-12)
+    soil_jacobian = np.concatenate([g, np.zeros((2 * n, 2))], axis=1) / pooled[:, None]
+    residuals = y / pooled  # the model 0 at every condition: the residuals are the data
+    reweighted, found = _component_weights(problem, campaign, soil_jacobian, residuals,
+                                           "components")
+    rover = found["rover"]
+    assert math.sqrt(rover.soil2) == pytest.approx(v, rel=0.2)
+    assert np.sqrt(rover.fixed2) == pytest.approx(fixed, rel=0.2)
+    assert rover.separable
+    assert np.allclose(reweighted.sigma, np.sqrt(se**2 + np.repeat(rover.fixed2, n)
+                                                 + rover.soil2 * spread), rtol=1e-12)
+    _, soil_only = _component_weights(problem, campaign, soil_jacobian, residuals,
+                                      "soil-variation")
+    assert np.all(soil_only["rover"].fixed2 == 0) and soil_only["rover"].soil2 > rover.soil2
     # without replicates there is nothing to estimate it from
     single = problem._replace(data=(None,) * 3 + (jnp.arange(n),) + (None,) * 5,
                               n_conditions=n)
-    assert _soil_variation_weights(single, campaign, g / pooled[:, None], unused) is None
+    assert _component_weights(single, campaign, soil_jacobian, residuals, "components") is None
 
 
 def test_cli_fits_a_second_rover_from_its_toml_and_refuses_the_wrong_rover(
@@ -313,7 +325,7 @@ def test_chi2_survival_matches_scipy():
     across the series and continued-fraction branches."""
     from scipy.stats import chi2
 
-    from terrajax._fit import chi2_survival
+    from terrajax._statistics import chi2_survival
 
     for dof in (1, 2, 3, 7, 57, 117, 500):
         for value in (1e-3, 0.5, 2.0, 9.0, 60.0, 85.0, 117.0, 160.0, 400.0, 900.0):
@@ -328,7 +340,7 @@ def test_f_survival_matches_scipy():
     the continued fraction's switch, and χ²'s where the second dof is inf."""
     from scipy.stats import f as f_dist
 
-    from terrajax._fit import chi2_survival, f_survival
+    from terrajax._statistics import chi2_survival, f_survival
 
     for d1 in (1, 3, 40.5, 117, 1147):
         for d2 in (2, 7.3, 45.2, 192, 520, 5000):
@@ -353,11 +365,11 @@ def test_misfit_reference_counts_the_sigma_estimated_from_replicates(groups, siz
     freedom per group (`groups` of `size`): against the reference of `misfit_reference` the
     misfit test's false-alarm rate is its nominal 1 % (20,000 campaigns); treating σ as
     known (χ² for the residual count) it fires more often (up to 31 %)."""
-    from terrajax._fit import _estimated_variance, chi2_survival, f_survival, misfit_reference
+    from terrajax._statistics import chi2_survival, estimated_variance, f_survival, misfit_reference
 
     dof = groups * size
     nu_eff, inflation = misfit_reference(
-        dof, _estimated_variance([(np.full(size, share), nu)] * groups))
+        dof, estimated_variance([(np.full(size, share), nu)] * groups))
     assert nu_eff == pytest.approx(groups * nu / share**2)
     rng = np.random.default_rng(0)
     draws = 20_000
@@ -374,9 +386,9 @@ def test_misfit_reference_counts_the_sigma_estimated_from_replicates(groups, siz
 def test_misfit_reference_without_estimated_sigma_is_chi2():
     """Nothing estimated: (inf, 1), the χ² reference; one estimate making all of σ²: its own
     degrees of freedom and the F test's mean."""
-    from terrajax._fit import _estimated_variance, misfit_reference
+    from terrajax._statistics import estimated_variance, misfit_reference
 
     assert misfit_reference(100, None) == (math.inf, 1.0)
-    assert misfit_reference(100, _estimated_variance([(np.zeros(100), 30)])) == (math.inf, 1.0)
-    nu, inflation = misfit_reference(100, _estimated_variance([(np.ones(100), 30)]))
+    assert misfit_reference(100, estimated_variance([(np.zeros(100), 30)])) == (math.inf, 1.0)
+    nu, inflation = misfit_reference(100, estimated_variance([(np.ones(100), 30)]))
     assert nu == pytest.approx(30) and inflation == pytest.approx(30 / 28)

@@ -13,7 +13,7 @@ import pytest
 from jax.test_util import check_grads
 
 import terrajax as tj
-from terrajax._fit import _bed_residuals, _bed_variation, _Problem
+from terrajax._fit import _bed_residuals
 from terrajax._testbed import replicate_groups
 
 from . import _numpy_reference as ref
@@ -195,48 +195,6 @@ def test_the_testbed_residuals_have_the_implicit_gradients():
         assert np.allclose(inputs[run::4, 0], by_inputs[run::4, run], rtol=1e-8, atol=1e-10)
         assert np.allclose(inputs[run::4, 1], by_inputs[run::4, 4 + run], rtol=1e-8,
                            atol=1e-10)
-
-
-def _replicates(seed, n_cond=200, reps=4):
-    """Replicate measurements with σ² = known + o_j² + v²·spread (4 channels, the soil's
-    share v²·spread between 0.1 and 3 times the sensor's o_j²), in `_bed_variation`'s layout."""
-    rng = np.random.default_rng(seed)
-    v2, offsets2 = 0.03**2, np.array([0.2, 0.1, 1e-8, 4e-4])
-    index = np.repeat(np.arange(n_cond), reps)
-    m = len(index)
-    spread = np.concatenate([np.repeat(rng.uniform(0.1, 3.0, n_cond) * o / v2, reps)
-                             for o in offsets2])
-    known = np.concatenate([np.full(m, 0.1 * o) for o in offsets2])
-    var = known + np.repeat(offsets2, m) + v2 * spread
-    y = np.concatenate([np.repeat(rng.normal(0, 10, n_cond), reps) for _ in offsets2])
-    y = y + rng.normal(0, 1, len(y)) * np.sqrt(var)
-    problem = _Problem(soil=None, rover=None, params=("k",), kinds=("positive",),
-                       scales=np.ones(1), data=(None,) * 9, sigma=np.ones(len(y)),
-                       measured=y, n_conditions=0, n_runs=0, sigma_replicate=(0.0, 0.0),
-                       robust=False, quadrature=None, bed=(None,) * 15, n_bed=m,
-                       bed_index=index, bed_se2=known)
-    return problem, spread, known, v2, offsets2
-
-
-def test_the_testbed_variance_model_recovers_soil_variation_and_sensor_offsets():
-    """Over 20 synthetic replicate sets (200 conditions × 4 runs each), `_bed_variation`'s
-    v² and each channel's sensor offset o² are unbiased (the mean ratio to the truth within
-    three of its standard errors of 1; one set's ratio scatters by 13–16 %), each within
-    50 % in every set. Pure arithmetic: no model."""
-    found = []
-    for seed in range(20):
-        problem, spread, known, v2, offsets2 = _replicates(seed)
-        estimate, offsets = _bed_variation(problem, problem.measured, spread, known)
-        found.append(np.concatenate([[estimate], offsets]) / np.concatenate([[v2], offsets2]))
-    found = np.array(found)
-    # unbiased: each mean ratio within 3 of its standard errors of 1 (about 0.1)
-    error = found.std(axis=0, ddof=1) / np.sqrt(len(found))
-    assert np.all(np.abs(found.mean(axis=0) - 1) < 3 * error), (found.mean(axis=0), error)
-    assert np.all(np.abs(found - 1) < 0.5), found
-    problem, spread, known, *_ = _replicates(0)
-    single = problem._replace(bed_index=np.arange(problem.n_bed))
-    # no replicates, no estimate
-    assert _bed_variation(single, single.measured, spread, known) is None
 
 
 def test_the_testbed_fit_recovers_the_shipped_truth():

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import sys
 import time
@@ -29,15 +28,8 @@ EXIT_FIT_FAILED = 3
 
 
 def fit_failure(result):
-    """Why a fit is not a result (None if it is one): not converged, or no finite covariance."""
-    import numpy as np
-
-    if result.code != "converged":
-        return f"the fit ended with code '{result.code}' after {result.iterations} iterations"
-    if not np.all(np.isfinite(result.covariance)) or not all(
-            v > 0 and math.isfinite(v) for v in result.stderr.values()):
-        return "the covariance is singular or not finite (a parameter the data cannot move)"
-    return None
+    """Why a fit is not a result (None if it is one): `FitResult.failure`."""
+    return result.failure
 
 
 #: How the report shows each fittable field: (unit, factor from SI).
@@ -67,9 +59,6 @@ def cmd_fit(args):
                     profile_progress=profile_progress, testbed=testbed)
     end_progress()
     failed = fit_failure(result)
-    if failed:
-        result = dataclasses.replace(result, verdict={p: "failed" for p in result.params},
-                                     reason={p: failed for p in result.params})
     _report(result, campaign, testbed, params, rover_label, soil_label)
     payload = result.to_dict(campaign, testbed)
     if campaign is not None:
@@ -177,11 +166,81 @@ def _reference_text(result):
             "effective dof")
 
 
-def _report(result, campaign, testbed, params, rover_label, soil_label):
-    """The fit's summary, weights, misfit warning and parameter table on stdout."""
+def _component_text(name, part, unit, factor):
+    """'fixed scatter of the slip 0.0021 ± 0.0003' (a component at 0: its 95 % bound)."""
+    value, err, upper = part["value"], part["stderr"], part["upper95"]
+    if value > 0 and math.isfinite(err):
+        return f"{name} {value * factor:.3g} ± {err * factor:.2g}{unit}"
+    return f"{name} 0 (below {upper * factor:.2g}{unit} at 95 %)"
+
+
+#: The variance report's components: (label, unit text, factor from SI).
+_COMPONENT_LABELS = {
+    "soil_variation": ("soil variation of k and kphi", " %", 100.0),
+    "fixed_slip": ("fixed scatter of the slip", "", 1.0),
+    "fixed_slip_angle_rad": ("of the slip angle", " deg", 180 / math.pi),
+    "offset_drawbar_pull_n": ("sensor offsets Fx", " N", 1.0),
+    "offset_side_force_n": ("Fy", " N", 1.0),
+    "offset_sinkage_m": ("sinkage", " mm", 1000.0),
+    "offset_torque_nm": ("torque", " N m", 1.0),
+}
+
+
+def _variance_lines(result, rover_runs):
+    """The weights: each data set's variance components with their uncertainty, whether the
+    replicates separate them, and each run's σ; or the pooled scatter."""
     import numpy as np
 
+    lines = []
+    for name, report in result.variance.items():
+        parts = [_component_text(_COMPONENT_LABELS[key][0], part, *_COMPONENT_LABELS[key][1:])
+                 for key, part in report.items() if key in _COMPONENT_LABELS]
+        what = "rover runs" if name == "rover" else "test bed"
+        lines.append(f"weights ({what}): each run's SE with, estimated from the replicates, "
+                     + ", ".join(parts))
+        if not report["separable"]:
+            lines.append(f"  the replicates cannot tell the soil's variation from the fixed "
+                         f"scatter (their estimates correlate, r = {report['correlation']:.2f}); "
+                         "the weights are what the replicates support, the split is not")
+    if rover_runs and "rover" in result.variance:
+        lines.append(f"  each run's sigma: slip {np.min(result.sigma_slip):.4f}–"
+                     f"{np.max(result.sigma_slip):.4f}, slip angle "
+                     f"{math.degrees(np.min(result.sigma_slip_angle)):.3f}–"
+                     f"{math.degrees(np.max(result.sigma_slip_angle)):.3f} deg")
+    elif rover_runs:
+        lines.append(f"weights: pooled, one run-to-run scatter for every condition (slip "
+                     f"{result.sigma_replicate[0]:.4f}, slip angle "
+                     f"{math.degrees(result.sigma_replicate[1]):.3f} deg) with each run's "
+                     "standard error")
+    return lines
+
+
+def _misfit_text(result):
+    """The misfit warning, saying which test fired."""
     from terrajax import MISFIT_P_VALUE
+
+    lof = result.lack_of_fit
+    overall = (f"chi2/dof = {result.chi2_per_dof:.2f} for {result.dof} dof, p = "
+               f"{result.p_value:.1e}{_reference_text(result)}")
+    if result.misfit_kind == "lack of fit":
+        return (f"MISFIT (lack of fit): the condition means do not fit the model (F = "
+                f"{lof[0]:.2f} on {lof[1]} and {lof[2]} dof against the replicates' scatter, "
+                f"p = {lof[3]:.1e} < {MISFIT_P_VALUE:g}; {overall}): the model does not "
+                "describe these data; intervals are widened and the estimates may be biased.")
+    if result.misfit_kind == "scatter":
+        return (f"MISFIT (scatter): the condition means fit the model (lack of fit p = "
+                f"{lof[3]:.2g}), but the runs scatter otherwise than the weights assume "
+                f"({overall} < {MISFIT_P_VALUE:g}): intervals are widened by sqrt(chi2/dof); "
+                "the estimates are not biased by it, but other weights (--weights) may "
+                "suit these data better.")
+    return (f"MISFIT: {overall} < {MISFIT_P_VALUE:g}, and without replicates the fit cannot "
+            "tell a model that does not describe these data from a scatter larger than the "
+            "stated uncertainties; intervals are widened by sqrt(chi2/dof).")
+
+
+def _report(result, campaign, testbed, params, rover_label, soil_label):
+    """The fit's summary, weights, misfit warning and parameter table on stdout."""
+
 
     print(f"rover: {rover_label}; soil (the start, and every field not fitted): {soil_label}")
     counts = ([f"{len(campaign.runs)} rover runs"] if campaign else []) + \
@@ -193,28 +252,10 @@ def _report(result, campaign, testbed, params, rover_label, soil_label):
         print("per data set: " + "; ".join(
             f"{kind} chi2/residuals = {c / n:.2f} ({n} residuals)"
             for kind, (c, n) in result.chi2_parts.items()))
-    if result.testbed_soil_variation is not None:
-        print(f"test bed: per condition weights from a run-to-run soil variation of "
-              f"{100 * result.testbed_soil_variation:.1f} % in k and kphi and the sensors' "
-              "run-to-run offsets (estimated from the replicates)")
-    if campaign is not None and result.soil_variation is not None:
-        print(f"weights: per condition, from a run-to-run soil variation of "
-              f"{100 * result.soil_variation:.1f} % in k and kphi (estimated from the "
-              f"replicates); each run's sigma: slip {np.min(result.sigma_slip):.4f}–"
-              f"{np.max(result.sigma_slip):.4f}, slip angle "
-              f"{math.degrees(np.min(result.sigma_slip_angle)):.3f}–"
-              f"{math.degrees(np.max(result.sigma_slip_angle)):.3f} deg")
-    elif campaign is not None:
-        print(f"weights: pooled, one run-to-run scatter for every condition (slip "
-              f"{result.sigma_replicate[0]:.4f}, slip angle "
-              f"{math.degrees(result.sigma_replicate[1]):.3f} deg) with each run's standard "
-              "error")
+    for line in _variance_lines(result, campaign is not None):
+        print(line)
     if result.misfit:
-        print(f"MISFIT: chi2/dof = {result.chi2_per_dof:.2f} is improbable for {result.dof} "
-              f"degrees of freedom (p = {result.p_value:.1e} < {MISFIT_P_VALUE:g}"
-              f"{_reference_text(result)}): the model "
-              "does not describe these data; intervals are widened by sqrt(chi2/dof) and the "
-              "estimates may be biased.")
+        print(_misfit_text(result))
     print(f"{'parameter':14s} {'estimate':>12s} {'std error':>12s} {'95 % profile interval':>24s} "
           f"{'95 % Wald interval':>24s}  verdict")
 
@@ -320,9 +361,13 @@ def add_parser(sub):
     p.add_argument("--params", default="k,delta,ca", help="Soil fields to fit (comma list)")
     p.add_argument("--starts", type=positive_int, default=2, help="starting points, batched")
     p.add_argument("--robust", action="store_true", help="Cauchy loss instead of squares")
-    p.add_argument("--weights", choices=("soil-variation", "pooled"), default="soil-variation",
-                   help="each run's sigma: from the run-to-run soil variation per condition "
-                        "(default) or one pooled replicate scatter for every condition")
+    p.add_argument("--weights", choices=("components", "soil-variation", "pooled"),
+                   default="components",
+                   help="each run's sigma: its SE with a fixed scatter per channel and the "
+                        "soil's run-to-run variation (its condition's sensitivity), both "
+                        "estimated from the replicates (components, the default); the soil's "
+                        "variation alone (soil-variation); or one pooled replicate scatter for "
+                        "every condition (pooled)")
     p.add_argument("--skip-bad", action="store_true",
                    help="leave malformed logs out (listed) instead of stopping")
     add_rover_soil_flags(p, logs=True)

@@ -1,0 +1,198 @@
+"""The run-to-run variance model of a fit, estimated from the replicates, and the tests that
+replicates make possible.
+
+A run's residual (measured − model) scatters for three reasons: its own measurement error
+(the log's standard error, known), a scatter of the rig that is the same at every condition
+(motion-capture alignment, start-up, the operator; a force sensor's zero drift) and the soil,
+whose k and kφ differ from run to run by a relative v and move a condition's outputs by its
+sensitivity to them. So each run i of condition c has, per channel j,
+
+    σ²_i = SE²_i + σ0²_j + v²·spread_c,j,      spread_c,j = (∂y/∂log k)² + (∂y/∂log kφ)²,
+
+with every component ≥ 0 (`variance_components`). The replicates estimate σ0² and v² by the
+method of moments: each condition with n_c > 1 runs gives, per channel,
+
+    (Σ_i (e_i − ē_c)² − (1 − 1/n_c)·Σ_i SE²_i) / (n_c − 1) = σ0²_j + v²·spread_c,j,
+
+e the residuals at a first estimate. The equations are solved by non-negative least squares,
+each weighted by the inverse standard deviation of its left side, √((n_c − 1)/2) / its
+predicted variance, iterated (`REWEIGHTINGS`); the same weights give the components'
+covariance. Where the spreads barely differ between conditions the two kinds of scatter
+cannot be told apart (`SEPARABLE_CORRELATION`); the model then says so, and the weights,
+which are what matter for the fit, are still the best the replicates support.
+
+`lack_of_fit` is the classical test that replicates allow: the scatter of the condition means
+about the model against the replicates' own scatter, an F ratio that does not depend on how
+the weights were scaled.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from ._statistics import f_survival
+
+__all__ = ["VarianceComponents", "variance_components", "lack_of_fit", "replicate_sigma",
+           "replicate_dof", "nonnegative_lstsq", "REWEIGHTINGS", "SEPARABLE_CORRELATION"]
+
+#: Reweightings of the moment equations' least squares (the estimate settles within three).
+REWEIGHTINGS = 4
+#: |correlation| of two components' estimates above which the replicates cannot separate them.
+SEPARABLE_CORRELATION = 0.95
+
+
+class VarianceComponents(NamedTuple):
+    """The variance model of one data set, estimated from its replicates.
+
+    - `soil2`: v², the squared relative run-to-run variation of k and kφ [-].
+    - `fixed2`: (channels,) σ0², each channel's scatter that is the same at every condition
+      [the channel's unit²].
+    - `covariance`: (1 + channels, 1 + channels) covariance of (v², σ0²_1, ...) (the
+      components a weighting leaves out have zero rows).
+    - `correlation`: the largest |correlation| between the estimate of v² and one of σ0²
+      (NaN where only one kind is estimated).
+    - `separable`: whether the replicates tell the soil's variation from the fixed scatter
+      (False where `correlation` exceeds `SEPARABLE_CORRELATION` or the equations are
+      singular; True where only one kind is estimated).
+    """
+
+    soil2: float
+    fixed2: np.ndarray
+    covariance: np.ndarray
+    correlation: float
+    separable: bool
+
+
+def variance_components(index, errors, spread, known2, channels, *, soil=True, fixed=True):
+    """The variance components of a data set from its replicates, or None (no condition has
+    two runs, or no solution).
+
+    Args:
+        index: (m,) each run's condition (replicate group).
+        errors: (channels·m,) each run's residual measured − model (channel-major), the model
+            at the run's own inputs.
+        spread: (channels·m,) each run's sensitivity to the soil (its condition's).
+        known2: (channels·m,) each run's known variance (its standard error², and its inputs'
+            errors carried through the model).
+        channels: how many channels the rows hold.
+        soil, fixed: which components to estimate (the others are held at 0).
+    """
+    index = np.asarray(index, dtype=int)
+    m = len(index)
+    counts = np.bincount(index) if m else np.zeros(0, int)
+    groups = np.flatnonzero(counts > 1)
+    if not len(groups) or not (soil or fixed):
+        return None
+    rows, target, floor, dof, scale = [], [], [], [], []
+    for j in range(channels):
+        part = slice(j * m, (j + 1) * m)
+        yj, kj, spj = errors[part], known2[part], spread[part]
+        lhs = []
+        for c in groups:
+            runs = index == c
+            lhs.append((np.sum((yj[runs] - yj[runs].mean()) ** 2)
+                        - (1 - 1 / counts[c]) * kj[runs].sum()) / (counts[c] - 1))
+            rows.append([spj[runs][0]] + [1.0 if k == j else 0.0 for k in range(channels)])
+            floor.append(kj[runs].mean())
+            dof.append(counts[c] - 1)
+        target += lhs
+        scale += [1.0 / max(float(np.mean(np.abs(lhs))), 1e-300)] * len(groups)
+    a, b = np.array(rows), np.array(target)
+    floor, root_dof = np.array(floor), np.sqrt(0.5 * np.array(dof, dtype=float))
+    allowed = np.array([soil] + [fixed] * channels)
+    a = a * allowed[None, :]
+    weight = np.array(scale) * root_dof
+    found = None
+    # A replicate variance's error is proportional to the variance itself: iteratively
+    # reweighted (each equation by 1 / its predicted standard deviation).
+    for _ in range(REWEIGHTINGS):
+        found = nonnegative_lstsq(a * weight[:, None], b * weight)
+        if found is None:
+            return None
+        weight = root_dof / np.maximum(floor + a @ found, 1e-300)
+    covariance, correlation, separable = _component_covariance(a * weight[:, None], allowed)
+    return VarianceComponents(soil2=float(found[0]), fixed2=found[1:], covariance=covariance,
+                              correlation=correlation, separable=separable)
+
+
+def _component_covariance(weighted, allowed):
+    """((components, components) covariance, largest |corr(v², σ0²_j)|, separable) of the
+    components' estimates from the weighted moment equations (the weights are the inverse
+    standard deviations of their left sides, so (AᵀA)⁻¹ is the covariance)."""
+    k = len(allowed)
+    free = np.flatnonzero(allowed)
+    cov = np.zeros((k, k))
+    info = weighted[:, free].T @ weighted[:, free]
+    if np.linalg.matrix_rank(info) < len(free):
+        return np.full((k, k), np.nan), math.nan, False
+    cov[np.ix_(free, free)] = np.linalg.inv(info)
+    if not (allowed[0] and allowed[1:].any()):
+        return cov, math.nan, True
+    se = np.sqrt(np.diag(cov))
+    corr = [abs(cov[0, j]) / (se[0] * se[j]) for j in range(1, k)
+            if allowed[j] and se[0] > 0 and se[j] > 0]
+    correlation = max(corr) if corr else math.nan
+    return cov, correlation, bool(not corr or correlation <= SEPARABLE_CORRELATION)
+
+
+def lack_of_fit(residuals, groups, n_params):
+    """(F, dof of the lack of fit, dof of the pure error, p-value) of the whitened
+    `residuals` (rows,) grouped by `groups` (rows,) (a channel of one condition's replicates),
+    or None where there is no pure error or no lack-of-fit degree of freedom.
+
+    χ² splits into the pure error Σ (r_i − r̄_g)² (Σ (n_g − 1) dof: the replicates' scatter)
+    and the lack of fit Σ n_g·r̄²_g (groups − `n_params` dof: how far the condition means sit
+    from the model). Their mean squares' ratio is F-distributed when the model describes the
+    condition means, whatever the scale of the weights."""
+    residuals = np.asarray(residuals, dtype=float)
+    _, label, counts = np.unique(np.asarray(groups), return_inverse=True, return_counts=True)
+    means = np.bincount(label, residuals) / counts
+    pure = float(np.sum((residuals - means[label]) ** 2))
+    dof_pure = int(np.sum(counts - 1))
+    dof_lack = len(counts) - n_params
+    if dof_pure <= 0 or dof_lack <= 0 or not pure > 0:
+        return None
+    lack = float(np.sum(counts * means**2))
+    ratio = (lack / dof_lack) / (pure / dof_pure)
+    return ratio, dof_lack, dof_pure, f_survival(ratio, dof_lack, dof_pure)
+
+
+def replicate_sigma(keys, values):
+    """Pooled within-condition standard deviation of `values` grouped by `keys`."""
+    groups = {}
+    for k, v in zip(keys, values, strict=True):
+        groups.setdefault(k, []).append(v)
+    ss, dof = 0.0, 0
+    for vs in groups.values():
+        if len(vs) > 1:
+            ss += float(np.sum((np.asarray(vs) - np.mean(vs)) ** 2))
+            dof += len(vs) - 1
+    return math.sqrt(ss / dof) if dof > 0 else 0.0
+
+
+def replicate_dof(index):
+    """Σ_c (n_c − 1) over the conditions (`index`: each run's) with replicates: the degrees
+    of freedom of a variance estimated from the replicates' scatter."""
+    counts = np.bincount(np.asarray(index, dtype=int))
+    return int(np.sum(counts[counts > 1] - 1))
+
+
+def nonnegative_lstsq(a, b):
+    """argmin ‖a x − b‖ over x ≥ 0 (a few unknowns: the best of the non-negative solutions on
+    every active set), or None."""
+    best = None
+    unknowns = a.shape[1]
+    for mask in range(1, 2**unknowns):
+        free = [k for k in range(unknowns) if mask >> k & 1]
+        coef, *_ = np.linalg.lstsq(a[:, free], b, rcond=None)
+        if np.any(coef < 0):
+            continue
+        full = np.zeros(unknowns)
+        full[free] = coef
+        cost = float(np.sum((a @ full - b) ** 2))
+        if best is None or cost < best[0]:
+            best = (cost, full)
+    return None if best is None else best[1]
