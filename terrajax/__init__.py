@@ -32,6 +32,7 @@ from ._control import table5_controllers as table5_controllers
 from ._control import yaw_controller as yaw_controller
 from ._design import Design as Design
 from ._design import DesignCheck as DesignCheck
+from ._design import candidate_grid as candidate_grid
 from ._design import check_design as check_design
 from ._design import design_experiment as design_experiment
 from ._equilibrium import RESULT_CODES as RESULT_CODES
@@ -61,9 +62,12 @@ from ._rollout import Trajectory as Trajectory
 from ._rollout import downhill_deviation as downhill_deviation
 from ._rollout import rollout as rollout
 from ._rollout import traverse as traverse
+from ._sweep import PAYLOAD_KG as PAYLOAD_KG
 from ._sweep import Sweep as Sweep
+from ._sweep import roll_grid as roll_grid
 from ._sweep import solve_conditions as solve_conditions
 from ._sweep import sweep as sweep
+from ._sweep import sweep_panels as sweep_panels
 from ._terrain import Terrain as Terrain
 from ._terrain import dune as dune
 from ._terrain import dune_soils as dune_soils

@@ -40,13 +40,49 @@ from ._params import Rover, Soil
 from ._wheel import DEFAULT_QUADRATURE
 
 __all__ = ["Design", "DesignCheck", "design_experiment", "check_design", "information",
-           "soil_jacobian", "soil_scatter", "RIG_LIMITS"]
+           "soil_jacobian", "soil_scatter", "RIG_LIMITS", "candidate_grid", "candidate_conditions"]
 
 #: Candidate grid within the sandbox rig's limits (assumed; the paper gives Table 2 only):
 #: El-Dorado-II-A with 0–20 kg of payload, the sandbox tilted 5–30°, roll 0–20° (Table 2's).
 RIG_LIMITS = dict(masses=(23.8, 28.8, 33.8, 38.8, 43.8),
                   slopes_deg=(5.0, 10.0, 15.0, 20.0, 25.0, 30.0),
                   rolls_deg=(0.0, 5.0, 10.0, 15.0, 20.0))
+#: The payloads [kg] of the default candidate masses (on top of the rover's own mass).
+PAYLOADS_KG = (0.0, 5.0, 10.0, 15.0, 20.0)
+
+
+def candidate_grid(rover: Rover, masses=None, slopes_deg=None, rolls_deg=None) -> dict:
+    """The candidate conditions' axes for `rover`: {"masses" [kg], "slopes_deg",
+    "rolls_deg"}, each a tuple. Defaults: the rover's mass with `PAYLOADS_KG` on top, the
+    sandbox's tilts of `RIG_LIMITS`, and five rolls spanning the rover's roll range
+    (El-Dorado-II-A: `RIG_LIMITS`). Given axes must be within the rover's limits: positive
+    masses, slopes in [0, 60)°, rolls within [`roll_min`, `roll_max`]."""
+    mass = round(float(rover.mass), 6)
+    low = round(math.degrees(float(rover.roll_min)), 6)
+    high = round(math.degrees(float(rover.roll_max)), 6)
+    grid = dict(
+        masses=tuple(round(mass + p, 6) for p in PAYLOADS_KG) if masses is None else
+        tuple(float(m) for m in masses),
+        slopes_deg=RIG_LIMITS["slopes_deg"] if slopes_deg is None else
+        tuple(float(a) for a in slopes_deg),
+        rolls_deg=tuple(round(float(r), 6) for r in np.linspace(low, high, 5))
+        if rolls_deg is None else tuple(float(r) for r in rolls_deg))
+    if not grid["masses"] or any(not m > 0 for m in grid["masses"]):
+        raise InputError("candidate masses must be positive.")
+    if not grid["slopes_deg"] or any(not 0 <= a < 60 for a in grid["slopes_deg"]):
+        raise InputError("candidate slopes must lie in [0, 60) degrees.")
+    if not grid["rolls_deg"] or any(not low - 1e-6 <= r <= high + 1e-6
+                                    for r in grid["rolls_deg"]):
+        raise InputError(f"candidate rolls must lie within the rover's roll range [{low:g}, "
+                         f"{high:g}] degrees.")
+    return grid
+
+
+def candidate_conditions(grid):
+    """(m, 3) conditions (mass [kg], slope [rad], roll [rad]) of a `candidate_grid`."""
+    mesh = np.meshgrid(grid["masses"], np.radians(grid["slopes_deg"]),
+                       np.radians(grid["rolls_deg"]), indexing="ij")
+    return np.stack([g.ravel() for g in mesh], axis=1)
 
 
 class Design(eqx.Module):
@@ -139,7 +175,7 @@ def design_experiment(soil: Soil, params, reference_conditions, sigma_slip, sigm
             beat (e.g. Table 2), each with `runs` runs.
         sigma_slip, sigma_slip_angle: per-run standard deviations [-, rad] of the measured
             slip ratio and slip angle (the fit's weights).
-        candidates: (m, 3) candidate conditions; default the grid of `RIG_LIMITS`.
+        candidates: (m, 3) candidate conditions; default the rover's `candidate_grid`.
         exchange_passes: Fedorov exchange passes at most after the greedy start.
         soil_variation: relative run-to-run variation of k and kφ [-] (None: only the given
             sigmas, the same at every condition).
@@ -166,9 +202,7 @@ def design_experiment(soil: Soil, params, reference_conditions, sigma_slip, sigm
     if n_conditions < 1 or runs < 1:
         raise InputError("n_conditions and runs must be positive.")
     if candidates is None:
-        grid = np.meshgrid(RIG_LIMITS["masses"], np.radians(RIG_LIMITS["slopes_deg"]),
-                           np.radians(RIG_LIMITS["rolls_deg"]), indexing="ij")
-        candidates = np.stack([g.ravel() for g in grid], axis=1)
+        candidates = candidate_conditions(candidate_grid(rover))
     candidates = np.asarray(candidates, dtype=float).reshape(-1, 3)
     params_t = tuple(params)
     base = np.array([sigma_slip, sigma_slip_angle]) ** 2

@@ -1344,8 +1344,9 @@ _CHANNELS = {"rover": ("slip", "slip_angle_rad"),
 def _variance_report(components, problem: _Problem):
     """{data set: {component: {"value", "stderr", "upper95"}, "separable", "correlation"}} of
     the variance components estimated from the replicates (standard deviations: v relative,
-    σ0 in the channel's SI unit; stderr by the delta method, NaN at 0; upper95 the one-sided
-    95 % bound √(σ̂² + 1.645·SE(σ̂²))), or {} with pooled weights."""
+    σ0 in the channel's SI unit; stderr by the delta method, NaN where σ̂² is within 1.96 of
+    its standard errors of 0; upper95 the one-sided 95 % bound √(σ̂² + 1.645·SE(σ̂²))), or {}
+    with pooled weights."""
     if components is None:
         return {}
     out = {}
@@ -1360,7 +1361,9 @@ def _variance_report(components, problem: _Problem):
             if not np.any(row):  # a component this weighting leaves out
                 continue
             sd = math.sqrt(max(value2, 0.0))
-            report[key] = {"value": sd, "stderr": err2 / (2 * sd) if sd > 0 else math.nan,
+            # the delta method's standard error only where the estimate stands clear of 0
+            clear = value2 > 1.96 * err2
+            report[key] = {"value": sd, "stderr": err2 / (2 * sd) if clear else math.nan,
                            "upper95": math.sqrt(max(value2 + 1.645 * err2, 0.0))}
         report["separable"] = found.separable
         report["correlation"] = found.correlation

@@ -22,7 +22,30 @@ from ._params import Rover, Soil
 from ._quadrature import Quadrature
 from ._wheel import DEFAULT_QUADRATURE
 
-__all__ = ["Sweep", "sweep", "solve_conditions"]
+__all__ = ["Sweep", "sweep", "solve_conditions", "roll_grid", "sweep_panels", "PAYLOAD_KG"]
+
+#: The payload [kg] of the default loaded configuration (Table 2: 23.8 kg, loaded 33.8 kg).
+PAYLOAD_KG = 10.0
+
+
+def roll_grid(rover: Rover, step_deg: float = 1.0) -> list:
+    """The rover's reachable roll range [`roll_min`, `roll_max`] in steps of `step_deg`
+    [deg], both ends included where the step divides the range: a list of rolls [deg]."""
+    if not step_deg > 0:
+        raise InputError(f"step_deg must be positive, got {step_deg!r}.")
+    low = round(float(np.degrees(float(rover.roll_min))), 9)
+    high = round(float(np.degrees(float(rover.roll_max))), 9)
+    count = int(np.floor((high - low) / step_deg + 1e-9)) + 1
+    return [low + i * step_deg for i in range(count)]
+
+
+def sweep_panels(rover: Rover, slopes_deg=(10.0, 15.0, 20.0), payload_kg: float = PAYLOAD_KG):
+    """Table 2's pattern for `rover`: its own mass on each of `slopes_deg` and, loaded with
+    `payload_kg`, on the steepest: [(mass [kg], slope [deg]), ...] (El-Dorado-II-A: Table 2's
+    23.8 kg on 10, 15, 20° and 33.8 kg on 20°)."""
+    mass = round(float(rover.mass), 6)
+    slopes = [float(a) for a in slopes_deg]
+    return [(mass, a) for a in slopes] + [(round(mass + payload_kg, 6), max(slopes))]
 
 
 class Sweep(eqx.Module):

@@ -213,6 +213,16 @@ def soil_to_toml(soil: Soil, name=None) -> str:
     return "\n".join(lines) + "\n"
 
 
+def file_name_of(spec, base=None):
+    """The `name` a rover or soil TOML file gives itself (its file name where it gives none),
+    or None for a preset."""
+    if spec in ROVER_PRESETS or spec in SOIL_PRESETS:
+        return None
+    path = _resolve(spec, base, "rover or soil", {**ROVER_PRESETS, **SOIL_PRESETS})
+    name = _read(path).get("name")
+    return name.strip() if isinstance(name, str) and name.strip() else path.name
+
+
 def load_rover(spec, base=None) -> Rover:
     """A rover from a preset name (`ROVER_PRESETS`) or a TOML file (relative to `base`)."""
     if spec in ROVER_PRESETS:

@@ -48,7 +48,8 @@ def fig11_forces(slips, slip_angles_deg, drawbar_pull, side_force, title=""):
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.axhline(0.0, color="k", lw=0.6)
-        ax.set_xlim(slips[0], slips[-1])
+        if slips[-1] > slips[0]:  # one slip: matplotlib picks the margins
+            ax.set_xlim(slips[0], slips[-1])
     axes[1].legend(loc="best", fontsize=8)
     if title:
         fig.suptitle(title)

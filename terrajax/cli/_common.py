@@ -274,9 +274,18 @@ _TITLES = {"el_dorado_2a": "El-Dorado-II-A", "el_dorado_2b": "El-Dorado-II-B",
            "regolith_simulant": "regolith simulant"}
 
 
-def _title(spec):
-    """A preset's name for people, or the file's name."""
-    return _TITLES.get(spec, str(spec))
+def _title(spec, base=None):
+    """A preset's name for people, or the name a TOML file gives itself (its `name`, else the
+    file's name), relative to `base`."""
+    from terrajax._errors import InputError
+    from terrajax._toml import file_name_of
+
+    if spec in _TITLES:
+        return _TITLES[spec]
+    try:
+        return file_name_of(spec, base) or str(spec)
+    except InputError:
+        return str(spec)
 
 
 def add_dune_soil_flags(parser):
@@ -432,15 +441,20 @@ def _named_in_logs(runs, kind, loader):
 def _agreed(given, kind, per_run):
     """(value, label, source) from the logs' own `kind`: one if they agree, each run's rover
     (a list) if they differ and the command takes that (`per_run`), else a UsageError."""
+    from pathlib import Path
+
     first_run, (first_spec, first) = given[0]
     different = [(run, spec, obj) for run, (spec, obj) in given
                  if _difference(obj, first, mass=False) is not None]
     if not different:
-        return first, _title(first_spec), first_run.path
+        return first, _title(first_spec, Path(first_run.path).parent), first_run.path
     if kind == "rover" and per_run:
-        specs = list(dict.fromkeys(spec for _, (spec, _) in given))
+        specs = {}  # each spec with the first run naming it (files are relative to its log)
+        for run, (spec, _) in given:
+            specs.setdefault(spec, run)
         return ([obj for _, (_, obj) in given],
-                ", ".join(_title(s) for s in specs) + " (each run its own)", "the logs")
+                ", ".join(_title(s, Path(r.path).parent) for s, r in specs.items())
+                + " (each run its own)", "the logs")
     run, spec, obj = different[0]
     raise UsageError(f"{run.path}: the log's {kind} '{spec}' is not the {kind} of "
                      f"{first_run.path} ('{first_spec}'): {_difference(obj, first, mass=False)}"

@@ -14,6 +14,7 @@ from ._common import (
     UsageError,
     add_rover_soil_flags,
     fit_params,
+    parse_list,
     positive_int,
     read_logs,
     rover_and_soil,
@@ -38,7 +39,7 @@ def cmd_design(args):
     import numpy as np
 
     import terrajax as tj
-    from terrajax._design import RIG_LIMITS
+    from terrajax._design import candidate_conditions, candidate_grid
     from terrajax._io import csv_text
 
     from ._fit import fit_failure
@@ -54,7 +55,17 @@ def cmd_design(args):
             sys.stderr.flush()
         return progress
 
-    rover, _, base, _ = rover_and_soil(args, campaign)
+    rover, rover_label, base, soil_label = rover_and_soil(args, campaign)
+    try:
+        grid = candidate_grid(
+            rover, *(None if text is None else parse_list(text, name) for text, name in
+                     ((args.masses, "masses"), (args.slopes, "slopes"), (args.rolls, "rolls"))))
+    except tj.InputError as exc:
+        raise UsageError(f"design: {exc}") from None
+    print(f"rover: {rover_label}; soil (the start): {soil_label}; candidates: masses "
+          f"{', '.join(f'{m:g}' for m in grid['masses'])} kg, slopes "
+          f"{', '.join(f'{a:g}' for a in grid['slopes_deg'])} deg, rolls "
+          f"{', '.join(f'{r:g}' for r in grid['rolls_deg'])} deg")
     # The replicates' scatter is modelled per condition: a relative run-to-run variation v of
     # the soil's k and kφ, estimated by the fit from the replicates, scatters each condition's
     # slip and slip angle by its own sensitivity (correlated within a run), and the fit
@@ -89,7 +100,7 @@ def cmd_design(args):
                                   rover=rover, runs=runs,
                                   soil_variation=variation,
                                   pooled_weights=current.soil_variation is None, focus=focus,
-                                  progress=bar)
+                                  candidates=candidate_conditions(grid), progress=bar)
     # Check by simulation: the same generator, fresh noise and soil, both campaigns, fitted
     # alike, `--campaigns` times each (one campaign's standard error is itself uncertain).
     degrees = [(float(m), math.degrees(a), math.degrees(p)) for m, a, p in reference]
@@ -114,7 +125,7 @@ def cmd_design(args):
     payload = {"params": list(params), "current_estimate": current.estimate,
                "sigma_slip": sigma_s, "sigma_slip_angle_rad": sigma_b,
                "soil_variation": variation, "focus": list(focus),
-               "rig_limits": RIG_LIMITS,
+               "rover": rover_label, "soil": soil_label, "rig_limits": grid,
                "criterion": f"log det of the predicted covariance of {', '.join(focus)} "
                             "(D-optimal, Ds with a focus), greedy then Fedorov exchange until "
                             "no swap improves it",
@@ -216,7 +227,8 @@ def add_parser(sub):
     """Add this command's parser to the subparsers `sub`."""
     p = sub.add_parser("design", help="propose the sandbox runs that best pin down the fit",
                        description="Fits the logs, then proposes a campaign of the same size "
-                                   "(D-optimal within the rig's limits), predicts the standard "
+                                   "(D-optimal within the rover's and the rig's limits), "
+                                   "predicts the standard "
                                    "errors before and after, and checks them by simulating "
                                    "both campaigns and fitting them.")
     p.add_argument("folder", help="folder of sandbox logs, e.g. data/sandbox")
@@ -230,6 +242,14 @@ def add_parser(sub):
     p.add_argument("--homoscedastic", action="store_true",
                    help="one pooled scatter for every condition instead of the default model "
                         "of run-to-run soil variation (per condition, s and beta correlated)")
+    p.add_argument("--masses", default=None,
+                   help="candidate masses [kg], list or start:stop:step (default: the rover's "
+                        "mass with 0, 5, 10, 15, 20 kg of payload)")
+    p.add_argument("--slopes", default=None,
+                   help="candidate slopes [deg] (default 5:30:5, the sandbox's tilts)")
+    p.add_argument("--rolls", default=None,
+                   help="candidate rolls [deg], within the rover's roll range (default: five "
+                        "spanning it)")
     p.add_argument("--skip-bad", action="store_true", help="leave malformed logs out")
     add_rover_soil_flags(p, logs=True)
     p.add_argument("--out", default="out/design", help="output folder")

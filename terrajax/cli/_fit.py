@@ -167,11 +167,12 @@ def _reference_text(result):
 
 
 def _component_text(name, part, unit, factor):
-    """'fixed scatter of the slip 0.0021 ± 0.0003' (a component at 0: its 95 % bound)."""
+    """'fixed scatter of the slip 0.0021 ± 0.0003' (a component not clear of 0: its 95 %
+    bound)."""
     value, err, upper = part["value"], part["stderr"], part["upper95"]
-    if value > 0 and math.isfinite(err):
+    if math.isfinite(err):
         return f"{name} {value * factor:.3g} ± {err * factor:.2g}{unit}"
-    return f"{name} 0 (below {upper * factor:.2g}{unit} at 95 %)"
+    return f"{name} {value * factor:.2g} (below {upper * factor:.2g}{unit} at 95 %)"
 
 
 #: The variance report's components: (label, unit text, factor from SI).

@@ -38,17 +38,17 @@ def cmd_forces(args):
         sinkage = np.full_like(s_grid, args.sinkage_mm / 1000.0)
         condition = f"sinkage {args.sinkage_mm:g} mm"
     else:
-        if args.load <= 0:
-            raise UsageError("--load must be positive (newtons).")
-        sinkage = np.asarray(tj.sinkage_for_load(soil, wheel, args.load, s_grid, b_grid))
-        condition = f"vertical load {args.load:.1f} N"
+        load, condition = _wheel_load(args, rover, soil)
+        sinkage = np.asarray(tj.sinkage_for_load(soil, wheel, load, s_grid, b_grid))
     if not np.all(np.isfinite(sinkage)):
         # sinkage_for_load's NaN: the load exceeds what the wheel carries at full sinkage
         deepest = np.asarray(tj.wheel_forces(soil, wheel, np.full_like(s_grid, wheel.radius),
                                              s_grid, b_grid))[..., 2]
-        raise UsageError(f"--load {args.load:g} N: the wheel cannot carry it on this soil (at "
+        raise UsageError(f"a load of {load:g} N: the wheel cannot carry it on this soil (at "
                          f"most {float(np.min(deepest)):.4g} N, sunk to its radius "
                          f"{1e3 * float(wheel.radius):.0f} mm).")
+    print(f"rover: {rover_label} (wheel radius {1e3 * float(wheel.radius):g} mm, width "
+          f"{1e3 * float(wheel.width):g} mm); soil: {soil_label}; {condition}")
     forces = np.asarray(tj.wheel_forces(soil, wheel, sinkage, s_grid, b_grid))
     out = Path(args.out)
     rows = []
@@ -64,11 +64,32 @@ def cmd_forces(args):
     return 0
 
 
+def _wheel_load(args, rover, soil):
+    """(the vertical load per wheel [N], how it was chosen): --load, else a quarter of the
+    weight of --mass, else of the rover's own mass."""
+    if args.load is not None and args.mass is not None:
+        raise UsageError("give --load or --mass, not both.")
+    if args.load is not None:
+        if args.load <= 0:
+            raise UsageError("--load must be positive (newtons).")
+        return args.load, f"vertical load {args.load:.1f} N (--load)"
+    mass = float(rover.mass) if args.mass is None else args.mass
+    if mass <= 0:
+        raise UsageError("--mass must be positive (kg).")
+    load = mass * float(soil.gravity) / 4
+    source = "--mass" if args.mass is not None else "the rover's mass"
+    return load, f"vertical load {load:.1f} N (a quarter of {mass:g} kg, {source})"
+
+
 def add_parser(sub):
     """Add this command's parser to the subparsers `sub`."""
     p = sub.add_parser("forces", help="drawbar pull and side force against slip (Fig. 11)")
-    p.add_argument("--load", type=finite_float, default=23.8 * 9.81 / 4,
-                   help="vertical load per wheel [N] (default: a quarter of 23.8 kg)")
+    p.add_argument("--load", type=finite_float, default=None,
+                   help="vertical load per wheel [N] (default: a quarter of the weight of "
+                        "--mass, else of the rover's own mass)")
+    p.add_argument("--mass", type=finite_float, default=None,
+                   help="rover mass [kg] whose weight the four wheels share (default: the "
+                        "rover's mass_kg)")
     p.add_argument("--sinkage-mm", type=finite_float, default=None,
                    help="fixed central sinkage [mm] instead of a load")
     p.add_argument("--slips", default="0:0.9:0.02", help="slip ratios, list or start:stop:step")

@@ -29,10 +29,10 @@ EXIT_FAILED = 3
 
 def cmd_optimize_roll(args):
     slopes = parse_list(args.slope, "slope")
-    masses = parse_list(args.mass, "mass")
+    masses = None if args.mass is None else parse_list(args.mass, "mass")
     if any(not 0 <= a < 60 for a in slopes):
         raise UsageError("--slope: slopes must lie in [0, 60) degrees.")
-    if any(m <= 0 for m in masses):
+    if masses is not None and any(m <= 0 for m in masses):
         raise UsageError("--mass: masses must be positive.")
     setup_jax()
 
@@ -41,6 +41,11 @@ def cmd_optimize_roll(args):
     from terrajax._io import csv_text
 
     rover, rover_label, soil, soil_label = rover_and_soil(args, rover_default="el_dorado_2b")
+    if masses is None:  # the rover's own mass, and loaded
+        masses = sorted({m for m, _ in tj.sweep_panels(rover)})
+    source = "--mass" if args.mass else f"its own, and with a {tj.PAYLOAD_KG:g} kg payload"
+    print(f"rover: {rover_label}, masses {', '.join(f'{m:g}' for m in masses)} kg ({source}); "
+          f"soil: {soil_label}")
     strategies, report = _strategies(rover, soil, slopes, masses)
     w = tj.CostWeights()
     _print_roll(report, w, rover, rover_label, soil_label)
@@ -256,7 +261,9 @@ def add_parser(sub):
                                    "over the rover's roll range, the centre of gravity moving "
                                    "with the legs, and compares with psi_h = alpha and 0.")
     q.add_argument("--slope", default="5:30:5", help="slopes [deg] (default 5:30:5)")
-    q.add_argument("--mass", default="35,45", help="rover masses [kg] (default 35,45)")
+    q.add_argument("--mass", default=None,
+                   help="rover masses [kg] (default: the rover's mass_kg, and with a 10 kg "
+                        "payload; El-Dorado-II-B: 35,45)")
     add_rover_soil_flags(q, rover_default="el_dorado_2b")
     q.add_argument("--out", default="out/optimize", help="output folder")
     q.set_defaults(func=cmd_optimize_roll)

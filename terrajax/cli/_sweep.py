@@ -17,7 +17,8 @@ from ._common import (
     write_outputs,
 )
 
-TABLE2_PANELS = [(23.8, 10.0), (23.8, 15.0), (23.8, 20.0), (33.8, 20.0)]
+#: The default roll grid's step [deg] over the rover's roll range.
+DEFAULT_ROLL_STEP_DEG = 1.0
 
 
 def cmd_sweep(args):
@@ -27,11 +28,13 @@ def cmd_sweep(args):
     import terrajax as tj
     from terrajax._io import csv_text
 
-    rolls = parse_list(args.roll, "roll")
+    rover, rover_label, soil, soil_label = rover_and_soil(args)
+    rolls = (parse_list(args.roll, "roll") if args.roll is not None else
+             tj.roll_grid(rover, DEFAULT_ROLL_STEP_DEG))
     if args.mass is None and args.slope is None:
-        panels = TABLE2_PANELS
+        panels = tj.sweep_panels(rover)
     else:
-        masses = parse_list(args.mass, "mass") if args.mass else [23.8]
+        masses = parse_list(args.mass, "mass") if args.mass else [float(rover.mass)]
         slopes = parse_list(args.slope, "slope") if args.slope else [10.0, 15.0, 20.0]
         panels = [(m, a) for m in masses for a in slopes]
     for m, a in panels:
@@ -41,7 +44,12 @@ def cmd_sweep(args):
             raise UsageError(f"--slope: slopes must lie in [0, 60) degrees, got {a:g}.")
     if any(abs(r) >= 60 for r in rolls):
         raise UsageError("--roll: rolls must lie in (-60, 60) degrees.")
-    rover, rover_label, soil, soil_label = rover_and_soil(args)
+    low, high = np.degrees(float(rover.roll_min)), np.degrees(float(rover.roll_max))
+    masses_text = ", ".join(f"{m:g}" for m in dict.fromkeys(m for m, _ in panels))
+    print(f"rover: {rover_label}, masses {masses_text} kg; soil: {soil_label}; rolls "
+          f"{min(rolls):g} to {max(rolls):g} deg (the rover reaches {low:g} to {high:g})")
+    if min(rolls) < low - 1e-9 or max(rolls) > high + 1e-9:
+        print("  note: some rolls lie outside the rover's reachable roll range")
     preload_plots()  # the checks are done: the figures will be needed
     cond_mass = np.repeat([m for m, _ in panels], len(rolls))
     cond_slope = np.radians(np.repeat([a for _, a in panels], len(rolls)))
@@ -84,7 +92,8 @@ def cmd_sweep(args):
 
     fig16 = plots.fig16_slip(fig_panels, title=f"{rover_label} on {soil_label}: simulated "
                                               "slip against roll (cf. Fig. 16)")
-    fig10 = plots.fig10_lateral_load(fig10_panels, title="Lateral load per wheel against roll "
+    fig10 = plots.fig10_lateral_load(fig10_panels, title=f"{rover_label} on {soil_label}: "
+                                                         "lateral load per wheel against roll "
                                                          "(cf. Fig. 10)")
     names, counts = np.unique(codes, return_counts=True)
     summary = ", ".join(f"{tj.RESULT_CODES[int(c)]}: {n}"
@@ -97,11 +106,14 @@ def cmd_sweep(args):
 def add_parser(sub):
     """Add this command's parser to the subparsers `sub`."""
     p = sub.add_parser("sweep", help="equilibrium slip against roll, slope and mass (Fig. 10, 16)",
-                       description="With no --mass/--slope it runs Table 2's conditions: 23.8 kg "
-                                   "on 10, 15, 20 deg and 33.8 kg on 20 deg.")
-    p.add_argument("--mass", default=None, help="rover masses [kg], list or start:stop:step")
+                       description="With no --mass/--slope it runs Table 2's pattern for the "
+                                   "rover: its mass on 10, 15, 20 deg and with a 10 kg payload "
+                                   "on 20 deg (El-Dorado-II-A: Table 2's 23.8 and 33.8 kg).")
+    p.add_argument("--mass", default=None, help="rover masses [kg], list or start:stop:step "
+                                                "(default: the rover's mass_kg)")
     p.add_argument("--slope", default=None, help="slope angles [deg], list or start:stop:step")
-    p.add_argument("--roll", default="0:20:1", help="roll angles [deg] (default 0:20:1)")
+    p.add_argument("--roll", default=None, help="roll angles [deg] (default: the rover's roll "
+                                                "range in 1 deg steps)")
     p.add_argument("--chunk", type=positive_int, default=1024, help="conditions per compiled batch")
     add_rover_soil_flags(p)
     p.add_argument("--out", default="out/sweep", help="output folder")
