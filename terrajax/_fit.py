@@ -518,8 +518,10 @@ class _Problem(NamedTuple):
     bed_variation: float | None = None
     bed_input_se: np.ndarray | None = None  # (2, n_bed) the measured slip's and load's SE
     # which part of each residual's σ² the replicates estimated (`misfit_reference`): one
-    # (share of σ² (its rows,), replicate degrees of freedom) per estimate, all rows covered
+    # (share of σ² (its rows,), replicate degrees of freedom) per estimate
     estimated_variance: tuple | None = None
+    # the standard errors a table estimated from its replicates' SD (`_se_estimates`)
+    se_estimates: tuple = ()
 
 
 class _Descent(NamedTuple):
@@ -534,6 +536,45 @@ class _Descent(NamedTuple):
     history: list  # best loss per iteration
     iterations: int
     converged: bool
+
+
+def _present(values, se):
+    """(values, SE) with a value that is missing (NaN, a table's empty cell) as 0 and its SE
+    as inf: its residual and its row of the Jacobian are then 0, and `_present_rows` leaves it
+    out of every count."""
+    values, se = np.asarray(values, dtype=float), np.asarray(se, dtype=float)
+    absent = ~(np.isfinite(values) & np.isfinite(se))
+    return np.where(absent, 0.0, values), np.where(absent, np.inf, se)
+
+
+def _present_rows(problem: _Problem):
+    """Which residual rows hold a measurement (rows,): the others' σ is inf (`_present`)."""
+    return np.isfinite(problem.sigma)
+
+
+def _se_estimates(runs, fields, offset):
+    """[(residual row, SE² [unit²], degrees of freedom)] of the values whose standard error a
+    table estimated from its replicates' SD (`se_dof`), the rows numbered from `offset`,
+    channel-major over `fields`."""
+    out = []
+    for j, name in enumerate(fields):
+        for i, run in enumerate(runs):
+            nu = run.se_dof.get(name, math.inf)
+            se = getattr(run, f"{name}_se")
+            if math.isfinite(nu) and math.isfinite(se) and math.isfinite(getattr(run, name)):
+                out.append((offset + j * len(runs) + i, se**2, float(nu)))
+    return out
+
+
+def _se_shares(problem: _Problem, sigma):
+    """The table-estimated SEs' entries of `_Problem.estimated_variance` at the residuals'
+    σ (rows,): each row its own estimate."""
+    entries = []
+    for row, se2, nu in problem.se_estimates:
+        share = np.zeros(len(sigma))
+        share[row] = se2 / sigma[row] ** 2
+        entries.append((share, nu))
+    return entries
 
 
 def _prepare(campaign, soil, params, rovers, run_rover, robust, quadrature,
@@ -551,36 +592,41 @@ def _prepare(campaign, soil, params, rovers, run_rover, robust, quadrature,
     index = np.array([unique.index(k) for k in keys])
     cond = np.array(unique, dtype=float).reshape(-1, 4)
     sig_rep = (replicate_sigma(keys, campaign.slip), replicate_sigma(keys, campaign.slip_angle))
-    sigma_s = np.sqrt(campaign.slip_se**2 + sig_rep[0] ** 2)
-    sigma_b = np.sqrt(campaign.slip_angle_se**2 + sig_rep[1] ** 2)
+    # a value a table leaves out: measured 0 with σ = inf, so its residual and Jacobian are 0
+    slip, slip_se = _present(campaign.slip, campaign.slip_se)
+    slip_angle, slip_angle_se = _present(campaign.slip_angle, campaign.slip_angle_se)
+    sigma_s = np.sqrt(slip_se**2 + sig_rep[0] ** 2)
+    sigma_b = np.sqrt(slip_angle_se**2 + sig_rep[1] ** 2)
     # NumPy arrays: the compiled evaluation takes them as they are (no transfer programs)
-    data = (cond[:, 1], cond[:, 2], cond[:, 3], index, np.asarray(campaign.slip),
-            np.asarray(campaign.slip_angle), sigma_s, sigma_b, cond[:, 0].astype(int))
+    data = (cond[:, 1], cond[:, 2], cond[:, 3], index, slip, slip_angle, sigma_s, sigma_b,
+            cond[:, 0].astype(int))
     stacked = jax.tree_util.tree_map(lambda *leaves: np.stack([np.asarray(v) for v in leaves]),
                                      *rovers)
+    runs = campaign.runs
     problem = _Problem(
         soil=soil, rover=stacked, params=params, kinds=tuple(FITTABLE[p][0] for p in params),
         scales=np.array([FITTABLE[p][1] for p in params]), data=data,
-        sigma=np.concatenate([sigma_s, sigma_b]),
-        measured=np.concatenate([campaign.slip, campaign.slip_angle]),
-        n_conditions=len(cond), n_runs=len(campaign.runs), sigma_replicate=sig_rep,
+        sigma=np.concatenate([sigma_s, sigma_b]), measured=np.concatenate([slip, slip_angle]),
+        n_conditions=len(cond), n_runs=len(runs), sigma_replicate=sig_rep,
         robust=robust, quadrature=quadrature,
-        estimated_variance=estimated_variance(
-            [(sig_rep[0] ** 2 / sigma_s**2, replicate_dof(index)),
-             (sig_rep[1] ** 2 / sigma_b**2, replicate_dof(index))]) if len(index) else ())
+        se_estimates=tuple(_se_estimates(runs, ("slip", "slip_angle"), 0)))
+    problem = problem._replace(estimated_variance=estimated_variance(
+        [(sig_rep[0] ** 2 / sigma_s**2, replicate_dof(index)),
+         (sig_rep[1] ** 2 / sigma_b**2, replicate_dof(index))]
+        + _se_shares(problem, problem.sigma)) if len(index) else ())
     return problem if testbed is None else _prepare_bed(problem, testbed)
 
 
 #: The measurements of a test-bed run, in the residuals' order: (field, its SE's field);
-#: the torque only where every test-bed log has it.
+#: the torque only where a test-bed run has it.
 BED_MEASURED = (("drawbar_pull", "drawbar_pull_se"), ("side_force", "side_force_se"),
                 ("sinkage", "sinkage_se"), ("torque", "torque_se"))
 
 
 def bed_channels(testbed: TestbedCampaign):
     """The measured quantities of `testbed` that the fit uses: Fx, Fy, sinkage, and the
-    torque where every run logged it."""
-    torque = all(math.isfinite(r.torque) and math.isfinite(r.torque_se) for r in testbed.runs)
+    torque where a run has it (a run without it leaves out its own torque only)."""
+    torque = any(math.isfinite(r.torque) and math.isfinite(r.torque_se) for r in testbed.runs)
     return tuple(name for name, _ in BED_MEASURED[:4 if torque else 3])
 
 
@@ -593,9 +639,12 @@ def _prepare_bed(problem: _Problem, testbed: TestbedCampaign) -> _Problem:
     labels = replicate_groups(runs)
     index = np.array(labels)
     used = bed_channels(testbed)
-    measured = [testbed.array(name) for name, _ in BED_MEASURED if name in used]
-    se2 = [testbed.array(se) ** 2 for name, se in BED_MEASURED if name in used]
-    scatter2 = [replicate_sigma(labels, y) ** 2 for y in measured]
+    # a value a table leaves out: measured 0 with σ = inf (`_present`)
+    parts = [_present(testbed.array(name), testbed.array(se))
+             for name, se in BED_MEASURED if name in used]
+    measured = [value for value, _ in parts]
+    se2 = [se**2 for _, se in parts]
+    scatter2 = [replicate_sigma(labels, testbed.array(name)) ** 2 for name in used]
     sigma = [np.sqrt(e + r) for e, r in zip(se2, scatter2, strict=True)]
     # The load is applied (a dead weight, the same for a condition's replicates) and
     # measured by the force sensor, whose drift the mean's SE does not see: its error is the
@@ -607,12 +656,19 @@ def _prepare_bed(problem: _Problem, testbed: TestbedCampaign) -> _Problem:
     bed += tuple(measured) + tuple(sigma)
     estimated = [(r / sg**2, replicate_dof(index)) for r, sg in zip(scatter2, sigma,
                                                                     strict=True)]
-    return problem._replace(
+    offset = len(problem.sigma)
+    problem = problem._replace(
         bed=bed, n_bed=len(runs), bed_index=index, bed_se2=np.concatenate(se2),
-        estimated_variance=problem.estimated_variance + estimated_variance(estimated),
         bed_input_se=np.stack([testbed.array("slip_se"), load_error]),
         sigma=np.concatenate([problem.sigma, *sigma]),
-        measured=np.concatenate([problem.measured, *measured]))
+        measured=np.concatenate([problem.measured, *measured]),
+        se_estimates=problem.se_estimates + tuple(_se_estimates(runs, used, offset)))
+    rover_entries = [(np.concatenate([sh, np.zeros(len(problem.sigma) - len(sh))]), nu)
+                     for sh, nu in problem.estimated_variance if len(sh) == offset]
+    return problem._replace(estimated_variance=estimated_variance(
+        rover_entries + [(np.concatenate([np.zeros(offset), sh]), nu) for sh, nu in estimated]
+        + [entry for entry in _se_shares(problem, problem.sigma)
+           if np.any(entry[0][offset:])]))
 
 
 def _component_weights(problem: _Problem, campaign, soil_jacobian, residuals, weights):
@@ -632,46 +688,64 @@ def _component_weights(problem: _Problem, campaign, soil_jacobian, residuals, we
     carried through the model. Diagonal weights: the s–β correlation within a run is left to
     the cluster-robust covariance, which does not rely on the model for it."""
     n, m = problem.n_runs, problem.n_bed
-    spread = np.sum((soil_jacobian[:, :2] * problem.sigma[:, None]) ** 2, axis=1)
-    errors = residuals * problem.sigma  # measured − model, unwhitened (sign aside)
-    if not (np.all(np.isfinite(spread)) and np.all(np.isfinite(errors))):
+    present = _present_rows(problem)
+    scale = np.where(present, problem.sigma, 0.0)  # the rows without a measurement: 0
+    spread = np.sum((soil_jacobian[:, :2] * scale[:, None]) ** 2, axis=1)
+    errors = residuals * scale  # measured − model, unwhitened (sign aside)
+    if not (np.all(np.isfinite(spread[present])) and np.all(np.isfinite(errors[present]))):
         return None
+    spread, errors = np.where(present, spread, 0.0), np.where(present, errors, 0.0)
     sigma = problem.sigma.copy()
     estimated = []  # the replicate estimates' shares of σ² (`misfit_reference`)
     components = {}
     parts = []
     if n:
-        se2 = np.concatenate([campaign.slip_se, campaign.slip_angle_se]) ** 2
-        parts.append(("rover", slice(0, 2 * n), np.asarray(problem.data[3]), se2, 2,
+        se = np.concatenate([_present(campaign.slip, campaign.slip_se)[1],
+                             _present(campaign.slip_angle, campaign.slip_angle_se)[1]])
+        parts.append(("rover", slice(0, 2 * n), np.asarray(problem.data[3]), se**2, 2,
                       weights == "components"))
     if m:
         bed_rows = slice(2 * n, None)
         # the measured slip's and load's errors, carried through the model
-        inputs2 = np.sum((soil_jacobian[bed_rows, 2:] * problem.sigma[bed_rows, None]
+        inputs2 = np.sum((soil_jacobian[bed_rows, 2:] * scale[bed_rows, None]
                           * np.tile(problem.bed_input_se.T, (len(problem.bed_se2) // m, 1)))
                          ** 2, axis=1)
-        if not np.all(np.isfinite(inputs2)):
+        if not np.all(np.isfinite(inputs2[present[bed_rows]])):
             return None
         channels = len(problem.bed_se2) // m
         parts.append(("testbed", bed_rows, problem.bed_index, problem.bed_se2 + inputs2,
                       channels, True))
+    total = len(sigma)
+
+    def full(share, rows):  # a share over some rows, as one over every residual
+        out = np.zeros(total)
+        out[rows] = share
+        return out
+
     for name, rows, index, known2, channels, fixed in parts:
-        found = variance_components(index, errors[rows], spread[rows], known2, channels,
-                                    fixed=fixed)
+        here = present[rows]
+        found = variance_components(index, errors[rows], spread[rows],
+                                    np.where(here, known2, 0.0), channels, fixed=fixed,
+                                    present=here)
         if found is None:
             return None
         runs = len(index)
         extra = np.repeat(found.fixed2, runs) + found.soil2 * spread[rows]
-        sigma[rows] = np.sqrt(known2 + extra)
+        sigma[rows] = np.where(here, np.sqrt(np.where(here, known2, 0.0) + extra), np.inf)
         components[name] = found
         dof = replicate_dof(index)
+        start = rows.start
         if name == "rover":  # one v² for both channels (the same runs' soils), σ0² each
-            estimated.append((found.soil2 * spread[rows] / sigma[rows] ** 2, dof))
-            estimated += [(np.full(runs, found.fixed2[j]) / sigma[rows][j * runs:(j + 1) * runs]
-                           ** 2, dof) for j in range(channels) if found.fixed2[j] > 0]
+            estimated.append((full(found.soil2 * spread[rows] / sigma[rows] ** 2, rows), dof))
+            estimated += [(full(found.fixed2[j] / sigma[rows][j * runs:(j + 1) * runs] ** 2,
+                                slice(start + j * runs, start + (j + 1) * runs)), dof)
+                          for j in range(channels) if found.fixed2[j] > 0]
         else:  # per channel: its offset and v² from that channel's replicate scatter
             share = extra / sigma[rows] ** 2
-            estimated += [(share[j * runs:(j + 1) * runs], dof) for j in range(channels)]
+            estimated += [(full(share[j * runs:(j + 1) * runs],
+                                slice(start + j * runs, start + (j + 1) * runs)), dof)
+                          for j in range(channels)]
+    estimated += _se_shares(problem, sigma)
     if not np.all(sigma > 0):
         return None
     data = problem.data[:6] + (sigma[:n], sigma[n:2 * n]) + problem.data[8:]
@@ -892,12 +966,14 @@ def _uncertainty(problem: _Problem, residuals, jacobian) -> _Uncertainty:
     the lack of fit's F (deliberately conservative, since part of a misfit is bias).
     """
     n_par = len(problem.params)
-    dof = max(len(residuals) - n_par, 1)
-    chi2 = float(np.sum(residuals**2))
-    reference, inflation = misfit_reference(dof, problem.estimated_variance, len(residuals))
+    present = _present_rows(problem)
+    dof = max(int(np.sum(present)) - n_par, 1)
+    chi2 = float(np.sum(residuals[present] ** 2))
+    reference, inflation = misfit_reference(dof, problem.estimated_variance,
+                                            int(np.sum(present)))
     f_mean = reference / (reference - 2) if 2 < reference < math.inf else 1.0  # F's mean
     p_value = f_survival(chi2 / dof / inflation * f_mean, dof, reference)
-    lof = lack_of_fit(residuals, _residual_groups(problem), n_par)
+    lof = lack_of_fit(residuals[present], _residual_groups(problem)[present], n_par)
     lof_flagged = lof is not None and lof[3] < MISFIT_P_VALUE
     misfit = bool(p_value < MISFIT_P_VALUE or lof_flagged)
     misfit_kind = None
@@ -1126,6 +1202,9 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
     curves = None if curves is None else _check_curves(curves, n_runs)
 
     problem = _prepare(campaign, soil, params, rovers, run_rover, robust, quadrature, testbed)
+    if int(np.sum(_present_rows(problem))) <= len(params):
+        raise InputError(f"{int(np.sum(_present_rows(problem)))} measured values cannot "
+                         f"determine {len(params)} parameters.")
     # One batch width for the starts and the profile's grid, so one compiled evaluation
     # serves both (the padding repeats the first start).
     width = max(starts, 2)
@@ -1155,7 +1234,9 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
     failure = _failure(code, iterations, unc)
     verdict, reason = _verdicts(params, theta, se, interval, unc.correlation, problem.scales,
                                 profiled is not None, soil, failure)
-    predicted = res * problem.sigma + problem.measured
+    present = _present_rows(problem)
+    predicted = np.where(present, res * np.where(present, problem.sigma, 0.0)
+                         + problem.measured, np.nan)  # NaN: no measurement to invert
     channels = 0 if testbed is None else len(bed_channels(testbed))
     bed_predicted = predicted[2 * n_runs:].reshape(channels, n_bed)
     bed_sigma = problem.sigma[2 * n_runs:].reshape(channels, n_bed)
@@ -1193,7 +1274,7 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
                                             sigma_torque=bed_sigma[3])),
             testbed_soil_variation=problem.bed_variation)),
         inseparable=_inseparable(params, unc),
-        chi2_parts={kind: (float(np.sum(res[rows] ** 2)), len(res[rows]))
+        chi2_parts={kind: (float(np.sum(res[rows] ** 2)), int(np.sum(present[rows])))
                     for kind, rows in (("rover", slice(0, 2 * n_runs)),
                                        ("testbed", slice(2 * n_runs, None)))
                     if len(res[rows])})

@@ -74,6 +74,9 @@ class RunSlip:
     window: tuple
     samples: int
     metadata: dict = field(default_factory=dict)
+    #: degrees of freedom of a field's standard error where it was estimated from replicates
+    #: (a table's SD column); a field not named has a known SE
+    se_dof: dict = field(default_factory=dict)
 
 
 def _unit_of(name, prefix, table, path, line):

@@ -236,6 +236,61 @@ class Soil(_Params):
 
         return _write_toml(soil_to_toml(self, name), path)
 
+    @classmethod
+    def from_bekker(cls, kc, kphi, n, *, width, c, phi, rho, base: Soil, gravity=None) -> Soil:
+        """A soil from Bekker's pressure–sinkage parameters, the other fields from `base`.
+
+        Bekker's p = (kc/b + kφ)·zⁿ and Reece's p = (c·k'c + ρ·g·b·k'φ)·(z/b)ⁿ (the form this
+        library uses, with b its plate dimension: the wheel's width where the contact patch is
+        longer than wide) agree at the plate width `width` = b when each term matches:
+        k'c = kc·b^(n−1)/c and k'φ = kφ·b^(n−1)/(ρ·g). Where the soil has no cohesion (c = 0)
+        but kc ≠ 0, Bekker's cohesive term is folded into k'φ = (kc/b + kφ)·b^(n−1)/(ρ·g),
+        exact at that width only (Bekker's kc/b scales with the width, Reece's form does not).
+
+        Args:
+            kc: Bekker's cohesive modulus [N/m^(n+1)] (tables give kN/m^(n+1): multiply by
+                1000).
+            kphi: Bekker's frictional modulus [N/m^(n+2)] (tables: kN/m^(n+2), × 1000).
+            n: the sinkage exponent [-].
+            width: the plate width b [m] the parameters are converted at (the wheel's
+                width).
+            c: cohesion [Pa]; phi: internal friction angle [rad]; rho: bulk density [kg/m³].
+            base: the soil whose remaining fields (k, a0, a1, λ, c_a, δ, and g unless
+                `gravity` is given) the result keeps; Bekker's parameters do not give them.
+            gravity: g [m/s²], default `base.gravity`.
+        """
+        for name, value in (("kc", kc), ("kphi", kphi), ("n", n), ("width", width), ("c", c),
+                            ("rho", rho)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+                    not math.isfinite(value):
+                raise InputError(f"Soil.from_bekker: {name} must be a finite number, got "
+                                 f"{value!r}.")
+        if not isinstance(base, Soil):
+            raise InputError("Soil.from_bekker: base must be a terrajax.Soil (the soil whose "
+                             "shear, exit-angle and wall fields to keep).")
+        if not (width > 0 and n > 0 and rho > 0 and c >= 0 and kphi >= 0):
+            raise InputError("Soil.from_bekker: width, n and rho must be positive, c and kphi "
+                             "non-negative.")
+        g = float(base.gravity) if gravity is None else float(gravity)
+        scale = width ** (n - 1.0)
+        if c > 0:
+            kc_reece, kphi_reece = kc * scale / c, kphi * scale / (rho * g)
+        else:
+            kc_reece, kphi_reece = 0.0, (kc / width + kphi) * scale / (rho * g)
+        return base.replace(kc=kc_reece, kphi=kphi_reece, n=n, c=c, phi=phi, rho=rho,
+                            gravity=g)
+
+    def to_bekker(self, width) -> tuple:
+        """(kc [N/m^(n+1)], kφ [N/m^(n+2)], n [-]): Bekker's parameters that give this soil's
+        pressure at plate width `width` [m] term by term (kc = c·k'c·b^(1−n),
+        kφ = ρ·g·k'φ·b^(1−n); `from_bekker` is the inverse)."""
+        if not (isinstance(width, (int, float)) and width > 0):
+            raise InputError(f"Soil.to_bekker: width must be a positive number, got {width!r}.")
+        n = float(self.n)
+        scale = width ** (1.0 - n)
+        return (float(self.c) * float(self.kc) * scale,
+                float(self.rho) * float(self.gravity) * float(self.kphi) * scale, n)
+
     def exit_angle_coefficient(self, slip):
         """λ(s), the exit-angle coefficient at slip ratio `slip` [-] (MODEL.md §Bottom)."""
         return jnp.polyval(jnp.flip(self.lam, axis=-1), slip)

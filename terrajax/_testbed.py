@@ -89,6 +89,9 @@ class TestbedRun:
     window: tuple
     samples: int
     metadata: dict = field(default_factory=dict)
+    #: degrees of freedom of a field's standard error where it was estimated from replicates
+    #: (a table's SD column); a field not named has a known SE
+    se_dof: dict = field(default_factory=dict)
 
 
 def is_testbed(path) -> bool:

@@ -66,7 +66,8 @@ class VarianceComponents(NamedTuple):
     separable: bool
 
 
-def variance_components(index, errors, spread, known2, channels, *, soil=True, fixed=True):
+def variance_components(index, errors, spread, known2, channels, *, soil=True, fixed=True,
+                        present=None):
     """The variance components of a data set from its replicates, or None (no condition has
     two runs, or no solution).
 
@@ -79,30 +80,36 @@ def variance_components(index, errors, spread, known2, channels, *, soil=True, f
             errors carried through the model).
         channels: how many channels the rows hold.
         soil, fixed: which components to estimate (the others are held at 0).
+        present: (channels·m,) which rows hold a measurement (default all): the others are
+            left out of their condition's scatter.
     """
     index = np.asarray(index, dtype=int)
     m = len(index)
-    counts = np.bincount(index) if m else np.zeros(0, int)
-    groups = np.flatnonzero(counts > 1)
-    if not len(groups) or not (soil or fixed):
+    present = np.ones(channels * m, bool) if present is None else np.asarray(present, bool)
+    if not (soil or fixed):
         return None
-    rows, target, floor, dof, scale = [], [], [], [], []
+    rows, target, floor, dof, scale, equations = [], [], [], [], [], []
     for j in range(channels):
         part = slice(j * m, (j + 1) * m)
-        yj, kj, spj = errors[part], known2[part], spread[part]
+        yj, kj, spj, here = errors[part], known2[part], spread[part], present[part]
+        counts = np.bincount(index[here], minlength=int(index.max()) + 1 if m else 0)
         lhs = []
-        for c in groups:
-            runs = index == c
+        for c in np.flatnonzero(counts > 1):
+            runs = (index == c) & here
             lhs.append((np.sum((yj[runs] - yj[runs].mean()) ** 2)
                         - (1 - 1 / counts[c]) * kj[runs].sum()) / (counts[c] - 1))
             rows.append([spj[runs][0]] + [1.0 if k == j else 0.0 for k in range(channels)])
             floor.append(kj[runs].mean())
             dof.append(counts[c] - 1)
         target += lhs
-        scale += [1.0 / max(float(np.mean(np.abs(lhs))), 1e-300)] * len(groups)
+        scale += [1.0 / max(float(np.mean(np.abs(lhs))), 1e-300) if lhs else 1.0] * len(lhs)
+        equations.append(len(lhs))
+    if not rows:
+        return None
     a, b = np.array(rows), np.array(target)
     floor, root_dof = np.array(floor), np.sqrt(0.5 * np.array(dof, dtype=float))
-    allowed = np.array([soil] + [fixed] * channels)
+    # a channel without replicates has no equation: its fixed scatter is not estimated
+    allowed = np.array([soil] + [fixed and count > 0 for count in equations])
     a = a * allowed[None, :]
     weight = np.array(scale) * root_dof
     found = None
@@ -161,10 +168,12 @@ def lack_of_fit(residuals, groups, n_params):
 
 
 def replicate_sigma(keys, values):
-    """Pooled within-condition standard deviation of `values` grouped by `keys`."""
+    """Pooled within-condition standard deviation of `values` grouped by `keys` (a missing
+    value, NaN, left out)."""
     groups = {}
     for k, v in zip(keys, values, strict=True):
-        groups.setdefault(k, []).append(v)
+        if math.isfinite(v):
+            groups.setdefault(k, []).append(v)
     ss, dof = 0.0, 0
     for vs in groups.values():
         if len(vs) > 1:

@@ -196,7 +196,7 @@ def test_variance_components_are_recovered_on_known_scatter():
                        scales=np.ones(1), data=(None,) * 3 + (jnp.asarray(index),) + (None,) * 5,
                        sigma=pooled, measured=y, n_conditions=n_cond, n_runs=n,
                        sigma_replicate=(0.1, 0.1), robust=False, quadrature=None)
-    campaign = SimpleNamespace(slip_se=se[:n], slip_angle_se=se[n:])
+    campaign = SimpleNamespace(slip=y[:n], slip_se=se[:n], slip_angle=y[n:], slip_angle_se=se[n:])
     soil_jacobian = np.concatenate([g, np.zeros((2 * n, 2))], axis=1) / pooled[:, None]
     residuals = y / pooled  # the model 0 at every condition: the residuals are the data
     reweighted, found = _component_weights(problem, campaign, soil_jacobian, residuals,

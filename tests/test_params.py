@@ -2,6 +2,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 import terrajax as tj
@@ -145,3 +146,42 @@ def test_malformed_rover_files_give_one_clear_line_and_exit_2(change, words, tmp
     lines = err.strip().splitlines()
     assert len(lines) == 1 and words in lines[0] and str(path) in lines[0], err
     assert not out.exists()
+
+
+#: Bekker's parameters of two soils from a published table (Wong, J. Y., Theory of Ground
+#: Vehicles, 4th ed., Wiley 2008, Table 2.3): (n, kc [kN/m^(n+1)], kφ [kN/m^(n+2)], c [kPa],
+#: φ [deg]).
+WONG_TABLE = {"dry sand (Land Locomotion Lab.)": (1.1, 0.99, 1528.43, 1.04, 28.0),
+              "LETE sand": (0.79, 102.0, 5301.0, 1.3, 31.1)}
+
+
+@pytest.mark.parametrize("name", sorted(WONG_TABLE))
+def test_bekker_parameters_give_bekkers_pressure_and_come_back(name):
+    """A soil from a published Bekker table: the wheel's normal stress ahead of θm is Bekker's
+    p = (kc/b + kφ)·zⁿ at the plate width b (z the local sinkage), and `to_bekker` returns
+    the table's values. Without cohesion the cohesive term is folded into kφ: the pressure is
+    still Bekker's at that width."""
+    n, kc, kphi, c, phi = WONG_TABLE[name]
+    width, rho = 0.1, 1600.0
+    wheel = tj.Wheel(radius=0.1, width=width)
+    for cohesion in (c * 1e3, 0.0):
+        soil = tj.Soil.from_bekker(kc * 1e3, kphi * 1e3, n, width=width, c=cohesion,
+                                   phi=math.radians(phi), rho=rho, base=tj.Soil.toyoura())
+        assert soil.k == tj.Soil.toyoura().k and float(soil.n) == n
+        if cohesion:
+            back = soil.to_bekker(width)
+            assert back == pytest.approx((kc * 1e3, kphi * 1e3, n), rel=1e-12)
+        sinkage = 0.03  # deep enough that the patch is longer than wide: the plate is b
+        field = tj.stress_field(soil, wheel, sinkage, 0.0, 0.0, n_theta=201, n_y=3)
+        theta = np.asarray(field.theta)
+        theta_f = math.acos(1 - sinkage / 0.1)
+        theta_m = float(soil.a0) * theta_f
+        front = (theta > theta_m + 1e-3) & (theta < theta_f - 1e-3)
+        z = 0.1 * (np.cos(theta[front]) - math.cos(theta_f))
+        bekker = (kc * 1e3 / width + kphi * 1e3) * z**n
+        assert np.asarray(field.sigma)[1, front] == pytest.approx(bekker, rel=1e-9)
+    with pytest.raises(ValueError, match="base must be a terrajax.Soil"):
+        tj.Soil.from_bekker(1.0, 1.0, 1.0, width=0.1, c=0.0, phi=0.5, rho=1600.0, base=None)
+    with pytest.raises(ValueError, match="positive"):
+        tj.Soil.from_bekker(1.0, 1.0, 1.0, width=-0.1, c=0.0, phi=0.5, rho=1600.0,
+                            base=tj.Soil.toyoura())

@@ -117,7 +117,7 @@ def test_the_command_line_refuses_a_bad_testbed_folder_in_one_line(tmp_path, cap
     assert not out.exists()
     assert main(["fit", str(TESTBED), str(TESTBED), "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert "a second folder of test-bed logs" in err and not out.exists()
+    assert "a second source of test-bed runs" in err and not out.exists()
 
 
 def _secant_sinkage(p, load, slip, beta, gamma):

@@ -82,10 +82,12 @@ def cmd_fit(args):
 
 
 def _read_folders(args):
-    """(rover campaign or None, test-bed campaign or None) from the folders named: each
-    folder holds one kind of log, a test-bed folder told by a `# rig: single-wheel` line in
-    its logs (then every log must have it); at most one folder of each kind."""
+    """(rover campaign or None, test-bed campaign or None) from the folders (or table files)
+    named: each folder holds one kind of input: sandbox logs, test-bed logs (told by a
+    `# rig: single-wheel` line; then every log must have it) or tables of steady-state
+    results (`# terrajax table v1`, `terrajax._tables`); at most one source of each kind."""
     from terrajax._logs import LogError, read_campaign
+    from terrajax._tables import is_table
     from terrajax._testbed import is_testbed, read_testbed
 
     found = {}
@@ -93,19 +95,39 @@ def _read_folders(args):
         path = Path(folder)
         logs = sorted(path.glob("*.csv")) if path.is_dir() else []
         try:
-            kind = "testbed" if any(is_testbed(f) for f in logs) else "rover"
-            if kind in found:
-                what = "test-bed" if kind == "testbed" else "rover"
-                raise UsageError(f"{folder}: a second folder of {what} logs (after "
-                                 f"{found[kind][0]}); give one folder of each kind.")
-            reader = read_testbed if kind == "testbed" else read_campaign
-            found[kind] = (folder, reader(folder, skip_bad=args.skip_bad))
+            if is_table(path) or (logs and all(is_table(f) for f in logs)):
+                parts = _read_tables([path] if path.is_file() else logs)
+            else:
+                kind = "testbed" if any(is_testbed(f) for f in logs) else "rover"
+                reader = read_testbed if kind == "testbed" else read_campaign
+                parts = {kind: reader(folder, skip_bad=args.skip_bad)}
+            for kind, runs in parts.items():
+                if kind in found:
+                    what = "test-bed" if kind == "testbed" else "rover"
+                    raise UsageError(f"{folder}: a second source of {what} runs (after "
+                                     f"{found[kind][0]}); give one folder of each kind.")
+                found[kind] = (folder, runs)
         except LogError as exc:
             raise UsageError(str(exc)) from None
-        for _path, reason in found[kind][1].skipped:
-            print(f"skipped {reason}", file=sys.stderr)
+        for _folder, runs in (found[k] for k in parts):
+            for _path, reason in runs.skipped:
+                print(f"skipped {reason}", file=sys.stderr)
     return (found["rover"][1] if "rover" in found else None,
             found["testbed"][1] if "testbed" in found else None)
+
+
+def _read_tables(files):
+    """{kind: the runs of every table of that kind} of the table `files`."""
+    from terrajax import Campaign, TestbedCampaign
+    from terrajax._tables import read_table
+
+    runs = {}
+    for f in files:
+        table = read_table(f)
+        kind = "testbed" if isinstance(table, TestbedCampaign) else "rover"
+        runs.setdefault(kind, []).extend(table.runs)
+    return {kind: (TestbedCampaign if kind == "testbed" else Campaign)(runs=tuple(r))
+            for kind, r in runs.items()}
 
 
 class _Panels:
@@ -357,8 +379,10 @@ def add_parser(sub):
     p = sub.add_parser("fit", help="fit soil parameters to sandbox logs (slip and slip angle) "
                                    "and/or single-wheel test-bed logs (forces, sinkage)")
     p.add_argument("folders", nargs="+", metavar="folder",
-                   help="folder of sandbox logs (*.csv), e.g. data/sandbox, or of single-wheel "
-                        "test-bed logs, e.g. data/testbed; one of each for a joint fit")
+                   help="folder of sandbox logs (*.csv), e.g. data/sandbox, of single-wheel "
+                        "test-bed logs, e.g. data/testbed, or of tables of steady-state "
+                        "results (or one table file); one source of each kind for a joint "
+                        "fit")
     p.add_argument("--params", default="k,delta,ca", help="Soil fields to fit (comma list)")
     p.add_argument("--starts", type=positive_int, default=2, help="starting points, batched")
     p.add_argument("--robust", action="store_true", help="Cauchy loss instead of squares")
