@@ -702,8 +702,8 @@ def _component_weights(problem: _Problem, campaign, soil_jacobian, residuals, we
     if n:
         se = np.concatenate([_present(campaign.slip, campaign.slip_se)[1],
                              _present(campaign.slip_angle, campaign.slip_angle_se)[1]])
-        parts.append(("rover", slice(0, 2 * n), np.asarray(problem.data[3]), se**2, 2,
-                      weights == "components"))
+        parts.append(("rover", slice(0, 2 * n), np.asarray(problem.data[3]), se**2,
+                      np.zeros(2 * n), 2, weights == "components"))
     if m:
         bed_rows = slice(2 * n, None)
         # the measured slip's and load's errors, carried through the model
@@ -713,7 +713,7 @@ def _component_weights(problem: _Problem, campaign, soil_jacobian, residuals, we
         if not np.all(np.isfinite(inputs2[present[bed_rows]])):
             return None
         channels = len(problem.bed_se2) // m
-        parts.append(("testbed", bed_rows, problem.bed_index, problem.bed_se2 + inputs2,
+        parts.append(("testbed", bed_rows, problem.bed_index, problem.bed_se2, inputs2,
                       channels, True))
     total = len(sigma)
 
@@ -722,18 +722,32 @@ def _component_weights(problem: _Problem, campaign, soil_jacobian, residuals, we
         out[rows] = share
         return out
 
-    for name, rows, index, known2, channels, fixed in parts:
+    # a table's condition means: n runs whose SD the table gives (`_se_estimates`)
+    averaged, sd2 = np.ones(total), np.full(total, np.nan)
+    for row, se2, nu in problem.se_estimates:
+        averaged[row], sd2[row] = nu + 1, se2 * (nu + 1)
+    for name, rows, index, se2, inputs2, channels, fixed in parts:
         here = present[rows]
-        found = variance_components(index, errors[rows], spread[rows],
-                                    np.where(here, known2, 0.0), channels, fixed=fixed,
-                                    present=here)
+        single = here & (averaged[rows] == 1)
+        # a run's known variance: its SE² and its inputs' errors carried through the model; a
+        # condition mean's SD holds its instrument's variance, and its inputs' errors (of the
+        # mean) are added to σ² alone (they move the model, not the measured scatter)
+        known2 = np.where(single, se2 + inputs2, 0.0)
+        found = variance_components(index, errors[rows], spread[rows], known2, channels,
+                                    fixed=fixed, present=here,
+                                    summaries=(averaged[rows], sd2[rows]))
         if found is None:
             return None
         runs = len(index)
-        extra = np.repeat(found.fixed2, runs) + found.soil2 * spread[rows]
-        sigma[rows] = np.where(here, np.sqrt(np.where(here, known2, 0.0) + extra), np.inf)
+        extra = (np.repeat(found.fixed2, runs) + found.soil2 * spread[rows]) / averaged[rows]
+        sigma[rows] = np.where(here, np.sqrt(np.where(single, known2, np.where(here, inputs2,
+                                                                                0.0)) + extra),
+                               np.inf)
         components[name] = found
-        dof = replicate_dof(index)
+        first = slice(0, runs)  # the first channel's rows: the replicates' degrees of freedom
+        single = averaged[rows][first] == 1
+        dof = replicate_dof(index[single & here[first]]) + int(
+            np.sum(averaged[rows][first][~single & here[first]] - 1))
         start = rows.start
         if name == "rover":  # one v² for both channels (the same runs' soils), σ0² each
             estimated.append((full(found.soil2 * spread[rows] / sigma[rows] ** 2, rows), dof))
@@ -745,7 +759,6 @@ def _component_weights(problem: _Problem, campaign, soil_jacobian, residuals, we
             estimated += [(full(share[j * runs:(j + 1) * runs],
                                 slice(start + j * runs, start + (j + 1) * runs)), dof)
                           for j in range(channels)]
-    estimated += _se_shares(problem, sigma)
     if not np.all(sigma > 0):
         return None
     data = problem.data[:6] + (sigma[:n], sigma[n:2 * n]) + problem.data[8:]
@@ -973,7 +986,11 @@ def _uncertainty(problem: _Problem, residuals, jacobian) -> _Uncertainty:
                                             int(np.sum(present)))
     f_mean = reference / (reference - 2) if 2 < reference < math.inf else 1.0  # F's mean
     p_value = f_survival(chi2 / dof / inflation * f_mean, dof, reference)
-    lof = lack_of_fit(residuals[present], _residual_groups(problem)[present], n_par)
+    # a table's condition means: their replicates' SDs are pure error of their own
+    summarised = (sum(nu * se2 / problem.sigma[row] ** 2 for row, se2, nu in
+                      problem.se_estimates), int(sum(nu for _, _, nu in problem.se_estimates)))
+    lof = lack_of_fit(residuals[present], _residual_groups(problem)[present], n_par,
+                      summarised)
     lof_flagged = lof is not None and lof[3] < MISFIT_P_VALUE
     misfit = bool(p_value < MISFIT_P_VALUE or lof_flagged)
     misfit_kind = None

@@ -67,7 +67,7 @@ class VarianceComponents(NamedTuple):
 
 
 def variance_components(index, errors, spread, known2, channels, *, soil=True, fixed=True,
-                        present=None):
+                        present=None, summaries=None):
     """The variance components of a data set from its replicates, or None (no condition has
     two runs, or no solution).
 
@@ -82,25 +82,43 @@ def variance_components(index, errors, spread, known2, channels, *, soil=True, f
         soil, fixed: which components to estimate (the others are held at 0).
         present: (channels·m,) which rows hold a measurement (default all): the others are
             left out of their condition's scatter.
+        summaries: optional ((channels·m,) replicates n a row averages, (channels·m,) their
+            SD² [unit²]): a row with n > 1 (a table's condition mean) gives its own equation,
+            SD² = σ0²_j + v²·spread, with n − 1 degrees of freedom (its instrument's variance
+            is part of the SD), and joins no group.
     """
     index = np.asarray(index, dtype=int)
     m = len(index)
     present = np.ones(channels * m, bool) if present is None else np.asarray(present, bool)
     if not (soil or fixed):
         return None
+    n_rows, sd2 = ((np.ones(channels * m), np.full(channels * m, np.nan)) if summaries is None
+                   else (np.asarray(summaries[0], float), np.asarray(summaries[1], float)))
     rows, target, floor, dof, scale, equations = [], [], [], [], [], []
     for j in range(channels):
         part = slice(j * m, (j + 1) * m)
         yj, kj, spj, here = errors[part], known2[part], spread[part], present[part]
-        counts = np.bincount(index[here], minlength=int(index.max()) + 1 if m else 0)
+        summary = here & (n_rows[part] > 1) & np.isfinite(sd2[part])
+        single = here & ~summary
+        counts = np.bincount(index[single], minlength=int(index.max()) + 1 if m else 0)
+        unit = [1.0 if k == j else 0.0 for k in range(channels)]
         lhs = []
         for c in np.flatnonzero(counts > 1):
-            runs = (index == c) & here
+            runs = (index == c) & single
             lhs.append((np.sum((yj[runs] - yj[runs].mean()) ** 2)
                         - (1 - 1 / counts[c]) * kj[runs].sum()) / (counts[c] - 1))
-            rows.append([spj[runs][0]] + [1.0 if k == j else 0.0 for k in range(channels)])
+            rows.append([spj[runs][0]] + unit)
             floor.append(kj[runs].mean())
             dof.append(counts[c] - 1)
+        first = len(lhs)
+        for i in np.flatnonzero(summary):
+            lhs.append(sd2[part][i])
+            rows.append([spj[i]] + unit)
+            dof.append(n_rows[part][i] - 1)
+        # a summary's SD holds its instrument's variance, unknown apart: a small floor keeps
+        # the reweighting finite where the components predict no scatter
+        if len(lhs) > first:
+            floor += [1e-3 * float(np.mean(lhs[first:]))] * (len(lhs) - first)
         target += lhs
         scale += [1.0 / max(float(np.mean(np.abs(lhs))), 1e-300) if lhs else 1.0] * len(lhs)
         equations.append(len(lhs))
@@ -145,7 +163,7 @@ def _component_covariance(weighted, allowed):
     return cov, correlation, bool(not corr or correlation <= SEPARABLE_CORRELATION)
 
 
-def lack_of_fit(residuals, groups, n_params):
+def lack_of_fit(residuals, groups, n_params, pure_error=(0.0, 0)):
     """(F, dof of the lack of fit, dof of the pure error, p-value) of the whitened
     `residuals` (rows,) grouped by `groups` (rows,) (a channel of one condition's replicates),
     or None where there is no pure error or no lack-of-fit degree of freedom.
@@ -153,12 +171,14 @@ def lack_of_fit(residuals, groups, n_params):
     χ² splits into the pure error Σ (r_i − r̄_g)² (Σ (n_g − 1) dof: the replicates' scatter)
     and the lack of fit Σ n_g·r̄²_g (groups − `n_params` dof: how far the condition means sit
     from the model). Their mean squares' ratio is F-distributed when the model describes the
-    condition means, whatever the scale of the weights."""
+    condition means, whatever the scale of the weights. `pure_error`: (sum of squares,
+    degrees of freedom) of replicates summarised elsewhere (a table's condition means: Σ
+    (n − 1)·SD²/(n·σ²) of their whitened scatter), added to the pure error."""
     residuals = np.asarray(residuals, dtype=float)
     _, label, counts = np.unique(np.asarray(groups), return_inverse=True, return_counts=True)
     means = np.bincount(label, residuals) / counts
-    pure = float(np.sum((residuals - means[label]) ** 2))
-    dof_pure = int(np.sum(counts - 1))
+    pure = float(np.sum((residuals - means[label]) ** 2)) + float(pure_error[0])
+    dof_pure = int(np.sum(counts - 1)) + int(pure_error[1])
     dof_lack = len(counts) - n_params
     if dof_pure <= 0 or dof_lack <= 0 or not pure > 0:
         return None
