@@ -220,8 +220,10 @@ def _row(path, line, cells, index, columns, spec, metadata, kind):
         values[field] = value
         if role == "setup":
             continue
-        errors[field], dofs[field] = _uncertainty(path, line, cells, index, name, factor,
-                                                  metadata, n, role, math.isfinite(value))
+        errors[field], dof = _uncertainty(path, line, cells, index, name, factor, metadata,
+                                          n, role, math.isfinite(value))
+        if math.isfinite(dof):  # an SE from the replicates' SD; the others are known
+            dofs[field] = dof
     label = cells[index["condition"]] if "condition" in index else ""
     run_id = cells[index["run_id"]] if "run_id" in index and cells[index["run_id"]] else \
         f"row {line}"
