@@ -392,3 +392,32 @@ def test_misfit_reference_without_estimated_sigma_is_chi2():
     assert misfit_reference(100, estimated_variance([(np.zeros(100), 30)])) == (math.inf, 1.0)
     nu, inflation = misfit_reference(100, estimated_variance([(np.ones(100), 30)]))
     assert nu == pytest.approx(30) and inflation == pytest.approx(30 / 28)
+
+
+def test_a_fit_that_is_not_a_result_has_no_determined_verdict(subset):
+    """Stopped after one iteration (code max_steps), every verdict is 'failed' with the
+    reason, in the API as on the command line; the JSON says so."""
+    result = tj.fit(subset, tj.Soil.toyoura(ca=TRUE["ca"]), ("k", "delta"), starts=1,
+                    max_steps=1, profile=False)
+    assert result.code == "max_steps" and result.failure is not None
+    assert set(result.verdict.values()) == {"failed"}
+    assert all("max_steps" in reason for reason in result.reason.values())
+    assert json.loads(result.to_json())["failure"] == result.failure
+
+
+def test_an_estimate_on_a_bound_of_its_domain_is_called_at_bound():
+    """c_a = 0 on the lower bound, δ = φ on the upper, n → 0 (a positive field): 'at bound',
+    whatever the interval says; an interior estimate keeps its verdict."""
+    from terrajax._fit import _verdicts
+
+    soil = tj.Soil.toyoura()
+    params = ("ca", "delta", "n", "k")
+    theta = np.array([0.0, float(soil.phi), 3.5e-127, 0.025])
+    se = np.array([1.0, 1e-4, 1e-4, 1e-5])
+    interval = {"ca": (0.0, 2.0), "delta": (0.6, float(soil.phi)), "n": (3.5e-127, 1e-4),
+                "k": (0.02498, 0.02502)}
+    verdict, reason = _verdicts(params, theta, se, interval, np.eye(4),
+                                np.array([100.0, 0.1, 0.5, 0.01]), True, soil)
+    assert verdict == {"ca": "at bound", "delta": "at bound", "n": "at bound",
+                       "k": "determined"}
+    assert "lower bound" in reason["ca"] and "upper bound" in reason["delta"]
