@@ -54,6 +54,9 @@ from ._optimize import evaluate_roll as evaluate_roll
 from ._optimize import optimal_roll as optimal_roll
 from ._optimize import roll_cost as roll_cost
 from ._optimize import rollover_risk as rollover_risk
+from ._outliers import Outlier as Outlier
+from ._outliers import find_outliers as find_outliers
+from ._outliers import without_outliers as without_outliers
 from ._params import Rover as Rover
 from ._progress import ProgressBar as ProgressBar
 from ._rollout import STATUS_CODES as STATUS_CODES

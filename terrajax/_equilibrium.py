@@ -45,8 +45,10 @@ TIPPED = 2  # the uphill wheels carry no load (Ld·cosα ≤ Lh·sinα)
 MAX_STEPS = 3  # Newton did not converge within max_steps
 NONFINITE = 4  # a non-finite value appeared
 WALL_INVALID = 5  # converged, but a passive sidewall wedge is outside its validity domain
+OUT_OF_DOMAIN = 6  # the soil's fields lie outside the model's domain (traced: not checked before)
 RESULT_CODES = {CONVERGED: "converged", NO_EQUILIBRIUM: "no_equilibrium", TIPPED: "tipped",
-                MAX_STEPS: "max_steps", NONFINITE: "nonfinite", WALL_INVALID: "wall_invalid"}
+                MAX_STEPS: "max_steps", NONFINITE: "nonfinite", WALL_INVALID: "wall_invalid",
+                OUT_OF_DOMAIN: "out_of_domain"}
 
 _SLIP_MAX = 0.999
 _SLIP_MIN = -0.5
@@ -270,6 +272,8 @@ def finish(rover, soil, slope, roll, x, iterations, quadrature, max_steps, tol, 
                   jnp.where(ok & ~at_limit, jnp.where(wall_valid, CONVERGED, WALL_INVALID),
                             jnp.where(at_limit | (iterations < max_steps), NO_EQUILIBRIUM,
                                       MAX_STEPS))))
+    # a soil traced under jit skips construction's checks: outside the domain, no result
+    code = jnp.where(jnp.all(soil.in_domain()), code, OUT_OF_DOMAIN)
     converged = (code == CONVERGED) | (code == WALL_INVALID)
 
     def mask(v):

@@ -68,7 +68,24 @@ def exported(name, fn, args, rebuild=tuple):
     call = _LOADED.get(key)
     if call is None:
         _load_lapack_kernels()
-        call = jax.jit(_load_or_export(key, name, fn, leaves, treedef, static).call)
+        path = _CACHE_DIR / f"{name}-{key}.bin"
+        program = _load(path)
+        if program is not None:
+            call = jax.jit(program.call)
+            # The program is decoded at its first call: a corrupt entry fails there, and the
+            # decoder prints its complaint on the process's stderr, held back until we know.
+            with _held_stderr() as held:
+                try:
+                    out, failed = call(*leaves), False
+                except Exception:  # noqa: BLE001 - any decoder error: rebuild the entry
+                    failed = True
+                held.keep = not failed
+            if not failed:
+                _LOADED[key] = call
+                return rebuild(out) if rebuild is tuple else rebuild(*out)
+            sys.stderr.write(f"terrajax: the cached program {path.name} is damaged; "
+                             "rebuilding it.\n")
+        call = jax.jit(_export_and_store(path, name, fn, leaves, treedef, static).call)
         _LOADED[key] = call
     out = call(*leaves)
     return rebuild(out) if rebuild is tuple else rebuild(*out)
@@ -120,14 +137,56 @@ def _load_lapack_kernels():
             sys.modules.pop(full, None)
 
 
-def _load_or_export(key, name, fn, leaves, treedef, static):
-    path = _CACHE_DIR / f"{name}-{key}.bin"
+class _held_stderr:
+    """Hold back what is written to file descriptor 2 (C++ libraries write there directly)
+    inside the block; at its end, pass it on where `keep` (default) is true, else drop it."""
+
+    def __enter__(self):
+        self.keep = True
+        try:
+            sys.stderr.flush()
+            self._saved = os.dup(2)
+            self._file = tempfile.TemporaryFile()
+            os.dup2(self._file.fileno(), 2)
+        except (OSError, ValueError):
+            self._saved = None  # no descriptor 2 to redirect: nothing held
+        return self
+
+    def __exit__(self, *exc):
+        if self._saved is None:
+            return False
+        try:
+            sys.stderr.flush()
+        except (OSError, ValueError):
+            pass
+        os.dup2(self._saved, 2)
+        os.close(self._saved)
+        self._file.seek(0)
+        text = self._file.read()
+        self._file.close()
+        if self.keep and text:
+            os.write(2, text)
+        return False
+
+
+#: A cached program larger than this is not one of terrajax's (they are a few MB).
+MAX_EXPORT_BYTES = 256 * 2**20
+
+
+def _load(path):
+    """The exported program stored at `path`, or None (none yet; not a regular file, too
+    large, unreadable or not an export: it is then exported anew and replaced)."""
     try:
+        if not path.is_file() or path.stat().st_size > MAX_EXPORT_BYTES:
+            return None  # a FIFO would block, a link to a device never end
         return jax.export.deserialize(bytearray(path.read_bytes()))
-    except FileNotFoundError:
-        pass  # none yet
     except Exception:  # noqa: BLE001 - unreadable or corrupt (any parser error): export anew
-        pass
+        return None
+
+
+def _export_and_store(path, name, fn, leaves, treedef, static):
+    """Export `fn` for `leaves`' shapes and store it at `path` (atomically; a cache that
+    cannot be written is skipped)."""
 
     def flat(*values):
         dynamic = jax.tree_util.tree_unflatten(treedef, values)
@@ -138,6 +197,8 @@ def _load_or_export(key, name, fn, leaves, treedef, static):
     payload = program.serialize()
     try:
         _CACHE_DIR.mkdir(parents=True, exist_ok=True)
+        if path.exists() and not path.is_file():
+            return program  # a FIFO or a device in its place: leave it, run from memory
         handle, temporary = tempfile.mkstemp(dir=_CACHE_DIR, prefix=f".{name}-")
     except OSError:
         return program  # a read-only cache: the program still runs

@@ -1166,7 +1166,8 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         max_steps: int = 200, gtol: float = 1e-6,
         xtol: float = 1e-9, ftol: float = 1e-10, seed: int = 0, quadrature=DEFAULT_QUADRATURE,
         profile: bool = True, weights: str = "components", curves=None, progress=None,
-        profile_progress=None, testbed: TestbedCampaign | None = None) -> FitResult:
+        profile_progress=None, testbed: TestbedCampaign | None = None,
+        outliers: str = "refuse") -> FitResult:
     """Fit `params` (fields of `soil`) to the measured slip ratio and slip angle of `campaign`,
     and/or the measured forces and sinkage of single-wheel `testbed` runs.
 
@@ -1205,11 +1206,25 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
             sinkage, each whitened by its σ) join the rover runs' in one weighted least-squares
             problem (one soil for both; the test bed's run-to-run soil variation is
             estimated apart from the sandbox's).
+        outliers: "refuse" (default): a run whose measurement sits far from its replicates
+            (`find_outliers`: a unit mistake, a failed run) stops the fit with an
+            `InputError` naming it, before it can inflate the variance model that would hide
+            it; leave such runs out with `without_outliers`, or "keep" them.
 
     Returns:
         A `FitResult`.
     """
     params = _check_arguments(campaign, soil, params, method, weights, starts, testbed)
+    _check_tolerances(max_steps, gtol, xtol, ftol)
+    if outliers not in ("refuse", "keep"):
+        raise InputError(f"outliers must be 'refuse' or 'keep', got {outliers!r}.")
+    if outliers == "refuse":
+        from ._outliers import find_outliers
+
+        found = find_outliers(campaign, testbed)
+        if found:
+            raise InputError(f"{found[0].describe()}; leave it out "
+                             "(terrajax.without_outliers) or fit with outliers='keep'.")
     campaign = Campaign(runs=()) if campaign is None else campaign
     n_runs = len(campaign.runs)
     n_bed = 0 if testbed is None else len(testbed.runs)
@@ -1350,9 +1365,24 @@ def _check_arguments(campaign, soil, params, method, weights, starts, testbed=No
     if weights not in WEIGHTS:
         raise InputError(f"weights must be one of {', '.join(map(repr, WEIGHTS))}, got "
                          f"{weights!r}.")
-    if not isinstance(starts, int) or starts < 1:
+    if isinstance(starts, bool) or not isinstance(starts, int) or starts < 1:
         raise InputError("starts must be a positive integer.")
+    batched = [f.name for f in dataclasses.fields(soil)
+               if f.name != "lam" and np.ndim(getattr(soil, f.name)) > 0]
+    if batched or np.ndim(soil.lam) != 1:
+        raise InputError("soil must be one soil (scalar fields, lam a 1-D sequence), not a "
+                         "batch: fit each soil on its own.")
     return params
+
+
+def _check_tolerances(max_steps, gtol, xtol, ftol):
+    """`fit`'s stopping rules checked before any work."""
+    if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
+        raise InputError(f"max_steps must be a positive integer, got {max_steps!r}.")
+    for name, value in (("gtol", gtol), ("xtol", xtol), ("ftol", ftol)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+                not (math.isfinite(value) and value > 0):
+            raise InputError(f"{name} must be a positive number, got {value!r}.")
 
 
 def _check_curves(curves, n_runs):

@@ -23,6 +23,10 @@ __all__ = ["LogError", "RunSlip", "read_log", "read_campaign", "Campaign"]
 OPTIONAL_METADATA = ("rover", "soil", "run_id", "date", "generator")
 WHEELS = ("fl", "fr", "rl", "rr")
 MIN_SAMPLES = 20
+#: A log's header with more columns than this is refused (a log has about ten).
+MAX_COLUMNS = 1000
+#: A log file larger than this is refused before it is read.
+MAX_LOG_BYTES = 512 * 2**20
 #: The required metadata: (lowest excluded, highest allowed) value of each.
 PLAUSIBLE_METADATA = {"mass_kg": (0.0, 1000.0), "slope_deg": (-60.0, 60.0),
                       "roll_deg": (-60.0, 60.0), "wheel_radius_m": (0.0, 2.0)}
@@ -91,6 +95,10 @@ def parse_log(path):
     path = Path(path)
     if not path.is_file():  # a FIFO or device would block or never end
         raise LogError(path, None, "is not a regular file.")
+    size = path.stat().st_size
+    if size > MAX_LOG_BYTES:
+        raise LogError(path, None, f"is {size / 2**20:.0f} MB, more than a log can be "
+                                   f"({MAX_LOG_BYTES // 2**20} MB: a day at 1 kHz); not read.")
     try:
         raw = path.read_bytes()
     except OSError as exc:
@@ -123,16 +131,23 @@ def parse_log(path):
                 delim = ";" if ";" in stripped else ("\t" if "\t" in stripped else None)
                 hint = f" (found '{delim}' instead)" if delim else ""
                 raise LogError(path, number, f"the header must be comma-separated{hint}.")
+            if stripped.count(",") >= MAX_COLUMNS:
+                raise LogError(path, number, f"the header has more than {MAX_COLUMNS} "
+                                             "columns: not a log.")
             header = [c.strip() for c in stripped.split(",")]
             header_line = number
-            twice = sorted({c for c in header if header.count(c) > 1})
+            seen_columns, twice = set(), set()
+            for c in header:  # one pass: a header of millions of commas stays linear
+                (twice if c in seen_columns else seen_columns).add(c)
+            twice = sorted(twice)
             if twice:
                 raise LogError(path, number, f"column '{twice[0]}' appears twice.")
             continue
-        cells = stripped.split(",")
-        if len(cells) != len(header):
-            raise LogError(path, number, f"has {len(cells)} fields, the header has "
+        fields = stripped.count(",") + 1  # counted before splitting: a huge row stays cheap
+        if fields != len(header):
+            raise LogError(path, number, f"has {fields} fields, the header has "
                                          f"{len(header)} (wrong delimiter or a broken row?).")
+        cells = stripped.split(",")
         try:
             values = [float(c) for c in cells]  # float() ignores surrounding blanks
         except ValueError:

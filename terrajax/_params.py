@@ -174,6 +174,15 @@ class Soil(_Params):
                                  f"{s[worst[-1]]:.2f}; the exit-angle coefficient must lie in "
                                  "(0, 1] for every slip ratio s in [0, 1].")
 
+    def in_domain(self):
+        """Whether the fields lie in the model's domain (the checks of construction, as a
+        boolean array that also works under `jit`, where those checks cannot run): c, c_a,
+        kφ ≥ 0; ρ, n, a0, k, g > 0; 0 < φ < π/2; 0 ≤ δ ≤ φ."""
+        return ((self.c >= 0) & (self.ca >= 0) & (self.kphi >= 0) & (self.rho > 0)
+                & (self.n > 0) & (self.a0 > 0) & (self.k > 0) & (self.gravity > 0)
+                & (self.phi > 0) & (self.phi < 0.5 * jnp.pi) & (self.delta >= 0)
+                & (self.delta <= self.phi + 1e-12))
+
     @classmethod
     def toyoura(cls, **overrides) -> Soil:
         """Toyoura sand with the El-Dorado-II-A wheel (Table 3), λ(s) of MODEL.md.

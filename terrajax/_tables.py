@@ -29,7 +29,15 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from ._logs import ANGLE_UNITS, LENGTH_UNITS, Campaign, LogError, RunSlip
+from ._logs import (
+    ANGLE_UNITS,
+    LENGTH_UNITS,
+    MAX_COLUMNS,
+    MAX_LOG_BYTES,
+    Campaign,
+    LogError,
+    RunSlip,
+)
 from ._testbed import TestbedCampaign, TestbedRun
 
 __all__ = ["read_table", "is_table", "TABLE_SIGNATURE"]
@@ -83,6 +91,8 @@ def is_table(path) -> bool:
 def _lines(path):
     """(metadata {key: (value, line)}, header [names], header line, rows [(line, cells)])."""
     path = Path(path)
+    if path.stat().st_size > MAX_LOG_BYTES:
+        raise LogError(path, None, f"is larger than {MAX_LOG_BYTES // 2**20} MB: not a table.")
     try:
         raw = path.read_bytes()
         text = raw.decode("utf-8-sig")
@@ -103,12 +113,17 @@ def _lines(path):
                     raise LogError(path, number, f"metadata '{key}' is given twice.")
                 metadata[key.lower()] = (value, number)
             continue
+        if stripped.count(",") >= MAX_COLUMNS:
+            raise LogError(path, number, f"has more than {MAX_COLUMNS} columns: not a table.")
         cells = [c.strip() for c in stripped.split(",")]
         if header is None:
             if len(cells) < 2:
                 raise LogError(path, number, "the header must be comma-separated.")
             header, header_line = cells, number
-            twice = sorted({c for c in header if header.count(c) > 1})
+            counts = {}
+            for c in header:
+                counts[c] = counts.get(c, 0) + 1
+            twice = sorted(c for c, k in counts.items() if k > 1)
             if twice:
                 raise LogError(path, number, f"column '{twice[0]}' appears twice.")
             continue

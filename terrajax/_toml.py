@@ -74,6 +74,8 @@ _SOIL_KEYS = {
     "gravity": ({"m_s2": 1.0}, "the gravitational acceleration"),
 }
 _IGNORED = ("name", "description")
+#: A rover or soil file larger than this is not one (they are a few hundred bytes).
+MAX_TOML_BYTES = 1024 * 1024
 
 
 def _read(path):
@@ -85,7 +87,13 @@ def _read(path):
                          ) from None
     path = Path(path)
     if not path.is_file():
-        raise InputError(f"{path}: no such file.")
+        what = ("is a folder, not a TOML file" if path.is_dir() else
+                "is not a regular file (a pipe or a device?)" if path.exists() else
+                "no such file")
+        raise InputError(f"{path}: {what}.")
+    if path.stat().st_size > MAX_TOML_BYTES:
+        raise InputError(f"{path}: is larger than {MAX_TOML_BYTES // 1024} kB: not a rover or "
+                         "soil file.")
     try:
         with open(path, "rb") as handle:
             return tomllib.load(handle)

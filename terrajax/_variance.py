@@ -36,7 +36,8 @@ import numpy as np
 from ._statistics import f_survival
 
 __all__ = ["VarianceComponents", "variance_components", "lack_of_fit", "replicate_sigma",
-           "replicate_dof", "nonnegative_lstsq", "REWEIGHTINGS", "SEPARABLE_CORRELATION"]
+           "replicate_dof", "nonnegative_lstsq", "gross_outliers", "REWEIGHTINGS",
+           "SEPARABLE_CORRELATION", "OUTLIER_SCALES"]
 
 #: Reweightings of the moment equations' least squares (the estimate settles within three).
 REWEIGHTINGS = 4
@@ -225,3 +226,41 @@ def nonnegative_lstsq(a, b):
         if best is None or cost < best[0]:
             best = (cost, full)
     return None if best is None else best[1]
+
+
+#: A run's value further than this many robust scatters (`gross_outliers`) from the median of
+#: its condition is a gross error (a unit mistake, a failed run), not scatter: the shipped
+#: campaigns' largest deviation is 4.9 of them (data/second_rover), a wheel speed logged in rpm
+#: as rad/s hundreds (`tests/test_variance.py`).
+OUTLIER_SCALES = 20.0
+
+
+def gross_outliers(index, values):
+    """[(run, channel, value, its condition's median, deviation in robust scatters)] of the
+    runs whose value lies more than `OUTLIER_SCALES` robust scatters from the median of its
+    condition, in conditions of at least three runs.
+
+    `index` (m,): each run's condition; `values` (channels, m) (NaN: not measured). A
+    channel's robust scatter is 1.4826 × the largest, over its conditions, median absolute
+    deviation from the condition's median: one wild run of three cannot move its condition's
+    median or MAD, and the largest of them covers the conditions that scatter most (the
+    scatter differs between conditions by an order of magnitude)."""
+    index = np.asarray(index, dtype=int)
+    values = np.asarray(values, dtype=float)
+    found = []
+    for j, y in enumerate(values):
+        groups = []
+        for c in np.unique(index):
+            runs = np.flatnonzero((index == c) & np.isfinite(y))
+            if len(runs) >= 3:
+                median = float(np.median(y[runs]))
+                groups.append((runs, median, float(np.median(np.abs(y[runs] - median)))))
+        scale = 1.4826 * max((mad for _, _, mad in groups), default=0.0)
+        if not scale > 0:
+            continue
+        for runs, median, _ in groups:
+            for i in runs:
+                deviation = abs(y[i] - median) / scale
+                if deviation > OUTLIER_SCALES:
+                    found.append((int(i), j, float(y[i]), median, float(deviation)))
+    return found

@@ -144,6 +144,9 @@ def _prepare(soil, wheel, state, quadrature, names=STATE_NAMES):
         shapes = ", ".join(f"{n}{tuple(a.shape)}" for n, a in zip(names, arrays, strict=False))
         raise InputError(f"the wheel state arguments do not broadcast together: {shapes}.") \
             from None
+    if 0 in shape:
+        raise InputError(f"the wheel state arguments are empty (shape {tuple(shape)}): give "
+                         "at least one state.")
     slip_angle = concrete_or_none(state[2])
     if slip_angle is not None and np.any(np.abs(slip_angle) >= np.pi / 2):
         raise InputError("slip_angle must lie in (-pi/2, pi/2) rad (a wheel sliding sideways "
@@ -208,15 +211,17 @@ def _contact_batch(soil, wheel, quadrature, *flat_state):
     def one(state):
         return contact_scalar(soil, wheel, *state, quadrature)
 
-    return _flag_outside_domain(wheel, flat_state, _chunked(one, flat_state))
+    return _flag_outside_domain(soil, wheel, flat_state, _chunked(one, flat_state))
 
 
-def _flag_outside_domain(wheel, flat_state, result):
-    """Traced states skip `_prepare`'s domain check: outside the domain the forces are NaN
-    and `wall_valid` False (a flag under jit, never a number that looks like a result)."""
+def _flag_outside_domain(soil, wheel, flat_state, result):
+    """Traced states and soils skip `_prepare`'s and construction's domain checks: outside
+    the domain the forces are NaN and `wall_valid` False (a flag under jit, never a number
+    that looks like a result)."""
     h, s, b, g, a = flat_state
     inside = (h >= 0) & (h <= 2 * wheel.radius) & (jnp.abs(s) < 1) & \
         (jnp.abs(b) < 0.5 * jnp.pi) & (jnp.abs(g) < 0.5 * jnp.pi) & (jnp.abs(a) < 0.5 * jnp.pi)
+    inside = inside & jnp.all(soil.in_domain()) & (wheel.radius > 0) & (wheel.width > 0)
 
     def flag(x):
         if x.dtype == jnp.bool_:

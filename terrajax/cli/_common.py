@@ -6,7 +6,8 @@ import math
 import sys
 
 __all__ = ["UsageError", "parse_list", "positive_int", "finite_float", "setup_jax",
-           "read_logs", "fit_params", "write_outputs", "check_out", "MAX_POINTS"]
+           "read_logs", "fit_params", "write_outputs", "check_out", "MAX_POINTS", "check_work",
+           "MAX_CONDITIONS", "MAX_STATE_UPDATES", "MAX_STARTS"]
 
 
 class UsageError(Exception):
@@ -51,6 +52,21 @@ def parse_list(text, name, max_points=MAX_POINTS):
     if len(values) > max_points:
         raise UsageError(f"--{name}: more than {max_points:,} values.")
     return values
+
+
+#: The most work one command may be asked for: equilibrium conditions of a sweep, rover
+#: state updates of a traverse or a tuning (dunes × controllers × steps), starts of a fit.
+MAX_CONDITIONS = 1_000_000
+MAX_STATE_UPDATES = 5_000_000
+MAX_STARTS = 64
+
+
+def check_work(total, limit, what, hint):
+    """Refuse a command whose grids multiply to more than `limit` (checked before anything
+    is allocated)."""
+    if total > limit:
+        raise UsageError(f"{what} ask for {total:,}, more than the {limit:,} one run may do; "
+                         f"{hint}.")
 
 
 def positive_int(text):
@@ -164,6 +180,9 @@ def check_out(text):
         raise UsageError("--out: name a folder (an empty name would write into the current "
                          "folder).")
     out = Path(text)
+    if out.is_symlink() and not out.exists():
+        raise UsageError(f"--out {out}: is a link to {os.readlink(out)}, which does not "
+                         "exist.")
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a folder.")
     existing = out
@@ -223,6 +242,11 @@ def write_outputs(out, files, dpi=110):
         if staging is not None:
             shutil.rmtree(staging, ignore_errors=True)
         raise InterruptedOutput(out, names, committed=False) from None
+    except OSError as exc:  # the disk is full, a file-size limit, ...: nothing half-written
+        if staging is not None:
+            shutil.rmtree(staging, ignore_errors=True)
+        raise UsageError(f"--out {out}: could not write the outputs ({exc.strerror or exc}); "
+                         "nothing was written.") from None
     except BaseException:
         if staging is not None:
             shutil.rmtree(staging, ignore_errors=True)
@@ -425,6 +449,7 @@ def _named_in_logs(runs, kind, loader):
             continue
         key = (spec, str(Path(run.path).parent))
         if key not in cache:
+            _inside_folder(run, kind, spec)
             try:
                 cache[key] = loader(spec, base=Path(run.path).parent)
             except InputError as exc:
@@ -436,6 +461,22 @@ def _named_in_logs(runs, kind, loader):
         raise UsageError(f"{unnamed.path}: names no {kind}, while {given[0][0].path} "
                          f"names '{given[0][1][0]}'; name it in every log or pass --{kind}.")
     return given
+
+
+def _inside_folder(run, kind, spec):
+    """A log's `rover:`/`soil:` file must lie in the log's folder (or below it): a file
+    elsewhere is used only when the user names it (--rover/--soil)."""
+    from pathlib import Path
+
+    from terrajax._toml import ROVER_PRESETS, SOIL_PRESETS
+
+    if spec in ROVER_PRESETS or spec in SOIL_PRESETS:
+        return
+    folder = Path(run.path).parent.resolve()
+    target = (folder / spec).resolve()
+    if folder != target and folder not in target.parents:
+        raise UsageError(f"{run.path}: {kind}: '{spec}' lies outside the log's folder; a file "
+                         f"there is used only when named on the command line (--{kind}).")
 
 
 def _agreed(given, kind, per_run):

@@ -11,8 +11,10 @@ from terrajax._io import json_text
 from terrajax._progress import ProgressBar
 
 from ._common import (
+    MAX_STARTS,
     UsageError,
     add_rover_soil_flags,
+    check_work,
     choose_soil,
     fit_params,
     positive_int,
@@ -38,10 +40,18 @@ UNITS = {"k": ("m", 1.0), "delta": ("deg", 180 / math.pi), "ca": ("Pa", 1.0),
 
 
 def cmd_fit(args):
+    check_work(args.starts, MAX_STARTS, "--starts", "a few starts find the minimum")
     campaign, testbed = _read_folders(args)
     setup_jax()
 
     import terrajax as tj
+
+    found = tj.find_outliers(campaign, testbed)
+    for outlier in found:
+        action = "kept (--keep-outliers)" if args.keep_outliers else "left out"
+        print(f"{action}, a gross outlier: {outlier.describe()}", file=sys.stderr)
+    if found and not args.keep_outliers:
+        campaign, testbed = tj.without_outliers(campaign, testbed, found)
 
     params = fit_params(args)
     rover, rover_label, run_rovers, panels = None, "none (test-bed runs only)", [], None
@@ -56,7 +66,7 @@ def cmd_fit(args):
     result = tj.fit(campaign, soil, params, rover=rover, starts=args.starts,
                     robust=args.robust, weights=args.weights,
                     curves=None if panels is None else panels.curves, progress=progress,
-                    profile_progress=profile_progress, testbed=testbed)
+                    profile_progress=profile_progress, testbed=testbed, outliers="keep")
     end_progress()
     failed = fit_failure(result)
     _report(result, campaign, testbed, params, rover_label, soil_label)
@@ -67,6 +77,9 @@ def cmd_fit(args):
             run_rovers[panels.group.index(g)].to_toml() for g in range(len(distinct))]
             if len(distinct) > 1 else run_rovers[0].to_toml()}
     payload["soil"] = {"source": soil_label, "toml": soil.to_toml()}
+    payload["outliers"] = [{"path": o.path, "quantity": o.quantity, "value": o.value,
+                            "replicates_median": o.median, "robust_scatters": o.scatters,
+                            "kept": bool(args.keep_outliers)} for o in found]
     payload["failed"] = failed
     outputs = {"fit.json": json_text(payload)}
     if campaign is not None:
@@ -98,7 +111,7 @@ def _read_folders(args):
             if is_table(path) or (logs and all(is_table(f) for f in logs)):
                 parts = _read_tables([path] if path.is_file() else logs)
             else:
-                kind = "testbed" if any(is_testbed(f) for f in logs) else "rover"
+                kind = _folder_kind(folder, logs, is_testbed)
                 reader = read_testbed if kind == "testbed" else read_campaign
                 parts = {kind: reader(folder, skip_bad=args.skip_bad)}
             for kind, runs in parts.items():
@@ -114,6 +127,22 @@ def _read_folders(args):
                 print(f"skipped {reason}", file=sys.stderr)
     return (found["rover"][1] if "rover" in found else None,
             found["testbed"][1] if "testbed" in found else None)
+
+
+def _folder_kind(folder, logs, is_testbed):
+    """"testbed" or "rover": the one kind of log in `folder`; a folder holding both is
+    refused, naming the logs of the rarer kind (a stray log never decides the kind)."""
+    bed = [f for f in logs if is_testbed(f)]
+    if not bed:
+        return "rover"
+    if len(bed) == len(logs):
+        return "testbed"
+    rover = [f for f in logs if f not in bed]
+    few, what = (bed, "test-bed") if len(bed) <= len(rover) else (rover, "rover")
+    raise UsageError(f"{folder}: holds {len(rover)} rover and {len(bed)} test-bed logs; give "
+                     f"one kind per folder (the {what} log{'s' if len(few) > 1 else ''}: "
+                     f"{', '.join(f.name for f in few[:3])}{', ...' if len(few) > 3 else ''})."
+                     )
 
 
 def _read_tables(files):
@@ -395,6 +424,9 @@ def add_parser(sub):
                         "every condition (pooled)")
     p.add_argument("--skip-bad", action="store_true",
                    help="leave malformed logs out (listed) instead of stopping")
+    p.add_argument("--keep-outliers", action="store_true",
+                   help="keep runs whose measurement sits more than 20 robust scatters from "
+                        "its replicates' median (by default they are left out and listed)")
     add_rover_soil_flags(p, logs=True)
     p.add_argument("--out", default="out/fit", help="output folder")
     p.set_defaults(func=cmd_fit)

@@ -11,9 +11,11 @@ from terrajax._io import json_text
 from terrajax._progress import ProgressBar
 
 from ._common import (
+    MAX_STATE_UPDATES,
     UsageError,
     add_dune_soil_flags,
     add_rover_soil_flags,
+    check_work,
     dune_soils_from,
     finite_float,
     parse_list,
@@ -153,6 +155,9 @@ def cmd_optimize_gains(args):
         raise UsageError(f"--dt must be positive, got {args.dt:g}.")
     if not args.learning_rate > 0:
         raise UsageError(f"--learning-rate must be positive, got {args.learning_rate:g}.")
+    check_work((args.train * args.iterations + args.heldout) * args.steps, MAX_STATE_UPDATES,
+               "(--train × --iterations + --heldout) × --steps",
+               "use fewer dunes, iterations or steps")
     setup_jax()
 
     import jax.numpy as jnp

@@ -7,8 +7,10 @@ from pathlib import Path
 from terrajax._progress import ProgressBar
 
 from ._common import (
+    MAX_CONDITIONS,
     UsageError,
     add_rover_soil_flags,
+    check_work,
     parse_list,
     positive_int,
     preload_plots,
@@ -44,6 +46,8 @@ def cmd_sweep(args):
             raise UsageError(f"--slope: slopes must lie in [0, 60) degrees, got {a:g}.")
     if any(abs(r) >= 60 for r in rolls):
         raise UsageError("--roll: rolls must lie in (-60, 60) degrees.")
+    check_work(len(panels) * len(rolls), MAX_CONDITIONS, "--mass × --slope × --roll",
+               "use coarser steps or several runs")
     low, high = np.degrees(float(rover.roll_min)), np.degrees(float(rover.roll_max))
     masses_text = ", ".join(f"{m:g}" for m in dict.fromkeys(m for m, _ in panels))
     print(f"rover: {rover_label}, masses {masses_text} kg; soil: {soil_label}; rolls "

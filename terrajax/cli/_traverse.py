@@ -9,9 +9,11 @@ from terrajax._io import json_text
 from terrajax._progress import ProgressBar
 
 from ._common import (
+    MAX_STATE_UPDATES,
     UsageError,
     add_dune_soil_flags,
     add_rover_soil_flags,
+    check_work,
     dune_soils_from,
     finite_float,
     positive_int,
@@ -26,6 +28,8 @@ PAPER_RATIOS = {"roll": 0.37, "roll+yaw": 0.45}  # §5.3, one run each
 
 def cmd_traverse(args):
     names = _check(args)
+    check_work(args.seeds * len(names) * args.steps, MAX_STATE_UPDATES,
+               "--seeds × controllers × --steps", "use fewer dunes or steps per run")
     setup_jax()
 
     import jax.numpy as jnp

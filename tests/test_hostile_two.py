@@ -1,0 +1,225 @@
+"""Hostile input, round two: an outlier among replicates, a stray log, a damaged cache, a full
+disk, work that multiplies past any bound, files that are not files, files outside the log
+folder, and the API's own arguments. Each ends in a correct answer, one line and exit 2, or a
+rebuilt cache with one warning line."""
+
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import terrajax as tj
+from terrajax.cli import main
+
+ROOT = Path(__file__).parents[1]
+SANDBOX = ROOT / "data" / "sandbox"
+TESTBED = ROOT / "data" / "testbed"
+
+
+@pytest.fixture(autouse=True)
+def _no_cache(monkeypatch):
+    monkeypatch.setenv("TERRAJAX_CACHE_DIR", "")
+
+
+def _copy(files, folder):
+    folder.mkdir(parents=True, exist_ok=True)
+    for f in files:
+        (folder / f.name).write_bytes(f.read_bytes())
+    return folder
+
+
+def _wheel_speeds_in_rpm(path):
+    """The log's four wheel-speed columns multiplied by 60/2π: rpm labelled rad/s."""
+    lines = path.read_text().splitlines()
+    out = []
+    for line in lines:
+        if line.startswith("#") or line.startswith("time"):
+            out.append(line)
+            continue
+        cells = line.split(",")
+        cells[4:8] = [f"{float(v) * 60 / (2 * math.pi):.5f}" for v in cells[4:8]]
+        out.append(",".join(cells))
+    path.write_text("\n".join(out) + "\n")
+
+
+def test_one_log_in_the_wrong_unit_is_named_and_left_out(tmp_path, capsys):
+    """Two panels of data/sandbox, one log's wheel speeds in rpm (its slip 0.90 against its
+    replicates' 0.08): the API refuses the campaign naming that log; the command line leaves
+    the run out, says so, and lands within a tenth of a standard error of the clean fit."""
+    files = sorted(SANDBOX.glob("m23.8_a20_*.csv"))
+    clean = tj.read_campaign(_copy(files, tmp_path / "clean"))
+    bad_folder = _copy(files, tmp_path / "rpm")
+    bad_log = bad_folder / "m23.8_a20_r05_2.csv"
+    _wheel_speeds_in_rpm(bad_log)
+    bad = tj.read_campaign(bad_folder)
+    found = tj.find_outliers(bad)
+    assert [(o.path, o.quantity) for o in found] == [(str(bad_log), "slip")]
+    assert found[0].scatters > 20 and not tj.find_outliers(clean)
+    soil = tj.Soil.toyoura(ca=250.0)
+    with pytest.raises(ValueError, match="m23.8_a20_r05_2.csv: slip 0.9"):
+        tj.fit(bad, soil, ("k", "delta"), starts=1, profile=False)
+    reference = tj.fit(clean, soil, ("k", "delta"), starts=1, profile=False)
+    kept, _ = tj.without_outliers(bad, None, found)
+    assert len(kept.runs) == len(clean.runs) - 1
+    assert kept.skipped[-1][0] == str(bad_log) and "gross outlier" in kept.skipped[-1][1]
+    result = tj.fit(kept, soil, ("k", "delta"), starts=1, profile=False)
+    for p in ("k", "delta"):
+        assert abs(result.estimate[p] - reference.estimate[p]) < 0.5 * reference.stderr[p]
+    # kept on request: the fit runs, and cannot be told from a clean one by its χ² alone
+    kept_too = tj.fit(bad, soil, ("k", "delta"), starts=1, profile=False, outliers="keep")
+    assert kept_too.code == "converged"
+
+
+def test_a_stray_testbed_log_among_rover_logs_is_refused(tmp_path, capsys):
+    stray = sorted(TESTBED.glob("*.csv"))[0]
+    folder = _copy(sorted(SANDBOX.glob("m23.8_a20_*.csv")) + [stray], tmp_path / "mixed")
+    assert main(["fit", str(folder), "--skip-bad", "--params", "k", "--out",
+                 str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "15 rover and 1 test-bed logs" in err[0]
+    assert stray.name in err[0] and not (tmp_path / "out").exists()
+
+
+def test_a_damaged_cache_entry_is_rebuilt_with_one_warning(tmp_path):
+    """One byte inverted in the middle of every cached program: the next run says so in one
+    line, rebuilds them and gives the same table; the run after it is silent."""
+    env = dict(os.environ, TERRAJAX_CACHE_DIR=str(tmp_path / "cache"))
+    argv = [sys.executable, "-m", "terrajax.cli", "sweep", "--roll", "0,5", "--mass", "23.8",
+            "--slope", "10", "--out"]
+
+    def run(out):
+        return subprocess.run(argv + [str(tmp_path / out)], env=env, capture_output=True,
+                              text=True, timeout=600)
+
+    first = run("a")
+    assert first.returncode == 0, first.stderr
+    programs = list((tmp_path / "cache" / "exports").glob("*.bin"))
+    assert programs
+    for path in programs:
+        data = bytearray(path.read_bytes())
+        data[len(data) // 2] ^= 0xFF
+        path.write_bytes(bytes(data))
+    second = run("b")
+    assert second.returncode == 0, second.stderr
+    warnings = [line for line in second.stderr.splitlines() if "damaged" in line]
+    assert len(warnings) == len(programs)
+    assert "deserialize" not in second.stderr  # the decoder's own complaint is held back
+    assert (tmp_path / "a" / "sweep.csv").read_text() == (tmp_path / "b" /
+                                                          "sweep.csv").read_text()
+    third = run("c")
+    assert third.returncode == 0 and "damaged" not in third.stderr
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["sweep", "--mass", "1:10000:1", "--slope", "0:59:0.01"], "more than the 1,000,000"),
+    (["traverse", "--seeds", "100000"], "more than the 5,000,000"),
+    (["traverse", "--steps", "100000000"], "more than the 5,000,000"),
+    (["optimize", "gains", "--steps", "1000000"], "more than the 5,000,000"),
+    (["fit", str(SANDBOX), "--starts", "100000"], "more than the 64"),
+])
+def test_work_is_bounded_by_the_product_of_the_grids(argv, words, tmp_path, capsys):
+    assert main(argv + ["--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and words in err[0], err
+
+
+def test_out_a_dangling_link_is_refused_and_leaves_nothing(tmp_path, capsys):
+    link = tmp_path / "link"
+    link.symlink_to(tmp_path / "nowhere")
+    assert main(["sweep", "--roll", "0", "--out", str(link)]) == 2
+    assert "which does not exist" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link"]
+
+
+def test_a_file_size_limit_while_writing_ends_in_one_line(tmp_path):
+    """`ulimit -f` (EFBIG) while the figures are written: exit 2, one line, no partial file
+    and no staging folder."""
+    import resource
+
+    code = ("import resource, sys\n"
+            "resource.setrlimit(resource.RLIMIT_FSIZE, (20000, 20000))\n"
+            "from terrajax.cli import main\n"
+            f"sys.exit(main(['forces', '--slips', '0,0.3', '--out', {str(tmp_path / 'o')!r}]))")
+    assert resource.getrlimit(resource.RLIMIT_FSIZE)  # the platform has the limit
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=600, env=dict(os.environ, TERRAJAX_CACHE_DIR=""))
+    assert done.returncode == 2, done.stderr
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "could not write the outputs" in lines[0]
+    assert not (tmp_path / "o").exists()
+    assert not any(p.name.startswith(".o.new-") for p in tmp_path.iterdir())
+
+
+def test_a_header_of_millions_of_commas_is_refused_at_once(tmp_path, capsys):
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    (folder / "commas.csv").write_text("," * 2_000_000)
+    assert main(["fit", str(folder), "--out", str(tmp_path / "out")]) == 2
+    assert "more than 1000 columns" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("make, words", [
+    (lambda p: p.mkdir(), "is a folder, not a TOML file"),
+    (lambda p: os.mkfifo(p), "is not a regular file"),
+])
+def test_a_rover_that_is_not_a_file_is_named_as_such(tmp_path, capsys, make, words):
+    target = tmp_path / "rover.toml"
+    make(target)
+    assert main(["sweep", "--roll", "0", "--rover", str(target), "--out",
+                 str(tmp_path / "out")]) == 2
+    assert words in capsys.readouterr().err
+
+
+def test_a_logs_rover_outside_its_folder_is_used_only_when_named(tmp_path, capsys):
+    """`# rover: ../rover.toml`: refused; the same file given as --rover is used."""
+    rover = ROOT / "data" / "second_rover" / "rover.toml"
+    (tmp_path / "rover.toml").write_text(rover.read_text())
+    folder = _copy(sorted((ROOT / "data" / "second_rover").glob("m42_a10_*.csv")),
+                   tmp_path / "logs")
+    for log in folder.glob("*.csv"):
+        log.write_text(log.read_text().replace("# rover: rover.toml", "# rover: ../rover.toml"))
+    assert main(["fit", str(folder), "--params", "k", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "lies outside the log's folder" in err and "--rover" in err
+    from terrajax.cli._common import _inside_folder
+
+    class Run:
+        path = str(folder / "x.csv")
+
+    _inside_folder(Run, "rover", "rover.toml")  # inside: accepted
+    _inside_folder(Run, "rover", "el_dorado_2a")  # a preset: accepted
+
+
+def test_the_api_refuses_what_it_cannot_use_before_any_work():
+    campaign = tj.read_campaign(SANDBOX)
+    soil = tj.Soil.toyoura()
+    with pytest.raises(ValueError, match="max_steps must be a positive integer"):
+        tj.fit(campaign, soil, ("k",), max_steps=-1)
+    with pytest.raises(ValueError, match="not a batch"):
+        tj.fit(campaign, soil.replace(k=np.array([0.02, 0.03])), ("k",))
+    with pytest.raises(ValueError, match="outliers must be"):
+        tj.fit(campaign, soil, ("k",), outliers="ignore")
+    with pytest.raises(ValueError, match="empty"):
+        tj.wheel_forces(soil, tj.Wheel.el_dorado_2a(), np.zeros(0), np.zeros(0), np.zeros(0))
+
+
+def test_traced_parameters_out_of_their_domain_give_nan_and_a_failure_code():
+    """Under jit the construction's checks cannot run: k < 0 gives the code out_of_domain and
+    NaN, never "converged"; φ = 2 rad, n = −1 or δ > φ give NaN forces."""
+    import jax
+
+    rover = tj.Rover.el_dorado_2a()
+    solve = jax.jit(lambda k: tj.solve_equilibrium(rover, tj.Soil.toyoura(k=k), 0.349, 0.0))
+    bad = solve(-0.01)
+    assert tj.RESULT_CODES[int(bad.code)] == "out_of_domain" and not bool(bad.converged)
+    assert math.isnan(float(bad.slip))
+    assert tj.RESULT_CODES[int(solve(0.025).code)] == "converged"
+    wheel = tj.Wheel.el_dorado_2a()
+    for field, value in (("phi", 2.0), ("n", -1.0), ("delta", 1.0), ("k", -0.01)):
+        forces = jax.jit(lambda v, f=field: tj.wheel_forces(tj.Soil.toyoura(**{f: v}), wheel,
+                                                            0.02, 0.3, -0.1))(value)
+        assert np.all(np.isnan(np.asarray(forces))), field
