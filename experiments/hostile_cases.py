@@ -1,6 +1,7 @@
-"""The hostile inputs of `tests/test_hostile.py` (logs that cannot be measurements, flags that
-cannot be used), each run through the command line in this process, as a table of case →
-exit code, stderr lines, message and whether anything was written.
+"""The hostile inputs of `tests/test_hostile.py` and `tests/test_hostile_two.py` (logs that
+cannot be measurements, flags that cannot be used, work past every bound), each run through
+the command line in this process, as a table of case → exit code, stderr lines, message and
+whether anything was written.
 
     python experiments/hostile_cases.py
 
@@ -22,6 +23,7 @@ os.environ["TERRAJAX_CACHE_DIR"] = ""
 
 from terrajax.cli import main  # noqa: E402
 from tests.test_hostile import FLAGS, LOGS  # noqa: E402
+from tests.test_hostile_two import WORK_BOUNDS  # noqa: E402
 from tests.test_logs import write  # noqa: E402
 
 
@@ -45,7 +47,7 @@ def main_table():
         out = tmp / f"out-{name}"
         code, err = run(["fit", str(folder), "--out", str(out)])
         rows.append((f"log: {name}", code, err, out.exists()))
-    for argv, _ in FLAGS:
+    for argv, _ in FLAGS + WORK_BOUNDS:
         out = tmp / "out-flags"
         code, err = run(argv if "--out" in argv else argv + ["--out", str(out)])
         rows.append((" ".join(argv), code, err, out.exists()))

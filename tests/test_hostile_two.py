@@ -114,13 +114,17 @@ def test_a_damaged_cache_entry_is_rebuilt_with_one_warning(tmp_path):
     assert third.returncode == 0 and "damaged" not in third.stderr
 
 
-@pytest.mark.parametrize("argv, words", [
+#: Commands whose grids multiply past what one run may do: (argv, words of the refusal).
+WORK_BOUNDS = [
     (["sweep", "--mass", "1:10000:1", "--slope", "0:59:0.01"], "more than the 1,000,000"),
     (["traverse", "--seeds", "100000"], "more than the 5,000,000"),
     (["traverse", "--steps", "100000000"], "more than the 5,000,000"),
     (["optimize", "gains", "--steps", "1000000"], "more than the 5,000,000"),
     (["fit", str(SANDBOX), "--starts", "100000"], "more than the 64"),
-])
+]
+
+
+@pytest.mark.parametrize("argv, words", WORK_BOUNDS)
 def test_work_is_bounded_by_the_product_of_the_grids(argv, words, tmp_path, capsys):
     assert main(argv + ["--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -223,3 +227,17 @@ def test_traced_parameters_out_of_their_domain_give_nan_and_a_failure_code():
         forces = jax.jit(lambda v, f=field: tj.wheel_forces(tj.Soil.toyoura(**{f: v}), wheel,
                                                             0.02, 0.3, -0.1))(value)
         assert np.all(np.isnan(np.asarray(forces))), field
+
+
+def test_an_interrupt_that_a_callback_swallowed_still_stops_the_outputs(tmp_path):
+    """SIGINT raised inside a callback that Python runs for XLA is swallowed there ("Exception
+    ignored in ..."); the command line notes every interrupt first, and writes nothing."""
+    from terrajax.cli import _common
+
+    _common.INTERRUPTED.append(2)
+    try:
+        with pytest.raises(_common.InterruptedOutput) as info:
+            _common.write_outputs(tmp_path / "out", {"a.txt": "x"})
+        assert not info.value.committed and not (tmp_path / "out").exists()
+    finally:
+        _common.INTERRUPTED.clear()

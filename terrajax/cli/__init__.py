@@ -17,7 +17,7 @@ import time
 from terrajax._errors import InputError
 
 from . import _design, _fit, _forces, _optimize, _sweep, _traverse
-from ._common import InterruptedOutput, UsageError, check_out, join_preloads
+from ._common import INTERRUPTED, InterruptedOutput, UsageError, check_out, join_preloads
 
 __all__ = ["main", "build_parser"]
 
@@ -41,7 +41,15 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _terminate(signum, frame):
+    INTERRUPTED.append(signum)
     raise KeyboardInterrupt  # SIGTERM is handled as an interrupt: temporary files go
+
+
+def _interrupt(signum, frame):
+    # noted first: an interrupt that lands in a callback Python runs for XLA (its garbage
+    # collector's) is swallowed there, and `write_outputs` then refuses to write
+    INTERRUPTED.append(signum)
+    raise KeyboardInterrupt
 
 
 def main(argv=None):
@@ -54,8 +62,13 @@ def main(argv=None):
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    INTERRUPTED.clear()  # a process may run several commands (tests, notebooks)
     start = time.perf_counter()
     previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        previous_int = signal.signal(signal.SIGINT, _interrupt)
+    except ValueError:  # not the main thread
+        previous_int = None
     try:
         if hasattr(args, "out"):
             args.out = check_out(args.out)
@@ -81,6 +94,12 @@ def main(argv=None):
     finally:
         join_preloads()
         signal.signal(signal.SIGTERM, previous)
+        if previous_int is not None:
+            signal.signal(signal.SIGINT, previous_int)
+    if INTERRUPTED and code == 0:  # swallowed on the way, after the outputs were written
+        print(f"terrajax {args.command}: interrupted after its outputs were written.",
+              file=sys.stderr)
+        return 130
     if getattr(args, "verbose", False):
         print(f"done in {time.perf_counter() - start:.1f} s")
     return code

@@ -169,6 +169,11 @@ class InterruptedOutput(KeyboardInterrupt):
         self.folder, self.names, self.committed = folder, names, committed
 
 
+#: The signals (SIGINT, SIGTERM) a command received; `main` notes them before raising, so an
+#: interrupt that a callback swallowed still stops the outputs.
+INTERRUPTED: list = []
+
+
 def check_out(text):
     """The --out folder, checked before any work: named, not a file, and creatable and
     writable (the nearest existing folder above it is writable)."""
@@ -218,6 +223,8 @@ def write_outputs(out, files, dpi=110):
 
     out = Path(out)
     names = list(files)
+    if INTERRUPTED:  # an interrupt that something swallowed: the result may be incomplete
+        raise InterruptedOutput(out, names, committed=False)
     for name in names:
         if (out / name).is_dir():
             raise UsageError(f"--out {out}: {out / name} is a folder; nothing was written.")
