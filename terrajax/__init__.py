@@ -71,6 +71,7 @@ from ._sweep import roll_grid as roll_grid
 from ._sweep import solve_conditions as solve_conditions
 from ._sweep import sweep as sweep
 from ._sweep import sweep_panels as sweep_panels
+from ._tables import read_table as read_table
 from ._terrain import Terrain as Terrain
 from ._terrain import dune as dune
 from ._terrain import dune_soils as dune_soils
