@@ -961,7 +961,41 @@ def _residual_groups(problem: _Problem):
     return np.concatenate(parts)
 
 
-def _uncertainty(problem: _Problem, residuals, jacobian) -> _Uncertainty:
+def _model_meat(problem: _Problem, jacobian, soil_jacobian, components):
+    """Σ_runs J_rᵀ C_r J_r: the whitened residuals' covariance C_r of each run under the
+    variance model (1 on the diagonal by the weights' construction; off it the run's shared
+    soil, v²·Σ_f ∂r_a/∂log f·∂r_b/∂log f, and for a test-bed run its measured slip's and
+    load's errors), from the final evaluation's whitened sensitivities `soil_jacobian`
+    (rows, 4: log k, log kφ, the run's slip, its load)."""
+    n, m = problem.n_runs, problem.n_bed
+    present = _present_rows(problem)
+    jac = np.where(present[:, None], jacobian, 0.0)
+    sens = np.where(present[:, None], np.nan_to_num(soil_jacobian), 0.0)
+    averaged = np.ones(len(present))
+    for row, _, nu in problem.se_estimates:
+        averaged[row] = nu + 1
+    meat = np.zeros((jac.shape[1], jac.shape[1]))
+    blocks = []
+    if n:
+        v2 = components["rover"].soil2 if "rover" in components else 0.0
+        blocks += [(np.array([i, n + i]), v2, None) for i in range(n)]
+    if m:
+        v2 = components["testbed"].soil2 if "testbed" in components else 0.0
+        channels = (len(present) - 2 * n) // m
+        blocks += [(2 * n + j + m * np.arange(channels), v2, problem.bed_input_se[:, j])
+                   for j in range(m)]
+    for rows, v2, inputs in blocks:
+        g = sens[rows, :2]
+        cov = v2 * (g @ g.T) / averaged[rows][0]
+        if inputs is not None:
+            h = sens[rows, 2:] * inputs[None, :]
+            cov = cov + h @ h.T
+        cov[np.diag_indices(len(rows))] = 1.0
+        meat += jac[rows].T @ cov @ jac[rows]
+    return meat
+
+
+def _uncertainty(problem: _Problem, residuals, jacobian, correlated=None) -> _Uncertainty:
     """Covariance of the estimate from the whitened residuals (2·n_runs,) and their Jacobian
     in the natural parameters (2·n_runs, p), and the misfit test.
 
@@ -1002,7 +1036,14 @@ def _uncertainty(problem: _Problem, residuals, jacobian) -> _Uncertainty:
     scores = _cluster_scores(problem, jacobian * residuals[:, None])
     clusters = len(scores)
     meat = scores.T @ scores * clusters / max(clusters - n_par, 1)
-    if clusters >= 5 * n_par:
+    if correlated is not None:
+        # the variance model's own covariance of each run's residuals (its channels share
+        # the run's soil and inputs): no residual-based meat, whose few clusters that move
+        # a parameter make it noisy and low
+        cov = bread @ _model_meat(problem, jacobian, *correlated) @ bread
+        kind = "model-based sandwich (the variance model's covariance per run)"
+        cov, kind = cov * max(1.0, chi2 / dof), kind + ", scaled by chi2/dof when above 1"
+    elif clusters >= 5 * n_par:
         cov, kind = bread @ meat @ bread, "cluster-robust sandwich (per run)"
     else:
         cov, kind = bread * max(1.0, chi2 / dof), "Gauss-Newton (J'J)^-1, scaled by chi2/dof " \
@@ -1251,7 +1292,8 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
     if not np.all(np.isfinite(res)) or np.any(np.abs(res) >= 1e3):
         code = MODEL_FAILED
     # the Jacobian in the natural parameters: chain rule through the bound transforms
-    unc = _uncertainty(problem, res, run.jacobian[best] / dtheta_du[None, :])
+    unc = _uncertainty(problem, res, run.jacobian[best] / dtheta_du[None, :],
+                       None if components is None else (run.soil_jacobian[best], components))
     se = unc.stderr
     wald = {p: _clip_to_domain(p, theta[i] - 1.96 * se[i], theta[i] + 1.96 * se[i], soil)
             for i, p in enumerate(params)}
