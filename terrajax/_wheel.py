@@ -174,6 +174,13 @@ def _check_domain(names, state, wheel):
         if v is not None and np.any(np.abs(v) >= np.pi / 2):
             raise InputError(f"{name} must lie in (-pi/2, pi/2) rad, got "
                              f"{float(np.max(np.abs(v))):g} rad.")
+    tilt, width = values.get("contact_angle"), concrete_or_none(wheel.width)
+    if sinkage is not None and tilt is not None and radius is not None and width is not None:
+        deepest = np.asarray(sinkage) + 0.5 * width * np.abs(np.tan(tilt))
+        if np.any(deepest > 2 * radius):
+            raise InputError(f"the wheel's lower edge would sink {float(np.max(deepest)):.3g} "
+                             f"m, deeper than its diameter {2 * float(np.max(radius)):g} m (at "
+                             "this sinkage and contact angle): outside the model.")
 
 
 def contact_forces(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_angle=0.0,
@@ -222,6 +229,8 @@ def _flag_outside_domain(soil, wheel, flat_state, result):
     inside = (h >= 0) & (h <= 2 * wheel.radius) & (jnp.abs(s) < 1) & \
         (jnp.abs(b) < 0.5 * jnp.pi) & (jnp.abs(g) < 0.5 * jnp.pi) & (jnp.abs(a) < 0.5 * jnp.pi)
     inside = inside & jnp.all(soil.in_domain()) & (wheel.radius > 0) & (wheel.width > 0)
+    # the lower edge of a tilted wheel no deeper than its diameter
+    inside = inside & (h + 0.5 * wheel.width * jnp.abs(jnp.tan(g)) <= 2 * wheel.radius)
 
     def flag(x):
         if x.dtype == jnp.bool_:

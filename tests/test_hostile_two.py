@@ -241,3 +241,17 @@ def test_an_interrupt_that_a_callback_swallowed_still_stops_the_outputs(tmp_path
         assert not info.value.committed and not (tmp_path / "out").exists()
     finally:
         _common.INTERRUPTED.clear()
+
+
+def test_a_wheel_tilted_until_its_edge_sinks_past_its_diameter_is_outside_the_model():
+    """89° of contact angle at 20 mm sinkage puts the lower edge 2.9 m deep: refused, NaN under
+    jit (not 12.8 MN with wall_valid True); 31° (El-Dorado-II-B's roll limit) is inside."""
+    import jax
+
+    soil, wheel = tj.Soil.toyoura(), tj.Wheel.el_dorado_2a()
+    with pytest.raises(ValueError, match="deeper than its diameter"):
+        tj.wheel_forces(soil, wheel, 0.02, 0.3, -0.1, math.radians(89))
+    traced = jax.jit(lambda g: tj.contact_forces(soil, wheel, 0.02, 0.3, -0.1, g))
+    tilted = traced(math.radians(89))
+    assert np.all(np.isnan(np.asarray(tilted.total))) and not bool(tilted.wall_valid)
+    assert np.all(np.isfinite(np.asarray(traced(math.radians(31)).total)))
