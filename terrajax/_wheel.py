@@ -232,10 +232,16 @@ def _flag_outside_domain(soil, wheel, flat_state, result):
     # the lower edge of a tilted wheel no deeper than its diameter
     inside = inside & (h + 0.5 * wheel.width * jnp.abs(jnp.tan(g)) <= 2 * wheel.radius)
 
+    # a factor and a term of the state, not a `where`: outside the domain the gradient is
+    # NaN too (a `where` gives 0, which looks like an answer)
+    nan_outside = jnp.where(inside, 0.0, jnp.nan)
+    poison = nan_outside * (h + s + b + g + a)
+
     def flag(x):
         if x.dtype == jnp.bool_:
             return x & inside
-        return jnp.where(inside.reshape(inside.shape + (1,) * (x.ndim - 1)), x, jnp.nan)
+        shape = inside.shape + (1,) * (x.ndim - 1)
+        return (x * (1.0 + nan_outside).reshape(shape) + poison.reshape(shape)).astype(x.dtype)
 
     return jax.tree_util.tree_map(flag, result)
 

@@ -255,3 +255,14 @@ def test_a_wheel_tilted_until_its_edge_sinks_past_its_diameter_is_outside_the_mo
     tilted = traced(math.radians(89))
     assert np.all(np.isnan(np.asarray(tilted.total))) and not bool(tilted.wall_valid)
     assert np.all(np.isfinite(np.asarray(traced(math.radians(31)).total)))
+
+
+def test_a_force_outside_the_domain_has_a_nan_gradient_not_zero():
+    """Under grad the sinkage is traced: at −0.01 m the force is NaN and so is its gradient
+    (a zero gradient would look like an answer); inside, the gradient is the model's."""
+    import jax
+
+    soil, wheel = tj.Soil.toyoura(), tj.Wheel.el_dorado_2a()
+    grad = jax.grad(lambda h: tj.wheel_forces(soil, wheel, h, 0.3, -0.1)[2])
+    assert math.isnan(float(grad(-0.01)))
+    assert float(grad(0.02)) > 0
