@@ -266,3 +266,61 @@ def test_a_force_outside_the_domain_has_a_nan_gradient_not_zero():
     grad = jax.grad(lambda h: tj.wheel_forces(soil, wheel, h, 0.3, -0.1)[2])
     assert math.isnan(float(grad(-0.01)))
     assert float(grad(0.02)) > 0
+
+
+def test_an_interrupt_while_jax_is_imported_ends_in_one_line():
+    """Ctrl-C during the import of the command line (JAX's first second): exit 130 and one
+    line, no traceback."""
+    code = ("import sys\n"
+            "class Interrupting:\n"
+            "    def find_spec(self, name, path=None, target=None):\n"
+            "        if name == 'terrajax.cli':\n"
+            "            raise KeyboardInterrupt\n"
+            "sys.meta_path.insert(0, Interrupting())\n"
+            "import _terrajax_main\n"
+            "_terrajax_main.run()\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=600, cwd=ROOT)
+    assert done.returncode == 130
+    assert done.stderr.strip().splitlines() == ["terrajax: interrupted; nothing was written."]
+
+
+def test_an_interrupted_command_leaves_at_once_with_one_line(tmp_path):
+    """SIGINT while a sweep computes: exit 130 (not a crash in the interpreter's teardown,
+    which raced XLA's threads under load), the interrupt's line, nothing written."""
+    import signal
+    import time
+
+    env = dict(os.environ, TERRAJAX_CACHE_DIR="")
+    process = subprocess.Popen(
+        [sys.executable, "-m", "terrajax.cli", "sweep", "--roll", "0:20:0.5", "--mass",
+         "23.8,28.8,33.8", "--out", str(tmp_path / "out")], cwd=ROOT, env=env,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = process.stdout.readline()  # printed once the arguments are checked
+    assert line.startswith("rover:"), line
+    time.sleep(1.0)
+    process.send_signal(signal.SIGINT)
+    _, err = process.communicate(timeout=600)
+    assert process.returncode == 130, err
+    assert "interrupted" in err.strip().splitlines()[-1]
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_huge_sparse_log_is_refused_before_it_is_read(tmp_path):
+    path = tmp_path / "huge.csv"
+    with open(path, "wb") as handle:
+        handle.truncate(2**30)  # 1 GiB, sparse: nothing on disk
+    with pytest.raises(tj.LogError, match="more than a log can be"):
+        tj.read_log(path)
+
+
+def test_a_cache_entry_that_is_a_pipe_or_a_device_is_not_read(tmp_path):
+    """A FIFO would block and a link to /dev/zero never end: both count as no entry."""
+    from terrajax._export import _load
+
+    fifo = tmp_path / "fit_evaluation-x.bin"
+    os.mkfifo(fifo)
+    assert _load(fifo) is None
+    link = tmp_path / "fit_evaluation-y.bin"
+    link.symlink_to("/dev/zero")
+    assert _load(link) is None

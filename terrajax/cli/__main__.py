@@ -1,7 +1,5 @@
 """`python -m terrajax.cli`."""
 
-import sys
+from _terrajax_main import run
 
-from . import main
-
-sys.exit(main())
+run()
