@@ -501,9 +501,30 @@ def solve_equilibrium(rover: Rover, soil: Soil, slope, roll, *, grade=None,
         init_x = unknowns_of(init, rover, roll_f.reshape(shape)).reshape(-1, 4)
         has_init = init.converged.reshape(-1)
     grade_f = None if grade is None else jnp.broadcast_to(grade, shape).reshape(-1)
-    result = _solve_batch(rover, soil, slope_f, roll_f, init_x, has_init, quadrature, max_steps,
-                          tol, grade_f)
+    result = _nan_gradient_where_failed(
+        _solve_batch(rover, soil, slope_f, roll_f, init_x, has_init, quadrature, max_steps,
+                     tol, grade_f), slope_f + roll_f)
     return jax.tree_util.tree_map(lambda v: v.reshape(shape + v.shape[1:]), result)
+
+
+def _nan_gradient_where_failed(eq: Equilibrium, conditions):
+    """`eq` with the outputs it masks to NaN where not converged also NaN in their gradients
+    (a factor and a term of the conditions: the mask's `where` alone gives a gradient of 0,
+    which looks like an answer). For this public entry only: the solvers inside fits and
+    rollouts keep their `where`, whose zero gradients their own masks rely on."""
+    nan_failed = jnp.where(eq.converged, 0.0, jnp.nan)
+    poison = nan_failed * conditions
+
+    def flag(v):
+        extra = (1,) * (v.ndim - 1)
+        return v * (1.0 + nan_failed).reshape(nan_failed.shape + extra) + \
+            poison.reshape(poison.shape + extra)
+
+    return eqx.tree_at(lambda e: (e.slip, e.slip_angle, e.sinkage_uphill, e.sinkage_downhill,
+                                  e.forces_uphill, e.forces_downhill), eq,
+                       tuple(flag(v) for v in (eq.slip, eq.slip_angle, eq.sinkage_uphill,
+                                               eq.sinkage_downhill, eq.forces_uphill,
+                                               eq.forces_downhill)))
 
 
 @eqx.filter_jit

@@ -324,3 +324,14 @@ def test_a_cache_entry_that_is_a_pipe_or_a_device_is_not_read(tmp_path):
     link = tmp_path / "fit_evaluation-y.bin"
     link.symlink_to("/dev/zero")
     assert _load(link) is None
+
+
+def test_an_equilibrium_that_failed_has_a_nan_gradient_not_zero():
+    """The slip at 89° of slope (no equilibrium): NaN, and so is its gradient; at 15° the
+    gradient is finite."""
+    import jax
+
+    rover, soil = tj.Rover.el_dorado_2a(), tj.Soil.toyoura()
+    grad = jax.grad(lambda a: tj.solve_equilibrium(rover, soil, a, 0.0).slip)
+    assert math.isnan(float(grad(math.radians(89))))
+    assert math.isfinite(float(grad(math.radians(15))))
