@@ -335,3 +335,12 @@ def test_an_equilibrium_that_failed_has_a_nan_gradient_not_zero():
     grad = jax.grad(lambda a: tj.solve_equilibrium(rover, soil, a, 0.0).slip)
     assert math.isnan(float(grad(math.radians(89))))
     assert math.isfinite(float(grad(math.radians(15))))
+
+
+def test_a_huge_rover_file_is_refused_before_it_is_parsed(tmp_path, capsys):
+    path = tmp_path / "rover.toml"
+    with open(path, "wb") as handle:
+        handle.truncate(8 * 2**20)  # sparse
+    assert main(["sweep", "--roll", "0", "--rover", str(path), "--out",
+                 str(tmp_path / "out")]) == 2
+    assert "not a rover or soil file" in capsys.readouterr().err
