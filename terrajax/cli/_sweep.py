@@ -38,6 +38,8 @@ def cmd_sweep(args):
     else:
         masses = parse_list(args.mass, "mass") if args.mass else [float(rover.mass)]
         slopes = parse_list(args.slope, "slope") if args.slope else [10.0, 15.0, 20.0]
+        check_work(len(masses) * len(slopes) * len(rolls), MAX_CONDITIONS,
+                   "--mass × --slope × --roll", "use coarser steps or several runs")
         panels = [(m, a) for m in masses for a in slopes]
     for m, a in panels:
         if m <= 0:
