@@ -291,7 +291,8 @@ def test_an_interrupted_command_leaves_at_once_with_one_line(tmp_path):
     import signal
     import time
 
-    env = dict(os.environ, TERRAJAX_CACHE_DIR="")
+    # unbuffered: the first line must reach the pipe while the sweep computes
+    env = dict(os.environ, TERRAJAX_CACHE_DIR="", PYTHONUNBUFFERED="1")
     process = subprocess.Popen(
         [sys.executable, "-m", "terrajax.cli", "sweep", "--roll", "0:20:0.5", "--mass",
          "23.8,28.8,33.8", "--out", str(tmp_path / "out")], cwd=ROOT, env=env,
