@@ -345,3 +345,23 @@ def test_a_huge_rover_file_is_refused_before_it_is_parsed(tmp_path, capsys):
     assert main(["sweep", "--roll", "0", "--rover", str(path), "--out",
                  str(tmp_path / "out")]) == 2
     assert "not a rover or soil file" in capsys.readouterr().err
+
+
+def test_an_interrupt_swallowed_in_a_library_callback_is_noted_not_printed(tmp_path, capsys):
+    """Python cannot raise an interrupt out of a callback it runs for XLA (its garbage
+    collector's): the entry point's hook notes it silently, and the command then writes
+    nothing and exits 130 (before: a traceback, the fit finishing, exit 0, in 2 of 10 tries)."""
+    from types import SimpleNamespace
+
+    import _terrajax_main as entry
+
+    entry.RECEIVED.clear()
+    try:
+        entry._unraisable(SimpleNamespace(exc_value=KeyboardInterrupt()))
+        assert entry.RECEIVED and capsys.readouterr().err == ""
+        assert main(["sweep", "--roll", "0", "--mass", "23.8", "--slope", "10", "--out",
+                     str(tmp_path / "out")]) == 130
+        assert "interrupted" in capsys.readouterr().err
+        assert not (tmp_path / "out").exists()
+    finally:
+        entry.RECEIVED.clear()

@@ -65,10 +65,14 @@ def main(argv=None):
     INTERRUPTED.clear()  # a process may run several commands (tests, notebooks)
     start = time.perf_counter()
     previous = signal.signal(signal.SIGTERM, _terminate)
+    previous_int = None
     try:
-        previous_int = signal.signal(signal.SIGINT, _interrupt)
+        if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:  # ignored stays ignored
+            previous_int = signal.signal(signal.SIGINT, _interrupt)
     except ValueError:  # not the main thread
-        previous_int = None
+        pass
+    # interrupts the entry point noted before this (one a callback swallowed, say)
+    INTERRUPTED.extend(getattr(sys.modules.get("_terrajax_main"), "RECEIVED", ()))
     try:
         if hasattr(args, "out"):
             args.out = check_out(args.out)
