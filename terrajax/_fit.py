@@ -566,15 +566,11 @@ def _se_estimates(runs, fields, offset):
     return out
 
 
-def _se_shares(problem: _Problem, sigma):
+def _se_shares(problem: _Problem, sigma, first=0):
     """The table-estimated SEs' entries of `_Problem.estimated_variance` at the residuals'
-    σ (rows,): each row its own estimate."""
-    entries = []
-    for row, se2, nu in problem.se_estimates:
-        share = np.zeros(len(sigma))
-        share[row] = se2 / sigma[row] ** 2
-        entries.append((share, nu))
-    return entries
+    σ (rows,), for the rows from `first` on: each row its own estimate."""
+    return [(np.array([se2 / sigma[row] ** 2]), nu) for row, se2, nu in problem.se_estimates
+            if row >= first]
 
 
 def _prepare(campaign, soil, params, rovers, run_rover, robust, quadrature,
@@ -634,7 +630,7 @@ def _prepare_bed(problem: _Problem, testbed: TestbedCampaign) -> _Problem:
     """`problem` with the test-bed runs appended: the model's inputs (measured load, slip;
     the metadata's slip angle, tilt, slope, wheel), the measurements (Fx, Fy, sinkage) and
     their σ² = SE² + the replicates' pooled scatter (`replicate_groups`); the torque too
-    where every run logged it (`bed_channels`)."""
+    where a run has it (`bed_channels`)."""
     runs = testbed.runs
     labels = replicate_groups(runs)
     index = np.array(labels)
@@ -663,12 +659,8 @@ def _prepare_bed(problem: _Problem, testbed: TestbedCampaign) -> _Problem:
         sigma=np.concatenate([problem.sigma, *sigma]),
         measured=np.concatenate([problem.measured, *measured]),
         se_estimates=problem.se_estimates + tuple(_se_estimates(runs, used, offset)))
-    rover_entries = [(np.concatenate([sh, np.zeros(len(problem.sigma) - len(sh))]), nu)
-                     for sh, nu in problem.estimated_variance if len(sh) == offset]
-    return problem._replace(estimated_variance=estimated_variance(
-        rover_entries + [(np.concatenate([np.zeros(offset), sh]), nu) for sh, nu in estimated]
-        + [entry for entry in _se_shares(problem, problem.sigma)
-           if np.any(entry[0][offset:])]))
+    return problem._replace(estimated_variance=problem.estimated_variance + estimated_variance(
+        estimated + _se_shares(problem, problem.sigma, offset)))
 
 
 def _component_weights(problem: _Problem, campaign, soil_jacobian, residuals, weights):
@@ -716,12 +708,6 @@ def _component_weights(problem: _Problem, campaign, soil_jacobian, residuals, we
         parts.append(("testbed", bed_rows, problem.bed_index, problem.bed_se2, inputs2,
                       channels, True))
     total = len(sigma)
-
-    def full(share, rows):  # a share over some rows, as one over every residual
-        out = np.zeros(total)
-        out[rows] = share
-        return out
-
     # a table's condition means: n runs whose SD the table gives (`_se_estimates`)
     averaged, sd2 = np.ones(total), np.full(total, np.nan)
     for row, se2, nu in problem.se_estimates:
@@ -740,25 +726,21 @@ def _component_weights(problem: _Problem, campaign, soil_jacobian, residuals, we
             return None
         runs = len(index)
         extra = (np.repeat(found.fixed2, runs) + found.soil2 * spread[rows]) / averaged[rows]
-        sigma[rows] = np.where(here, np.sqrt(np.where(single, known2, np.where(here, inputs2,
-                                                                                0.0)) + extra),
-                               np.inf)
+        own = np.where(single, known2, inputs2)
+        sigma[rows] = np.where(here, np.sqrt(own + extra), np.inf)
         components[name] = found
         first = slice(0, runs)  # the first channel's rows: the replicates' degrees of freedom
-        single = averaged[rows][first] == 1
-        dof = replicate_dof(index[single & here[first]]) + int(
-            np.sum(averaged[rows][first][~single & here[first]] - 1))
-        start = rows.start
+        one_run = averaged[rows][first] == 1
+        dof = replicate_dof(index[one_run & here[first]]) + int(
+            np.sum(averaged[rows][first][~one_run & here[first]] - 1))
+        channel = [slice(j * runs, (j + 1) * runs) for j in range(channels)]
         if name == "rover":  # one v² for both channels (the same runs' soils), σ0² each
-            estimated.append((full(found.soil2 * spread[rows] / sigma[rows] ** 2, rows), dof))
-            estimated += [(full(found.fixed2[j] / sigma[rows][j * runs:(j + 1) * runs] ** 2,
-                                slice(start + j * runs, start + (j + 1) * runs)), dof)
+            estimated.append((found.soil2 * spread[rows] / sigma[rows] ** 2, dof))
+            estimated += [(found.fixed2[j] / sigma[rows][channel[j]] ** 2, dof)
                           for j in range(channels) if found.fixed2[j] > 0]
         else:  # per channel: its offset and v² from that channel's replicate scatter
             share = extra / sigma[rows] ** 2
-            estimated += [(full(share[j * runs:(j + 1) * runs],
-                                slice(start + j * runs, start + (j + 1) * runs)), dof)
-                          for j in range(channels)]
+            estimated += [(share[channel[j]], dof) for j in range(channels)]
     if not np.all(sigma > 0):
         return None
     data = problem.data[:6] + (sigma[:n], sigma[n:2 * n]) + problem.data[8:]
