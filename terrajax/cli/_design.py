@@ -42,8 +42,6 @@ def cmd_design(args):
     from terrajax._design import candidate_conditions, candidate_grid
     from terrajax._io import csv_text
 
-    from ._fit import fit_failure
-
     params = fit_params(args)
     focus = _focus(args, params)
     start = time.perf_counter()
@@ -76,7 +74,7 @@ def cmd_design(args):
                      weights=weights,
                      progress=fit_progress("fit the logs"))
     sys.stderr.write("\n")
-    failed = fit_failure(current)
+    failed = current.failure
     if failed:  # nothing to design around: no output
         sys.stderr.write(f"terrajax design: FAILED: the fit of the logs is not a result "
                          f"({failed}); nothing was designed or written (exit "
@@ -117,7 +115,7 @@ def cmd_design(args):
                             start_soil=base, rover=rover, weights=weights,
                             progress=check_progress)
     sys.stderr.write("\n")
-    failed_fits = sum(fit_failure(f) is not None for kind in check.fits
+    failed_fits = sum(f.failure is not None for kind in check.fits
                       for f in check.fits[kind])
     table = _report(args, params, focus, campaign, current, design, check, reference, runs,
                     sigma_s, sigma_b, variation)

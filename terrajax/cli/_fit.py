@@ -29,11 +29,6 @@ from ._common import (
 EXIT_FIT_FAILED = 3
 
 
-def fit_failure(result):
-    """Why a fit is not a result (None if it is one): `FitResult.failure`."""
-    return result.failure
-
-
 #: How the report shows each fittable field: (unit, factor from SI).
 UNITS = {"k": ("m", 1.0), "delta": ("deg", 180 / math.pi), "ca": ("Pa", 1.0),
          "c": ("Pa", 1.0), "phi": ("deg", 180 / math.pi)}
@@ -68,7 +63,7 @@ def cmd_fit(args):
                     curves=None if panels is None else panels.curves, progress=progress,
                     profile_progress=profile_progress, testbed=testbed, outliers="keep")
     end_progress()
-    failed = fit_failure(result)
+    failed = result.failure
     _report(result, campaign, testbed, params, rover_label, soil_label)
     payload = result.to_dict(campaign, testbed)
     if campaign is not None:
