@@ -7,7 +7,8 @@ wheels, 700 mm tread, 800 mm wheelbase, 42 kg, the centre of gravity 320 mm from
 and 380 mm from the downhill wheels and 240 mm high, roll 0–20°. The soil and the rest of
 the simulation are `data/sandbox`'s (`terrajax._synthetic`: Toyoura sand with k = 0.025 m,
 δ = 15°, c_a = 250 Pa, 3 % run-to-run variation of k and kφ, 5 mm motion-capture noise): 42 kg
-on 10° and 20°, and 52 kg on 20°, at roll 0°, 5°, 15°, three runs each (27 logs). The logs
+on 10° and 20°, and 52 kg on 20°, at roll 0°, 5°, 15° and levelled (roll = slope), three
+runs each (36 logs). The logs
 name the rover as `rover.toml` (relative to their folder).
 """
 
@@ -26,8 +27,9 @@ from terrajax._synthetic import simulate_campaign  # noqa: E402
 
 ROVER = tj.Rover(wheel=tj.Wheel(radius=0.13, width=0.15), mass=42.0, lu=0.32, ld=0.38,
                  lh=0.24, tread=0.70, wheelbase=0.80, roll_min=0.0, roll_max=np.radians(20.0))
+# roll 0°, 5°, 15° and levelled (roll = slope)
 CONDITIONS = [(m, a, p) for m, a in ((42.0, 10.0), (42.0, 20.0), (52.0, 20.0))
-              for p in (0.0, 5.0, 15.0)]
+              for p in sorted({0.0, 5.0, 15.0, a})]
 
 
 def main(argv=None):

@@ -1,23 +1,30 @@
-"""How far the shear direction's regularisation moves the model from MODEL.md, per ε.
+"""How far the regularisations of the shear direction and of the sidewall face switch move
+the model from the reference model, per ε.
 
     python experiments/regularisation.py [--eps 1e-2,1e-3,3e-4,1e-4,3e-5,1e-5] [--quick]
 
-MODEL.md's shear direction (vjt, vjl)/|v| is a sign function where the slip velocity vanishes;
-the library uses (vjt, vjl)/√(|v|² + ε²) (`Quadrature.slip_speed_eps`), reached by the
-equilibrium solver through continuation from ε = 1e-2. For each ε this prints, against the
-**unregularised** model of the independent NumPy reference (`tests/_numpy_reference.py`, which
-shares no code with terrajax and splits its integrals where the direction jumps):
+The reference model's shear direction (vjt, vjl)/|v| is a sign function where the slip
+velocity vanishes, and its sidewall forces switch faces with the sign of β (vanishing at
+β = 0). The library uses (vjt, vjl)/√(|v|² + ε²) and mobilises the share sin²β/(sin²β + ε²)
+of the sidewall resistance (`Quadrature.slip_speed_eps`), reached by the equilibrium solver
+through continuation from ε = 1e-2. For each ε this prints, against the **unregularised**
+model of the independent NumPy reference (`tests/_numpy_reference.py`, which shares no code
+with terrajax, splits its integrals where the direction jumps and switches faces exactly):
 
-1. wheel forces: the largest |ΔF| / Fz over random states with s ≥ 0.005 or |β| ≥ 0.5°, at the
-   default rule (what users get) and at the converged rule (the regularisation alone);
+1. wheel forces: the largest |ΔF| / Fz over random states with s ≥ 0.005 or |β| ≥ 0.5° on
+   Toyoura sand (δ = 0), and with |β| ≥ 0.5° on the soil of `data/sandbox` (δ = 15°,
+   c_a = 250 Pa, where the sidewall's Fz = Fs·sinδ is not zero and the face switch's bound
+   applies), at the default rule (what users get) and at the converged rule (the
+   regularisation alone);
 2. the levelled rover (ψh = α) for 23.8 and 33.8 kg on 10°, 15° and 20°: Δs against the
-   reference's limit, found by bisection with β = 0;
+   reference's balance with the sidewall forces at 0, found by bisection with β = 0
+   (`experiments/levelled.py` covers more rovers and soils);
 3. Table 2's 20 conditions and the same with the loaded rover (33.8 kg on 10°, 15°): Δs and
    Δβ against `scipy.optimize.fsolve` on the unregularised model (the levelled ones against
    item 2), for Toyoura sand and the soil of `data/sandbox`;
 4. the 31 × 42 × 3 robustness grid's result codes (NaN among converged ones, if any).
 
-Criteria (issue 13, MODEL.md): forces within 0.1 % of Fz; equilibria within 5e-4 in s and
+Criteria of the reference model: forces within 0.1 % of Fz; equilibria within 5e-4 in s and
 0.02° in β; no more failure codes than at ε = 1e-2. `--quick` skips the grid and uses fewer
 random states.
 """
@@ -69,10 +76,8 @@ def reference_table2(soil, conditions, library):
     p = ref.soil_dict(soil)
     out = []
     for (m, a, r), eq in zip(conditions, library, strict=True):
-        if abs(a - r) < 1e-9:
-            passive = eq[1] < 0  # the library's convention at β = 0: the uphill face is passive
-            _, _, s = ref.levelled_equilibrium(p, R, B, m, LU, LD, LH, math.radians(a),
-                                               downhill_passive=passive)
+        if abs(a - r) < 1e-9:  # β = 0: no sidewall face moves into the soil
+            _, _, s = ref.levelled_equilibrium(p, R, B, m, LU, LD, LH, math.radians(a))
             out.append((s, 0.0))
             continue
         guess = [eq[2], eq[3], eq[0], eq[1]]
@@ -107,11 +112,13 @@ def main(argv=None):
 
     # 1. wheel forces against the reference's unregularised fixed rule
     states = force_states(12 if args.quick else 60)
-    p_ref = ref.soil_dict(soils["toyoura"])
-    expected = np.array([ref.wheel_forces_fast(p_ref, R, B, *st, n=64) for st in states])
+    expected = {name: np.array([ref.wheel_forces_fast(ref.soil_dict(soil), R, B, *st, n=64)
+                                for st in states]) for name, soil in soils.items()}
     # The fixed rule itself against the reference's adaptive quadrature on a few states.
+    p_ref = ref.soil_dict(soils["sandbox truth"])
     adaptive = np.array([ref.wheel_forces(p_ref, R, B, *st) for st in states[:3]])
-    ref_err = np.max(np.abs(adaptive - expected[:3]) / np.abs(expected[:3, 2:3]))
+    fixed = expected["sandbox truth"][:3]
+    ref_err = np.max(np.abs(adaptive - fixed) / np.abs(fixed[:, 2:3]))
     print(f"reference: fixed rule (n=64) against adaptive quad on 3 states: "
           f"{100 * ref_err:.5f} % of Fz")
 
@@ -129,13 +136,19 @@ def main(argv=None):
         rule = tj.Quadrature(slip_speed_eps=eps)
         fine = tj.Quadrature.reference().with_slip_speed_eps(eps)
         hs, ss, bs, gs, als = (np.array(v) for v in zip(*states, strict=True))
-        scale = np.abs(expected[:, 2:3])
-        got = np.asarray(tj.wheel_forces(soils["toyoura"], tj.Wheel.el_dorado_2a(), hs, ss, bs,
-                                         gs, als, quadrature=rule))
-        got_fine = np.asarray(tj.wheel_forces(soils["toyoura"], tj.Wheel.el_dorado_2a(), hs,
-                                              ss, bs, gs, als, quadrature=fine))
-        force_err = np.max(np.abs(got - expected) / scale)
-        force_err_fine = np.max(np.abs(got_fine - expected) / scale)
+        force_err = force_err_fine = 0.0
+        for name, soil in soils.items():
+            # Where the sidewalls carry Fz (δ > 0), the face switch's bound is |β| ≥ 0.5°.
+            keep = np.ones(len(states), bool) if soil.delta == 0 else np.abs(bs) >= np.radians(
+                0.5)
+            scale = np.abs(expected[name][:, 2:3])
+            got = np.asarray(tj.wheel_forces(soil, tj.Wheel.el_dorado_2a(), hs, ss, bs, gs,
+                                             als, quadrature=rule))
+            got_fine = np.asarray(tj.wheel_forces(soil, tj.Wheel.el_dorado_2a(), hs, ss, bs,
+                                                  gs, als, quadrature=fine))
+            force_err = max(force_err, np.max((np.abs(got - expected[name]) / scale)[keep]))
+            force_err_fine = max(force_err_fine,
+                                 np.max((np.abs(got_fine - expected[name]) / scale)[keep]))
         row = {"eps": eps, "force": force_err, "force_fine": force_err_fine}
         for name, soil in soils.items():
             lib = library_conditions(soil, conditions, rule)

@@ -197,24 +197,34 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
     # powers) again at every node of the slice (`_fusion.materialise`).
     slice_, y_weights = materialise((
         _slice_constants(soil, wheel, h, slip, slip_angle, plate), r * w_y))
-    # Three smooth pieces: [θr, 0], [0, θm], [θm, θf]. σ has a kink at θm; at low slip the
-    # tangential slip velocity 1 − (1 − s)·cosθ is smallest at θ = 0, where the shear
-    # direction ramps sharply, so θ = 0 is a piece boundary too (Gauss nodes cluster there).
-    # On each piece the node angle and θeq are affine in the Gauss abscissa u ∈ [0, 2]
-    # (θeq = θ on [θm, θf]); each node's piece is a constant of its position along the
-    # slice's node axis (3·n_theta nodes, minor, so XLA vectorises along it).
-    abscissa, node_weight = gauss_legendre(quadrature.n_theta)
-    piece = np.repeat(np.arange(3), quadrature.n_theta)
+    # Four smooth pieces: [θr, −θ0], [−θ0, θ0], [θ0, θm], [θm, θf]. σ has a kink at θm. The
+    # tangential slip velocity 1 − (1 − s)·cosθ vanishes at ±θ0, θ0 = acos(1/(1 − s)), when
+    # the wheel skids (s < 0), and is smallest at θ = 0 (θ0 = 0) when it does not: with
+    # β ≈ 0 the shear direction turns over there, so ±θ0 are piece boundaries too (Gauss
+    # nodes cluster there; at s ≥ 0 the middle piece is empty). On each piece the node
+    # angle and θeq are affine in the Gauss abscissa u ∈ [0, 2] (θeq = θ on [θm, θf]); each
+    # node's piece is a constant of its position along the slice's node axis (minor, so XLA
+    # vectorises along it).
+    counts = (quadrature.n_theta, quadrature.n_skid, quadrature.n_theta, quadrature.n_theta)
+    abscissa = np.concatenate([gauss_legendre(n)[0] for n in counts])
+    node_weight = np.concatenate([gauss_legendre(n)[1] for n in counts])
+    piece = np.repeat(np.arange(4), counts)
     dtype = slice_.theta_f.dtype
-    u = jnp.asarray(np.tile(abscissa + 1.0, 3), dtype)
+    u = jnp.asarray(abscissa + 1.0, dtype)
     column = jax.tree_util.tree_map(lambda a: a[..., None] if jnp.ndim(a) else a, slice_)
     theta_f, theta_r, theta_m = column.theta_f, column.theta_r, column.theta_m
-    lower = jnp.where(piece == 0, theta_r, jnp.where(piece == 1, 0.0, theta_m))
-    half = 0.5 * jnp.where(piece == 0, -theta_r,
-                           jnp.where(piece == 1, theta_m, theta_f - theta_m))
-    theta = lower + half * u  # (n_y, 3·n_theta)
-    theta_eq = _equivalent_angle(column, theta, rear=piece < 2)
-    weights = y_weights[:, None] * half * jnp.asarray(np.tile(node_weight, 3), dtype)
+    # θ0 = 2·asin(√(−s/(2(1 − s)))), 0 at s ≥ 0 (the clamp keeps its gradient finite)
+    skid = 2.0 * jnp.arcsin(jnp.sqrt(jnp.maximum(-slip / (2.0 * (1.0 - slip)),
+                                                 jnp.finfo(dtype).tiny)))
+    skid_front = jnp.minimum(skid, theta_m)
+    skid_rear = jnp.maximum(-skid, theta_r)
+    bounds = (theta_r, skid_rear, skid_front, theta_m, theta_f)
+    lower = jnp.select([piece == k for k in range(4)], bounds[:4])
+    half = 0.5 * jnp.select([piece == k for k in range(4)],
+                            [b - a for a, b in zip(bounds[:4], bounds[1:], strict=True)])
+    theta = lower + half * u  # (n_y, nodes)
+    theta_eq = _equivalent_angle(column, theta, rear=piece < 3)
+    weights = y_weights[:, None] * half * jnp.asarray(node_weight, dtype)
     # θ, θeq, the weights, sin θ and cos θ in memory once: each of the loops XLA makes of the
     # stresses and sums below reads them instead of recomputing them.
     theta, theta_eq, weights, sin_t, cos_t = materialise(

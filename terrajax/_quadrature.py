@@ -48,13 +48,14 @@ class Quadrature(eqx.Module):
 
     n_y: int = eqx.field(static=True, default=5)
     n_theta: int = eqx.field(static=True, default=7)
+    n_skid: int = eqx.field(static=True, default=4)
     n_wall: int = eqx.field(static=True, default=6)
     n_mu: int = eqx.field(static=True, default=12)
     n_refine: int = eqx.field(static=True, default=3)
     slip_speed_eps: float = 1e-4
 
     def __check_init__(self):
-        for name in ("n_y", "n_theta", "n_wall", "n_mu"):
+        for name in ("n_y", "n_theta", "n_skid", "n_wall", "n_mu"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 2:
                 raise InputError(f"Quadrature.{name} must be an integer >= 2, got {value!r}.")
@@ -72,7 +73,7 @@ class Quadrature(eqx.Module):
     @classmethod
     def reference(cls) -> Quadrature:
         """A converged rule (used as the reference of the convergence study)."""
-        return cls(n_y=48, n_theta=48, n_wall=48, n_mu=64, n_refine=4)
+        return cls(n_y=48, n_theta=48, n_skid=48, n_wall=48, n_mu=64, n_refine=4)
 
 
 @functools.cache

@@ -35,7 +35,10 @@ class ContactForces(eqx.Module):
     - `sidewall`: sidewall forces (Fxs, Fys, Fzs) [N], shape S + (3,) (Eq. 31).
     - `torque`: the driving torque on the wheel T = r²∫∫τt dθ dy [N·m] of the bottom shear
       (MODEL.md's Eq. 10–13 extended; the sidewalls' earth pressure adds none), shape S.
-    - `passive_face`, `active_face`: Fsp and Fsa [N], shape S (Eq. 28–30).
+    - `passive_face`, `active_face`: Fsp and Fsa [N], shape S (Eq. 28–30): the faces'
+      resistances; the sidewall forces carry the share sin²β/(sin²β + ε²) of Fsp − Fsa
+      that a face moving into the soil mobilises (0 at β = 0, where neither face moves;
+      ε = `Quadrature.slip_speed_eps`).
     - `effective_width`: be, the contact width across the wheel [m], shape S.
     - `plate_width`: lw = min(lc, be) [m], shape S.
     - `wall_validity`: the passive face's Coulomb square-root argument [-], shape S.
@@ -94,9 +97,15 @@ def contact_scalar(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope,
     degen_down, degen_up = degens[0], degens[1]
     passive = jnp.where(downhill_passive, force_down, force_up)
     active = jnp.where(downhill_passive, force_up, force_down)
-    resultant = passive - active  # Eq. 30 with consistent signs (MODEL.md)
-    sin_d, cos_d = jnp.sin(soil.delta), jnp.cos(soil.delta)
     sin_b = jnp.sin(slip_angle)
+    # The passive face is the one moving into the soil; at β = 0 neither is, and the sidewall
+    # forces vanish. The switch between the faces is a sign function of β, smoothed like the
+    # shear direction: the face moves into the soil at the lateral slip speed sinβ·rω, and one
+    # slower than ε·rω mobilises a share sin²β/(sin²β + ε²) of its resistance.
+    eps = quadrature.slip_speed_eps
+    mobilised = sin_b * sin_b / (sin_b * sin_b + eps * eps)
+    resultant = mobilised * (passive - active)  # Eq. 30 with consistent signs
+    sin_d, cos_d = jnp.sin(soil.delta), jnp.cos(soil.delta)
     sidewall = jnp.stack([-resultant * sin_d * jnp.abs(sin_b),
                           -resultant * cos_d * sin_b,
                           resultant * sin_d])
@@ -105,7 +114,8 @@ def contact_scalar(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope,
                          wedge_validity(-wall_tilt, slope, soil.phi, soil.delta))
     passive_in_soil = jnp.where(downhill_passive, sinkage - half_tan, sinkage + half_tan) > 0
     degenerate = jnp.where(downhill_passive, degen_down, degen_up)
-    valid = ~(passive_in_soil & ((validity > VALIDITY_LIMIT) | degenerate))
+    bearing = passive_in_soil & (mobilised > 1e-3)  # a face at rest carries no wedge
+    valid = ~(bearing & ((validity > VALIDITY_LIMIT) | degenerate))
     return ContactForces(
         total=bottom + sidewall, bottom=bottom, sidewall=sidewall, torque=torque,
         passive_face=passive,

@@ -182,10 +182,12 @@ def wall_pressure(p, depth, wall, surf, passive, pile):
         i = int(np.nanargmax(np.where(ok, vals, -np.inf)))
         sign = -1.0
     a, b = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
-    res = minimize_scalar(lambda m: sign * wedge_normal_force(p, depth, wall, surf, m, passive,
-                                                             pile),
-                          bounds=(a, b), method="bounded", options={"xatol": 1e-11})
-    value = sign * res.fun
+    def objective(m):  # a trial wedge without compressive contact is not a candidate
+        value = sign * wedge_normal_force(p, depth, wall, surf, m, passive, pile)
+        return value if math.isfinite(value) else 1e30
+
+    res = minimize_scalar(objective, bounds=(a, b), method="bounded", options={"xatol": 1e-11})
+    value = sign * min(res.fun, objective(grid[i]))
     return value if passive else max(value, 0.0)
 
 
@@ -210,6 +212,8 @@ def wheel_forces(p, r, b, hc, s, beta, gamma, alpha, tol=1e-10):
     eps = alpha - gamma  # wheel plane tilt from vertical, top leaning downhill when > 0
     down_edge, up_edge = hc - b / 2 * t, hc + b / 2 * t
     down_passive = beta < 0
+    if beta == 0:  # no face moves into the soil: no resistance is mobilised
+        return bottom
     f_down = _face(p, r, down_edge, -eps, -alpha, down_passive)
     f_up = _face(p, r, up_edge, eps, alpha, not down_passive)
     fs = (f_down - f_up) if down_passive else (f_up - f_down)
@@ -320,9 +324,12 @@ def wheel_forces_fast(p, r, b, hc, s, beta, gamma, alpha, n=32, n_wall=24,
                       downhill_passive=None):
     """Like `wheel_forces`, with fixed high-order rules: for solving the equilibrium.
 
-    `downhill_passive` (default β < 0) picks the passive face; at β = 0 the sidewall's Fz
-    (Fs·sinδ) depends on that choice, so the two one-sided limits β → 0∓ differ."""
+    `downhill_passive` (default β < 0) picks the passive face. By default the sidewall forces
+    vanish at β = 0 exactly (no face moves into the soil); given, it evaluates the one-sided
+    limit β → 0− (True) or 0+ (False) there, which differ in Fz = Fs·sinδ."""
     bottom = _bottom_fast(p, r, b, hc, s, beta, gamma, n)
+    if beta == 0 and downhill_passive is None:
+        return bottom
     t = math.tan(gamma)
     eps = alpha - gamma
     down_passive = beta < 0 if downhill_passive is None else downhill_passive
@@ -378,14 +385,15 @@ def _wheel_loads(mass, lu, ld, lh, slope, g):
     return weight, w_up, w_down
 
 
-def levelled_equilibrium(p, r, b, mass, lu, ld, lh, slope, downhill_passive=True,
+def levelled_equilibrium(p, r, b, mass, lu, ld, lh, slope, downhill_passive=None,
                          slip_bracket=(-0.02, 0.05)):
     """The equilibrium of the levelled rover (roll ψh = α, so α' = 0) with the unregularised
     model: β = 0 balances the side forces (the bottom's Fy is odd in β, the sidewall's vanishes
     at β = 0), and the slip ratio s where the drawbar pulls of both sides cancel is found by
     bisection (`brentq`), each wheel's sinkage by bisection on its vertical balance. No
-    Jacobian of the non-smooth model is needed. `downhill_passive` picks the limit β → 0−
-    (True) or 0+ (False): they differ only where δ > 0 (the sidewall's Fz = Fs·sinδ).
+    Jacobian of the non-smooth model is needed. At β = 0 the sidewall forces vanish (the
+    default); `downhill_passive` instead evaluates the one-sided limit β → 0− (True) or 0+
+    (False): these differ from it, and from each other, only where δ > 0 or ca > 0.
 
     Returns (h_up, h_down, s) [m, m, -]."""
     from scipy.optimize import brentq

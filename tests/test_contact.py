@@ -133,6 +133,51 @@ def test_low_slip_forces_match_the_unregularised_model(state):
                                rtol=0)
 
 
+# States near the sidewall face switch (|β| ≥ 0.5°, where the reference model bounds its
+# smoothing) on a soil whose sidewalls carry Fz = Fs·sinδ (δ = 15°, c_a = 250 Pa).
+FACE_SWITCH_STATES = [
+    (0.02, 0.0, deg(0.5), deg(20), deg(20)),  # levelled, skid-free, sliding uphill
+    (0.02, 0.0, deg(-0.5), deg(20), deg(20)),  # the same sliding downhill
+    (0.025, 0.05, deg(-0.5), deg(10), deg(15)),
+    (0.015, -0.003, deg(0.6), deg(12), deg(12)),
+]
+
+
+@pytest.mark.parametrize("state", FACE_SWITCH_STATES)
+def test_face_switch_forces_match_the_unregularised_model(state):
+    """Where |β| ≥ 0.5° the smoothed face switch (and the skid's quadrature breakpoints) keep
+    the wheel forces within 0.1 % of Fz of the reference model, whose sidewall switches faces
+    exactly with the sign of β."""
+    from terrajax._synthetic import true_soil
+
+    soil = true_soil()
+    expected = ref.wheel_forces(ref.soil_dict(soil), 0.1, 0.1, *state)
+    np.testing.assert_allclose(forces(soil, *state), expected, atol=1e-3 * abs(expected[2]),
+                               rtol=0)
+
+
+def test_sidewall_forces_vanish_continuously_at_zero_slip_angle():
+    """At β = 0 neither face moves into the soil: the sidewall forces are 0 exactly, they
+    approach it continuously from both sides (no jump of Fzs = Fs·sinδ), the full force
+    equals the reference model's bottom-only force, and its gradient is finite there."""
+    from terrajax._synthetic import true_soil
+
+    soil = true_soil()
+    wheel = tj.Wheel.el_dorado_2a()
+    h, s, gamma, alpha = 0.02, 0.02, deg(20), deg(20)
+    side = [np.asarray(tj.sidewall_forces(soil, wheel, h, s, b, gamma, alpha))
+            for b in (-1e-7, 0.0, 1e-7, deg(0.5))]
+    np.testing.assert_array_equal(side[1], np.zeros(3))
+    assert np.max(np.abs(side[0])) < 1e-3 * np.abs(side[3][2])
+    assert np.max(np.abs(side[2])) < 1e-3 * np.abs(side[3][2])
+    assert abs(side[3][2]) > 1.0  # the face carries a force once it moves (N)
+    expected = ref.wheel_forces(ref.soil_dict(soil), 0.1, 0.1, h, s, 0.0, gamma, alpha)
+    np.testing.assert_allclose(forces(soil, h, s, 0.0, gamma, alpha), expected,
+                               atol=1e-3 * abs(expected[2]), rtol=0)
+    grad = jax.jacfwd(lambda b: tj.wheel_forces(soil, wheel, h, s, b, gamma, alpha))(0.0)
+    assert np.all(np.isfinite(np.asarray(grad)))
+
+
 SOIL_FIELDS = ("c", "phi", "rho", "kc", "kphi", "n", "a0", "a1", "k", "ca", "delta", "lam",
                "gravity")  # every field of terrajax.Soil
 

@@ -329,17 +329,21 @@ def test_compacted_batch_follows_each_condition_alone():
                                rtol=0, atol=1e-12, equal_nan=True)
 
 
-@pytest.mark.parametrize("mass,slope", [(23.8, 10.0), (33.8, 20.0)])
-def test_levelled_rover_reaches_the_unregularised_limit(mass, slope):
-    """At ψh = α the paper's slip ratio "becomes zero": MODEL.md's unregularised model, solved
-    by bisection in the independent reference, gives s within 0.0013 of zero. The library's
-    regularised model must land within 5e-4 of that limit (it was 0.012 off at ε = 1e-2)."""
-    p = ref.soil_dict(SOIL)
-    # β = 0 exactly: the library (and MODEL.md's "downhill face passive when β < 0") takes the
-    # uphill face as the passive one there.
-    _, _, limit = ref.levelled_equilibrium(p, 0.1, 0.1, mass, 0.275, 0.275, 0.187, deg(slope),
-                                           downhill_passive=False)
-    eq = tj.solve_equilibrium(ROVER.replace(mass=mass), SOIL, deg(slope), deg(slope))
+@pytest.mark.parametrize("mass,slope,soil_name", [(23.8, 10.0, "toyoura"),
+                                                   (33.8, 20.0, "sandbox")])
+def test_levelled_rover_reaches_the_unregularised_limit(mass, slope, soil_name):
+    """At ψh = α no sidewall face moves into the soil (β = 0): the reference model's sidewall
+    forces vanish, and its levelled equilibrium is the balance of the bottom stresses alone,
+    solved by bisection in the independent reference. The library's regularised model (shear
+    direction and face switch smoothed, the skid's breakpoints ±θ0 in the quadrature) must
+    land within 5e-4 of it, also on a soil with δ = 15° and c_a = 250 Pa, where the one-sided
+    limits β → 0∓ differ from it by up to 0.0018 in s."""
+    from terrajax._synthetic import true_soil
+
+    soil = SOIL if soil_name == "toyoura" else true_soil()
+    p = ref.soil_dict(soil)
+    _, _, limit = ref.levelled_equilibrium(p, 0.1, 0.1, mass, 0.275, 0.275, 0.187, deg(slope))
+    eq = tj.solve_equilibrium(ROVER.replace(mass=mass), soil, deg(slope), deg(slope))
     assert bool(eq.converged)
     assert abs(float(eq.slip) - limit) < 5e-4, (float(eq.slip), limit)
     assert abs(math.degrees(float(eq.slip_angle))) < 0.02
