@@ -5,9 +5,10 @@ the model from the reference model, per ε.
 
 The reference model's shear direction (vjt, vjl)/|v| is a sign function where the slip
 velocity vanishes, and its sidewall forces switch faces with the sign of β (vanishing at
-β = 0). The library uses (vjt, vjl)/√(|v|² + ε²) and mobilises the share sin²β/(sin²β + ε²)
-of the sidewall resistance (`Quadrature.slip_speed_eps`), reached by the equilibrium solver
-through continuation from ε = 1e-2. For each ε this prints, against the **unregularised**
+β = 0). The library uses (vjt, vjl)/√(|v|² + ε²) (`Quadrature.slip_speed_eps`) and lets
+the sidewall's Fz = Fs·sinδ rise from 0 at β = 0 to its full value at |β| = 0.5°·√(ε/1e-4)
+(`_wheel.face_switch`), both reached by the equilibrium solver through continuation from
+ε = 1e-2. For each ε this prints, against the **unregularised**
 model of the independent NumPy reference (`tests/_numpy_reference.py`, which shares no code
 with terrajax, splits its integrals where the direction jumps and switches faces exactly):
 

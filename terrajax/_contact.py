@@ -199,10 +199,11 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
         _slice_constants(soil, wheel, h, slip, slip_angle, plate), r * w_y))
     # Four smooth pieces: [θr, −θ0], [−θ0, θ0], [θ0, θm], [θm, θf]. σ has a kink at θm. The
     # tangential slip velocity 1 − (1 − s)·cosθ vanishes at ±θ0, θ0 = acos(1/(1 − s)), when
-    # the wheel skids (s < 0), and is smallest at θ = 0 (θ0 = 0) when it does not: with
-    # β ≈ 0 the shear direction turns over there, so ±θ0 are piece boundaries too (Gauss
-    # nodes cluster there; at s ≥ 0 the middle piece is empty). On each piece the node
-    # angle and θeq are affine in the Gauss abscissa u ∈ [0, 2] (θeq = θ on [θm, θf]); each
+    # the wheel skids (s < 0), and is smallest at θ = 0 when it does not: with β ≈ 0 the
+    # shear direction turns over there, so ±θ0 are piece boundaries too (Gauss nodes
+    # cluster there; at s ≥ 0 the middle piece shrinks to a sliver about 0). On each piece
+    # the node angle and θeq are affine in the Gauss abscissa u ∈ [0, 2] (θeq = θ on
+    # [θm, θf]); each
     # node's piece is a constant of its position along the slice's node axis (minor, so XLA
     # vectorises along it).
     counts = (quadrature.n_theta, quadrature.n_skid, quadrature.n_theta, quadrature.n_theta)
@@ -213,9 +214,12 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
     u = jnp.asarray(abscissa + 1.0, dtype)
     column = jax.tree_util.tree_map(lambda a: a[..., None] if jnp.ndim(a) else a, slice_)
     theta_f, theta_r, theta_m = column.theta_f, column.theta_r, column.theta_m
-    # θ0 = 2·asin(√(−s/(2(1 − s)))), 0 at s ≥ 0 (the clamp keeps its gradient finite)
-    skid = 2.0 * jnp.arcsin(jnp.sqrt(jnp.maximum(-slip / (2.0 * (1.0 - slip)),
-                                                 jnp.finfo(dtype).tiny)))
+    # θ0 = 2·asin(√q), q = sin²(θ0/2) = −s/(2(1 − s)), with q's positive part smoothed over
+    # the shear direction's ε (below it the direction ramps instead of jumping), so that the
+    # boundaries move smoothly with s through s = 0: (q + √(q² + ε²))/2.
+    eps = quadrature.slip_speed_eps
+    q = -slip / (2.0 * (1.0 - slip))
+    skid = 2.0 * jnp.arcsin(jnp.sqrt(0.5 * (q + jnp.sqrt(q * q + eps * eps))))
     skid_front = jnp.minimum(skid, theta_m)
     skid_rear = jnp.maximum(-skid, theta_r)
     bounds = (theta_r, skid_rear, skid_front, theta_m, theta_f)

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 
 __all__ = ["NewtonState", "newton_init", "newton_run", "newton_solve", "newton_batch",
-           "root_solve", "implicit_root"]
+           "root_solve", "implicit_root", "settle"]
 
 STALL_PATIENCE = 6  # iterations without a 10 % drop of ‖F‖₂ before giving up
 PIN_PATIENCE = 4  # consecutive iterations whose step the bounds cut before giving up
@@ -49,6 +49,11 @@ class NewtonState(eqx.Module):
       the caller's `jacobian` computed beside them there (a pytree; () by default).
     - `step`: the Newton step from `x`, shape (d,); `t`: the line search's trial length,
       shape (); `trial`: trials taken of this step, shape () int.
+    - `origin`: the start x0, shape (d,); `restart`: True while a cold start through the
+      continuation stages may still start again from `origin` at the last stage (once), shape
+      () bool; `solved`: True once the last stage's residual is below the tolerance, shape
+      () bool; `first_x`, `first_iterations`: where the first attempt gave up, reported
+      instead if the restart fails too.
     """
 
     x: jax.Array
@@ -65,6 +70,11 @@ class NewtonState(eqx.Module):
     step: jax.Array
     t: jax.Array
     trial: jax.Array
+    origin: jax.Array
+    restart: jax.Array
+    solved: jax.Array
+    first_x: jax.Array
+    first_iterations: jax.Array
 
 
 def _default_jacobian(fn):
@@ -88,12 +98,42 @@ def newton_init(x0, active=True, stage=0, aux=()) -> NewtonState:
     d = x0.shape[0]
     jac, f = jnp.zeros((d, d), x0.dtype), jnp.zeros((d,), x0.dtype)
     aux = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), aux)
+    stage = jnp.asarray(stage, jnp.int32)
     return NewtonState(x=x0, iterations=jnp.asarray(0), done=~jnp.asarray(active),
                        best=jnp.asarray(jnp.inf, x0.dtype), stall=jnp.asarray(0),
-                       pinned=jnp.asarray(0), stage=jnp.asarray(stage, jnp.int32),
+                       pinned=jnp.asarray(0), stage=stage,
                        evaluated=jnp.asarray(False), f=f, jac=jac, aux=aux,
                        step=jnp.zeros_like(x0), t=jnp.asarray(1.0, x0.dtype),
-                       trial=jnp.asarray(0))
+                       trial=jnp.asarray(0), origin=x0, restart=stage == 0,
+                       solved=jnp.asarray(False), first_x=x0, first_iterations=jnp.asarray(0))
+
+
+def _restart_or_stop(st: NewtonState, gave_up, last) -> NewtonState:
+    """Where a cold start through the continuation stages gave up, start once more from its
+    origin at the last stage: the smoother stages can follow a branch that folds away as
+    the regularisation narrows, while the problem itself has a root elsewhere (a rover
+    levelled to within the sidewall face switch's band)."""
+    again = gave_up & st.restart
+    return dataclasses.replace(
+        st, x=jnp.where(again, st.origin, st.x), done=st.done & ~again,
+        best=jnp.where(again, jnp.inf, st.best), stall=jnp.where(again, 0, st.stall),
+        pinned=jnp.where(again, 0, st.pinned),
+        stage=jnp.where(again, jnp.asarray(last, st.stage.dtype), st.stage),
+        evaluated=st.evaluated & ~again, restart=st.restart & ~again,
+        first_x=jnp.where(again, st.x, st.first_x),
+        first_iterations=jnp.where(again, st.iterations, st.first_iterations))
+
+
+def settle(st: NewtonState, max_steps) -> NewtonState:
+    """The state to report once the iterations are over: where a restart (`_restart_or_stop`)
+    failed too, the first attempt's iterate and iteration count, so that the failure is
+    classified as it was found."""
+    over = st.done | (st.iterations >= max_steps)
+    revert = over & ~st.solved & (st.first_iterations > 0)
+    return dataclasses.replace(
+        st, x=jnp.where(revert, st.first_x, st.x),
+        iterations=jnp.where(revert, st.first_iterations, st.iterations),
+        evaluated=st.evaluated & ~revert)
 
 
 def _norm(r):
@@ -181,13 +221,15 @@ def newton_run(fn, state: NewtonState, schedule, max_steps, tol, project, step_l
         stuck_step = jnp.max(jnp.abs(point - st.x)) < 1e-15
         reached = (new_norm < jnp.where(final, tol, stage_tol)) | stuck_step
         advance = reached & ~final
-        done = (reached & final) | (stall >= STALL_PATIENCE) | (pinned >= PIN_PATIENCE)
-        done = done & ~advance
+        gave_up = ((stall >= STALL_PATIENCE) | (pinned >= PIN_PATIENCE)) & ~reached
+        done = ((reached & final) | gave_up) & ~advance
         moved = dataclasses.replace(
             started, x=point, iterations=st.iterations + 1, done=done,
             best=jnp.where(advance, jnp.inf, best), stall=jnp.where(advance, 0, stall),
             pinned=jnp.where(advance, 0, pinned),
-            stage=st.stage + advance.astype(st.stage.dtype), evaluated=~advance)
+            stage=st.stage + advance.astype(st.stage.dtype), evaluated=~advance,
+            solved=reached & final & (new_norm < tol))
+        moved = _restart_or_stop(moved, gave_up, last)
         return _select(~st.evaluated, started, _select(moves, moved, backtracked))
 
     def textbook_body(st):
@@ -221,13 +263,15 @@ def newton_run(fn, state: NewtonState, schedule, max_steps, tol, project, step_l
         stuck_step = jnp.max(jnp.abs(x_new - x)) < 1e-15
         reached = (new_norm < jnp.where(final, tol, stage_tol)) | stuck_step
         advance = reached & ~final
-        done = (reached & final) | (stall >= STALL_PATIENCE) | (pinned >= PIN_PATIENCE)
-        done = done & ~advance
-        return dataclasses.replace(
+        gave_up = ((stall >= STALL_PATIENCE) | (pinned >= PIN_PATIENCE)) & ~reached
+        done = ((reached & final) | gave_up) & ~advance
+        moved = dataclasses.replace(
             st, x=x_new, iterations=st.iterations + 1, done=done,
             best=jnp.where(advance, jnp.inf, best), stall=jnp.where(advance, 0, stall),
             pinned=jnp.where(advance, 0, pinned),
-            stage=st.stage + advance.astype(st.stage.dtype))
+            stage=st.stage + advance.astype(st.stage.dtype),
+            solved=reached & final & (new_norm < tol))
+        return _restart_or_stop(moved, gave_up, last)
 
     if trials not in ("jacobian", "residual"):
         raise ValueError(f"trials must be 'jacobian' or 'residual', got {trials!r}")
@@ -240,6 +284,7 @@ def newton_solve(fn, x0, schedule, max_steps, tol, project, step_limits, active=
     `newton_init`); returns (x, iterations)."""
     state = newton_run(fn, newton_init(x0, active, stage, aux), schedule, max_steps, tol,
                        project, step_limits, None, jacobian, trials)
+    state = settle(state, max_steps)
     return state.x, state.iterations
 
 
@@ -279,7 +324,7 @@ def newton_batch(fn, params, guesses, stages, schedule, max_steps, tol, project,
 
     state = jax.vmap(lambda x0, k: newton_init(x0, True, k, aux))(guesses, stages)
     if n <= COMPACT_ABOVE:
-        return run(None)(params, state)
+        return jax.vmap(lambda st: settle(st, max_steps))(run(None)(params, state))
     state = run(FIRST_ROUND)(params, state)
     size = -(-n // LATER_SHARE)
 
@@ -292,7 +337,8 @@ def newton_batch(fn, params, guesses, stages, schedule, max_steps, tol, project,
                         jax.tree_util.tree_map(lambda a: a[picked], st))
         return jax.tree_util.tree_map(lambda a, b: a.at[picked].set(b), st, sub)
 
-    return jax.lax.while_loop(lambda st: jnp.any(pending(st)), body, state)
+    state = jax.lax.while_loop(lambda st: jnp.any(pending(st)), body, state)
+    return jax.vmap(lambda st: settle(st, max_steps))(state)
 
 
 def _tangent_solve(g, y):

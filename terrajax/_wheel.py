@@ -7,6 +7,7 @@ slip, slip angle, contact angle, slope) and work under `jit`, `vmap`, `grad` and
 from __future__ import annotations
 
 import functools
+import math
 
 import equinox as eqx
 import jax
@@ -36,9 +37,9 @@ class ContactForces(eqx.Module):
     - `torque`: the driving torque on the wheel T = r²∫∫τt dθ dy [N·m] of the bottom shear
       (MODEL.md's Eq. 10–13 extended; the sidewalls' earth pressure adds none), shape S.
     - `passive_face`, `active_face`: Fsp and Fsa [N], shape S (Eq. 28–30): the faces'
-      resistances; the sidewall forces carry the share sin²β/(sin²β + ε²) of Fsp − Fsa
-      that a face moving into the soil mobilises (0 at β = 0, where neither face moves;
-      ε = `Quadrature.slip_speed_eps`).
+      resistances. Fxs and Fys carry sinβ; Fzs carries the share `face_switch(sinβ, ε)` of
+      (Fsp − Fsa)·sinδ: 0 at β = 0, where neither face moves into the soil, 1 where
+      |β| ≥ 0.5° (ε = `Quadrature.slip_speed_eps` at its default).
     - `effective_width`: be, the contact width across the wheel [m], shape S.
     - `plate_width`: lw = min(lc, be) [m], shape S.
     - `wall_validity`: the passive face's Coulomb square-root argument [-], shape S.
@@ -78,6 +79,23 @@ def _face_force(soil, wheel, edge_sinkage, wall_angle, surface_angle, sign, quad
     return force, degenerate & (edge_sinkage > 0)
 
 
+#: The half-width [rad] of the face switch's band at the default ε = 1e-4 (0.5°): outside it
+#: the sidewall's Fz is the reference model's exactly; it scales as √ε along the continuation.
+FACE_SWITCH_WIDTH = math.radians(0.5)
+
+
+def face_switch(sin_slip_angle, slip_speed_eps):
+    """The share [-] of Fs·sinδ that lifts the wheel: 0 at β = 0, 1 where |β| ≥ w, and
+    3x² − 2x³ between, x = |sinβ|/sin w, with w = 0.5°·√(ε/1e-4) (C¹ in β).
+
+    The band is as wide as the reference model's bound on the smoothing allows (wheel forces
+    unchanged wherever |β| ≥ 0.5°): the steeper the switch, the more often a rover levelled
+    to within a fraction of a degree finds its equilibrium folding away."""
+    width = jnp.sin(FACE_SWITCH_WIDTH * jnp.sqrt(slip_speed_eps / 1e-4))
+    x = jnp.minimum(jnp.abs(sin_slip_angle) / width, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
 def contact_scalar(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope, quadrature):
     bottom, torque, effective_width, plate = bottom_forces_scalar(
         soil, wheel, sinkage, slip, slip_angle, contact_angle, quadrature)
@@ -97,18 +115,17 @@ def contact_scalar(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope,
     degen_down, degen_up = degens[0], degens[1]
     passive = jnp.where(downhill_passive, force_down, force_up)
     active = jnp.where(downhill_passive, force_up, force_down)
+    resultant = passive - active  # Eq. 30 with consistent signs
+    sin_d, cos_d = jnp.sin(soil.delta), jnp.cos(soil.delta)
     sin_b = jnp.sin(slip_angle)
     # The passive face is the one moving into the soil; at β = 0 neither is, and the sidewall
-    # forces vanish. The switch between the faces is a sign function of β, smoothed like the
-    # shear direction: the face moves into the soil at the lateral slip speed sinβ·rω, and one
-    # slower than ε·rω mobilises a share sin²β/(sin²β + ε²) of its resistance.
-    eps = quadrature.slip_speed_eps
-    mobilised = sin_b * sin_b / (sin_b * sin_b + eps * eps)
-    resultant = mobilised * (passive - active)  # Eq. 30 with consistent signs
-    sin_d, cos_d = jnp.sin(soil.delta), jnp.cos(soil.delta)
+    # forces vanish. Fxs and Fys carry sinβ and do so continuously; Fzs = Fs·sinδ would jump,
+    # so its face switch is smoothed over a band of β that narrows with the shear
+    # direction's ε along the continuation (`face_switch`).
+    mobilised = face_switch(sin_b, quadrature.slip_speed_eps)
     sidewall = jnp.stack([-resultant * sin_d * jnp.abs(sin_b),
                           -resultant * cos_d * sin_b,
-                          resultant * sin_d])
+                          mobilised * resultant * sin_d])
     validity = jnp.where(downhill_passive,
                          wedge_validity(wall_tilt, -slope, soil.phi, soil.delta),
                          wedge_validity(-wall_tilt, slope, soil.phi, soil.delta))

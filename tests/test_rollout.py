@@ -185,3 +185,29 @@ def test_controllers_vmap_inside_rollouts():
     # without gain the heading stays at 10°, with it the yaw error decays
     np.testing.assert_allclose(np.asarray(headings[0]), 10 * DEG, atol=1e-12)
     assert float(headings[1, -1]) < 10 * DEG
+
+
+def test_a_levelled_axle_whose_branch_folds_away_finds_the_other_equilibrium():
+    """Dune 12 with roll + yaw control, step 109: the front axle on a 20.5° cross slope,
+    tilted 3° beyond level, slides uphill at β ≈ 0.1°, inside the sidewall face switch's band.
+    There the branch the continuation stages follow folds away as the band narrows, but the
+    equilibrium past the band (β ≈ 0.65°, the passive uphill face lifting the wheel) exists;
+    the solver's restart from the cold start at the last stage reaches it (without it this
+    solve ended in `no_equilibrium` and the rover stopped as `slid`)."""
+    from terrajax._axles import solve_axles
+    from terrajax._terrain import dune_soils
+    from terrajax._wheel import DEFAULT_QUADRATURE
+
+    rover = tj.Rover.el_dorado_2b()
+    firm, loose = dune_soils()
+    soils = jax.tree_util.tree_map(
+        lambda a, b: jnp.stack([(1 - 0.00024752) * a + 0.00024752 * b,
+                                (1 - 0.0002607) * a + 0.0002607 * b]), firm, loose)
+    crosses = jnp.radians(jnp.array([20.51668647, 24.22565781]))
+    grades = jnp.radians(jnp.array([1.8531871, 3.08040918]))
+    rolls = jnp.radians(jnp.array([23.575, 23.575]))
+    eq = solve_axles(rover, soils, crosses, rolls, grades, jnp.zeros((2, 4)),
+                     jnp.zeros(2, bool), DEFAULT_QUADRATURE, 40, 1e-9)
+    assert bool(jnp.all(eq.converged))
+    assert 0.5 < math.degrees(float(eq.slip_angle[0])) < 1.0
+    assert np.max(np.abs(np.asarray(eq.residual))) < 1e-9
