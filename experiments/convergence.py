@@ -1,4 +1,4 @@
-"""Convergence study of the wheel-force quadrature (issue: contact model).
+"""Convergence study of the wheel-force quadrature.
 
 Samples random wheel states over the acceptance domain (sinkage 2-40 mm, s in [0, 0.9],
 beta in [-30, 30] deg, gamma and alpha in [0, 30] deg) for three soils, computes the forces with a

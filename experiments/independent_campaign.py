@@ -1,4 +1,4 @@
-"""Fit a campaign that terrajax's model did not write: truth from MODEL.md as written.
+"""Fit a campaign that terrajax's model did not write: truth from docs/model.md as written.
 
     python experiments/independent_campaign.py [--seed 7] [--out DIR] [--campaigns 1]
 

@@ -11,14 +11,14 @@ wheel tilts (0° and 10°), three repeats each (288 runs), on a level bin.
 - Each run has its own soil: k and kphi perturbed by 3 % (run-to-run soil variation, as in
   `data/sandbox`).
 - The true forces: with `--truth reference` (the default, for the shipped campaign) from
-  MODEL.md as written, by the independent NumPy reference (`tests/_numpy_reference.py`, no
-  code shared with terrajax), the sinkage where its Fz equals the load by a safeguarded
+  docs/model.md as written, by the independent NumPy reference (`tests/_numpy_reference.py`,
+  no code shared with terrajax), the sinkage where its Fz equals the load by a safeguarded
   secant; with `--truth library`, from terrajax (`sinkage_for_load`, `wheel_forces`), 40×
   faster, for the coverage study's many campaigns.
 - The wheel ramps up over 2 s and turns at ω = 0.2 rad/s (rω = 20 mm/s) for 30 s; the carriage
   moves at rω(1 − s) with 0.05 mm/s of noise; the encoder has 2048 counts per revolution; the
   forces come from a six-axis sensor with 1 N of white noise and a 0.3 N drift (a random
-  walk); the sinkage from a laser with 1 mm of noise; the wheel torque (T = r²∫∫τt, MODEL.md's
+  walk); the sinkage from a laser with 1 mm of noise; the wheel torque (T = r²∫∫τt, docs/model.md's
   extension of Eq. 10–13) from a torque sensor with 0.05 N·m of noise and 0.01 N·m of drift;
   logged at 10 Hz.
 """
@@ -85,7 +85,7 @@ def true_forces_library(truth, k, kphi, runs):
 
 
 def true_forces_reference(truth, k, kphi, runs):
-    """(Fx, Fy, sinkage, torque) of each run by the NumPy reference (MODEL.md as written)."""
+    """(Fx, Fy, sinkage, torque) of each run by the NumPy reference (docs/model.md as written)."""
     from tests import _numpy_reference as ref
 
     out = []

@@ -1,6 +1,6 @@
 """terrajax: differentiable terramechanics of planetary rovers on loose, sloped soil.
 
-The model of Inotsume et al. (J. Field Robotics 2013), specified in MODEL.md. SI units and
+The model of Inotsume et al. (J. Field Robotics 2013), specified in docs/model.md. SI units and
 radians throughout.
 """
 
@@ -18,7 +18,13 @@ from ._wheel import sidewall_forces as sidewall_forces
 from ._wheel import stress_field as stress_field
 from ._wheel import wheel_forces as wheel_forces
 
-__version__ = "0.1.0"
+try:  # one version source: the installed package's metadata (pyproject.toml)
+    from importlib.metadata import PackageNotFoundError as _NotInstalled
+    from importlib.metadata import version as _version
+
+    __version__ = _version("terrajax")
+except _NotInstalled:  # a source tree on sys.path without an install
+    __version__ = "0+unknown"
 from ._control import CombinedState as CombinedState
 from ._control import Command as Command
 from ._control import Measurement as Measurement

@@ -1,6 +1,6 @@
 """Bottom stresses of an inclined rigid wheel on soil and their integrals (Eq. 10–25).
 
-Geometry (MODEL.md): the sinkage across the width is h'(y) = hc + y·tanγ, y ∈ [−b/2, b/2]
+Geometry (docs/model.md): the sinkage across the width is h'(y) = hc + y·tanγ, y ∈ [−b/2, b/2]
 (y positive toward uphill); the wheel touches soil on the interval [y_lo, y_hi] where h' > 0.
 Each slice y has entry angle θf = acos(1 − h'/r), exit angle θr = −acos(1 − λ(s)·h'/r) and
 maximum-stress angle θm = (a0 + a1·s)·θf.
@@ -186,7 +186,7 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
                          quadrature: Quadrature):
     """Bottom forces (Fxb, Fyb, Fzb) [N] for one scalar wheel state (Eq. 10–13).
 
-    Also returns the driving torque T = r²∫∫τt dθ dy [N·m] (MODEL.md's extension of Eq. 10–13
+    Also returns the driving torque T = r²∫∫τt dθ dy [N·m] (docs/model.md's extension of Eq. 10–13
     for test beds that log it), the effective width be [m] and plate dimension lw [m].
     """
     r = wheel.radius

@@ -100,7 +100,7 @@ CONVERGED, MAX_STEPS_REACHED, MODEL_FAILED = 0, 1, 2
 _CODES = {CONVERGED: "converged", MAX_STEPS_REACHED: "max_steps", MODEL_FAILED: "model_failed"}
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, repr=False)
 class FitResult:
     """The result of `fit`.
 
@@ -276,6 +276,20 @@ class FitResult:
                                              self.sigma_slip_angle, strict=True)]
             out["skipped"] = [{"path": p, "reason": why} for p, why in campaign.skipped]
         return out
+
+    def summary(self) -> str:
+        """The fit as `terrajax fit` prints it: code, iterations, χ²/dof with its p-value,
+        the weights' variance components, a misfit warning, and the parameter table
+        (estimate, standard error, profile and Wald intervals, verdict, and why)."""
+        from ._fit_summary import summary_text
+
+        return summary_text(self)
+
+    def __repr__(self) -> str:
+        estimates = ", ".join(f"{p}={self.estimate[p]:.6g}±{self.stderr[p]:.2g}"
+                              for p in self.params)
+        return (f"FitResult({self.code}, {estimates}, chi2/dof={self.chi2_per_dof:.3g}, "
+                f"misfit={self.misfit}; .summary() for the table)")
 
     def to_json(self, campaign: Campaign | None = None, indent=2,
                 testbed: TestbedCampaign | None = None) -> str:

@@ -102,7 +102,7 @@ class _Params(eqx.Module):
 
 
 class Soil(_Params):
-    """Soil and wheel–soil interface parameters (MODEL.md, Table 3).
+    """Soil and wheel–soil interface parameters (docs/model.md, Table 3).
 
     Fields (all scalars, or arrays of one common batch shape when vmapping over soils):
 
@@ -185,7 +185,7 @@ class Soil(_Params):
 
     @classmethod
     def toyoura(cls, **overrides) -> Soil:
-        """Toyoura sand with the El-Dorado-II-A wheel (Table 3), λ(s) of MODEL.md.
+        """Toyoura sand with the El-Dorado-II-A wheel (Table 3), λ(s) of docs/model.md.
 
         Keyword arguments override fields, e.g. `Soil.toyoura(delta=0.2, ca=200.0)`.
         """
@@ -233,7 +233,7 @@ class Soil(_Params):
 
     @classmethod
     def from_toml(cls, path) -> Soil:
-        """The soil in a TOML file (format: `terrajax._toml`; presets in data/soils/)."""
+        """The soil in a TOML file (format: `terrajax._toml`; presets in terrajax/presets/)."""
         from ._toml import soil_from_toml
 
         return soil_from_toml(path)
@@ -301,7 +301,7 @@ class Soil(_Params):
                 float(self.rho) * float(self.gravity) * float(self.kphi) * scale, n)
 
     def exit_angle_coefficient(self, slip):
-        """λ(s), the exit-angle coefficient at slip ratio `slip` [-] (MODEL.md §Bottom)."""
+        """λ(s), the exit-angle coefficient at slip ratio `slip` [-] (docs/model.md §Bottom)."""
         return jnp.polyval(jnp.flip(self.lam, axis=-1), slip)
 
 
@@ -387,7 +387,7 @@ class Rover(_Params):
 
     @classmethod
     def from_toml(cls, path) -> Rover:
-        """The rover in a TOML file (format: `terrajax._toml`; presets in data/rovers/)."""
+        """The rover in a TOML file (format: `terrajax._toml`; presets in terrajax/presets/)."""
         from ._toml import rover_from_toml
 
         return rover_from_toml(path)

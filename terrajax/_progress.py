@@ -24,8 +24,11 @@ class ProgressBar:
         self.shown = False
         self.last_draw = -1.0
         self.last_tenth = -1
+        self.finished = False
 
     def __call__(self, done, total):
+        if self.finished:  # the last line is drawn once
+            return
         now = time.perf_counter()
         elapsed = now - self.start
         if elapsed < self.min_seconds and (done < total or not self.shown):
@@ -40,8 +43,10 @@ class ProgressBar:
         width = 30
         filled = int(width * done / max(total, 1))
         rate = done / elapsed if elapsed > 0 else 0.0
+        rate_text = f"{rate:,.0f}/s" if rate >= 10 else f"{rate:.2g}/s"
         line = (f"{self.label} [{'#' * filled}{'.' * (width - filled)}] "
-                f"{done}/{total} ({rate:,.0f}/s, {elapsed:.1f} s)")
+                f"{done}/{total} ({rate_text}, {elapsed:.1f} s)")
+        self.finished = done >= total
         if self.interactive:
             self.stream.write("\r" + line + ("\n" if done >= total else ""))
         else:

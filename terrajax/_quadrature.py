@@ -33,7 +33,7 @@ class Quadrature(eqx.Module):
     - `n_mu`: grid points of the failure-plane angle µ before the local refinement.
     - `n_refine`: parabolic polishing steps on finer stencils after the grid search.
     - `slip_speed_eps`: the regularisation ε of the shear direction [-] (a dynamic leaf, not a
-      size): (vjt, vjl)/√(vjt² + vjl² + ε²) instead of MODEL.md's (vjt, vjl)/|v|, which is a
+      size): (vjt, vjl)/√(vjt² + vjl² + ε²) instead of docs/model.md's (vjt, vjl)/|v|, which is a
       sign function where the slip velocity vanishes (s ≤ 0 with β = 0). The default 1e-4 keeps
       the forces within 0.1 % of Fz of the unregularised model wherever s ≥ 0.005 or
       |β| ≥ 0.5°, and the levelled rover's slip within 2.1e-4 of its limit

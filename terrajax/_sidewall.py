@@ -1,4 +1,4 @@
-"""Earth pressure on the wheel's sidewalls: Reece's trial wedge (Eq. 26–31, MODEL.md).
+"""Earth pressure on the wheel's sidewalls: Reece's trial wedge (Eq. 26–31, docs/model.md).
 
 One planar trial wedge gives all three factors of Reece's equation
 `P = ρ·g·H²·Nρ + c·H·Nc + ca·H·Nca` (N per metre of wall, `H` the vertical height of the
@@ -16,7 +16,7 @@ resistance is the minimum over admissible µ, active the maximum; gradients foll
 theorem (µ* is held fixed).
 
 Checked in `tests/test_sidewall.py` against Coulomb's closed-form Ka/Kp, the printed pile factor
-and the cohesion/adhesion limits of MODEL.md.
+and the cohesion/adhesion limits of docs/model.md.
 """
 
 from __future__ import annotations
@@ -229,7 +229,7 @@ def optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
 
 def wall_resistance(depth, wall_angle, surface_angle, soil: Soil, *, passive: bool = True,
                     pile: bool = False, n_mu: int = 64, n_refine: int = 3):
-    """Earth resistance on a plane wall, N per metre of wall (Reece, Eq. 26–29, MODEL.md).
+    """Earth resistance on a plane wall, N per metre of wall (Reece, Eq. 26–29, docs/model.md).
 
     Args:
         depth: vertical depth H of the wall's lowest point below the surface [m], shape S.

@@ -46,7 +46,7 @@ class TerrainSample(eqx.Module):
 class Terrain(eqx.Module):
     """A height map and a soil map on a regular grid (see the module docstring).
 
-    - `origin`: (X0, Y0) of grid node [0, 0] [m], shape (2,).
+    - `origin`: (X0, Y0) of the grid node (0, 0) [m], shape (2,).
     - `spacing`: grid spacing (ΔX, ΔY) [m], shape (2,).
     - `height`: Z at the nodes [m], shape (nY, nX) (row i is Y0 + i·ΔY).
     - `gradient_x`, `gradient_y`: ∂Z/∂X, ∂Z/∂Y at the nodes [-], shape (nY, nX).

@@ -1,4 +1,4 @@
-"""Wheel forces: bottom stresses plus sidewall earth pressure (Eq. 9, 26–31, MODEL.md).
+"""Wheel forces: bottom stresses plus sidewall earth pressure (Eq. 9, 26–31, docs/model.md).
 
 Public entry points broadcast over the leading dimensions of the state arguments (sinkage,
 slip, slip angle, contact angle, slope) and work under `jit`, `vmap`, `grad` and `jacfwd`.
@@ -35,7 +35,7 @@ class ContactForces(eqx.Module):
     - `bottom`: bottom forces (Fxb, Fyb, Fzb) [N], shape S + (3,) (Eq. 10–13).
     - `sidewall`: sidewall forces (Fxs, Fys, Fzs) [N], shape S + (3,) (Eq. 31).
     - `torque`: the driving torque on the wheel T = r²∫∫τt dθ dy [N·m] of the bottom shear
-      (MODEL.md's Eq. 10–13 extended; the sidewalls' earth pressure adds none), shape S.
+      (Eq. 10–13 extended, docs/model.md; the sidewalls' earth pressure adds none), shape S.
     - `passive_face`, `active_face`: Fsp and Fsa [N], shape S (Eq. 28–30): the faces'
       resistances. Fxs and Fys carry sinβ; Fzs carries the share `face_switch(sinβ, ε)` of
       (Fsp − Fsa)·sinδ: 0 at β = 0, where neither face moves into the soil, 1 where

@@ -1,11 +1,11 @@
-"""An independent plain NumPy/SciPy implementation of the wheel-force model (MODEL.md).
+"""An independent plain NumPy/SciPy implementation of the wheel-force model (docs/model.md).
 
 It shares no code with terrajax: the bottom integrals use `scipy.integrate.quad` (adaptive),
 and the sidewall earth pressure solves the trial wedge's force balance as a 2×2 linear system
 (instead of the library's closed form) and optimises µ with `scipy.optimize.minimize_scalar`.
 Soil parameters are passed as a plain dict of floats.
 
-The shear direction is MODEL.md's as written, **unregularised** (Eq. 20–23): (vjt, vjl)/|v|,
+The shear direction is docs/model.md's as written, **unregularised** (Eq. 20–23): (vjt, vjl)/|v|,
 a sign function where |v| = 0. The integrals are split where the direction jumps (vjt = 0 at
 θ = ±acos(1/(1 − s)) when s < 0 and β = 0) and at θ = 0, where |v| is smallest, so the
 quadrature sees only smooth pieces. The library regularises |v| (`Quadrature.slip_speed_eps`);
@@ -22,7 +22,7 @@ from scipy.optimize import minimize_scalar
 
 
 def _direction(vt, vl):
-    """(vt, vl)/|v| [-], MODEL.md's unregularised shear direction; (sign vt, 0) where vl = 0
+    """(vt, vl)/|v| [-], docs/model.md's unregularised shear direction; (sign vt, 0) where vl = 0
     (Eq. 20–23 as a sign function; the one point where vt = vl = 0 has measure zero)."""
     v = np.hypot(vt, vl)
     safe = np.where(v > 0, v, 1.0)
@@ -206,7 +206,7 @@ def _face(p, r, edge, wall, surf, passive, n_nodes=40):
 
 
 def wheel_forces(p, r, b, hc, s, beta, gamma, alpha, tol=1e-10):
-    """(Fx, Fy, Fz) [N]: bottom + sidewall, straight from MODEL.md."""
+    """(Fx, Fy, Fz) [N]: bottom + sidewall, straight from docs/model.md."""
     bottom = _bottom(p, r, b, hc, s, beta, gamma, tol)
     t = math.tan(gamma)
     eps = alpha - gamma  # wheel plane tilt from vertical, top leaning downhill when > 0

@@ -93,7 +93,7 @@ def test_partial_contact_width():
 )
 def test_against_independent_numpy_reference(hc, slip, beta, gamma, alpha, name):
     """The library at its converged rule equals an independent SciPy quadrature (1e-5 Fz) and
-    the default rule stays within the documented 0.1 % of Fz, wherever MODEL.md bounds the
+    the default rule stays within the documented 0.1 % of Fz, wherever docs/model.md bounds the
     shear direction's regularisation (s ≥ 0.005 or |β| ≥ 0.5°) and the wall is valid."""
     assume(slip >= 0.005 or abs(beta) >= 0.5)
     soil = SOILS[name]
@@ -110,7 +110,7 @@ def test_against_independent_numpy_reference(hc, slip, beta, gamma, alpha, name)
     np.testing.assert_allclose(default, expected, atol=1e-3 * scale, rtol=0)
 
 
-# The edges of the domain where MODEL.md bounds the shear direction's regularisation:
+# The edges of the domain where docs/model.md bounds the shear direction's regularisation:
 # s ≥ 0.005 or |β| ≥ 0.5° (h [m], s, β, γ, α).
 LOW_SLIP_STATES = [
     (0.032, 0.006, 0.0, deg(25.7), deg(12.6)),  # the state of issue 13 (Fx 10.8 N at ε = 1e-2)
@@ -123,8 +123,8 @@ LOW_SLIP_STATES = [
 
 @pytest.mark.parametrize("state", LOW_SLIP_STATES)
 def test_low_slip_forces_match_the_unregularised_model(state):
-    """At the edge of the domain MODEL.md names (s ≥ 0.005 or |β| ≥ 0.5°) the library's
-    regularised shear direction stays within 0.1 % of Fz of MODEL.md's sign function, as the
+    """At the edge of the domain docs/model.md names (s ≥ 0.005 or |β| ≥ 0.5°) the library's
+    regularised shear direction stays within 0.1 % of Fz of docs/model.md's sign function, as the
     independent reference (adaptive quadrature, integrals split where the direction jumps)
     computes it."""
     soil = SOILS["toyoura"]

@@ -43,7 +43,7 @@ def test_table2_trends(table2):
             assert np.all(b[rolls > slope + 0.5] > 0)
             assert np.all(b[below] < 0)
             # s falls with ψh up to about α, then rises; at α it "becomes zero" (|s| < 0.002:
-            # MODEL.md's model gives −0.0013 to 0) and its minimum lies within 3° of α
+            # the unregularised model gives −0.0013 to 0) and its minimum lies within 3° of α
             assert np.all(np.diff(s[rolls < slope - 3.5]) < 0)
             assert np.all(np.diff(s[rolls > slope + 3.5]) > 0)
             assert abs(int(np.argmin(s)) - at) <= 3

@@ -88,7 +88,7 @@ def simulated(tmp_path, seed, truth):
 
 def test_misfit_is_flagged_for_a_different_model_and_not_for_the_same(tmp_path):
     """A campaign whose soil has a constant exit-angle coefficient (λ = 0.82 at every slip;
-    the fitted model keeps MODEL.md's λ(s)) cannot be described by any k, δ, c_a: the fit says
+    the fitted model keeps docs/model.md's λ(s)) cannot be described by any k, δ, c_a: the fit says
     so and widens its covariance. A campaign of the same model raises no flag."""
     from terrajax._synthetic import VARIATION, true_soil
 

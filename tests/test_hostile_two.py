@@ -152,7 +152,9 @@ def test_a_file_size_limit_while_writing_ends_in_one_line(tmp_path):
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=600, env=dict(os.environ, TERRAJAX_CACHE_DIR=""))
     assert done.returncode == 2, done.stderr
-    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    # the error is one line, after the informational line that the computation began with
+    lines = [line for line in done.stderr.splitlines()
+             if line.strip() and not line.startswith("terrajax forces: compiling")]
     assert len(lines) == 1 and "could not write the outputs" in lines[0]
     assert not (tmp_path / "o").exists()
     assert not any(p.name.startswith(".o.new-") for p in tmp_path.iterdir())

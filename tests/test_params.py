@@ -50,7 +50,7 @@ def test_toyoura_is_table_3():
     assert float(soil.kphi) == pytest.approx(122.73)
     assert float(soil.n) == pytest.approx(1.703)
     assert float(soil.k) == pytest.approx(0.0283)
-    # λ(s) of MODEL.md: 0.82 at s = 0, minimum 0.36 near s = 0.46, 0.97 at s = 1.
+    # λ(s) of docs/model.md: 0.82 at s = 0, minimum 0.36 near s = 0.46, 0.97 at s = 1.
     lam = soil.exit_angle_coefficient(jnp.array([0.0, 0.4634, 1.0]))
     assert float(lam[0]) == pytest.approx(0.8151)
     assert float(lam[1]) == pytest.approx(0.3634, abs=1e-3)
@@ -75,6 +75,7 @@ def test_quadrature_validation():
 
 # --- rovers and soils as TOML files -------------------------------------------------------
 
+PRESETS = __import__("pathlib").Path(tj.__file__).parent / "presets"
 DATA = __import__("pathlib").Path(__file__).parents[1] / "data"
 
 
@@ -90,8 +91,8 @@ def _same(a, b):
                          + [("soil", n) for n in ("toyoura", "cohesive_sand",
                                                    "regolith_simulant")])
 def test_toml_round_trip_of_every_preset_and_the_shipped_files(kind, name, tmp_path):
-    """`from_toml(to_toml(x))` gives back exactly x for every preset, and data/rovers,
-    data/soils hold the presets written out."""
+    """`from_toml(to_toml(x))` gives back exactly x for every preset, and the package's
+    presets (`terrajax/presets/`, the templates of `terrajax init`) hold them written out."""
     from terrajax._toml import ROVER_PRESETS, SOIL_PRESETS
 
     cls, presets = (tj.Rover, ROVER_PRESETS) if kind == "rover" else (tj.Soil, SOIL_PRESETS)
@@ -99,7 +100,7 @@ def test_toml_round_trip_of_every_preset_and_the_shipped_files(kind, name, tmp_p
     path = tmp_path / f"{name}.toml"
     value.to_toml(path, name=name)
     assert _same(cls.from_toml(path), value)
-    assert _same(cls.from_toml(DATA / f"{kind}s" / f"{name}.toml"), value)
+    assert _same(cls.from_toml(PRESETS / f"{name}.toml"), value)
 
 
 def test_toml_accepts_other_units_and_keeps_the_values(tmp_path):

@@ -1,4 +1,4 @@
-"""Sidewall earth pressure against closed-form theory (MODEL.md, Eq. 26-29)."""
+"""Sidewall earth pressure against closed-form theory (docs/model.md, Eq. 26-29)."""
 
 import math
 
@@ -74,7 +74,7 @@ def test_passive_equals_coulomb_inside_validity(case):
 
 
 def printed_passive_factor(mu, wall, surf, phi, delta):
-    """The printed Eq. 27 with braces (MODEL.md): C / (2 Cp sin(mu - a) cos g') {1 + ...}."""
+    """The printed Eq. 27 with braces (docs/model.md): C / (2 Cp sin(mu - a) cos g') {1 + ...}."""
     c_num = math.cos(mu - wall) * math.cos(wall - surf)
     cp = math.cos(wall) * (math.sin(wall - delta) + math.cos(wall - delta) / math.tan(mu + phi))
     braces = 1 + math.cos(mu - wall) * math.sin(phi + surf) / (

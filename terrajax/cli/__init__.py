@@ -16,25 +16,65 @@ import time
 
 from terrajax._errors import InputError
 
-from . import _design, _fit, _forces, _optimize, _sweep, _traverse
-from ._common import INTERRUPTED, InterruptedOutput, UsageError, check_out, join_preloads
+from . import _design, _fit, _forces, _init, _optimize, _sweep, _traverse
+from ._common import (
+    INTERRUPTED,
+    VERBOSITY,
+    InterruptedOutput,
+    UsageError,
+    check_out,
+    join_preloads,
+)
 
 __all__ = ["main", "build_parser"]
 
 
 def build_parser():
     """The argument parser of every command."""
+    from terrajax import __version__
+
     parser = _Parser(
         prog="terrajax",
-        description="Differentiable terramechanics of rovers on sandy slopes (Inotsume et al.).")
-    sub = parser.add_subparsers(dest="command", required=True)
-    for command in (_forces, _sweep, _fit, _traverse, _optimize, _design):
+        description="Differentiable terramechanics of rovers on sandy slopes (Inotsume et al.).",
+        epilog="Run 'terrajax COMMAND --help' for a command's flags and their defaults.")
+    parser.add_argument("--version", action="version", version=f"terrajax {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for command in (_fit, _sweep, _forces, _traverse, _optimize, _design, _init):
         command.add_parser(sub)
+    for command in _leaf_parsers(parser):
+        group = command.add_mutually_exclusive_group()
+        group.add_argument("-q", "--quiet", action="store_true",
+                           help="print results and errors only (no progress)")
+        group.add_argument("-v", "--verbose", action="store_true",
+                           help="also print how long the command took")
     return parser
 
 
+def _leaf_parsers(parser):
+    """The parsers that run a command (the subcommands' own, nested ones included)."""
+    found = []
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in dict.fromkeys(action.choices.values()):
+                found.extend(_leaf_parsers(child) or [child])
+    return found
+
+
+class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Every flag's default in --help, except an off switch's or an unset one's."""
+
+    def _get_help_string(self, action):
+        if action.default in (None, False) or "(default" in (action.help or ""):
+            return action.help
+        return super()._get_help_string(action)
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse with errors as one line (and exit code 2)."""
+    """argparse with errors as one line (and exit code 2), defaults shown in --help."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _DefaultsFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {message}\n")
@@ -62,6 +102,12 @@ def main(argv=None):
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "func", None) is None:  # a bare `terrajax` (or `terrajax optimize`)
+        found = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        chosen = found[0].choices.get(args.command) if args.command else None
+        (chosen or parser).print_help(sys.stderr)
+        return 2
+    VERBOSITY[0] = -1 if args.quiet else (1 if args.verbose else 0)
     INTERRUPTED.clear()  # a process may run several commands (tests, notebooks)
     start = time.perf_counter()
     previous = signal.signal(signal.SIGTERM, _terminate)
@@ -104,7 +150,8 @@ def main(argv=None):
         print(f"terrajax {args.command}: interrupted after its outputs were written.",
               file=sys.stderr)
         return 130
-    if getattr(args, "verbose", False):
-        print(f"done in {time.perf_counter() - start:.1f} s")
+    if args.verbose:
+        print(f"terrajax {args.command}: done in {time.perf_counter() - start:.1f} s",
+              file=sys.stderr)
     return code
 

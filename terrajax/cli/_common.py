@@ -117,6 +117,92 @@ def join_preloads(timeout=30.0):
         _PRELOADS.pop().join(timeout)
 
 
+#: The command line's verbosity, set by `main` from --quiet/--verbose: -1 quiet (results and
+#: errors only), 0 normal, 1 verbose (timings too).
+VERBOSITY = [0]
+
+#: About how long each command takes on a first run (compilation) on 2 CPU cores [s].
+FIRST_RUN_SECONDS = {"fit": 10, "sweep": 7, "forces": 5, "traverse": 25, "optimize roll": 15,
+                     "optimize gains": 90, "design": 50}
+
+
+def quiet():
+    return VERBOSITY[0] < 0
+
+
+class _Silent:
+    """A progress callback that shows nothing (--quiet)."""
+
+    shown = False
+
+    def __call__(self, *args):
+        pass
+
+
+def progress_bar(label, min_seconds=1.0):
+    """The commands' progress bar (`terrajax.ProgressBar`); silent with --quiet."""
+    from terrajax._progress import ProgressBar
+
+    return _Silent() if quiet() else ProgressBar(label, min_seconds=min_seconds)
+
+
+class IterationLine:
+    """A descent's progress: one line redrawn in place on a terminal, one line per iteration
+    into a file or a pipe, nothing with --quiet. `end()` finishes the line."""
+
+    def __init__(self):
+        import time
+
+        self.start = time.perf_counter()
+        self.interactive = sys.stderr.isatty()
+        self.open = False
+
+    def __call__(self, text):
+        import time
+
+        if quiet():
+            return
+        line = f"{text} ({time.perf_counter() - self.start:.0f} s)"
+        if self.interactive:
+            sys.stderr.write("\r" + line)
+            self.open = True
+        else:
+            sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+    def end(self):
+        if self.open:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+            self.open = False
+
+
+def say(text):
+    """An informational line on stderr (progress, what was written), not with --quiet."""
+    if not quiet():
+        print(text, file=sys.stderr, flush=True)
+
+
+def announce_compilation(command):
+    """One line before the first result: whether the programs are compiled now (a first run,
+    or the cache switched off) or loaded from the cache."""
+    import os
+
+    cache = os.environ.get("TERRAJAX_CACHE_DIR",
+                           os.path.join(os.path.expanduser("~"), ".cache", "terrajax", "jax"))
+    cached = False
+    if cache and os.path.isdir(cache):
+        with os.scandir(cache) as entries:
+            cached = any(entries)
+    seconds = FIRST_RUN_SECONDS.get(command)
+    if cached:
+        say(f"terrajax {command}: loading compiled programs from the cache ({cache})")
+    else:
+        about = f", about {seconds} s" if seconds else ""
+        where = "; later runs load them from the cache" if cache else " (cache switched off)"
+        say(f"terrajax {command}: compiling (first run{about}){where}")
+
+
 def setup_jax():
     import os
 
@@ -281,7 +367,7 @@ def write_outputs(out, files, dpi=110):
     if arrived:
         raise InterruptedOutput(out, names, committed=True)
     for name in names:
-        print(f"wrote {out / name}")
+        say(f"wrote {out / name}")
 
 
 def add_rover_soil_flags(parser, rover_default="el_dorado_2a", soil=True, logs=False):

@@ -4,18 +4,19 @@ from __future__ import annotations
 
 import math
 import sys
-import time
 from pathlib import Path
 
 from terrajax._io import json_text
-from terrajax._progress import ProgressBar
 
 from ._common import (
+    IterationLine,
     UsageError,
     add_rover_soil_flags,
+    announce_compilation,
     fit_params,
     parse_list,
     positive_int,
+    progress_bar,
     read_logs,
     rover_and_soil,
     setup_jax,
@@ -44,13 +45,11 @@ def cmd_design(args):
 
     params = fit_params(args)
     focus = _focus(args, params)
-    start = time.perf_counter()
+    line = IterationLine()
 
     def fit_progress(label):
         def progress(it, total, loss):
-            sys.stderr.write(f"\r{label}: iteration {it}/{total}, loss {loss:.4g} "
-                             f"({time.perf_counter() - start:.0f} s)")
-            sys.stderr.flush()
+            line(f"{label}: iteration {it}, loss {loss:.4g}")
         return progress
 
     rover, rover_label, base, soil_label = rover_and_soil(args, campaign)
@@ -70,10 +69,11 @@ def cmd_design(args):
     # weights each run by it. --homoscedastic instead takes one pooled σ (each run's standard
     # error with the replicates' RMS scatter) for every condition, in the fits and the design.
     weights = "pooled" if args.homoscedastic else "soil-variation"
+    announce_compilation("design")
     current = tj.fit(campaign, base, params, rover=rover, starts=2, profile=False,
                      weights=weights,
                      progress=fit_progress("fit the logs"))
-    sys.stderr.write("\n")
+    line.end()
     failed = current.failure
     if failed:  # nothing to design around: no output
         sys.stderr.write(f"terrajax design: FAILED: the fit of the logs is not a result "
@@ -93,7 +93,7 @@ def cmd_design(args):
         variation = None
         sigma_s = math.sqrt(se_s**2 + current.sigma_replicate[0] ** 2)
         sigma_b = math.sqrt(se_b**2 + current.sigma_replicate[1] ** 2)
-    bar = ProgressBar("design (selection steps)", min_seconds=0.0)
+    bar = progress_bar("design (selection steps)", min_seconds=0.0)
     design = tj.design_experiment(current.soil, params, reference, sigma_s, sigma_b,
                                   rover=rover, runs=runs,
                                   soil_variation=variation,
@@ -107,14 +107,14 @@ def cmd_design(args):
 
     def check_progress(label, it, total, loss):
         if last["label"] not in (None, label):
-            sys.stderr.write("\n")
+            line.end()
         last["label"] = label
         fit_progress(label)(it, total, loss)
 
     check = tj.check_design(design, reference, runs, campaigns=args.campaigns, seed=args.seed,
                             start_soil=base, rover=rover, weights=weights,
                             progress=check_progress)
-    sys.stderr.write("\n")
+    line.end()
     failed_fits = sum(f.failure is not None for kind in check.fits
                       for f in check.fits[kind])
     table = _report(args, params, focus, campaign, current, design, check, reference, runs,
@@ -240,12 +240,12 @@ def add_parser(sub):
     p.add_argument("--homoscedastic", action="store_true",
                    help="one pooled scatter for every condition instead of the default model "
                         "of run-to-run soil variation (per condition, s and beta correlated)")
-    p.add_argument("--masses", default=None,
+    p.add_argument("--masses-kg", "--masses", dest="masses", default=None,
                    help="candidate masses [kg], list or start:stop:step (default: the rover's "
                         "mass with 0, 5, 10, 15, 20 kg of payload)")
-    p.add_argument("--slopes", default=None,
+    p.add_argument("--slopes-deg", "--slopes", dest="slopes", default=None,
                    help="candidate slopes [deg] (default 5:30:5, the sandbox's tilts)")
-    p.add_argument("--rolls", default=None,
+    p.add_argument("--rolls-deg", "--rolls", dest="rolls", default=None,
                    help="candidate rolls [deg], within the rover's roll range (default: five "
                         "spanning it)")
     p.add_argument("--skip-bad", action="store_true", help="leave malformed logs out")

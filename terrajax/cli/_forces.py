@@ -7,6 +7,7 @@ from pathlib import Path
 from ._common import (
     UsageError,
     add_rover_soil_flags,
+    announce_compilation,
     finite_float,
     parse_list,
     rover_and_soil,
@@ -49,6 +50,7 @@ def cmd_forces(args):
                          f"{1e3 * float(wheel.radius):.0f} mm).")
     print(f"rover: {rover_label} (wheel radius {1e3 * float(wheel.radius):g} mm, width "
           f"{1e3 * float(wheel.width):g} mm); soil: {soil_label}; {condition}")
+    announce_compilation("forces")
     forces = np.asarray(tj.wheel_forces(soil, wheel, sinkage, s_grid, b_grid))
     out = Path(args.out)
     rows = []
@@ -84,10 +86,10 @@ def _wheel_load(args, rover, soil):
 def add_parser(sub):
     """Add this command's parser to the subparsers `sub`."""
     p = sub.add_parser("forces", help="drawbar pull and side force against slip (Fig. 11)")
-    p.add_argument("--load", type=finite_float, default=None,
+    p.add_argument("--load-n", "--load", dest="load", type=finite_float, default=None,
                    help="vertical load per wheel [N] (default: a quarter of the weight of "
                         "--mass, else of the rover's own mass)")
-    p.add_argument("--mass", type=finite_float, default=None,
+    p.add_argument("--mass-kg", "--mass", dest="mass", type=finite_float, default=None,
                    help="rover mass [kg] whose weight the four wheels share (default: the "
                         "rover's mass_kg)")
     p.add_argument("--sinkage-mm", type=finite_float, default=None,

@@ -4,22 +4,23 @@ from __future__ import annotations
 
 import math
 import sys
-import time
 from pathlib import Path
 
 from terrajax._io import json_text
-from terrajax._progress import ProgressBar
 
 from ._common import (
     MAX_STATE_UPDATES,
+    IterationLine,
     UsageError,
     add_dune_soil_flags,
     add_rover_soil_flags,
+    announce_compilation,
     check_work,
     dune_soils_from,
     finite_float,
     parse_list,
     positive_int,
+    progress_bar,
     rover_and_soil,
     setup_jax,
     write_outputs,
@@ -92,7 +93,8 @@ def _strategies(rover, soil, slopes, masses):
 
     low, high = float(rover.roll_min), float(rover.roll_max)
     a = np.radians(np.array(slopes))
-    bar = ProgressBar("optimize roll (masses)", min_seconds=0.0)
+    announce_compilation("optimize roll")
+    bar = progress_bar("optimize roll (masses)", min_seconds=0.0)
     bar(0, len(masses))
     strategies = {label: {} for label, _ in _STRATEGY_KEYS}
     report = []
@@ -172,19 +174,18 @@ def cmd_optimize_gains(args):
                   k_d=0.0)
     train_seeds = np.arange(1000, 1000 + args.train)
     heldout_seeds = np.arange(2000, 2000 + args.heldout)
-    start = time.perf_counter()
+    line = IterationLine()
 
     def progress(it, total, loss):
-        sys.stderr.write(f"\rtune gains: iteration {it}/{total}, training loss {loss:.4g} m² "
-                         f"({time.perf_counter() - start:.0f} s)")
-        sys.stderr.flush()
+        line(f"tune gains: iteration {it} of at most {total}, training loss {loss:.4g} m²")
 
     soils = dune_soils_from(args)
+    announce_compilation("optimize gains")
     result = tj.tune_gains(rover, tj.dunes(jnp.asarray(train_seeds), soils=soils), table5,
                            steps=args.steps,
                            dt=args.dt, goal_x=args.goal, iterations=args.iterations,
                            learning_rate=args.learning_rate, progress=progress)
-    sys.stderr.write("\n")
+    line.end()
     deviations, statuses, both, reduction, reduction_both = _heldout(
         args, rover, tj.dunes(jnp.asarray(heldout_seeds), soils=soils), table5, result.gains)
     _print_gains(args, result, table5, train_seeds, heldout_seeds, deviations, statuses, both,
@@ -215,7 +216,7 @@ def _heldout(args, rover, heldout, table5, tuned):
 
     pose = tj.Pose(0.0, 0.0, 0.0)
     deviations, statuses, arrived = {}, {}, {}
-    bar = ProgressBar("held-out traverses (steps)", min_seconds=0.0)
+    bar = progress_bar("held-out traverses (steps)", min_seconds=0.0)
     for k, (label, gains) in enumerate((("Table 5", table5), ("tuned", tuned))):
         def prog(done, total, k=k):
             bar(k * total + done, 2 * total)
@@ -260,13 +261,14 @@ def add_parser(sub):
     """Add this command's parser to the subparsers `sub`."""
     p = sub.add_parser("optimize", help="gradient-based optimisation (optimize roll, "
                                         "optimize gains)")
-    opt = p.add_subparsers(dest="target", required=True)
+    opt = p.add_subparsers(dest="target", metavar="TARGET")
     q = opt.add_parser("roll", help="the roll that minimises slip, sideslip and rollover risk",
                        description="Minimises J = (s/0.05)^2 + (beta/2deg)^2 + (risk/0.5)^2 "
                                    "over the rover's roll range, the centre of gravity moving "
                                    "with the legs, and compares with psi_h = alpha and 0.")
-    q.add_argument("--slope", default="5:30:5", help="slopes [deg] (default 5:30:5)")
-    q.add_argument("--mass", default=None,
+    q.add_argument("--slope-deg", "--slope", dest="slope",
+                   default="5:30:5", help="slopes [deg] (default 5:30:5)")
+    q.add_argument("--mass-kg", "--mass", dest="mass", default=None,
                    help="rover masses [kg] (default: the rover's mass_kg, and with a 10 kg "
                         "payload; El-Dorado-II-B: 35,45)")
     add_rover_soil_flags(q, rover_default="el_dorado_2b")
@@ -283,8 +285,10 @@ def add_parser(sub):
     q.add_argument("--learning-rate", type=finite_float, default=0.05,
                    help="Adam's step in the scaled coordinates (default 0.05)")
     q.add_argument("--steps", type=positive_int, default=220, help="training rollout steps")
-    q.add_argument("--dt", type=finite_float, default=1.0, help="training time step [s]")
-    q.add_argument("--goal", type=finite_float, default=8.0, help="traverse length [m]")
+    q.add_argument("--dt-s", "--dt", dest="dt",
+                   type=finite_float, default=1.0, help="training time step [s]")
+    q.add_argument("--goal-m", "--goal", dest="goal",
+                   type=finite_float, default=8.0, help="traverse length [m]")
     add_rover_soil_flags(q, rover_default="el_dorado_2b", soil=False)
     add_dune_soil_flags(q)
     q.add_argument("--out", default="out/optimize", help="output folder")

@@ -4,16 +4,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from terrajax._progress import ProgressBar
-
 from ._common import (
     MAX_CONDITIONS,
     UsageError,
     add_rover_soil_flags,
+    announce_compilation,
     check_work,
     parse_list,
     positive_int,
     preload_plots,
+    progress_bar,
     rover_and_soil,
     setup_jax,
     write_outputs,
@@ -60,7 +60,8 @@ def cmd_sweep(args):
     cond_mass = np.repeat([m for m, _ in panels], len(rolls))
     cond_slope = np.radians(np.repeat([a for _, a in panels], len(rolls)))
     cond_roll = np.radians(np.tile(rolls, len(panels)))
-    bar = ProgressBar("sweep")
+    announce_compilation("sweep")
+    bar = progress_bar("sweep")
     eq = tj.solve_conditions(rover, soil, cond_slope, cond_roll, cond_mass,
                              chunk_size=args.chunk, progress=bar)
     codes = np.asarray(eq.code)
@@ -115,10 +116,13 @@ def add_parser(sub):
                        description="With no --mass/--slope it runs Table 2's pattern for the "
                                    "rover: its mass on 10, 15, 20 deg and with a 10 kg payload "
                                    "on 20 deg (El-Dorado-II-A: Table 2's 23.8 and 33.8 kg).")
-    p.add_argument("--mass", default=None, help="rover masses [kg], list or start:stop:step "
+    p.add_argument("--mass-kg", "--mass", dest="mass",
+                   default=None, help="rover masses [kg], list or start:stop:step "
                                                 "(default: the rover's mass_kg)")
-    p.add_argument("--slope", default=None, help="slope angles [deg], list or start:stop:step")
-    p.add_argument("--roll", default=None, help="roll angles [deg] (default: the rover's roll "
+    p.add_argument("--slope-deg", "--slope", dest="slope",
+                   default=None, help="slope angles [deg], list or start:stop:step")
+    p.add_argument("--roll-deg", "--roll", dest="roll",
+                   default=None, help="roll angles [deg] (default: the rover's roll "
                                                 "range in 1 deg steps)")
     p.add_argument("--chunk", type=positive_int, default=1024, help="conditions per compiled batch")
     add_rover_soil_flags(p)

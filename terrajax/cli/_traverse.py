@@ -6,17 +6,18 @@ import time
 from pathlib import Path
 
 from terrajax._io import json_text
-from terrajax._progress import ProgressBar
 
 from ._common import (
     MAX_STATE_UPDATES,
     UsageError,
     add_dune_soil_flags,
     add_rover_soil_flags,
+    announce_compilation,
     check_work,
     dune_soils_from,
     finite_float,
     positive_int,
+    progress_bar,
     rover_and_soil,
     setup_jax,
     write_outputs,
@@ -81,7 +82,8 @@ def _run(args, names, rover, terrains, start):
     import terrajax as tj
 
     controllers = tj.table5_controllers(rover, args.speed)
-    bar = ProgressBar(f"traverse ({args.seeds} dunes × {len(names)} controllers, steps)")
+    announce_compilation("traverse")
+    bar = progress_bar(f"traverse ({args.seeds} dunes × {len(names)} controllers, steps)")
     results = {}
     for k, name in enumerate(names):
         def progress(done, total, k=k):
@@ -226,11 +228,14 @@ def add_parser(sub):
     p.add_argument("--seeds", type=positive_int, default=64, help="number of dunes (default 64)")
     p.add_argument("--first-seed", type=int, default=0, help="first dune seed (default 0)")
     p.add_argument("--plot-seed", type=int, default=0, help="dune drawn in Fig. 23 (default 0)")
-    p.add_argument("--goal", type=finite_float, default=8.0, help="traverse length along X [m]")
-    p.add_argument("--speed", type=finite_float, default=0.05, help="travel speed v0 [m/s]")
+    p.add_argument("--goal-m", "--goal", dest="goal",
+                   type=finite_float, default=8.0, help="traverse length along X [m]")
+    p.add_argument("--speed-m-s", "--speed", dest="speed",
+                   type=finite_float, default=0.05, help="travel speed v0 [m/s]")
     p.add_argument("--steps", type=positive_int, default=220,
                    help="time steps at most (default 220)")
-    p.add_argument("--dt", type=finite_float, default=1.0, help="time step [s] (default 1)")
+    p.add_argument("--dt-s", "--dt", dest="dt",
+                   type=finite_float, default=1.0, help="time step [s] (default 1)")
     add_rover_soil_flags(p, rover_default="el_dorado_2b", soil=False)
     add_dune_soil_flags(p)
     p.add_argument("--out", default="out/traverse", help="output folder")
