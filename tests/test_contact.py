@@ -94,9 +94,13 @@ def test_partial_contact_width():
 def test_against_independent_numpy_reference(hc, slip, beta, gamma, alpha, name):
     """The library at its converged rule equals an independent SciPy quadrature (1e-5 Fz) and
     the default rule stays within the documented 0.1 % of Fz, wherever docs/model.md bounds the
-    shear direction's regularisation (s ≥ 0.005 or |β| ≥ 0.5°) and the wall is valid."""
+    shear direction's regularisation (s ≥ 0.005 or |β| ≥ 0.5°) and the face switch's (on a
+    soil whose sidewalls lift the wheel, δ > 0 or c_a > 0: |β| ≥ 0.5° or β = 0), and the wall
+    is valid."""
     assume(slip >= 0.005 or abs(beta) >= 0.5)
     soil = SOILS[name]
+    lifts = float(soil.delta) > 0 or float(soil.ca) > 0
+    assume(not lifts or abs(beta) >= 0.5 or beta == 0)
     p = ref.soil_dict(soil)
     state = (hc, slip, deg(beta), deg(gamma), deg(alpha))
     wall = state[3] - state[4] if state[2] < 0 else state[4] - state[3]
@@ -113,7 +117,7 @@ def test_against_independent_numpy_reference(hc, slip, beta, gamma, alpha, name)
 # The edges of the domain where docs/model.md bounds the shear direction's regularisation:
 # s ≥ 0.005 or |β| ≥ 0.5° (h [m], s, β, γ, α).
 LOW_SLIP_STATES = [
-    (0.032, 0.006, 0.0, deg(25.7), deg(12.6)),  # the state of issue 13 (Fx 10.8 N at ε = 1e-2)
+    (0.032, 0.006, 0.0, deg(25.7), deg(12.6)),  # Fx was 10.8 N off here at ε = 1e-2
     (0.02, 0.005, 0.0, 0.0, 0.0),
     (0.018, 0.005, deg(0.1), deg(15), deg(15)),
     (0.02, 0.0, deg(-0.5), deg(10), deg(20)),

@@ -1,5 +1,6 @@
 """The documentation runs: the worked examples, every Python code block of README.md and
-docs/, the README's quick start, and the docs site's strict build."""
+docs/, the README's commands, and the docs site's strict build (docs/ has no shell
+blocks: its pages point to the README's commands)."""
 
 import os
 import re
@@ -38,6 +39,7 @@ def test_every_documentation_page_has_its_code_blocks_found():
     assert blocks(ROOT / "README.md", "bash")[0].startswith("sh tools/venv.sh")
     assert len(blocks(ROOT / "README.md", "python")) == 1
     assert sum(len(blocks(p, "python")) for p in DOCS) >= 4
+    assert not any(blocks(p, "bash") for p in DOCS[1:])  # shell commands live in README
 
 
 @pytest.mark.slow
@@ -52,18 +54,24 @@ def test_python_code_blocks_run(page, tmp_path):
 
 
 @pytest.mark.slow
-def test_the_readme_quick_start_runs(tmp_path):
-    """The README's quick start as a new user types it: a folder of logs (here a copy of
-    data/sandbox), `terrajax init rover` into it, `terrajax fit` on it."""
+def test_the_readmes_commands_run(tmp_path):
+    """The README's commands as a new user types them, from a folder holding `data/`: the
+    main job of its first line (the second, the tests, is what CI runs), then the quick
+    start on a folder of logs (here a copy of data/sandbox): `terrajax init rover` into it,
+    `terrajax fit` on it."""
+    (tmp_path / "data").symlink_to(ROOT / "data")
     shutil.copytree(ROOT / "data" / "sandbox", tmp_path / "my_logs")
-    commands = [line for block in blocks(ROOT / "README.md", "bash")[1:]
-                for line in block.splitlines() if line.strip() and not line.startswith("#")]
-    assert [c.split()[1] for c in commands] == ["init", "fit"]
+    first = blocks(ROOT / "README.md", "bash")[0].splitlines()[0]
+    commands = [first.split("&&")[1].strip()] + [
+        line for block in blocks(ROOT / "README.md", "bash")[1:]
+        for line in block.splitlines() if line.strip() and not line.startswith("#")]
+    assert [c.split()[1] for c in commands] == ["fit", "init", "fit"]
     for command in commands:
         args = command.split("#")[0].split()
         assert args[0] == ".venv/bin/terrajax"
         _run([sys.executable, "-m", "terrajax.cli"] + args[1:], cwd=tmp_path,
              env={"TERRAJAX_CACHE_DIR": str(tmp_path / "cache")})
+    assert (tmp_path / "results" / "fit" / "fit.json").exists()
     assert (tmp_path / "my_logs" / "rover.toml").exists()
     assert (tmp_path / "results" / "my_fit" / "fit.json").exists()
 

@@ -1,4 +1,4 @@
-"""Fuzzing (issue 16): valid logs corrupted at random, and command-line values drawn at
+"""Fuzzing: valid logs corrupted at random, and command-line values drawn at
 random. Each must end in a clean refusal (a `LogError` naming the file, or the command's
 `UsageError` naming the flag) or a result that is one: finite, within the stated ranges.
 Nothing here compiles (the reader and the flag parsers are NumPy and Python)."""

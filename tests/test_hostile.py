@@ -1,5 +1,5 @@
 """Hostile input: logs that cannot be measurements and command-line values that cannot be
-used each end in one line naming the file or flag, exit code 2, nothing written (issue 16).
+used each end in one line naming the file or flag, exit code 2, nothing written.
 The commands run in this process (`terrajax.cli.main`), so no case compiles anything."""
 
 import os

@@ -105,13 +105,13 @@ def test_a_damaged_cache_entry_is_rebuilt_with_one_warning(tmp_path):
         path.write_bytes(bytes(data))
     second = run("b")
     assert second.returncode == 0, second.stderr
-    warnings = [line for line in second.stderr.splitlines() if "damaged" in line]
+    warnings = [line for line in second.stderr.splitlines() if " is damaged; " in line]
     assert len(warnings) == len(programs)
     assert "deserialize" not in second.stderr  # the decoder's own complaint is held back
     assert (tmp_path / "a" / "sweep.csv").read_text() == (tmp_path / "b" /
                                                           "sweep.csv").read_text()
     third = run("c")
-    assert third.returncode == 0 and "damaged" not in third.stderr
+    assert third.returncode == 0 and " is damaged; " not in third.stderr
 
 
 #: Commands whose grids multiply past what one run may do: (argv, words of the refusal).
@@ -152,9 +152,7 @@ def test_a_file_size_limit_while_writing_ends_in_one_line(tmp_path):
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=600, env=dict(os.environ, TERRAJAX_CACHE_DIR=""))
     assert done.returncode == 2, done.stderr
-    # the error is one line, after the informational line that the computation began with
-    lines = [line for line in done.stderr.splitlines()
-             if line.strip() and not line.startswith("terrajax forces: compiling")]
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and "could not write the outputs" in lines[0]
     assert not (tmp_path / "o").exists()
     assert not any(p.name.startswith(".o.new-") for p in tmp_path.iterdir())

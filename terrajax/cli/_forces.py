@@ -7,7 +7,6 @@ from pathlib import Path
 from ._common import (
     UsageError,
     add_rover_soil_flags,
-    announce_compilation,
     finite_float,
     parse_list,
     rover_and_soil,
@@ -50,7 +49,6 @@ def cmd_forces(args):
                          f"{1e3 * float(wheel.radius):.0f} mm).")
     print(f"rover: {rover_label} (wheel radius {1e3 * float(wheel.radius):g} mm, width "
           f"{1e3 * float(wheel.width):g} mm); soil: {soil_label}; {condition}")
-    announce_compilation("forces")
     forces = np.asarray(tj.wheel_forces(soil, wheel, sinkage, s_grid, b_grid))
     out = Path(args.out)
     rows = []
