@@ -203,9 +203,8 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
     # shear direction turns over there, so ±θ0 are piece boundaries too (Gauss nodes
     # cluster there; at s ≥ 0 the middle piece shrinks to a sliver about 0). On each piece
     # the node angle and θeq are affine in the Gauss abscissa u ∈ [0, 2] (θeq = θ on
-    # [θm, θf]); each
-    # node's piece is a constant of its position along the slice's node axis (minor, so XLA
-    # vectorises along it).
+    # [θm, θf]); each node's piece is a constant of its position along the slice's node
+    # axis (minor, so XLA vectorises along it).
     counts = (quadrature.n_theta, quadrature.n_skid, quadrature.n_theta, quadrature.n_theta)
     abscissa = np.concatenate([gauss_legendre(n)[0] for n in counts])
     node_weight = np.concatenate([gauss_legendre(n)[1] for n in counts])
@@ -222,10 +221,10 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
     skid = 2.0 * jnp.arcsin(jnp.sqrt(0.5 * (q + jnp.sqrt(q * q + eps * eps))))
     skid_front = jnp.minimum(skid, theta_m)
     skid_rear = jnp.maximum(-skid, theta_r)
-    bounds = (theta_r, skid_rear, skid_front, theta_m, theta_f)
-    lower = jnp.select([piece == k for k in range(4)], bounds[:4])
-    half = 0.5 * jnp.select([piece == k for k in range(4)],
-                            [b - a for a, b in zip(bounds[:4], bounds[1:], strict=True)])
+    bounds = jnp.concatenate(jnp.broadcast_arrays(theta_r, skid_rear, skid_front, theta_m,
+                                                  theta_f), axis=-1)  # (n_y, 5)
+    lower = bounds[..., piece]
+    half = 0.5 * (bounds[..., piece + 1] - lower)
     theta = lower + half * u  # (n_y, nodes)
     theta_eq = _equivalent_angle(column, theta, rear=piece < 3)
     weights = y_weights[:, None] * half * jnp.asarray(node_weight, dtype)

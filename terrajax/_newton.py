@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 
 __all__ = ["NewtonState", "newton_init", "newton_run", "newton_solve", "newton_batch",
-           "root_solve", "implicit_root", "settle"]
+           "root_solve", "implicit_root"]
 
 STALL_PATIENCE = 6  # iterations without a 10 % drop of ‖F‖₂ before giving up
 PIN_PATIENCE = 4  # consecutive iterations whose step the bounds cut before giving up

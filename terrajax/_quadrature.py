@@ -27,23 +27,24 @@ class Quadrature(eqx.Module):
     """Discretisation sizes of the wheel–soil integrals (static: they fix array shapes).
 
     - `n_y`: Gauss–Legendre nodes across the contact width [y_lo, y_hi].
-    - `n_theta`: nodes on each of the three smooth pieces of a slice, [θr, 0], [0, θm] and
-      [θm, θf].
+    - `n_theta`: nodes on each of the smooth pieces [θr, −θ0], [θ0, θm] and [θm, θf] of a
+      slice (±θ0: where a skidding wheel's tangential slip velocity changes sign).
+    - `n_skid`: nodes on the piece [−θ0, θ0] between them (a sliver about 0 at s ≥ 0).
     - `n_wall`: nodes along each sidewall chord, θ ∈ [−θf,face, θf,face].
     - `n_mu`: grid points of the failure-plane angle µ before the local refinement.
     - `n_refine`: parabolic polishing steps on finer stencils after the grid search.
     - `slip_speed_eps`: the regularisation ε of the shear direction [-] (a dynamic leaf, not a
       size): (vjt, vjl)/√(vjt² + vjl² + ε²) instead of docs/model.md's (vjt, vjl)/|v|, which is a
-      sign function where the slip velocity vanishes (s ≤ 0 with β = 0). The default 1e-4 keeps
-      the forces within 0.1 % of Fz of the unregularised model wherever s ≥ 0.005 or
-      |β| ≥ 0.5°, and the levelled rover's slip within 2.1e-4 of its limit
-      (`experiments/regularisation.py`); the equilibrium solver reaches it by continuation
-      from 1e-2 (`SLIP_SPEED_CONTINUATION`).
+      sign function where the slip velocity vanishes (s ≤ 0 with β = 0). It also sets the
+      sidewall face switch's band, 0.5°·√(ε/1e-4) (`_wheel.face_switch`). The default 1e-4
+      keeps the forces within 0.1 % of Fz of the unregularised model wherever s ≥ 0.005 or
+      |β| ≥ 0.5° (`experiments/regularisation.py`) and the levelled rover's slip within
+      2.6e-5 of the reference's (`experiments/levelled.py`); the equilibrium solver reaches it
+      by continuation from 1e-2 (`SLIP_SPEED_CONTINUATION`).
 
     The defaults were chosen by the convergence study in `experiments/convergence.py`
-    (results in the README): every force component agrees with a converged reference to
-    better than 0.1 % of Fz over the acceptance domain except at s = 0 with β = 0 exactly
-    (0.2 %: the regularised direction turns within |θ| < 0.014 rad there).
+    (results in docs/validation.md): every force component agrees with a converged reference
+    to within 0.05 % of Fz over the acceptance domain.
     """
 
     n_y: int = eqx.field(static=True, default=5)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 
 __all__ = ["UsageError", "parse_list", "positive_int", "finite_float", "setup_jax",
            "read_logs", "fit_params", "write_outputs", "check_out", "MAX_POINTS", "check_work",
@@ -122,7 +123,7 @@ def join_preloads(timeout=30.0):
 VERBOSITY = [0]
 
 #: About how long each command takes on a first run (compilation) on 2 CPU cores [s].
-FIRST_RUN_SECONDS = {"fit": 10, "sweep": 7, "forces": 5, "traverse": 25, "optimize roll": 15,
+FIRST_RUN_SECONDS = {"fit": 10, "sweep": 7, "traverse": 25, "optimize roll": 15,
                      "optimize gains": 90, "design": 50}
 
 
@@ -151,15 +152,11 @@ class IterationLine:
     into a file or a pipe, nothing with --quiet. `end()` finishes the line."""
 
     def __init__(self):
-        import time
-
         self.start = time.perf_counter()
         self.interactive = sys.stderr.isatty()
         self.open = False
 
     def __call__(self, text):
-        import time
-
         if quiet():
             return
         line = f"{text} ({time.perf_counter() - self.start:.0f} s)"
@@ -183,13 +180,21 @@ def say(text):
         print(text, file=sys.stderr, flush=True)
 
 
+def _cache_dir():
+    """The command line's compilation cache: TERRAJAX_CACHE_DIR, by default
+    ~/.cache/terrajax/jax; "" when switched off."""
+    import os
+
+    return os.environ.get("TERRAJAX_CACHE_DIR",
+                          os.path.join(os.path.expanduser("~"), ".cache", "terrajax", "jax"))
+
+
 def announce_compilation(command):
     """One line before the first result: whether the programs are compiled now (a first run,
     or the cache switched off) or loaded from the cache."""
     import os
 
-    cache = os.environ.get("TERRAJAX_CACHE_DIR",
-                           os.path.join(os.path.expanduser("~"), ".cache", "terrajax", "jax"))
+    cache = _cache_dir()
     cached = False
     if cache and os.path.isdir(cache):
         with os.scandir(cache) as entries:
@@ -204,15 +209,13 @@ def announce_compilation(command):
 
 
 def setup_jax():
-    import os
 
     import jax
 
     jax.config.update("jax_enable_x64", True)
     # JAX's persistent compilation cache: the first run on a machine compiles, later
     # runs load the compiled solver. TERRAJAX_CACHE_DIR="" switches it off.
-    cache = os.environ.get("TERRAJAX_CACHE_DIR",
-                           os.path.join(os.path.expanduser("~"), ".cache", "terrajax", "jax"))
+    cache = _cache_dir()
     if cache:
         from terrajax._export import set_cache_dir
 
