@@ -293,8 +293,14 @@ def test_an_interrupted_command_leaves_at_once_with_one_line(tmp_path):
 
     # unbuffered: the first line must reach the pipe while the sweep computes
     env = dict(os.environ, TERRAJAX_CACHE_DIR="", PYTHONUNBUFFERED="1")
+    # A user's Ctrl-C comes from a terminal, where SIGINT is not ignored; a test runner started
+    # in the background of a script inherits it ignored (and the command rightly keeps it so),
+    # so the command starts from the default disposition, set before it is exec'd.
+    at_a_terminal = ("import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_DFL); "
+                     "os.execv(sys.executable, "
+                     "[sys.executable, '-m', 'terrajax.cli'] + sys.argv[1:])")
     process = subprocess.Popen(
-        [sys.executable, "-m", "terrajax.cli", "sweep", "--roll", "0:20:0.5", "--mass",
+        [sys.executable, "-c", at_a_terminal, "sweep", "--roll", "0:20:0.5", "--mass",
          "23.8,28.8,33.8", "--out", str(tmp_path / "out")], cwd=ROOT, env=env,
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     line = process.stdout.readline()  # printed once the arguments are checked
