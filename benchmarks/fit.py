@@ -66,7 +66,7 @@ def main():
     campaign = tj.read_campaign(data)
     soil = tj.Soil.toyoura()
     t0 = time.perf_counter()
-    result = tj.fit(campaign, soil, PARAMS, starts=2, profile=False)
+    result = tj.fit(campaign, soil, PARAMS, starts=2, profile=False, progress=False)
     t_tj = time.perf_counter() - t0
     print(f"terrajax.fit (2 starts, as the CLI): {t_tj:.1f} s including compilation, "
           f"{result.iterations} iterations, loss {result.loss:.6f}, {result.code}")
@@ -129,7 +129,7 @@ def main():
               f"{reached[0]:.1f} s: terrajax is {reached[0] / t_tj:.1f}x faster")
     # warm: both again, compiled
     t0 = time.perf_counter()
-    tj.fit(campaign, soil, PARAMS, starts=2, profile=False)
+    tj.fit(campaign, soil, PARAMS, starts=2, profile=False, progress=False)
     t_tj_warm = time.perf_counter() - t0
     trace.clear()
     t0 = time.perf_counter()
@@ -143,9 +143,10 @@ def main():
         print(f"compiled (second run of each): terrajax {t_tj_warm:.1f} s, Nelder-Mead to its "
               f"own stop {trace[-1][0]:.1f} s ({len(trace)} evaluations, a higher loss): "
               f"at least {trace[-1][0] / t_tj_warm:.1f}x")
-    tj.fit(campaign, soil, PARAMS, starts=2)  # the profile's first run (its host-side loops)
+    # the profile's first run (its host-side loops)
+    tj.fit(campaign, soil, PARAMS, starts=2, progress=False)
     t0 = time.perf_counter()
-    profiled = tj.fit(campaign, soil, PARAMS, starts=2)
+    profiled = tj.fit(campaign, soil, PARAMS, starts=2, progress=False)
     print(f"with profile-likelihood intervals (compiled): {time.perf_counter() - t0:.1f} s; "
           f"the same estimates: {profiled.estimate == result.estimate}")
     x_best = np.clip(res.x, *_u_bounds(KINDS))

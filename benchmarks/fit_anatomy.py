@@ -25,7 +25,7 @@ from terrajax import _fit  # noqa: E402
 def main():
     campaign = tj.read_campaign(Path(__file__).parents[1] / "data" / "sandbox")
     soil, params = tj.Soil.toyoura(), ("k", "delta", "ca")
-    tj.fit(campaign, soil, params, starts=2)  # compile
+    tj.fit(campaign, soil, params, starts=2, progress=False)  # compile
     evaluate, descend = _fit._evaluate_starts, _fit._descend
     inside, descents = {"time": 0.0, "calls": 0}, []
 
@@ -44,7 +44,7 @@ def main():
     _fit._evaluate_starts, _fit._descend = timed_evaluate, counted_descend
     try:
         t0 = time.perf_counter()
-        result = tj.fit(campaign, soil, params, starts=2)
+        result = tj.fit(campaign, soil, params, starts=2, progress=False)
         total = time.perf_counter() - t0
     finally:
         _fit._evaluate_starts, _fit._descend = evaluate, descend

@@ -65,7 +65,8 @@ def main(argv=None):
             make_sandbox.simulate_campaign(seed, tmp, variation=variation, run_scatter=scatter)
             campaign = tj.read_campaign(tmp)
         for w in weightings:
-            result = tj.fit(campaign, tj.Soil.toyoura(), params, starts=2, weights=w)
+            result = tj.fit(campaign, tj.Soil.toyoura(), params, starts=2, weights=w,
+                            progress=False)
             row = {"misfit": result.misfit, "chi2": result.chi2_per_dof, "code": result.code}
             for p in params:
                 lo, hi = result.interval95[p]

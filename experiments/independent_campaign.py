@@ -111,7 +111,7 @@ def main(argv=None):
                 write_log(folder / f"run{i:03d}.csv", rng, m, a, p, s, b)
             campaign = tj.read_campaign(folder)
         t1 = time.perf_counter()
-        result = tj.fit(campaign, tj.Soil.toyoura(), ("k", "delta", "ca"))
+        result = tj.fit(campaign, tj.Soil.toyoura(), ("k", "delta", "ca"), progress=False)
         print(f"campaign {c + 1} (seed {seed}): truth {t1 - t0:.0f} s, fit "
               f"{time.perf_counter() - t1:.0f} s, {result.code}, chi2/dof = "
               f"{result.chi2_per_dof:.2f} (p = {result.p_value:.2g}, misfit: {result.misfit})")

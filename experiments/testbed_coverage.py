@@ -59,7 +59,8 @@ def main(argv=None):
         seed = args.seed + i
         with tempfile.TemporaryDirectory() as folder:
             make_testbed.simulate_testbed(seed, folder, args.truth)
-            result = tj.fit(None, start, PARAMS, testbed=tj.read_testbed(folder), starts=2)
+            result = tj.fit(None, start, PARAMS, testbed=tj.read_testbed(folder), starts=2,
+                            progress=False)
         if result.code != "converged" or not all(np.isfinite(list(result.stderr.values()))):
             failed += 1
             print(f"campaign {i + 1} (seed {seed}): FAILED ({result.code})", flush=True)

@@ -1202,7 +1202,7 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
         *, robust: bool = False, starts: int = 3, method: str = "gauss-newton",
         max_steps: int = 200, gtol: float = 1e-6,
         xtol: float = 1e-9, ftol: float = 1e-10, seed: int = 0, quadrature=DEFAULT_QUADRATURE,
-        profile: bool = True, weights: str = "components", curves=None, progress=None,
+        profile: bool = True, weights: str = "components", curves=None, progress=True,
         profile_progress=None, testbed: TestbedCampaign | None = None,
         outliers: str = "refuse") -> FitResult:
     """Fit `params` (fields of `soil`) to the measured slip ratio and slip angle of `campaign`,
@@ -1237,8 +1237,11 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
             evaluated at each run's rover, mass and slope with these rolls (a plot's curves;
             `FitResult.curve_slip`), with the fit's own compiled evaluation, so a plot adds
             no compilation.
-        progress: optional callback(iteration, max_steps, best_loss) of the descent.
-        profile_progress: optional callback(points done, points planned) of the profiles.
+        progress: True (default): a line on stderr per descent iteration and per batch of
+            the profiles' constrained fits; False or None: silent; or a callback(iteration,
+            max_steps, best_loss) of the descent.
+        profile_progress: optional callback(points done, points planned) of the profiles
+            (with `progress=True`, the printed lines').
         testbed: optional test-bed runs from `read_testbed`: their residuals (Fx, Fy,
             sinkage, each whitened by its σ) join the rover runs' in one weighted least-squares
             problem (one soil for both; the test bed's run-to-run soil variation is
@@ -1255,6 +1258,10 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
     _check_tolerances(max_steps, gtol, xtol, ftol)
     if outliers not in ("refuse", "keep"):
         raise InputError(f"outliers must be 'refuse' or 'keep', got {outliers!r}.")
+    for name, value in (("progress", progress), ("profile_progress", profile_progress)):
+        if not (value is None or isinstance(value, bool) or callable(value)):
+            raise InputError(f"{name} must be True, False, None or a callback, got "
+                             f"{type(value).__name__}.")
     if outliers == "refuse":
         from ._outliers import find_outliers
 
@@ -1274,6 +1281,15 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
     if int(np.sum(_present_rows(problem))) <= len(params):
         raise InputError(f"{int(np.sum(_present_rows(problem)))} measured values cannot "
                          f"determine {len(params)} parameters.")
+    line = None
+    if progress is True:
+        from ._progress import IterationLine, fit_progress_lines
+
+        line = IterationLine()
+        progress, printed = fit_progress_lines(line)
+        profile_progress = printed if profile_progress is None else profile_progress
+    elif progress is False:
+        progress = None
     # One batch width for the starts and the profile's grid, so one compiled evaluation
     # serves both (the padding repeats the first start).
     width = max(starts, 2)
@@ -1312,6 +1328,8 @@ def fit(campaign: Campaign, soil: Soil, params=("k", "delta", "ca"), rover: Rove
     bed_sigma = problem.sigma[2 * n_runs:].reshape(channels, n_bed)
     curve = (None, None) if curves is None else _curves(problem, u_best, campaign, run_rover,
                                                          *curves, width)
+    if line is not None:
+        line.end()
     return FitResult(
         params=params, estimate={p: float(theta[i]) for i, p in enumerate(params)},
         stderr={p: float(se[i]) for i, p in enumerate(params)}, covariance=unc.covariance,

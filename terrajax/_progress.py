@@ -1,12 +1,14 @@
-"""A one-line progress bar for long work (the commands' and anyone's: it is a callback
-`bar(done, total)`, the form every long-running function of the library takes)."""
+"""Progress on stderr for long work, the commands' and anyone's: a one-line bar (a callback
+`bar(done, total)`, the form every long-running function of the library takes) and a line
+per iteration of a descent (`fit(progress=True)`)."""
 
 from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 
-__all__ = ["ProgressBar"]
+__all__ = ["ProgressBar", "IterationLine", "fit_progress_lines"]
 
 
 class ProgressBar:
@@ -53,3 +55,55 @@ class ProgressBar:
             self.stream.write(line + "\n")
         self.stream.flush()
         self.shown = True
+
+
+class IterationLine:
+    """A running computation's progress: one line redrawn in place on a terminal, one line per
+    call into a file, a pipe or a notebook's captured stream; nothing while `silent()` is
+    true. `end()` finishes the line.
+
+    Args:
+        silent: called before each line; True leaves the line out (the command line's
+            --quiet).
+    """
+
+    def __init__(self, silent: Callable[[], bool] | None = None):
+        self.start = time.perf_counter()
+        self.interactive = sys.stderr.isatty()
+        self.open = False
+        self.silent = silent
+
+    def __call__(self, text: str) -> None:
+        if self.silent is not None and self.silent():
+            return
+        line = f"{text} ({time.perf_counter() - self.start:.0f} s)"
+        if self.interactive:
+            sys.stderr.write("\r" + line)
+            self.open = True
+        else:
+            sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+    def end(self) -> None:
+        if self.open:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+            self.open = False
+
+
+def fit_progress_lines(line: IterationLine):
+    """(descent callback, profile callback) for `fit`, printing through `line`: a line per
+    descent iteration, then one per batch of the profile intervals' constrained fits (their
+    number is known only at the end: a bound can cut a side short)."""
+
+    def progress(it, total, loss):
+        line(f"fit: descent iteration {it}, loss {loss:.4g}")
+
+    shown = []
+
+    def profile_progress(done, planned):
+        if done not in shown:  # the last count is reported twice
+            shown.append(done)
+            line(f"fit: profile intervals, {done} constrained fits")
+
+    return progress, profile_progress

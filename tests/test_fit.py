@@ -24,9 +24,14 @@ def subset():
     return tj.Campaign(runs=runs)
 
 
-def test_fit_recovers_k_and_delta_within_intervals(subset):
+def test_fit_recovers_k_and_delta_within_intervals(subset, capsys):
     result = tj.fit(subset, tj.Soil.toyoura(ca=TRUE["ca"]), ("k", "delta"), starts=1)
     assert result.code == "converged"
+    # by default a line per descent iteration on stderr, then the profiles' progress
+    lines = capsys.readouterr().err.splitlines()
+    descent = [x for x in lines if x.startswith("fit: descent iteration")]
+    assert len(descent) == result.iterations > 0
+    assert any(x.startswith("fit: profile intervals") for x in lines[len(descent):])
     for p in ("k", "delta"):
         lo, hi = result.interval95[p]
         assert lo <= TRUE[p] <= hi, (p, result.estimate[p], result.interval95[p])
@@ -50,6 +55,8 @@ def test_fit_validation(subset):
         tj.fit(subset, tj.Soil.toyoura(), ("k", "k"))
     with pytest.raises(ValueError, match="Campaign"):
         tj.fit([1, 2], tj.Soil.toyoura(), ("k",))
+    with pytest.raises(ValueError, match="progress must be True, False, None or a callback"):
+        tj.fit(subset, tj.Soil.toyoura(), ("k",), progress="yes")
 
 
 def test_cli_fit_writes_json_and_plot(tmp_path):
@@ -394,11 +401,12 @@ def test_misfit_reference_without_estimated_sigma_is_chi2():
     assert nu == pytest.approx(30) and inflation == pytest.approx(30 / 28)
 
 
-def test_a_fit_that_is_not_a_result_has_no_determined_verdict(subset):
+def test_a_fit_that_is_not_a_result_has_no_determined_verdict(subset, capsys):
     """Stopped after one iteration (code max_steps), every verdict is 'failed' with the
     reason, in the API as on the command line; the JSON says so."""
     result = tj.fit(subset, tj.Soil.toyoura(ca=TRUE["ca"]), ("k", "delta"), starts=1,
-                    max_steps=1, profile=False)
+                    max_steps=1, profile=False, progress=False)
+    assert capsys.readouterr().err == ""  # progress=False: silent
     assert result.code == "max_steps" and result.failure is not None
     assert set(result.verdict.values()) == {"failed"}
     assert all("max_steps" in reason for reason in result.reason.values())

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import sys
-import time
 
 __all__ = ["UsageError", "parse_list", "positive_int", "finite_float", "setup_jax",
            "read_logs", "fit_params", "write_outputs", "check_out", "MAX_POINTS", "check_work",
@@ -147,31 +146,12 @@ def progress_bar(label, min_seconds=1.0):
     return _Silent() if quiet() else ProgressBar(label, min_seconds=min_seconds)
 
 
-class IterationLine:
-    """A descent's progress: one line redrawn in place on a terminal, one line per iteration
-    into a file or a pipe, nothing with --quiet. `end()` finishes the line."""
+def IterationLine():
+    """The library's progress line (`terrajax._progress.IterationLine`), silent under
+    --quiet."""
+    from terrajax._progress import IterationLine as Line
 
-    def __init__(self):
-        self.start = time.perf_counter()
-        self.interactive = sys.stderr.isatty()
-        self.open = False
-
-    def __call__(self, text):
-        if quiet():
-            return
-        line = f"{text} ({time.perf_counter() - self.start:.0f} s)"
-        if self.interactive:
-            sys.stderr.write("\r" + line)
-            self.open = True
-        else:
-            sys.stderr.write(line + "\n")
-        sys.stderr.flush()
-
-    def end(self):
-        if self.open:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
-            self.open = False
+    return Line(silent=quiet)
 
 
 def say(text):

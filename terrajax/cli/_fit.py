@@ -181,22 +181,11 @@ def _panels(campaign, run_rovers):
 
 
 def _progress_lines():
-    """(descent callback, profile callback, end): a line per descent iteration, then one per
-    batch of the profile intervals' constrained fits (their number is known only at the
-    end: a bound can cut a side short)."""
+    """(descent callback, profile callback, end) of the fit's progress lines."""
+    from terrajax._progress import fit_progress_lines
+
     line = IterationLine()
-
-    def progress(it, total, loss):
-        line(f"fit: descent iteration {it}, loss {loss:.4g}")
-
-    shown = []
-
-    def profile_progress(done, planned):
-        if done not in shown:  # the last count is reported twice
-            shown.append(done)
-            line(f"fit: profile intervals, {done} constrained fits")
-
-    return progress, profile_progress, line.end
+    return (*fit_progress_lines(line), line.end)
 
 
 def _report(result, campaign, testbed, params, rover_label, soil_label):
