@@ -181,16 +181,18 @@ def test_the_testbed_residuals_have_the_implicit_gradients():
     def residuals(v):
         return _bed_residuals(v, soil, bed, params, kinds, q)[0]
 
+    # Each derivative under jit: one compiled program instead of op-by-op dispatch.
     r, jac, inputs = jax.jit(lambda v: _bed_residuals(v, soil, bed, params, kinds, q))(u)
     assert r.shape == (16,) and jac.shape == (16, 7) and inputs.shape == (16, 2)
-    assert np.allclose(jac, jax.jacfwd(residuals)(u), rtol=1e-9, atol=1e-9)
-    check_grads(residuals, (u,), order=1, modes=["fwd"], eps=1e-6, atol=1e-4, rtol=1e-4)
+    assert np.allclose(jac, jax.jit(jax.jacfwd(residuals))(u), rtol=1e-9, atol=1e-9)
+    check_grads(jax.jit(residuals), (u,), order=1, modes=["fwd"], eps=1e-6, atol=1e-4,
+                rtol=1e-4)
 
     def with_inputs(z):  # z = (the runs' slips (4,), their loads (4,))
         return _bed_residuals(u, soil, (z[4:], z[:4]) + bed[2:], params, kinds, q)[0]
 
     z = jnp.concatenate([jnp.asarray(bed[1]), jnp.asarray(bed[0])])
-    by_inputs = jax.jacfwd(with_inputs)(z)  # (16, 8): slips, then loads
+    by_inputs = jax.jit(jax.jacfwd(with_inputs))(z)  # (16, 8): slips, then loads
     for run in range(4):
         assert np.allclose(inputs[run::4, 0], by_inputs[run::4, run], rtol=1e-8, atol=1e-10)
         assert np.allclose(inputs[run::4, 1], by_inputs[run::4, 4 + run], rtol=1e-8,
