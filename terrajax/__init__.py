@@ -41,6 +41,7 @@ from ._design import DesignCheck as DesignCheck
 from ._design import candidate_grid as candidate_grid
 from ._design import check_design as check_design
 from ._design import design_experiment as design_experiment
+from ._distributed import distributed_initialize as distributed_initialize
 from ._equilibrium import RESULT_CODES as RESULT_CODES
 from ._equilibrium import Equilibrium as Equilibrium
 from ._equilibrium import solve_equilibrium as solve_equilibrium

@@ -49,6 +49,7 @@ import numpy as np
 
 from ._axles import solve_axles
 from ._control import Measurement
+from ._distributed import gather_items, my_items, own_devices
 from ._equilibrium import NO_EQUILIBRIUM, TIPPED, unknowns_of
 from ._errors import InputError
 from ._params import Rover, as_float_array
@@ -364,10 +365,12 @@ def traverse(rover: Rover, terrains: Terrain, controller, initial_state: Pose, s
 
     The batch (the leading axis of `terrains`' leaves, e.g. from `dunes(seeds)`) runs in
     groups of `group_size` rovers; each group is vmapped and laid out over `devices` (default
-    all of `jax.devices()`) with a `NamedSharding`, its steps run in chunks of `chunk_steps`
-    (one compilation), and it stops early once none of its rovers is driving (the remaining
-    entries repeat the final state with the clock running on). `progress(done, total)` is
-    called after each chunk, counting steps over all groups.
+    this process's, `jax.local_devices()`) with a `NamedSharding`, its steps run in chunks
+    of `chunk_steps` (one compilation), and it stops early once none of its rovers is
+    driving (the remaining entries repeat the final state with the clock running on).
+    `progress(done, total)` is called after each chunk, counting steps over all groups
+    (this process's groups under `jax.distributed`, where each process runs its share of
+    the groups and every process returns the whole batch, equal to a single process's).
 
     `group_size` defaults to the whole batch on accelerators and to 1 on CPUs: under `vmap`
     every Newton iteration waits for the slowest rover of the batch, and on a CPU, which has
@@ -384,7 +387,7 @@ def traverse(rover: Rover, terrains: Terrain, controller, initial_state: Pose, s
     _validate(rover, jax.tree_util.tree_map(lambda a: a[0], terrains), controller,
               initial_state, steps, dt, max_steps)
     batch = terrains.height.shape[0]
-    devices = list(jax.devices() if devices is None else devices)
+    devices = own_devices(devices)
     if group_size is None:
         group_size = 1 if devices[0].platform == "cpu" else batch
     if not isinstance(group_size, int) or group_size < 1:
@@ -395,9 +398,11 @@ def traverse(rover: Rover, terrains: Terrain, controller, initial_state: Pose, s
         tol = 1e-8 if dt.dtype == jnp.float64 else 1e-5
     goal = None if goal_x is None else as_float_array(goal_x)
     groups = [(i, min(i + group_size, batch)) for i in range(0, batch, group_size)]
-    total = steps * len(groups)
+    mine = my_items(len(groups))  # all of them in a single process
+    total = steps * len(mine)
     results = []
-    for g, (lo, hi) in enumerate(groups):
+    for g, index in enumerate(mine):
+        lo, hi = groups[index]
         part = jax.tree_util.tree_map(lambda a, lo=lo, hi=hi: a[lo:hi], terrains)
 
         def report(done, g=g):
@@ -407,6 +412,8 @@ def traverse(rover: Rover, terrains: Terrain, controller, initial_state: Pose, s
         results.append(_traverse_group(rover, part, controller, initial_state, steps, dt,
                                        goal, chunk_steps, devices, quadrature, max_steps, tol,
                                        report))
+    if jax.process_count() > 1:
+        results = gather_items(len(groups), results)
     return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a, axis=0), *results)
 
 

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from ._distributed import gather_items, my_items, own_devices
 from ._equilibrium import Equilibrium, solve_many_primal
 from ._errors import InputError
 from ._export import exported
@@ -94,7 +95,11 @@ def solve_conditions(rover: Rover, soil: Soil, slope, roll, mass, *,
     """Equilibria of flat arrays of conditions (slope [rad], roll [rad], mass [kg]), shape (N,).
 
     Chunks of `chunk_size` conditions (padded; one compilation) are sharded over `devices`
-    (default: all of `jax.devices()`). `progress(done, total)` is called after each chunk.
+    (default: all of this process's devices, `jax.local_devices()`). Under
+    `jax.distributed` (see `terrajax.distributed_initialize`) each process solves its share
+    of the chunks and every process returns the whole result, equal to a single process's.
+    `progress(done, total)` is called after each chunk: conditions in a single process,
+    this process's chunks in several.
     """
     slope, roll, mass = (np.asarray(v, dtype=float).reshape(-1) for v in (slope, roll, mass))
     if not (slope.shape == roll.shape == mass.shape):
@@ -110,7 +115,7 @@ def solve_conditions(rover: Rover, soil: Soil, slope, roll, mass, *,
     dtype = jnp.result_type(float)
     if tol is None:
         tol = 1e-10 if dtype == jnp.float64 else 1e-5
-    devices = list(jax.devices() if devices is None else devices)
+    devices = own_devices(devices)
     chunk = min(chunk_size, n)
     chunk = -(-chunk // len(devices)) * len(devices)  # a multiple of the device count
     n_chunks = -(-n // chunk)
@@ -122,15 +127,17 @@ def solve_conditions(rover: Rover, soil: Soil, slope, roll, mass, *,
     # Padding repeats a benign condition (level ground) so that no padded element stalls.
     slope_p, roll_p, mass_p = pad(slope, 0.0), pad(roll, 0.0), pad(mass, float(mass[0]))
     sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
+    mine = my_items(n_chunks)  # all of them in a single process
     parts = []
-    for i in range(n_chunks):
+    for done, i in enumerate(mine, start=1):
         sl = slice(i * chunk, (i + 1) * chunk)
         args = [jax.device_put(jnp.asarray(v[sl], dtype), sharding)
                 for v in (slope_p, roll_p, mass_p)]
         parts.append(jax.device_get(_solve_chunk(rover, soil, *args, quadrature, max_steps, tol,
                                                  len(devices))))
         if progress is not None:
-            progress(min((i + 1) * chunk, n), n)
+            progress(min(done * chunk, n) if len(mine) == n_chunks else done, len(mine))
+    parts = gather_items(n_chunks, parts)
     joined = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs)[:n], *parts)
     return joined
 

@@ -1,6 +1,8 @@
 """The documentation runs: the worked examples, every Python code block of README.md and
 docs/, the README's commands, and the docs site's strict build (docs/ has no shell
-blocks: its pages point to the README's commands)."""
+blocks: its pages point to the README's commands; its `text` blocks show a launcher's
+script or a command's output, and the multi-process commands they show are run by
+tests/test_distributed.py)."""
 
 import os
 import re

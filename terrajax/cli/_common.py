@@ -7,7 +7,8 @@ import sys
 
 __all__ = ["UsageError", "parse_list", "positive_int", "finite_float", "setup_jax",
            "read_logs", "fit_params", "write_outputs", "check_out", "MAX_POINTS", "check_work",
-           "MAX_CONDITIONS", "MAX_STATE_UPDATES", "MAX_STARTS"]
+           "MAX_CONDITIONS", "MAX_STATE_UPDATES", "MAX_STARTS", "add_process_flags",
+           "main_process"]
 
 
 class UsageError(Exception):
@@ -188,8 +189,59 @@ def announce_compilation(command):
         say(f"terrajax {command}: compiling (first run{about}){where}")
 
 
-def setup_jax():
+def add_process_flags(parser):
+    """The flags that join a multi-process run (`jax.distributed`)."""
+    group = parser.add_argument_group(
+        "several processes (jax.distributed): each solves its share, process 0 prints and "
+        "writes the outputs")
+    group.add_argument("--distributed", action="store_true",
+                       help="join a run that the launcher describes (SLURM, Open MPI, ...)")
+    group.add_argument("--coordinator", metavar="HOST:PORT", default=None,
+                       help="process 0's address; with --processes and --process-id")
+    group.add_argument("--processes", type=positive_int, default=None,
+                       help="number of processes")
+    group.add_argument("--process-id", type=int, default=None,
+                       help="this process's index, 0 to --processes - 1")
 
+
+def _join_processes(args):
+    """`jax.distributed.initialize` from the process flags, if any (before any computation)."""
+    explicit = (args.coordinator, args.processes, args.process_id)
+    if all(v is None for v in explicit) and not args.distributed:
+        return
+    if any(v is not None for v in explicit):
+        if args.distributed or any(v is None for v in explicit):
+            raise UsageError("--coordinator, --processes and --process-id go together (or "
+                             "--distributed alone, under a launcher).")
+        if not 0 <= args.process_id < args.processes:
+            raise UsageError(f"--process-id must lie in 0..{args.processes - 1}, got "
+                             f"{args.process_id}.")
+    from terrajax._distributed import distributed_initialize
+
+    try:
+        distributed_initialize(*explicit)
+    except (RuntimeError, ValueError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise UsageError(f"could not join the multi-process run: {first}") from None
+
+
+def main_process():
+    """True where this process prints results and writes outputs (process 0, or alone);
+    elsewhere it says so once."""
+    from terrajax._distributed import is_main_process
+
+    if is_main_process():
+        return True
+    import jax
+
+    say(f"process {jax.process_index()} of {jax.process_count()}: solved its share; "
+        "process 0 writes the outputs.")
+    return False
+
+
+def setup_jax(args=None):
+    """JAX's settings for the commands: float64, the compilation cache, and the multi-process
+    run that `args`' process flags describe (`add_process_flags`)."""
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -202,6 +254,8 @@ def setup_jax():
         jax.config.update("jax_compilation_cache_dir", cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
         set_cache_dir(cache)  # and the traced programs beside it
+    if args is not None and hasattr(args, "distributed"):
+        _join_processes(args)
 
 
 def read_logs(args):

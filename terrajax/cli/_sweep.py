@@ -7,9 +7,11 @@ from pathlib import Path
 from ._common import (
     MAX_CONDITIONS,
     UsageError,
+    add_process_flags,
     add_rover_soil_flags,
     announce_compilation,
     check_work,
+    main_process,
     parse_list,
     positive_int,
     preload_plots,
@@ -24,7 +26,7 @@ DEFAULT_ROLL_STEP_DEG = 1.0
 
 
 def cmd_sweep(args):
-    setup_jax()
+    setup_jax(args)
     import numpy as np
 
     import terrajax as tj
@@ -64,6 +66,8 @@ def cmd_sweep(args):
     bar = progress_bar("sweep")
     eq = tj.solve_conditions(rover, soil, cond_slope, cond_roll, cond_mass,
                              chunk_size=args.chunk, progress=bar)
+    if not main_process():
+        return 0
     codes = np.asarray(eq.code)
     weight = cond_mass * float(soil.gravity)
     eff = cond_slope - cond_roll
@@ -126,5 +130,6 @@ def add_parser(sub):
                                                 "range in 1 deg steps)")
     p.add_argument("--chunk", type=positive_int, default=1024, help="conditions per compiled batch")
     add_rover_soil_flags(p)
+    add_process_flags(p)
     p.add_argument("--out", default="out/sweep", help="output folder")
     p.set_defaults(func=cmd_sweep)

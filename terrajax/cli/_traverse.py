@@ -11,11 +11,13 @@ from ._common import (
     MAX_STATE_UPDATES,
     UsageError,
     add_dune_soil_flags,
+    add_process_flags,
     add_rover_soil_flags,
     announce_compilation,
     check_work,
     dune_soils_from,
     finite_float,
+    main_process,
     positive_int,
     progress_bar,
     rover_and_soil,
@@ -31,7 +33,7 @@ def cmd_traverse(args):
     names = _check(args)
     check_work(args.seeds * len(names) * args.steps, MAX_STATE_UPDATES,
                "--seeds × controllers × --steps", "use fewer dunes or steps per run")
-    setup_jax()
+    setup_jax(args)
 
     import jax.numpy as jnp
     import numpy as np
@@ -44,6 +46,8 @@ def cmd_traverse(args):
     start = tj.Pose(0.0, 0.0, 0.0)
     results, elapsed = _run(args, names, rover, tj.dunes(jnp.asarray(seeds), soils=soils),
                             start)
+    if not main_process():
+        return 0
     deviation = {n: np.asarray(tj.downhill_deviation(results[n], start)) for n in names}
     summary, ratios, rows = _summarise(args, names, results, deviation, seeds)
     _print_table(args, names, summary, seeds, rover_label, elapsed)
@@ -238,5 +242,6 @@ def add_parser(sub):
                    type=finite_float, default=1.0, help="time step [s] (default 1)")
     add_rover_soil_flags(p, rover_default="el_dorado_2b", soil=False)
     add_dune_soil_flags(p)
+    add_process_flags(p)
     p.add_argument("--out", default="out/traverse", help="output folder")
     p.set_defaults(func=cmd_traverse)
