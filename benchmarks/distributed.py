@@ -11,8 +11,11 @@ solved by `solve_conditions` in fresh processes, each timed after a first call t
 - P processes of one device each, the coordinator on 127.0.0.1, each solving its share of
   the chunks; the time is process 0's, including the exchange of the results.
 
+and the same with each process held to one core (`sched_setaffinity`), as each node of a
+cluster holds its own cores: one process on one core against P processes on one core each.
 It checks that every run returns the baseline's equilibria to the last digit, and prints the
-ratio of each time to the baseline's.
+ratio of each time to the baseline's (one process, unpinned) and, for the pinned runs, to
+one process on one core.
 """
 
 from __future__ import annotations
@@ -34,8 +37,11 @@ def conditions(count):
             rng.uniform(15, 45, count))
 
 
-def worker(count, chunk, out, coordinator=None, processes=1, process_id=0):
-    """Solve the conditions (twice: compile, then time) and save process 0's result."""
+def worker(count, chunk, out, coordinator=None, processes=1, process_id=0, pin=False):
+    """Solve the conditions (twice: compile, then time) and save process 0's result; with
+    `pin`, on one core (the process's index), as one node of a cluster would be."""
+    if pin:
+        os.sched_setaffinity(0, {process_id % os.cpu_count()})
     import jax
 
     if coordinator:
@@ -64,12 +70,12 @@ def _free_port():
         return s.getsockname()[1]
 
 
-def _launch(args, out, processes=1, devices=1):
+def _launch(args, out, processes=1, devices=1, pin=False):
     env = dict(os.environ)
     if devices > 1:
         env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
     base = [sys.executable, __file__, "--worker", "--conditions", str(args.conditions),
-            "--chunk", str(args.chunk), "--out", out]
+            "--chunk", str(args.chunk), "--out", out] + (["--pin"] if pin else [])
     if processes == 1:
         runs = [subprocess.Popen(base, env=env, stdout=subprocess.PIPE, text=True)]
     else:
@@ -90,32 +96,37 @@ def main():
     parser.add_argument("--chunk", type=int, default=1024)
     parser.add_argument("--processes", type=int, default=2)
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--pin", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--out", help=argparse.SUPPRESS)
     parser.add_argument("--coordinator", help=argparse.SUPPRESS)
     parser.add_argument("--process-id", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
         worker(args.conditions, args.chunk, args.out, args.coordinator, args.processes,
-               args.process_id)
+               args.process_id, args.pin)
         return
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
-        cases = [("1 process, 1 device", 1, 1),
-                 (f"1 process, {args.processes} devices", 1, args.processes),
-                 (f"{args.processes} processes, 1 device each", args.processes, 1)]
+        cases = [("1 process, 1 device", 1, 1, False),
+                 (f"1 process, {args.processes} devices", 1, args.processes, False),
+                 (f"{args.processes} processes, 1 device each", args.processes, 1, False),
+                 ("1 process on 1 core", 1, 1, True),
+                 (f"{args.processes} processes, 1 core each", args.processes, 1, True)]
         results = {}
-        for label, processes, devices in cases:
-            out = os.path.join(tmp, f"{processes}-{devices}.npz")
-            results[label] = (_launch(args, out, processes, devices), np.load(out))
+        for label, processes, devices, pin in cases:
+            out = os.path.join(tmp, f"{processes}-{devices}-{pin}.npz")
+            results[label] = (_launch(args, out, processes, devices, pin), np.load(out))
         base_time, base = results[cases[0][0]]
+        one_core = results["1 process on 1 core"][0]
         print(f"{args.conditions} conditions, chunks of {args.chunk} "
               f"({os.cpu_count()} cores, float64)")
-        for label, (seconds, eq) in results.items():
+        for (label, _, _, pin), (seconds, eq) in zip(cases, results.values(), strict=True):
             same = all(np.array_equal(eq[k], base[k], equal_nan=True) for k in base.files)
+            ratio = (one_core if pin else base_time) / seconds
             print(f"  {label:28s} {seconds:6.2f} s  {args.conditions / seconds:7.0f} solves/s  "
-                  f"{base_time / seconds:4.2f}x the baseline's speed  "
-                  f"{'identical' if same else 'DIFFERENT'} results")
+                  f"{ratio:4.2f}x {'one core' if pin else 'the baseline'}  "
+                  f"{'identical' if same else 'different'} results")
 
 
 if __name__ == "__main__":
