@@ -48,6 +48,7 @@ def test_help_shows_defaults_units_and_the_fittable_fields(capsys):
         assert flag in text
 
 
+@pytest.mark.slow
 def test_old_flag_names_stay_as_aliases(tmp_path):
     """`--mass` and `--mass-kg` give the same sweep, byte for byte."""
     out_old, out_new = tmp_path / "old", tmp_path / "new"
@@ -89,6 +90,7 @@ def test_fit_into_a_pipe_prints_a_compiling_line_and_one_line_per_step(tmp_path)
     assert quiet.stdout == done.stdout  # the same results table
 
 
+@pytest.mark.slow
 def test_fit_result_summary_and_short_repr():
     from terrajax._fit_summary import summary_text
 

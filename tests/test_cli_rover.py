@@ -36,6 +36,7 @@ def titles(monkeypatch):
     return drawn
 
 
+@pytest.mark.slow
 def test_forces_loads_the_wheel_with_a_quarter_of_the_rovers_mass(tmp_path, capsys, titles):
     out = tmp_path / "forces"
     assert main(["forces", "--rover", str(ROVER), "--slips", "0,0.2",
@@ -93,6 +94,7 @@ def test_design_refuses_rolls_the_rover_cannot_reach(tmp_path, capsys):
     assert not (tmp_path / "d").exists()
 
 
+@pytest.mark.slow
 def test_optimize_roll_takes_the_rovers_mass(tmp_path, capsys, titles):
     out = tmp_path / "opt"
     assert main(["optimize", "roll", "--rover", str(ROVER), "--slope", "15",

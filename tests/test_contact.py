@@ -91,6 +91,7 @@ def test_partial_contact_width():
     alpha=st.floats(0.0, 30.0),
     name=st.sampled_from(sorted(SOILS)),
 )
+@pytest.mark.slow
 def test_against_independent_numpy_reference(hc, slip, beta, gamma, alpha, name):
     """The library at its converged rule equals an independent SciPy quadrature (1e-5 Fz) and
     the default rule stays within the documented 0.1 % of Fz, wherever docs/model.md bounds the
@@ -200,6 +201,7 @@ def _forces_of(soil, state):
     return tj.wheel_forces(soil, WHEEL, *state)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("point", AWKWARD)
 def test_gradients_wrt_state(point):
     soil = tj.Soil.regolith_simulant()
@@ -211,6 +213,7 @@ def test_gradients_wrt_state(point):
                 eps=1e-7, atol=1e-4, rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_gradients_wrt_every_soil_field():
     """One directional check over all Soil leaves at once (each leaf perturbed at random)."""
     base = tj.Soil.regolith_simulant()
@@ -268,6 +271,7 @@ def test_bad_arguments_raise_value_error():
     alpha=st.floats(0.0, 32.0),
     soil_name=st.sampled_from(sorted(SOILS)),
 )
+@pytest.mark.slow
 def test_no_nan_in_values_or_gradients(hc, slip, beta, gamma, alpha, soil_name):
     soil = SOILS[soil_name]
     state = (hc, slip, deg(beta), deg(gamma), deg(alpha))
@@ -294,6 +298,7 @@ def test_stress_field_grid():
     assert np.all(np.asarray(field.tau_l) >= 0)  # β < 0 gives uphill lateral shear
 
 
+@pytest.mark.slow
 def test_sinkage_for_load_has_the_implicit_gradients():
     """The bisection's root differentiated as the implicit function Fz(h) = load: checked
     against float64 finite differences in the load, the state and Soil and Wheel fields."""

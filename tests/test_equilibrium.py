@@ -63,6 +63,7 @@ def test_levelled_rover_has_zero_slip_angle():
         assert abs(math.degrees(float(eq.slip_angle))) < 0.01
 
 
+@pytest.mark.slow
 def test_hard_grid_never_returns_unflagged_nan():
     """Slope 0–30°, roll −10° to 31°, mass 15/23.8/45 kg (coarser steps than the benchmark's
     31 × 42 × 3 grid, which `benchmarks/equilibrium.py` runs in full)."""
@@ -147,6 +148,7 @@ def _slips(soil, rover, slope, roll):
     return jnp.stack([eq.slip, eq.slip_angle])
 
 
+@pytest.mark.slow
 def test_implicit_gradients_match_finite_differences():
     """d(s, β)/d(every Soil field, roll, slope, mass) against central differences."""
     soil = tj.Soil.toyoura(c=150.0, ca=120.0, delta=deg(12.0), kc=10.0)
@@ -186,6 +188,7 @@ def test_implicit_gradients_match_finite_differences():
             np.testing.assert_allclose(bwd, fwd, rtol=1e-9, atol=1e-14)
 
 
+@pytest.mark.slow
 def test_sweep_on_two_forced_host_devices_matches_one_device():
     script = textwrap.dedent("""
         import jax, numpy as np
@@ -210,6 +213,7 @@ def test_sweep_on_two_forced_host_devices_matches_one_device():
     assert "OK (2, 3, 1)" in out.stdout
 
 
+@pytest.mark.slow
 def test_float32_path_raises_no_warnings():
     """In float32 (x64 off, as `benchmarks/equilibrium.py` runs it) the batch solve with
     compaction, the wheel forces and the sinkage for a load raise no warning from JAX,
@@ -241,6 +245,7 @@ def test_float32_path_raises_no_warnings():
     assert float(out.stdout.split()[-1]) > 0.9, out.stdout
 
 
+@pytest.mark.slow
 def test_coupled_axles_share_slip_and_balance_the_whole_rover():
     """`solve_axles` (the traverses' plant): with the same terrain under both axles each
     axle satisfies Eq. 8 on its own (the single-rover equilibrium); with a loose patch under
@@ -286,6 +291,7 @@ def test_coupled_axles_share_slip_and_balance_the_whole_rover():
     assert float(eq.slip[1, 0]) > float(eq.slip[0, 0])  # the loose patch costs slip
 
 
+@pytest.mark.slow
 def test_structured_jacobian_equals_jacfwd_of_the_residual():
     from terrajax._equilibrium import _residual_and_jacobian, residual
 
@@ -303,6 +309,7 @@ def test_structured_jacobian_equals_jacfwd_of_the_residual():
                                    rtol=0, atol=1e-15)
 
 
+@pytest.mark.slow
 def test_compacted_batch_follows_each_condition_alone():
     """A batch above the compaction threshold: every condition takes the iterations and
     reaches the root it would in a plain vmapped loop."""

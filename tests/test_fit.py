@@ -59,6 +59,7 @@ def test_fit_validation(subset):
         tj.fit(subset, tj.Soil.toyoura(), ("k",), progress="yes")
 
 
+@pytest.mark.slow
 def test_cli_fit_writes_json_and_plot(tmp_path):
     folder = tmp_path / "logs"
     folder.mkdir()
@@ -93,6 +94,7 @@ def simulated(tmp_path, seed, truth):
     return tj.read_campaign(folder)
 
 
+@pytest.mark.slow
 def test_misfit_is_flagged_for_a_different_model_and_not_for_the_same(tmp_path):
     """A campaign whose soil has a constant exit-angle coefficient (λ = 0.82 at every slip;
     the fitted model keeps docs/model.md's λ(s)) cannot be described by any k, δ, c_a: the fit says
@@ -223,6 +225,7 @@ def test_variance_components_are_recovered_on_known_scatter():
     assert _component_weights(single, campaign, soil_jacobian, residuals, "components") is None
 
 
+@pytest.mark.slow
 def test_cli_fits_a_second_rover_from_its_toml_and_refuses_the_wrong_rover(
         tmp_path, capsys, monkeypatch):
     """data/second_rover (a made-up rover: 0.13 m wheels, 0.7 m tread, COG off centre;
@@ -260,6 +263,7 @@ def test_cli_fits_a_second_rover_from_its_toml_and_refuses_the_wrong_rover(
     assert "wheel_radius_m = 0.13 m" in err and "0.1 m wheels" in err
 
 
+@pytest.mark.slow
 def test_a_campaign_of_two_rovers_is_fitted_with_each_runs_own_rover(tmp_path):
     """Logs of El-Dorado-II-A (data/sandbox, `rover: el_dorado_2a`) and of the second rover
     (`rover: rover.toml`) in one folder: the command line gives the fit each run's own rover,

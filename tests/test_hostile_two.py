@@ -46,6 +46,7 @@ def _wheel_speeds_in_rpm(path):
     path.write_text("\n".join(out) + "\n")
 
 
+@pytest.mark.slow
 def test_one_log_in_the_wrong_unit_is_named_and_left_out(tmp_path, capsys):
     """Two panels of data/sandbox, one log's wheel speeds in rpm (its slip 0.90 against its
     replicates' 0.08): the API refuses the campaign naming that log; the command line leaves
@@ -84,6 +85,7 @@ def test_a_stray_testbed_log_among_rover_logs_is_refused(tmp_path, capsys):
     assert stray.name in err[0] and not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_a_damaged_cache_entry_is_rebuilt_with_one_warning(tmp_path):
     """One byte inverted in the middle of every cached program: the next run says so in one
     line, rebuilds them and gives the same table; the run after it is silent."""
@@ -211,6 +213,7 @@ def test_the_api_refuses_what_it_cannot_use_before_any_work():
         tj.wheel_forces(soil, tj.Wheel.el_dorado_2a(), np.zeros(0), np.zeros(0), np.zeros(0))
 
 
+@pytest.mark.slow
 def test_traced_parameters_out_of_their_domain_give_nan_and_a_failure_code():
     """Under jit the construction's checks cannot run: k < 0 gives the code out_of_domain and
     NaN, never "converged"; φ = 2 rad, n = −1 or δ > φ give NaN forces."""
@@ -333,6 +336,7 @@ def test_a_cache_entry_that_is_a_pipe_or_a_device_is_not_read(tmp_path):
     assert _load(link) is None
 
 
+@pytest.mark.slow
 def test_an_equilibrium_that_failed_has_a_nan_gradient_not_zero():
     """The slip at 89° of slope (no equilibrium): NaN, and so is its gradient; at 15° the
     gradient is finite."""

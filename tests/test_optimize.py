@@ -45,6 +45,7 @@ def test_rollover_risk_limits():
     assert all(b < a for a, b in itertools.pairwise(risks))
 
 
+@pytest.mark.slow
 def test_optimal_roll_matches_a_dense_grid_and_beats_the_heuristics():
     slopes = jnp.radians(jnp.array([10.0, 25.0]))
     opt = tj.optimal_roll(ROVER, SOIL, slopes, 35.0)
@@ -71,6 +72,7 @@ def test_optimal_roll_rejects_bad_range():
         tj.optimal_roll(ROVER, SOIL, 0.2, roll_range=(0.3, 0.1))
 
 
+@pytest.mark.slow
 def test_design_information_and_exchange_finds_the_best_pair():
     soil = tj.Soil.toyoura(k=0.025, delta=15 * DEG, ca=250.0)
     rover = tj.Rover.el_dorado_2a()
@@ -115,6 +117,7 @@ def test_design_sandwich_is_never_better_than_the_gls_bound():
     assert np.all(np.abs(cov[:, 0, 1]) > 1e-3 * np.sqrt(cov[:, 0, 0] * cov[:, 1, 1]))
 
 
+@pytest.mark.slow
 def test_tuning_coordinates_round_trip_and_one_step_is_finite():
     gains = dict(psi_d=-0.02, c_r=0.25, psi_eps=0.04, k_p=0.1, k_i=0.01, k_d=0.3)
     back = {k: float(v) for k, v in _to_gains(jnp.asarray(_from_gains(gains))).items()}

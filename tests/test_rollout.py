@@ -32,6 +32,7 @@ def run(terrain, rover=ROVER, controller=None, pose=None, steps=STEPS, goal_x=10
     return tj.rollout(rover, terrain, controller, pose, steps, 1.0, goal_x=goal_x)
 
 
+@pytest.mark.slow
 def test_plane_side_slope_matches_the_static_equilibrium():
     # Open loop on a uniform 15° plane: every step is the equilibrium of Eq. 3–8 at α = 15°,
     # so the rover moves u = v0(1 − s) along X and u·tanβ across the slope, i.e.
@@ -101,6 +102,7 @@ def test_arrives_at_the_goal_and_stops():
     assert np.all(np.asarray(tr.x[first:]) == float(tr.x[first]))
 
 
+@pytest.mark.slow
 def test_roll_control_levels_the_rover_on_a_plane():
     # 15° plane, exact dead band: the legs move at 10 mm/s until |ψ| < ψε = 2.5°.
     ctrl = tj.roll_controller(rover=ROVER)
@@ -122,6 +124,7 @@ def test_rollout_rejects_bad_arguments():
         tj.rollout(ROVER, plane(10.0), tj.open_loop(), tj.Pose(0.0, 0.0, 0.0), 3, dt=0.0)
 
 
+@pytest.mark.slow
 def test_traverse_batch_on_dunes_has_no_nan_and_equals_single_rollouts():
     # The steep half of four dunes (x from 4 m), uncontrolled: some rovers may lose
     # equilibrium; each is flagged, nothing is NaN, and the batch equals the single runs.
@@ -139,6 +142,7 @@ def test_traverse_batch_on_dunes_has_no_nan_and_equals_single_rollouts():
     np.testing.assert_array_equal(np.asarray(vmapped.status), np.asarray(tr.status))
 
 
+@pytest.mark.slow
 def test_gradients_of_deviation_match_finite_differences():
     """d(final Y)/d(every controller parameter) through 8 steps of the closed loop, by the
     implicit equilibrium, against float64 central differences of the whole rollout."""
@@ -173,6 +177,7 @@ def test_gradients_of_deviation_match_finite_differences():
     assert checked >= 6  # the deviation really depends on them
 
 
+@pytest.mark.slow
 def test_controllers_vmap_inside_rollouts():
     gains = jnp.array([0.0, 0.3])
     terrain = plane(15.0)
@@ -187,6 +192,7 @@ def test_controllers_vmap_inside_rollouts():
     assert float(headings[1, -1]) < 10 * DEG
 
 
+@pytest.mark.slow
 def test_a_levelled_axle_whose_branch_folds_away_finds_the_other_equilibrium():
     """Dune 12 with roll + yaw control, step 109: the front axle on a 20.5° cross slope,
     tilted 3° beyond level, slides uphill at β ≈ 0.1°, inside the sidewall face switch's band.

@@ -84,6 +84,7 @@ def test_a_missing_value_leaves_out_that_runs_channel_only(tmp_path):
     assert np.all(np.isfinite(problem.measured))
 
 
+@pytest.mark.slow
 def test_a_table_of_condition_means_fits_like_its_logs():
     """data/tables/sandbox_conditions.csv (data/sandbox's 60 runs as 20 condition means with
     their SDs, experiments/make_tables.py): k and δ within one standard error of the logs'

@@ -164,6 +164,7 @@ def _small_bed():
     return tuple(jnp.asarray(a) for a in inputs + measured + sigma)
 
 
+@pytest.mark.slow
 def test_the_testbed_residuals_have_the_implicit_gradients():
     """`_bed_residuals`' Jacobian (parameters, soil multipliers, and the measured slip and
     load) is the forward-mode derivative of its residuals, and that derivative (through the
@@ -199,6 +200,7 @@ def test_the_testbed_residuals_have_the_implicit_gradients():
                            atol=1e-10)
 
 
+@pytest.mark.slow
 def test_the_testbed_fit_recovers_the_shipped_truth():
     """data/testbed alone (truth from the NumPy reference): k, δ, c_a, φ, kφ from a start
     away from the truth (φ = 35°, kφ = 100), each 95 % interval (profile) covering the
@@ -225,6 +227,7 @@ def test_the_testbed_fit_recovers_the_shipped_truth():
     assert result.lack_of_fit[3] > 1e-3
 
 
+@pytest.mark.slow
 def test_the_joint_fit_determines_ca_which_the_rover_logs_alone_do_not(tmp_path, capsys,
                                                                        monkeypatch):
     """`terrajax fit data/sandbox data/testbed --params k,delta,ca` (the command line, in
@@ -274,6 +277,7 @@ def test_the_fits_regula_falsi_finds_the_bisections_sinkage():
     assert np.max(np.abs(solve("illinois", BED_SINKAGE_STEPS) - solve("bisection", 48))) < 1e-15
 
 
+@pytest.mark.slow
 def test_the_exit_angle_coefficients_can_be_fitted_from_the_test_bed():
     """λ(s)'s coefficients as fit parameters (`lam1`, `lam2`), from a start away from the
     truth (Toyoura's −1.9494, 2.1033): each 95 % (Wald) interval covers it, the fitted soil
