@@ -1,4 +1,4 @@
-"""Parameters as frozen pytrees: soil, wheel (and, in `_rover.py`, the rover).
+"""Parameters as frozen pytrees: soil, wheel and rover.
 
 Every field is in SI units and angles are in radians. Fields are JAX array leaves, so a
 `Soil` can be differentiated (`jax.grad` with respect to a `Soil`) and batched (`jax.vmap`
