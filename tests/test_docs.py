@@ -21,7 +21,10 @@ _BLOCK = re.compile(r"^( *)```(\w*)\n(.*?)^ *```$", re.S | re.M)
 
 
 def _run(args, cwd=ROOT, timeout=600, env=None):
-    env = {**os.environ, "PYTHONUNBUFFERED": "1", "MPLBACKEND": "Agg", **(env or {})}
+    from tests.conftest import CACHE  # the tests' compilation cache (conftest.py)
+
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "MPLBACKEND": "Agg",
+           "JAX_COMPILATION_CACHE_DIR": CACHE, **(env or {})}
     done = subprocess.run(args, cwd=cwd, capture_output=True, text=True, timeout=timeout,
                           env=env)
     assert done.returncode == 0, (args, done.stdout[-2000:], done.stderr[-4000:])
