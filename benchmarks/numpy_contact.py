@@ -21,7 +21,7 @@ def _gl(n, lo, hi):
     return lo[..., None] + half * (x + 1.0), half * w
 
 
-def bottom(p, r, b, hc, s, beta, gamma, n_y, n_t):
+def bottom(p, r, b, hc, s, beta, gamma, n_y, n_t, n_skid=4, eps=1e-4):
     t = np.tan(gamma)
     half = b / 2
     nz = np.abs(t) > 1e-9
@@ -40,8 +40,12 @@ def bottom(p, r, b, hc, s, beta, gamma, n_y, n_t):
     tf = _acos1m(h, r)
     tr = -_acos1m(lam[:, None] * h, r)
     tm = (p["a0"] + p["a1"] * s)[:, None] * tf
-    zero = np.zeros_like(tm)
-    pieces = [_gl(n_t, lo, hi) for lo, hi in ((tr, zero), (zero, tm), (tm, tf))]
+    # the skidding wheel's ±θ0 as piece boundaries, q's positive part smoothed over ε
+    q = (-s / (2 * (1 - s)))[:, None]
+    skid = 2 * np.arcsin(np.sqrt(0.5 * (q + np.sqrt(q * q + eps * eps))))
+    front, rear = np.minimum(skid, tm), np.maximum(-skid, tr)
+    pieces = [_gl(n, lo, hi) for n, lo, hi in ((n_t, tr, rear), (n_skid, rear, front),
+                                               (n_t, front, tm), (n_t, tm, tf))]
     th = np.concatenate([p[0] for p in pieces], -1)
     wt = np.concatenate([p[1] for p in pieces], -1)
     tf3, tr3, tm3 = tf[..., None], tr[..., None], tm[..., None]
@@ -142,6 +146,8 @@ def wheel_forces(p, r, b, hc, s, beta, gamma, alpha, n_y=5, n_t=7, n_wall=6, n_m
     f_up = _face(p, r, hc + ht, -tilt, alpha, -sd, n_wall, n_mu, n_refine)
     fs = np.where(down_p, f_down - f_up, f_up - f_down)
     d = p["delta"]
+    # the lift Fs·sinδ switched on over |β| < 0.5° (3x² − 2x³; 0 at β = 0)
+    x = np.minimum(np.abs(np.sin(beta)) / np.sin(np.radians(0.5)), 1.0)
     side = np.stack([-fs * np.sin(d) * np.abs(np.sin(beta)), -fs * np.cos(d) * np.sin(beta),
-                     fs * np.sin(d) * np.ones_like(beta)], -1)
+                     fs * np.sin(d) * x * x * (3 - 2 * x)], -1)
     return fb + side
