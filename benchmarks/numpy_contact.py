@@ -42,7 +42,7 @@ def bottom(p, r, b, hc, s, beta, gamma, n_y, n_t, n_skid=4, eps=1e-4):
     tm = (p["a0"] + p["a1"] * s)[:, None] * tf
     # the skidding wheel's ±θ0 as piece boundaries, q's positive part smoothed over ε
     q = (-s / (2 * (1 - s)))[:, None]
-    skid = 2 * np.arcsin(np.sqrt(0.5 * (q + np.sqrt(q * q + eps * eps))))
+    skid = 2 * np.arcsin(np.minimum(np.sqrt(0.5 * (q + np.sqrt(q * q + eps * eps))), 1.0))
     front, rear = np.minimum(skid, tm), np.maximum(-skid, tr)
     pieces = [_gl(n, lo, hi) for n, lo, hi in ((n_t, tr, rear), (n_skid, rear, front),
                                                (n_t, front, tm), (n_t, tm, tf))]
