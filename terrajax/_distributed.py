@@ -24,7 +24,7 @@ __all__ = ["distributed_initialize", "my_items", "gather_items", "is_main_proces
 
 
 def distributed_initialize(coordinator: str | None = None, num_processes: int | None = None,
-               process_id: int | None = None) -> None:
+                           process_id: int | None = None) -> None:
     """Join a multi-process run (`jax.distributed.initialize`), before any computation.
 
     Without arguments, the run is detected from the launcher's environment (SLURM,
@@ -65,9 +65,9 @@ def gather_items(count: int, results: list):
     from jax.experimental import multihost_utils
 
     processes = jax.process_count()
-    if processes == 1:
-        return [jax.device_get(r) for r in results]
     results = [jax.device_get(r) for r in results]
+    if processes == 1:
+        return results
     slots = -(-count // processes)
     sizes = [jax.tree_util.tree_leaves(r)[0].shape[0] for r in results]
     with _without_stdout():  # gloo announces its connection there, amid the results
