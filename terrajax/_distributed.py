@@ -61,13 +61,14 @@ def my_items(count: int) -> list[int]:
 def gather_items(count: int, results: list):
     """Every process's results, in item order: `results[j]` is item `my_items(count)[j]`,
     a pytree of arrays with a leading axis that may be shorter for the last item (padded
-    for the exchange, trimmed after). Returns a list of `count` pytrees of NumPy arrays."""
+    for the exchange, trimmed after). Returns a list of `count` pytrees (of NumPy arrays when
+    they were exchanged)."""
     from jax.experimental import multihost_utils
 
     processes = jax.process_count()
-    results = [jax.device_get(r) for r in results]
     if processes == 1:
-        return results
+        return list(results)  # as they are: nothing to exchange
+    results = [jax.device_get(r) for r in results]
     slots = -(-count // processes)
     sizes = [jax.tree_util.tree_leaves(r)[0].shape[0] for r in results]
     with _without_stdout():  # gloo announces its connection there, amid the results

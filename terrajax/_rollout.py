@@ -412,8 +412,7 @@ def traverse(rover: Rover, terrains: Terrain, controller, initial_state: Pose, s
         results.append(_traverse_group(rover, part, controller, initial_state, steps, dt,
                                        goal, chunk_steps, devices, quadrature, max_steps, tol,
                                        report))
-    if jax.process_count() > 1:
-        results = gather_items(len(groups), results)
+    results = gather_items(len(groups), results)
     return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a, axis=0), *results)
 
 

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import CACHE  # the tests' compilation cache
+
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = sorted((ROOT / "examples").glob("*.py"))
 DOCS = [ROOT / "README.md"] + sorted((ROOT / "docs").glob("*.md"))
@@ -21,8 +23,6 @@ _BLOCK = re.compile(r"^( *)```(\w*)\n(.*?)^ *```$", re.S | re.M)
 
 
 def _run(args, cwd=ROOT, timeout=600, env=None):
-    from tests.conftest import CACHE  # the tests' compilation cache (conftest.py)
-
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "MPLBACKEND": "Agg",
            "JAX_COMPILATION_CACHE_DIR": CACHE, **(env or {})}
     done = subprocess.run(args, cwd=cwd, capture_output=True, text=True, timeout=timeout,
