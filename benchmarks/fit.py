@@ -34,10 +34,10 @@ import jax.numpy as jnp  # noqa: E402
 
 import terrajax as tj  # noqa: E402
 from terrajax._equilibrium import solve_one  # noqa: E402
-from terrajax._fit import (  # noqa: E402
-    _to_natural,
-    _to_unconstrained,
-    _u_bounds,
+from terrajax._fit_problem import (  # noqa: E402
+    to_natural,
+    to_unconstrained,
+    u_bounds,
 )
 
 PARAMS = ("k", "delta", "ca")
@@ -83,12 +83,12 @@ def main():
     sig_s, sig_b = jnp.asarray(result.sigma_slip), jnp.asarray(result.sigma_slip_angle)
     slip, beta = jnp.asarray(campaign.slip), jnp.asarray(campaign.slip_angle)
 
-    lower, upper = (jnp.asarray(b) for b in _u_bounds(KINDS))
+    lower, upper = (jnp.asarray(b) for b in u_bounds(KINDS))
 
     @jax.jit
     def loss(u):
         u = jnp.clip(u, lower, upper)  # the fit's bounds (c_a ≥ 0, 0 ≤ δ ≤ φ), by projection
-        values = tuple(_to_natural(k, u[i], soil) for i, k in enumerate(KINDS))
+        values = tuple(to_natural(k, u[i], soil) for i, k in enumerate(KINDS))
         s = eqx.tree_at(lambda s: tuple(getattr(s, p) for p in PARAMS), soil, values)
 
         def one(m, a, p):
@@ -103,7 +103,7 @@ def main():
         return 0.5 * jnp.sum(r * r)
 
 
-    start = np.array([_to_unconstrained(k, v, soil) for k, v in zip(
+    start = np.array([to_unconstrained(k, v, soil) for k, v in zip(
         KINDS, (float(soil.k), 0.1 * float(soil.phi), 20.0), strict=True)])
     target = result.loss * (1 + 1e-6)
     trace = []
@@ -149,8 +149,8 @@ def main():
     profiled = tj.fit(campaign, soil, PARAMS, starts=2, progress=False)
     print(f"with profile-likelihood intervals (compiled): {time.perf_counter() - t0:.1f} s; "
           f"the same estimates: {profiled.estimate == result.estimate}")
-    x_best = np.clip(res.x, *_u_bounds(KINDS))
-    est = [float(_to_natural(k, x_best[i], soil)) for i, k in enumerate(KINDS)]
+    x_best = np.clip(res.x, *u_bounds(KINDS))
+    est = [float(to_natural(k, x_best[i], soil)) for i, k in enumerate(KINDS)]
     print(f"Nelder-Mead estimate: k = {est[0]:.5f} m, delta = {math.degrees(est[1]):.3f} deg, "
           f"ca = {est[2]:.1f} Pa")
 

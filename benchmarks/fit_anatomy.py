@@ -4,7 +4,7 @@ against the host-side loop around them, per descent.
     python benchmarks/fit_anatomy.py
 
 Fits data/sandbox (k, δ, c_a, 2 starts, profile intervals, as the CLI) once to compile,
-then again counting `_fit._evaluate_starts` calls and the time spent in them (blocking on
+then again counting `evaluate_starts` calls and the time spent in them (blocking on
 each result). Reported: evaluations, their time, the host loop's share (everything else),
 and each descent's iterations (the two passes, then the profile's constrained fits).
 """
@@ -19,14 +19,21 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import terrajax as tj  # noqa: E402
-from terrajax import _fit  # noqa: E402
+from terrajax import _fit, _fit_descent, _fit_profile  # noqa: E402
+
+
+def _patch(evaluate, descend):
+    """Put `evaluate` and `descend` where the fit calls them (the descent, the fit's curves,
+    the fit's and the profile's descents)."""
+    _fit_descent.evaluate_starts = _fit.evaluate_starts = evaluate
+    _fit.descend = _fit_profile.descend = descend
 
 
 def main():
     campaign = tj.read_campaign(Path(__file__).parents[1] / "data" / "sandbox")
     soil, params = tj.Soil.toyoura(), ("k", "delta", "ca")
     tj.fit(campaign, soil, params, starts=2, progress=False)  # compile
-    evaluate, descend = _fit._evaluate_starts, _fit._descend
+    evaluate, descend = _fit_descent.evaluate_starts, _fit_descent.descend
     inside, descents = {"time": 0.0, "calls": 0}, []
 
     def timed_evaluate(*args):
@@ -41,13 +48,13 @@ def main():
         descents.append((run.iterations, kwargs.get("fixed") is not None))
         return run
 
-    _fit._evaluate_starts, _fit._descend = timed_evaluate, counted_descend
+    _patch(timed_evaluate, counted_descend)
     try:
         t0 = time.perf_counter()
         result = tj.fit(campaign, soil, params, starts=2, progress=False)
         total = time.perf_counter() - t0
     finally:
-        _fit._evaluate_starts, _fit._descend = evaluate, descend
+        _patch(evaluate, descend)
     host = total - inside["time"]
     print(f"compiled fit {total:.2f} s: {inside['calls']} evaluations {inside['time']:.2f} s, "
           f"host loop {host:.2f} s ({100 * host / total:.0f} %)")

@@ -45,8 +45,10 @@ from ._distributed import distributed_initialize as distributed_initialize
 from ._equilibrium import RESULT_CODES as RESULT_CODES
 from ._equilibrium import Equilibrium as Equilibrium
 from ._equilibrium import solve_equilibrium as solve_equilibrium
+from ._fit import LBFGS as LBFGS
 from ._fit import MISFIT_P_VALUE as MISFIT_P_VALUE
 from ._fit import FitResult as FitResult
+from ._fit import LevenbergMarquardt as LevenbergMarquardt
 from ._fit import fit as fit
 from ._fusion import fast_compilation as fast_compilation
 from ._logs import Campaign as Campaign
@@ -64,8 +66,15 @@ from ._optimize import rollover_risk as rollover_risk
 from ._outliers import Outlier as Outlier
 from ._outliers import find_outliers as find_outliers
 from ._outliers import without_outliers as without_outliers
+from ._params import FITTABLE as FITTABLE
+from ._params import SOIL_FIELDS as SOIL_FIELDS
 from ._params import Rover as Rover
+from ._params import SoilField as SoilField
 from ._progress import ProgressBar as ProgressBar
+from ._results import EQUILIBRIUM_RESULTS as EQUILIBRIUM_RESULTS
+from ._results import FIT_RESULTS as FIT_RESULTS
+from ._results import ROLLOUT_STATUS as ROLLOUT_STATUS
+from ._results import Outcomes as Outcomes
 from ._rollout import STATUS_CODES as STATUS_CODES
 from ._rollout import Pose as Pose
 from ._rollout import Trajectory as Trajectory

@@ -35,8 +35,7 @@ import numpy as np
 
 from ._equilibrium import solve_one
 from ._errors import InputError
-from ._fit import FITTABLE, field_value, with_fields
-from ._params import Rover, Soil
+from ._params import FITTABLE, Rover, Soil, field_value, with_fields
 from ._wheel import DEFAULT_QUADRATURE
 
 __all__ = ["Design", "DesignCheck", "design_experiment", "check_design", "information",

@@ -33,22 +33,18 @@ from ._errors import InputError
 from ._newton import implicit_root, newton_batch, root_solve
 from ._params import Rover, Soil, as_float_array, concrete_or_none
 from ._quadrature import SLIP_SPEED_CONTINUATION, Quadrature
+from ._results import EQUILIBRIUM_RESULTS
 from ._wheel import DEFAULT_QUADRATURE, contact_scalar
 
 __all__ = ["Equilibrium", "solve_equilibrium", "RESULT_CODES", "residual"]
 
-#: Result codes of `solve_equilibrium` (`Equilibrium.code`).
-CONVERGED = 0
-NO_EQUILIBRIUM = 1  # no root: s → 1, sinkage at the limit, |β| runs away, or Newton stalls at a
-#                    nonzero minimum of the residual
-TIPPED = 2  # the uphill wheels carry no load (Ld·cosα ≤ Lh·sinα)
-MAX_STEPS = 3  # Newton did not converge within max_steps
-NONFINITE = 4  # a non-finite value appeared
-WALL_INVALID = 5  # converged, but a passive sidewall wedge is outside its validity domain
-OUT_OF_DOMAIN = 6  # the soil's fields lie outside the model's domain (traced: not checked before)
-RESULT_CODES = {CONVERGED: "converged", NO_EQUILIBRIUM: "no_equilibrium", TIPPED: "tipped",
-                MAX_STEPS: "max_steps", NONFINITE: "nonfinite", WALL_INVALID: "wall_invalid",
-                OUT_OF_DOMAIN: "out_of_domain"}
+#: Result codes of `solve_equilibrium` (`Equilibrium.code`; their meanings:
+#: `EQUILIBRIUM_RESULTS`).
+CONVERGED, NO_EQUILIBRIUM, TIPPED, MAX_STEPS, NONFINITE, WALL_INVALID, OUT_OF_DOMAIN = (
+    EQUILIBRIUM_RESULTS.code(name) for name in (
+        "converged", "no_equilibrium", "tipped", "max_steps", "nonfinite", "wall_invalid",
+        "out_of_domain"))
+RESULT_CODES = EQUILIBRIUM_RESULTS.names
 
 _SLIP_MAX = 0.999
 _SLIP_MIN = -0.5
@@ -90,8 +86,7 @@ class Equilibrium(eqx.Module):
 
     def code_names(self):
         """The result codes as strings (NumPy array of the same shape)."""
-        codes = np.asarray(self.code)
-        return np.vectorize(RESULT_CODES.get, otypes=[object])(codes)
+        return EQUILIBRIUM_RESULTS.names_of(self.code)
 
 
 def _unpack(x, half_tilt):

@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["summary_text", "UNITS"]
+from ._params import SOIL_FIELDS
 
-#: How the report shows each fittable field: (unit, factor from SI).
-UNITS = {"k": ("m", 1.0), "delta": ("deg", 180 / math.pi), "ca": ("Pa", 1.0),
-         "c": ("Pa", 1.0), "phi": ("deg", 180 / math.pi)}
+__all__ = ["summary_text"]
 
 
 def _reference_text(result):
@@ -118,7 +116,7 @@ def summary_text(result, counts=None) -> str:
         return f"[{one(lo)}, {one(hi)}]"
 
     for p in params:
-        unit, f = UNITS.get(p, ("", 1.0))
+        unit, f = SOIL_FIELDS[p].unit, SOIL_FIELDS[p].per_si
         label = f"{p} [{unit}]" if unit else p
         lines.append(f"{label:14s} {result.estimate[p] * f:12.5g} {result.stderr[p] * f:12.3g} "
                      f"{bracket(*result.interval95[p], f):>24s} "

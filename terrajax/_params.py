@@ -13,15 +13,18 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _toml
 from ._errors import InputError
 
-__all__ = ["Soil", "Wheel", "Rover", "as_float_array", "check_range"]
+__all__ = ["Soil", "Wheel", "Rover", "as_float_array", "check_range", "SoilField", "SOIL_FIELDS",
+           "FITTABLE", "field_value", "with_fields"]
 
 
 def as_float_array(value):
@@ -85,12 +88,82 @@ def _fmt(arr):
     return "[" + ", ".join(f"{v:g}" for v in flat[:4]) + (", ...]" if flat.size > 4 else "]")
 
 
-def _write_toml(text, path):
-    if path is not None:
-        from ._io import atomic_write_text
+class SoilField(NamedTuple):
+    """How the library names, shows, reads, checks and fits one `Soil` field."""
 
-        atomic_write_text(path, text)
-    return text
+    symbol: str  # as the docs write it
+    what: str  # a phrase for messages: "the wall-soil friction angle"
+    unit: str  # the unit tables and plots show ("" for a dimensionless field)
+    per_si: float  # a shown value is the SI value times this
+    si_unit: str  # the SI unit range errors name
+    toml_units: dict | None  # TOML key suffix → factor to SI ("" a bare key); None: not a key
+    domain: tuple | None  # (low, high, low_open, high_open) in SI, None bounds missing
+    fit: str | None  # the fit's bound transform (`_fit_problem`), None: not fittable
+    scale: float  # a typical magnitude in SI: the fit's verdicts and the design's scaling
+
+
+_DEG = 180 / math.pi
+_PASCAL = {"pa": 1.0, "kpa": 1e3}
+_LENGTH = {"m": 1.0, "mm": 1e-3}
+_ANGLE = {"rad": 1.0, "deg": math.pi / 180}
+_BARE = {"": 1.0}
+_POSITIVE = (0.0, None, True, False)
+_NONNEGATIVE = (0.0, None, False, False)
+_ANY = (None, None, False, False)
+
+#: Every `Soil` field, in the order of the class (`lamK` is λ's K-th coefficient, fittable
+#: alone; δ's upper bound φ is checked apart).
+SOIL_FIELDS = {
+    "c": SoilField("c", "the cohesion", "Pa", 1.0, "Pa", _PASCAL, _NONNEGATIVE, "nonnegative",
+                   100.0),
+    "phi": SoilField("φ", "the internal friction angle", "deg", _DEG, "rad", _ANGLE,
+                     (0.0, math.pi / 2, True, True), "angle", 0.1),
+    "rho": SoilField("ρ", "the bulk density", "kg/m^3", 1.0, "kg/m^3", {"kg_m3": 1.0},
+                     _POSITIVE, "positive", 500.0),
+    "kc": SoilField("k'c", "the cohesive Reece modulus", "", 1.0, "", _BARE, _ANY, "free",
+                    10.0),
+    "kphi": SoilField("k'φ", "the frictional Reece modulus", "", 1.0, "", _BARE, _NONNEGATIVE,
+                      "positive", 50.0),
+    "n": SoilField("n", "the sinkage exponent", "", 1.0, "", _BARE, _POSITIVE, "positive", 0.5),
+    "a0": SoilField("a0", "the maximum-stress angle's a0", "", 1.0, "", _BARE, _POSITIVE,
+                    "free", 0.1),
+    "a1": SoilField("a1", "the maximum-stress angle's a1", "", 1.0, "", _BARE, _ANY, "free",
+                    0.1),
+    "k": SoilField("k", "the shear deformation modulus", "m", 1.0, "m", _LENGTH, _POSITIVE,
+                   "positive", 0.01),
+    "ca": SoilField("c_a", "the wall-soil adhesion", "Pa", 1.0, "Pa", _PASCAL, _NONNEGATIVE,
+                    "nonnegative", 100.0),
+    "delta": SoilField("δ", "the wall-soil friction angle", "deg", _DEG, "rad", _ANGLE,
+                       _NONNEGATIVE, "delta", 0.1),
+    "gravity": SoilField("g", "the gravitational acceleration", "m/s^2", 1.0, "m/s^2",
+                         {"m_s2": 1.0}, _POSITIVE, None, 9.81),
+    **{f"lam{i}": SoilField(f"λ{i}", f"the exit-angle polynomial's coefficient of s^{i}", "",
+                            1.0, "", None, None, "free", 0.5) for i in range(3)},
+}
+#: The fields `fit` can fit: name → (bound transform, typical scale).
+FITTABLE = {name: (f.fit, f.scale) for name, f in SOIL_FIELDS.items() if f.fit is not None}
+_SOIL_TOML = {name: (f.toml_units, f.what) for name, f in SOIL_FIELDS.items()
+              if f.toml_units is not None}
+
+
+def field_value(soil: Soil, name):
+    """A fittable field's value: a `Soil` field, or `lamK` the K-th λ coefficient."""
+    if name.startswith("lam"):
+        return soil.lam[int(name[3:])]
+    return getattr(soil, name)
+
+
+def with_fields(soil: Soil, names, values):
+    """`soil` with the fittable fields `names` set to `values` (traceable)."""
+    scalar = [(n, v) for n, v in zip(names, values, strict=True) if not n.startswith("lam")]
+    if scalar:
+        soil = eqx.tree_at(lambda s: tuple(getattr(s, n) for n, _ in scalar), soil,
+                           tuple(v for _, v in scalar))
+    lam = soil.lam
+    for n, v in zip(names, values, strict=True):
+        if n.startswith("lam"):
+            lam = lam.at[int(n[3:])].set(v)
+    return soil if lam is soil.lam else eqx.tree_at(lambda s: s.lam, soil, lam)
 
 
 class _Params(eqx.Module):
@@ -136,18 +209,11 @@ class Soil(_Params):
     gravity: jax.Array = eqx.field(converter=_number("Soil", "gravity"), default=9.81)
 
     def __check_init__(self):
-        check_range("Soil", "c", self.c, 0.0, unit=" Pa")
-        check_range("Soil", "phi", self.phi, 0.0, math.pi / 2, low_open=True, high_open=True,
-                    unit=" rad")
-        check_range("Soil", "rho", self.rho, 0.0, low_open=True, unit=" kg/m^3")
-        check_range("Soil", "kc", self.kc)
-        check_range("Soil", "kphi", self.kphi, 0.0)
-        check_range("Soil", "n", self.n, 0.0, low_open=True)
-        check_range("Soil", "a0", self.a0, 0.0, low_open=True)
-        check_range("Soil", "a1", self.a1)
-        check_range("Soil", "k", self.k, 0.0, low_open=True, unit=" m")
-        check_range("Soil", "ca", self.ca, 0.0, unit=" Pa")
-        check_range("Soil", "gravity", self.gravity, 0.0, low_open=True, unit=" m/s^2")
+        for name, field in SOIL_FIELDS.items():
+            if field.domain is not None and name != "delta":
+                low, high, low_open, high_open = field.domain
+                check_range("Soil", name, getattr(self, name), low, high, low_open=low_open,
+                            high_open=high_open, unit=f" {field.si_unit}" if field.si_unit else "")
         check_range("Soil", "lam", self.lam)
         delta, phi = concrete_or_none(self.delta), concrete_or_none(self.phi)
         if delta is not None and phi is not None:
@@ -178,10 +244,16 @@ class Soil(_Params):
         """Whether the fields lie in the model's domain (the checks of construction, as a
         boolean array that also works under `jit`, where those checks cannot run): c, c_a,
         kφ ≥ 0; ρ, n, a0, k, g > 0; 0 < φ < π/2; 0 ≤ δ ≤ φ."""
-        return ((self.c >= 0) & (self.ca >= 0) & (self.kphi >= 0) & (self.rho > 0)
-                & (self.n > 0) & (self.a0 > 0) & (self.k > 0) & (self.gravity > 0)
-                & (self.phi > 0) & (self.phi < 0.5 * jnp.pi) & (self.delta >= 0)
-                & (self.delta <= self.phi + 1e-12))
+        inside = self.delta <= self.phi + 1e-12
+        for name, field in SOIL_FIELDS.items():
+            if field.domain is None:
+                continue
+            value, (low, high, low_open, high_open) = getattr(self, name), field.domain
+            if low is not None:
+                inside = inside & ((value > low) if low_open else (value >= low))
+            if high is not None:
+                inside = inside & ((value < high) if high_open else (value <= high))
+        return inside
 
     @classmethod
     def toyoura(cls, **overrides) -> Soil:
@@ -233,17 +305,34 @@ class Soil(_Params):
 
     @classmethod
     def from_toml(cls, path) -> Soil:
-        """The soil in a TOML file (format: `terrajax._toml`; presets in terrajax/presets/)."""
-        from ._toml import soil_from_toml
-
-        return soil_from_toml(path)
+        """The soil in a TOML file (keys: `SOIL_FIELDS`' TOML units, `lam` a list; format:
+        `terrajax._toml`; presets in terrajax/presets/)."""
+        table = _toml.read_table(path)
+        lam = table.get("lam")
+        if lam is None:
+            raise InputError(f"{path}: missing key 'lam' (the exit-angle coefficients λ(s) = "
+                             "lam[0] + lam[1]·s + ..., a list such as [0.8151, -1.9494, "
+                             "2.1033]).")
+        if not isinstance(lam, list) or not lam:
+            raise InputError(f"{path}: key 'lam' must be a list of numbers, got {lam!r}.")
+        lam = tuple(_toml.number(path, "lam", v) for v in lam)
+        rest = {k: v for k, v in table.items() if k != "lam"}
+        values = _toml.read_fields(path, rest, _SOIL_TOML, "", optional=("gravity",))
+        return _toml.construct(path, cls, dict(lam=lam, **values))
 
     def to_toml(self, path=None, name=None) -> str:
-        """This soil as TOML text (SI units, angles in radians); written to `path` if
-        given. `Soil.from_toml` reads it back exactly."""
-        from ._toml import soil_to_toml
-
-        return _write_toml(soil_to_toml(self, name), path)
+        """This soil as TOML text (SI units, angles in radians with degrees in a comment);
+        written to `path` if given. `Soil.from_toml` reads it back exactly."""
+        lines = [] if name is None else [f'name = "{name}"']
+        for field, (units, what) in _SOIL_TOML.items():
+            value = _toml.scalar(getattr(self, field), "soil")
+            unit = next(iter(units))
+            extra = f", {math.degrees(value):.6g} deg" if unit == "rad" else ""
+            lines.append(_toml.line(f"{field}_{unit}" if unit else field, value, what + extra))
+        lam = [float(v) for v in np.asarray(self.lam).reshape(-1)]
+        lines.append(f"lam = {lam!r}  # exit-angle coefficients: lambda(s) = lam[0] + lam[1] s "
+                     "+ ...")
+        return _toml.write_text("\n".join(lines) + "\n", path)
 
     @classmethod
     def from_bekker(cls, kc, kphi, n, *, width, c, phi, rho, base: Soil, gravity=None) -> Soil:
@@ -387,17 +476,32 @@ class Rover(_Params):
 
     @classmethod
     def from_toml(cls, path) -> Rover:
-        """The rover in a TOML file (format: `terrajax._toml`; presets in terrajax/presets/)."""
-        from ._toml import rover_from_toml
-
-        return rover_from_toml(path)
+        """The rover in a TOML file (keys: `_ROVER_TOML`, a [wheel] table of `_WHEEL_TOML`;
+        format: `terrajax._toml`; presets in terrajax/presets/)."""
+        table = _toml.read_table(path)
+        wheel_table = table.get("wheel")
+        if not isinstance(wheel_table, dict):
+            raise InputError(f"{path}: missing table [wheel] (radius_m, width_m).")
+        rest = {k: v for k, v in table.items() if k != "wheel"}
+        wheel = _toml.construct(path, Wheel,
+                                _toml.read_fields(path, wheel_table, _WHEEL_TOML, "wheel."))
+        return _toml.construct(path, cls, dict(
+            wheel=wheel, **_toml.read_fields(path, rest, _ROVER_TOML, "")))
 
     def to_toml(self, path=None, name=None) -> str:
-        """This rover as TOML text (SI units, angles in radians); written to `path` if
-        given. `Rover.from_toml` reads it back exactly."""
-        from ._toml import rover_to_toml
-
-        return _write_toml(rover_to_toml(self, name), path)
+        """This rover as TOML text (SI units, angles in radians with degrees in a comment);
+        written to `path` if given. `Rover.from_toml` reads it back exactly."""
+        lines = [] if name is None else [f'name = "{name}"']
+        for field, (units, what) in _ROVER_TOML.items():
+            value = _toml.scalar(getattr(self, field), "rover")
+            unit = "kg" if field == "mass" else ("rad" if units is _ANGLE else "m")
+            extra = f", {math.degrees(value):.6g} deg" if unit == "rad" else ""
+            lines.append(_toml.line(f"{field}_{unit}", value, what + extra))
+        lines += ["", "[wheel]"]
+        for field, (_, what) in _WHEEL_TOML.items():
+            lines.append(_toml.line(f"{field}_m", _toml.scalar(getattr(self.wheel, field),
+                                                                 "rover"), what))
+        return _toml.write_text("\n".join(lines) + "\n", path)
 
     def wheel_loads(self, slope, gravity=9.81):
         """(Wu, Wd) [N]: the gravity load on each uphill and each downhill wheel (Eq. 3–4)."""
@@ -406,3 +510,17 @@ class Rover(_Params):
         uphill = weight * (self.ld * jnp.cos(slope) - self.lh * jnp.sin(slope)) / denom
         downhill = weight * (self.lu * jnp.cos(slope) + self.lh * jnp.sin(slope)) / denom
         return uphill, downhill
+
+
+#: The rover's TOML keys: field → ({unit suffix: factor to SI}, what it is).
+_ROVER_TOML = {
+    "mass": ({"kg": 1.0}, "the rover's mass"),
+    "lu": (_LENGTH, "the COG's distance from the uphill wheels"),
+    "ld": (_LENGTH, "the COG's distance from the downhill wheels"),
+    "lh": (_LENGTH, "the COG's height"),
+    "tread": (_LENGTH, "the tread"),
+    "wheelbase": (_LENGTH, "the wheelbase"),
+    "roll_min": (_ANGLE, "the lowest reachable roll"),
+    "roll_max": (_ANGLE, "the highest reachable roll"),
+}
+_WHEEL_TOML = {"radius": (_LENGTH, "the wheel radius"), "width": (_LENGTH, "the wheel width")}

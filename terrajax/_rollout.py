@@ -54,21 +54,17 @@ from ._equilibrium import NO_EQUILIBRIUM, TIPPED, unknowns_of
 from ._errors import InputError
 from ._params import Rover, as_float_array
 from ._quadrature import Quadrature
+from ._results import ROLLOUT_STATUS
 from ._terrain import Terrain
 from ._wheel import DEFAULT_QUADRATURE
 
 __all__ = ["Pose", "Trajectory", "rollout", "traverse", "STATUS_CODES", "downhill_deviation"]
 
-DRIVING = 0
-ARRIVED = 1
-STUCK = 2
-TIPPED_OVER = 3
-OFF_MAP = 4
-SOLVER_FAILED = 5
-SLID = 6
-#: Status codes of a rollout (`Trajectory.status`).
-STATUS_CODES = {DRIVING: "driving", ARRIVED: "arrived", STUCK: "stuck", TIPPED_OVER: "tipped",
-                OFF_MAP: "off_map", SOLVER_FAILED: "solver_failed", SLID: "slid"}
+#: Status codes of a rollout (`Trajectory.status`; their meanings: `ROLLOUT_STATUS`).
+DRIVING, ARRIVED, STUCK, TIPPED_OVER, OFF_MAP, SOLVER_FAILED, SLID = (
+    ROLLOUT_STATUS.code(name) for name in (
+        "driving", "arrived", "stuck", "tipped", "off_map", "solver_failed", "slid"))
+STATUS_CODES = ROLLOUT_STATUS.names
 
 
 class Pose(eqx.Module):
@@ -125,7 +121,7 @@ class Trajectory(eqx.Module):
 
     def status_names(self):
         """The final status of each rollout as strings (NumPy array of the batch shape)."""
-        return np.vectorize(STATUS_CODES.get, otypes=[object])(np.asarray(self.status)[..., -1])
+        return ROLLOUT_STATUS.names_of(np.asarray(self.status)[..., -1])
 
 
 def downhill_deviation(trajectory: Trajectory, initial: Pose):

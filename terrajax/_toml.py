@@ -1,4 +1,4 @@
-"""Rovers and soils as TOML files (`Rover.from_toml`, `Soil.to_toml`, ...).
+"""The TOML file format of rovers and soils (`Rover.from_toml`, `Soil.to_toml`, ...).
 
 Every key carries its unit, as the log columns do: `mass_kg`, `tread_m` or `tread_mm`,
 `phi_deg` or `phi_rad`, `c_pa`. A rover file:
@@ -24,8 +24,9 @@ sentence naming the file and the key. `name` and `description` (strings) are all
 ignored. `to_toml` writes angles in radians (with degrees in a comment), so that reading the
 file back gives exactly the same values.
 
-Interface: `rover_from_toml`, `soil_from_toml`, `rover_to_toml`, `soil_to_toml`, `load_rover`,
-`load_soil` (a preset name or a file), `ROVER_PRESETS`, `SOIL_PRESETS`.
+This module reads and writes the format; which keys a rover or a soil has, and in which units,
+is in the field tables of `_params.py`, the classes' `from_toml` and `to_toml` use them, and
+`_presets.py` resolves a preset name or a file.
 """
 
 from __future__ import annotations
@@ -36,49 +37,17 @@ from pathlib import Path
 import numpy as np
 
 from ._errors import InputError
-from ._params import Rover, Soil, Wheel
 
-__all__ = ["rover_from_toml", "soil_from_toml", "rover_to_toml", "soil_to_toml", "load_rover",
-           "load_soil", "ROVER_PRESETS", "SOIL_PRESETS"]
+__all__ = ["read_table", "number", "read_fields", "construct", "scalar", "line", "write_text",
+           "MAX_TOML_BYTES"]
 
-ROVER_PRESETS = {"el_dorado_2a": Rover.el_dorado_2a, "el_dorado_2b": Rover.el_dorado_2b}
-SOIL_PRESETS = {"toyoura": Soil.toyoura, "cohesive_sand": Soil.cohesive_sand,
-                "regolith_simulant": Soil.regolith_simulant}
-
-_LENGTH = {"m": 1.0, "mm": 1e-3}
-_ANGLE = {"rad": 1.0, "deg": math.pi / 180}
-#: field → (units with their factor to SI, what it is); "" is a dimensionless key.
-_ROVER_KEYS = {
-    "mass": ({"kg": 1.0}, "the rover's mass"),
-    "lu": (_LENGTH, "the COG's distance from the uphill wheels"),
-    "ld": (_LENGTH, "the COG's distance from the downhill wheels"),
-    "lh": (_LENGTH, "the COG's height"),
-    "tread": (_LENGTH, "the tread"),
-    "wheelbase": (_LENGTH, "the wheelbase"),
-    "roll_min": (_ANGLE, "the lowest reachable roll"),
-    "roll_max": (_ANGLE, "the highest reachable roll"),
-}
-_WHEEL_KEYS = {"radius": (_LENGTH, "the wheel radius"), "width": (_LENGTH, "the wheel width")}
-_SOIL_KEYS = {
-    "c": ({"pa": 1.0, "kpa": 1e3}, "the cohesion"),
-    "phi": (_ANGLE, "the internal friction angle"),
-    "rho": ({"kg_m3": 1.0}, "the bulk density"),
-    "kc": ({"": 1.0}, "the cohesive Reece modulus"),
-    "kphi": ({"": 1.0}, "the frictional Reece modulus"),
-    "n": ({"": 1.0}, "the sinkage exponent"),
-    "a0": ({"": 1.0}, "the maximum-stress angle's a0"),
-    "a1": ({"": 1.0}, "the maximum-stress angle's a1"),
-    "k": (_LENGTH, "the shear deformation modulus"),
-    "ca": ({"pa": 1.0, "kpa": 1e3}, "the wall-soil adhesion"),
-    "delta": (_ANGLE, "the wall-soil friction angle"),
-    "gravity": ({"m_s2": 1.0}, "the gravitational acceleration"),
-}
+#: Keys every file may carry (strings, ignored).
 _IGNORED = ("name", "description")
 #: A rover or soil file larger than this is not one (they are a few hundred bytes).
 MAX_TOML_BYTES = 1024 * 1024
 
 
-def _read(path):
+def read_table(path):
     """The TOML table in `path` (an InputError naming the file where it cannot be read)."""
     try:
         import tomllib
@@ -103,7 +72,9 @@ def _read(path):
         raise InputError(f"{path}: cannot be read ({exc}).") from None
 
 
-def _number(path, key, value):
+def number(path, key, value):
+    """`value` as a float (an InputError naming the file and the key where it is not a finite
+    number)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise InputError(f"{path}: key '{key}' must be a number, got {value!r}.")
     if not math.isfinite(value):
@@ -111,8 +82,9 @@ def _number(path, key, value):
     return float(value)
 
 
-def _fields(path, table, spec, where, optional=()):
-    """SI values of the fields in `spec` from the unit-suffixed keys of `table`."""
+def read_fields(path, table, spec, where, optional=()):
+    """SI values of the fields in `spec` (field → ({unit suffix: factor to SI}, what it is))
+    from the unit-suffixed keys of `table`; `where` prefixes the keys in messages."""
     values, seen = {}, set()
     for key, value in table.items():
         if key in _IGNORED and where == "":
@@ -128,7 +100,7 @@ def _fields(path, table, spec, where, optional=()):
         if field in seen:
             raise InputError(f"{path}: {spec[field][1]} is given twice (key '{where}{key}').")
         seen.add(field)
-        values[field] = _number(path, where + key, value) * spec[field][0][unit]
+        values[field] = number(path, where + key, value) * spec[field][0][unit]
     for field, (_, what) in spec.items():
         if field not in values and field not in optional:
             key = _keys_of({field: spec[field]})[0]
@@ -149,107 +121,31 @@ def _keys_of(spec):
     return [f"{f}_{u}" if u else f for f, (units, _) in spec.items() for u in units]
 
 
-def _construct(path, cls, values):
+def construct(path, cls, values):
+    """`cls(**values)`, its refusal prefixed with the file."""
     try:
         return cls(**values)
     except InputError as exc:
         raise InputError(f"{path}: {exc}") from None
 
 
-def rover_from_toml(path) -> Rover:
-    """The `Rover` in the TOML file `path` (format in this module's docstring)."""
-    table = _read(path)
-    wheel_table = table.get("wheel")
-    if not isinstance(wheel_table, dict):
-        raise InputError(f"{path}: missing table [wheel] (radius_m, width_m).")
-    rest = {k: v for k, v in table.items() if k != "wheel"}
-    wheel = _construct(path, Wheel, _fields(path, wheel_table, _WHEEL_KEYS, "wheel."))
-    return _construct(path, Rover, dict(wheel=wheel, **_fields(path, rest, _ROVER_KEYS, "")))
-
-
-def soil_from_toml(path) -> Soil:
-    """The `Soil` in the TOML file `path` (format in this module's docstring)."""
-    table = _read(path)
-    lam = table.get("lam")
-    if lam is None:
-        raise InputError(f"{path}: missing key 'lam' (the exit-angle coefficients λ(s) = "
-                         "lam[0] + lam[1]·s + ..., a list such as [0.8151, -1.9494, 2.1033]).")
-    if not isinstance(lam, list) or not lam:
-        raise InputError(f"{path}: key 'lam' must be a list of numbers, got {lam!r}.")
-    lam = tuple(_number(path, "lam", v) for v in lam)
-    rest = {k: v for k, v in table.items() if k != "lam"}
-    values = _fields(path, rest, _SOIL_KEYS, "", optional=("gravity",))
-    return _construct(path, Soil, dict(lam=lam, **values))
-
-
-def _scalar(value, owner):
+def scalar(value, owner):
+    """A one-object value as a float (an InputError for a batch)."""
     arr = np.asarray(value)
     if arr.ndim != 0:
         raise InputError(f"to_toml writes one {owner}, not a batch of shape {arr.shape}.")
     return float(arr)
 
 
-def _line(key, value, comment):
+def line(key, value, comment):
+    """One `key = value  # comment` line (repr keeps every digit)."""
     return f"{key} = {value!r}  # {comment}"
 
 
-def rover_to_toml(rover: Rover, name=None) -> str:
-    """The TOML text of `rover` (SI units, angles in radians with degrees in a comment)."""
-    lines = [] if name is None else [f'name = "{name}"']
-    for field, (units, what) in _ROVER_KEYS.items():
-        value = _scalar(getattr(rover, field), "rover")
-        unit = "kg" if field == "mass" else ("rad" if units is _ANGLE else "m")
-        extra = f", {math.degrees(value):.6g} deg" if unit == "rad" else ""
-        lines.append(_line(f"{field}_{unit}", value, what + extra))
-    lines += ["", "[wheel]"]
-    for field, (_, what) in _WHEEL_KEYS.items():
-        lines.append(_line(f"{field}_m", _scalar(getattr(rover.wheel, field), "rover"), what))
-    return "\n".join(lines) + "\n"
+def write_text(text, path):
+    """`text`, written atomically to `path` first where a path is given."""
+    if path is not None:
+        from ._io import atomic_write_text
 
-
-def soil_to_toml(soil: Soil, name=None) -> str:
-    """The TOML text of `soil` (SI units, angles in radians with degrees in a comment)."""
-    lines = [] if name is None else [f'name = "{name}"']
-    for field, (units, what) in _SOIL_KEYS.items():
-        value = _scalar(getattr(soil, field), "soil")
-        unit = next(iter(units))
-        extra = f", {math.degrees(value):.6g} deg" if unit == "rad" else ""
-        key = f"{field}_{unit}" if unit else field
-        lines.append(_line(key, value, what + extra))
-    lam = [float(v) for v in np.asarray(soil.lam).reshape(-1)]
-    lines.append(f"lam = {lam!r}  # exit-angle coefficients: lambda(s) = lam[0] + lam[1] s + ...")
-    return "\n".join(lines) + "\n"
-
-
-def file_name_of(spec, base=None):
-    """The `name` a rover or soil TOML file gives itself (its file name where it gives none),
-    or None for a preset."""
-    if spec in ROVER_PRESETS or spec in SOIL_PRESETS:
-        return None
-    path = _resolve(spec, base, "rover or soil", {**ROVER_PRESETS, **SOIL_PRESETS})
-    name = _read(path).get("name")
-    return name.strip() if isinstance(name, str) and name.strip() else path.name
-
-
-def load_rover(spec, base=None) -> Rover:
-    """A rover from a preset name (`ROVER_PRESETS`) or a TOML file (relative to `base`)."""
-    if spec in ROVER_PRESETS:
-        return ROVER_PRESETS[spec]()
-    return rover_from_toml(_resolve(spec, base, "rover", ROVER_PRESETS))
-
-
-def load_soil(spec, base=None) -> Soil:
-    """A soil from a preset name (`SOIL_PRESETS`) or a TOML file (relative to `base`)."""
-    if spec in SOIL_PRESETS:
-        return SOIL_PRESETS[spec]()
-    return soil_from_toml(_resolve(spec, base, "soil", SOIL_PRESETS))
-
-
-def _resolve(spec, base, what, presets):
-    path = Path(spec)
-    if base is not None and not path.is_absolute():
-        path = Path(base) / path
-    if not path.suffix and not path.exists():
-        raise InputError(f"unknown {what} '{spec}': name a preset ({', '.join(presets)}) or a "
-                         f"TOML file.")
-    return path
+        atomic_write_text(path, text)
+    return text

@@ -149,7 +149,7 @@ def test_profile_interval_of_a_boundary_estimate_covers_the_bound(tmp_path):
         assert lo <= TRUE[p] <= hi, (p, result.estimate[p], result.interval95[p])
 
 
-@pytest.mark.parametrize("options", [{"method": "lbfgs"}, {"robust": True}])
+@pytest.mark.parametrize("options", [{"solver": tj.LBFGS()}, {"robust": True}])
 def test_other_descents_recover_k_and_delta(subset, options):
     """The L-BFGS directions reach the default's estimates; the Cauchy loss (a different
     estimator) lands near them, and both cover the truth."""
@@ -167,11 +167,11 @@ def test_other_descents_recover_k_and_delta(subset, options):
 def test_profile_grid_may_reach_the_open_bound_of_a_positive_field():
     """A wide profile of k or kφ can place a grid point at the domain's bound 0: its
     coordinate is finite (the smallest normal number), not a math domain error."""
-    from terrajax._fit import _to_natural, _to_unconstrained
+    from terrajax._fit_problem import to_natural, to_unconstrained
 
-    u = _to_unconstrained("positive", 0.0, tj.Soil.toyoura())
+    u = to_unconstrained("positive", 0.0, tj.Soil.toyoura())
     assert math.isfinite(u)
-    assert 0.0 < float(_to_natural("positive", u, tj.Soil.toyoura())) < 1e-300
+    assert 0.0 < float(to_natural("positive", u, tj.Soil.toyoura())) < 1e-300
 
 
 def test_variance_components_are_recovered_on_known_scatter():
@@ -184,7 +184,8 @@ def test_variance_components_are_recovered_on_known_scatter():
 
     import jax.numpy as jnp
 
-    from terrajax._fit import _component_weights, _Problem
+    from terrajax._fit_problem import Problem
+    from terrajax._fit_weights import component_weights
 
     rng = np.random.default_rng(5)
     n_cond, reps, v = 40, 5, 0.05
@@ -201,14 +202,14 @@ def test_variance_components_are_recovered_on_known_scatter():
     y = np.concatenate([rng.normal(0, 1, n_cond)[index], rng.normal(0, 1, n_cond)[index]]) + \
         rng.normal(0, 1, 2 * n) * np.sqrt(variance)
     pooled = np.full(2 * n, 0.1)  # the first pass's σ, which the Jacobian is whitened by
-    problem = _Problem(soil=None, rover=None, params=("k",), kinds=("positive",),
+    problem = Problem(soil=None, rover=None, params=("k",), kinds=("positive",),
                        scales=np.ones(1), data=(None,) * 3 + (jnp.asarray(index),) + (None,) * 5,
                        sigma=pooled, measured=y, n_conditions=n_cond, n_runs=n,
                        sigma_replicate=(0.1, 0.1), robust=False, quadrature=None)
     campaign = SimpleNamespace(slip=y[:n], slip_se=se[:n], slip_angle=y[n:], slip_angle_se=se[n:])
     soil_jacobian = np.concatenate([g, np.zeros((2 * n, 2))], axis=1) / pooled[:, None]
     residuals = y / pooled  # the model 0 at every condition: the residuals are the data
-    reweighted, found = _component_weights(problem, campaign, soil_jacobian, residuals,
+    reweighted, found = component_weights(problem, campaign, soil_jacobian, residuals,
                                            "components")
     rover = found["rover"]
     assert math.sqrt(rover.soil2) == pytest.approx(v, rel=0.2)
@@ -216,13 +217,13 @@ def test_variance_components_are_recovered_on_known_scatter():
     assert rover.separable
     assert np.allclose(reweighted.sigma, np.sqrt(se**2 + np.repeat(rover.fixed2, n)
                                                  + rover.soil2 * spread), rtol=1e-12)
-    _, soil_only = _component_weights(problem, campaign, soil_jacobian, residuals,
+    _, soil_only = component_weights(problem, campaign, soil_jacobian, residuals,
                                       "soil-variation")
     assert np.all(soil_only["rover"].fixed2 == 0) and soil_only["rover"].soil2 > rover.soil2
     # without replicates there is nothing to estimate it from
     single = problem._replace(data=(None,) * 3 + (jnp.arange(n),) + (None,) * 5,
                               n_conditions=n)
-    assert _component_weights(single, campaign, soil_jacobian, residuals, "components") is None
+    assert component_weights(single, campaign, soil_jacobian, residuals, "components") is None
 
 
 @pytest.mark.slow
@@ -277,7 +278,7 @@ def test_a_campaign_of_two_rovers_is_fitted_with_each_runs_own_rover(tmp_path):
     import jax
     import jax.numpy as jnp
 
-    from terrajax import _fit
+    from terrajax import _fit, _fit_objective, _fit_problem, _fit_rover
     from terrajax.cli._common import rover_and_soil
 
     mixed = tmp_path / "mixed"
@@ -298,12 +299,12 @@ def test_a_campaign_of_two_rovers_is_fitted_with_each_runs_own_rover(tmp_path):
     params = ("k", "delta")
     distinct, run_rover = _fit._distinct_rovers(rovers, len(campaign.runs))
     assert len(distinct) == 2
-    problem = _fit._prepare(campaign, soil, params, distinct, run_rover, False,
-                            tj.Quadrature())
+    problem = _fit_objective.prepare(campaign, soil, params, distinct, run_rover, False,
+                                     tj.Quadrature())
     u = jnp.log(jnp.array([0.025, 0.26]))
     u = u.at[1].set(0.26 / float(soil.phi))  # δ's coordinate is δ/φ
     cold = jnp.full((problem.n_conditions, 4), jnp.nan)
-    residuals, jacobian, _ = eqx.filter_jit(_fit._residuals)(
+    residuals, jacobian, _ = eqx.filter_jit(_fit_rover.rover_residuals)(
         jnp.concatenate([u, jnp.zeros(2)]), soil, problem.rover, problem.data, params,
         problem.kinds, tj.Quadrature(), cold, jnp.zeros(problem.n_conditions, bool))
     predicted = np.asarray(residuals) * problem.sigma + problem.measured
@@ -318,7 +319,7 @@ def test_a_campaign_of_two_rovers_is_fitted_with_each_runs_own_rover(tmp_path):
         # The fit's Jacobian (implicit function theorem, assembled at the roots) is the one
         # forward mode gives through the public solve's custom_root rule.
         def slip_and_angle(v, i=i, run=run):
-            so = _fit._soil_of(v[:-2], soil, params, problem.kinds)
+            so = _fit_problem.soil_of(v[:-2], soil, params, problem.kinds)
             so = so.replace(k=so.k * jnp.exp(v[-2]), kphi=so.kphi * jnp.exp(v[-1]))
             e = tj.solve_equilibrium(rovers[i].replace(mass=run.mass), so, run.slope, run.roll)
             return jnp.stack([e.slip, e.slip_angle])
@@ -409,7 +410,7 @@ def test_a_fit_that_is_not_a_result_has_no_determined_verdict(subset, capsys):
     """Stopped after one iteration (code max_steps), every verdict is 'failed' with the
     reason, in the API as on the command line; the JSON says so."""
     result = tj.fit(subset, tj.Soil.toyoura(ca=TRUE["ca"]), ("k", "delta"), starts=1,
-                    max_steps=1, profile=False, progress=False)
+                    solver=tj.LevenbergMarquardt(max_steps=1), profile=False, progress=False)
     assert capsys.readouterr().err == ""  # progress=False: silent
     assert result.code == "max_steps" and result.failure is not None
     assert set(result.verdict.values()) == {"failed"}
@@ -420,7 +421,7 @@ def test_a_fit_that_is_not_a_result_has_no_determined_verdict(subset, capsys):
 def test_an_estimate_on_a_bound_of_its_domain_is_called_at_bound():
     """c_a = 0 on the lower bound, δ = φ on the upper, n → 0 (a positive field): 'at bound',
     whatever the interval says; an interior estimate keeps its verdict."""
-    from terrajax._fit import _verdicts
+    from terrajax._fit_uncertainty import verdicts
 
     soil = tj.Soil.toyoura()
     params = ("ca", "delta", "n", "k")
@@ -428,7 +429,7 @@ def test_an_estimate_on_a_bound_of_its_domain_is_called_at_bound():
     se = np.array([1.0, 1e-4, 1e-4, 1e-5])
     interval = {"ca": (0.0, 2.0), "delta": (0.6, float(soil.phi)), "n": (3.5e-127, 1e-4),
                 "k": (0.02498, 0.02502)}
-    verdict, reason = _verdicts(params, theta, se, interval, np.eye(4),
+    verdict, reason = verdicts(params, theta, se, interval, np.eye(4),
                                 np.array([100.0, 0.1, 0.5, 0.01]), True, soil)
     assert verdict == {"ca": "at bound", "delta": "at bound", "n": "at bound",
                        "k": "determined"}

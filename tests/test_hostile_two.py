@@ -204,7 +204,9 @@ def test_the_api_refuses_what_it_cannot_use_before_any_work():
     campaign = tj.read_campaign(SANDBOX)
     soil = tj.Soil.toyoura()
     with pytest.raises(ValueError, match="max_steps must be a positive integer"):
-        tj.fit(campaign, soil, ("k",), max_steps=-1)
+        tj.fit(campaign, soil, ("k",), solver=tj.LevenbergMarquardt(max_steps=-1))
+    with pytest.raises(ValueError, match="solver must be"):
+        tj.fit(campaign, soil, ("k",), solver="lbfgs")
     with pytest.raises(ValueError, match="not a batch"):
         tj.fit(campaign, soil.replace(k=np.array([0.02, 0.03])), ("k",))
     with pytest.raises(ValueError, match="outliers must be"):

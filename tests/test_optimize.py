@@ -9,7 +9,7 @@ import pytest
 
 import terrajax as tj
 from terrajax._design import information, soil_jacobian
-from terrajax._fit import FITTABLE
+from terrajax._params import FITTABLE
 from terrajax._tuning import _from_gains, _to_gains
 
 DEG = math.pi / 180.0

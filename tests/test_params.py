@@ -93,7 +93,7 @@ def _same(a, b):
 def test_toml_round_trip_of_every_preset_and_the_shipped_files(kind, name, tmp_path):
     """`from_toml(to_toml(x))` gives back exactly x for every preset, and the package's
     presets (`terrajax/presets/`, the templates of `terrajax init`) hold them written out."""
-    from terrajax._toml import ROVER_PRESETS, SOIL_PRESETS
+    from terrajax._presets import ROVER_PRESETS, SOIL_PRESETS
 
     cls, presets = (tj.Rover, ROVER_PRESETS) if kind == "rover" else (tj.Soil, SOIL_PRESETS)
     value = presets[name]()

@@ -73,13 +73,15 @@ def test_malformed_tables_are_refused_with_the_file_and_the_line(tmp_path, chang
 def test_a_missing_value_leaves_out_that_runs_channel_only(tmp_path):
     """The run without a torque keeps its Fx, Fy and sinkage; the torque channel stays for
     the others (σ = inf, out of every count: 3 runs × 4 channels − 1 measured values)."""
-    from terrajax._fit import _prepare, _present_rows, bed_channels
+    from terrajax._fit_objective import prepare
+    from terrajax._fit_problem import present_rows
+    from terrajax._fit_testbed import bed_channels
 
     bed = read_table(_write(tmp_path, BED))
     assert bed_channels(bed) == ("drawbar_pull", "side_force", "sinkage", "torque")
-    problem = _prepare(None, tj.Soil.toyoura(), ("k",), [tj.Rover.el_dorado_2a()],
+    problem = prepare(None, tj.Soil.toyoura(), ("k",), [tj.Rover.el_dorado_2a()],
                        np.zeros(0, int), False, None, bed)
-    present = _present_rows(problem)
+    present = present_rows(problem)
     assert present.sum() == 11 and not present[3 * 3 + 1]  # the torque of the second run
     assert np.all(np.isfinite(problem.measured))
 

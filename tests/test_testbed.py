@@ -13,7 +13,7 @@ import pytest
 from jax.test_util import check_grads
 
 import terrajax as tj
-from terrajax._fit import _bed_residuals
+from terrajax._fit_testbed import bed_residuals
 from terrajax._testbed import replicate_groups
 
 from . import _numpy_reference as ref
@@ -151,7 +151,7 @@ def test_a_testbed_run_matches_the_numpy_reference(load, slip, beta_deg, gamma_d
 
 
 def _small_bed():
-    """Model inputs, measurements and σ of four runs, in `_bed_residuals`' layout (4
+    """Model inputs, measurements and σ of four runs, in `bed_residuals`' layout (4
     channels)."""
     load = np.array([40.0, 80.0, 40.0, 80.0])
     slip = np.array([0.1, 0.3, 0.6, 0.2])
@@ -166,31 +166,31 @@ def _small_bed():
 
 @pytest.mark.slow
 def test_the_testbed_residuals_have_the_implicit_gradients():
-    """`_bed_residuals`' Jacobian (parameters, soil multipliers, and the measured slip and
+    """`bed_residuals`' Jacobian (parameters, soil multipliers, and the measured slip and
     load) is the forward-mode derivative of its residuals, and that derivative (through the
     sinkage's `custom_root`) matches float64 central differences (`check_grads`)."""
     params, kinds = ("k", "delta", "ca", "phi", "kphi"), ("positive", "delta", "nonnegative",
                                                         "angle", "positive")
     soil = TRUE_SOIL
     bed = _small_bed()
-    from terrajax._fit import _to_unconstrained
+    from terrajax._fit_problem import to_unconstrained
 
-    u = jnp.asarray([_to_unconstrained(k, float(getattr(soil, p)), soil)
+    u = jnp.asarray([to_unconstrained(k, float(getattr(soil, p)), soil)
                      for p, k in zip(params, kinds, strict=True)] + [0.0, 0.0])
     q = tj.Quadrature()
 
     def residuals(v):
-        return _bed_residuals(v, soil, bed, params, kinds, q)[0]
+        return bed_residuals(v, soil, bed, params, kinds, q)[0]
 
     # Each derivative under jit: one compiled program instead of op-by-op dispatch.
-    r, jac, inputs = jax.jit(lambda v: _bed_residuals(v, soil, bed, params, kinds, q))(u)
+    r, jac, inputs = jax.jit(lambda v: bed_residuals(v, soil, bed, params, kinds, q))(u)
     assert r.shape == (16,) and jac.shape == (16, 7) and inputs.shape == (16, 2)
     assert np.allclose(jac, jax.jit(jax.jacfwd(residuals))(u), rtol=1e-9, atol=1e-9)
     check_grads(jax.jit(residuals), (u,), order=1, modes=["fwd"], eps=1e-6, atol=1e-4,
                 rtol=1e-4)
 
     def with_inputs(z):  # z = (the runs' slips (4,), their loads (4,))
-        return _bed_residuals(u, soil, (z[4:], z[:4]) + bed[2:], params, kinds, q)[0]
+        return bed_residuals(u, soil, (z[4:], z[:4]) + bed[2:], params, kinds, q)[0]
 
     z = jnp.concatenate([jnp.asarray(bed[1]), jnp.asarray(bed[0])])
     by_inputs = jax.jit(jax.jacfwd(with_inputs))(z)  # (16, 8): slips, then loads
@@ -261,7 +261,7 @@ def test_the_joint_fit_determines_ca_which_the_rover_logs_alone_do_not(tmp_path,
 def test_the_fits_regula_falsi_finds_the_bisections_sinkage():
     """The fit's sinkage (`BED_SINKAGE_STEPS` Illinois steps) against 48 halvings (4e-16 m
     resolution) at every run of data/testbed, on the true soil: within 1e-15 m."""
-    from terrajax._fit import BED_SINKAGE_STEPS
+    from terrajax._fit_testbed import BED_SINKAGE_STEPS
     from terrajax._wheel import sinkage_scalar
 
     campaign = tj.read_testbed(TESTBED)

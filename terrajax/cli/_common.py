@@ -273,7 +273,7 @@ def read_logs(args):
 
 def fit_params(args):
     """The fields named by --params, checked against what `fit` can fit (after setup_jax)."""
-    from terrajax._fit import FITTABLE
+    from terrajax._params import FITTABLE
 
     params = tuple(p.strip() for p in args.params.split(",") if p.strip())
     for p in params:
@@ -410,7 +410,7 @@ def write_outputs(out, files, dpi=110):
 def add_rover_soil_flags(parser, rover_default="el_dorado_2a", soil=True, logs=False):
     """--rover (and --soil) on a command: a preset name or a TOML file (`logs`: the command
     reads logs, whose rover:/soil: lines come before the defaults)."""
-    from terrajax._toml import ROVER_PRESETS, SOIL_PRESETS
+    from terrajax._presets import ROVER_PRESETS, SOIL_PRESETS
 
     first = "the logs' {}:, else " if logs else ""
     parser.add_argument("--rover", default=None,
@@ -432,7 +432,7 @@ def _title(spec, base=None):
     """A preset's name for people, or the name a TOML file gives itself (its `name`, else the
     file's name), relative to `base`."""
     from terrajax._errors import InputError
-    from terrajax._toml import file_name_of
+    from terrajax._presets import file_name_of
 
     if spec in _TITLES:
         return _TITLES[spec]
@@ -454,8 +454,8 @@ def add_dune_soil_flags(parser):
 def dune_soils_from(args):
     """(firm, loose) soils of the dunes from --soil/--loose-soil, or None for the defaults."""
     from terrajax._errors import InputError
+    from terrajax._presets import load_soil
     from terrajax._terrain import dune_soils
-    from terrajax._toml import load_soil
 
     if args.soil is None and args.loose_soil is None:
         return None
@@ -500,7 +500,7 @@ def _choose(args, kind, runs, per_run, default):
     """(value, label, source) of the rover or soil (`kind`): --rover/--soil, which every
     log's own line must agree with, else the logs' lines (agreeing, or per run), else
     `default`."""
-    from terrajax._toml import load_rover, load_soil
+    from terrajax._presets import load_rover, load_soil
 
     loader = {"rover": load_rover, "soil": load_soil}[kind]
     value, label, source = _from_flag(args, kind, loader)
@@ -598,7 +598,7 @@ def _inside_folder(run, kind, spec):
     elsewhere is used only when the user names it (--rover/--soil)."""
     from pathlib import Path
 
-    from terrajax._toml import ROVER_PRESETS, SOIL_PRESETS
+    from terrajax._presets import ROVER_PRESETS, SOIL_PRESETS
 
     if spec in ROVER_PRESETS or spec in SOIL_PRESETS:
         return

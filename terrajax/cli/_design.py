@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from terrajax._io import json_text
+from terrajax._params import SOIL_FIELDS
 
 from ._common import (
     IterationLine,
@@ -25,9 +26,6 @@ from ._common import (
 
 #: Exit code when the fit of the logs, or a simulated campaign's fit, failed (not a result).
 EXIT_FAILED = 3
-#: How the report shows each fittable field: (unit, factor from SI).
-UNITS = {"k": ("mm", 1e3), "delta": ("deg", 180 / math.pi), "ca": ("Pa", 1.0),
-         "c": ("Pa", 1.0), "phi": ("deg", 180 / math.pi), "kphi": ("", 1.0), "n": ("", 1.0)}
 
 
 def cmd_design(args):
@@ -160,10 +158,9 @@ def _report(args, params, focus, campaign, current, design, check, reference, ru
     """Print the estimates, the proposal and the predicted against simulated standard errors;
     returns the table per parameter (in the report's units)."""
     fits = check.fits
-    units = UNITS
     print(f"current estimates from {len(campaign.runs)} runs: " + ", ".join(
-        f"{p} = {current.estimate[p] * units.get(p, ('', 1.0))[1]:.4g} "
-        f"{units.get(p, ('', 1.0))[0]}" for p in params))
+        f"{p} = {current.estimate[p] * SOIL_FIELDS[p].per_si:.4g} {SOIL_FIELDS[p].unit}"
+        for p in params))
     noise = ("" if variation is None else
              f"; run-to-run soil variation (k, kφ) estimated {100 * variation:.1f} %")
     print(f"per-run σ: slip {sigma_s:.4f}, slip angle {math.degrees(sigma_b):.3f}°{noise}; "
@@ -179,7 +176,7 @@ def _report(args, params, focus, campaign, current, design, check, reference, ru
           f"{'design':>9s} {'ratio':>6s} {'spread: ref':>12s} {'design':>9s} {'ratio':>6s}")
     table = {}
     for p in params:
-        unit, f = units.get(p, ("", 1.0))
+        unit, f = SOIL_FIELDS[p].unit, SOIL_FIELDS[p].per_si
         pr, pd = design.stderr_reference[p] * f, design.stderr_design[p] * f
         sr, sd = (check.reported[k][p] * f for k in ("reference", "design"))
         spread = {k: check.spread[k][p] * f for k in fits}
@@ -209,7 +206,7 @@ def _figure(params, focus, table, degrees, proposed, design):
     from terrajax import plots
 
     return plots.design_figure(
-        params, {p: f"[{UNITS.get(p, ('', 1.0))[0]}]" for p in params},
+        params, {p: f"[{SOIL_FIELDS[p].unit}]" for p in params},
         {"predicted, reference": {p: table[p]["predicted_reference"] for p in params},
          "predicted, design": {p: table[p]["predicted_design"] for p in params},
          "reported, reference": {p: table[p]["simulated_reference"] for p in params},

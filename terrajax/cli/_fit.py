@@ -6,9 +6,9 @@ import math
 import sys
 from pathlib import Path
 
-from terrajax._fit import FITTABLE
-from terrajax._fit_summary import UNITS, summary_text
+from terrajax._fit_summary import summary_text
 from terrajax._io import json_text
+from terrajax._params import FITTABLE, SOIL_FIELDS
 
 from ._common import (
     MAX_STARTS,
@@ -257,8 +257,8 @@ def _testbed_figure(result, testbed, params):
 
 def _estimates_text(result, params):
     """'k = 0.02487 m, delta = 15.28 deg, ...' for a figure's title."""
-    return ", ".join(f"{p} = {result.estimate[p] * UNITS.get(p, ('', 1.0))[1]:.4g} "
-                     f"{UNITS.get(p, ('', 1.0))[0]}".rstrip() for p in params)
+    return ", ".join(f"{p} = {result.estimate[p] * SOIL_FIELDS[p].per_si:.4g} "
+                     f"{SOIL_FIELDS[p].unit}".rstrip() for p in params)
 
 
 def add_parser(sub):

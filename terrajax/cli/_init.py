@@ -19,7 +19,7 @@ _DEFAULT = {"rover": "el_dorado_2a", "soil": "toyoura"}
 
 def cmd_init(args):
     setup_jax()  # float64: the presets' values as written
-    from terrajax._toml import ROVER_PRESETS, SOIL_PRESETS
+    from terrajax._presets import ROVER_PRESETS, SOIL_PRESETS
 
     presets = ROVER_PRESETS if args.kind == "rover" else SOIL_PRESETS
     preset = args.preset or _DEFAULT[args.kind]

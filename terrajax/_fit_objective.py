@@ -1,0 +1,72 @@
+"""A fit's objective over every data kind: the problem built from rover and test-bed runs, and
+the loss, gradient and Jacobian of a batch of starts in one compiled evaluation."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from ._export import exported
+from ._fit_problem import Problem
+from ._fit_rover import prepare_rover, rover_residuals
+from ._fit_testbed import bed_residuals, prepare_bed
+
+__all__ = ["evaluate_starts", "objective", "prepare"]
+
+
+def prepare(campaign, soil, params, rovers, run_rover, robust, quadrature,
+            testbed=None) -> Problem:
+    """The problem of a fit of rover runs (`campaign`, `prepare_rover`), test-bed runs
+    (`testbed`, a `TestbedCampaign`: `prepare_bed`) or both: the residuals are the rover runs'
+    (slip, slip angle) followed by the test-bed runs' (Fx, Fy, sinkage, and the torque where
+    logged)."""
+    problem = prepare_rover(campaign, soil, params, rovers, run_rover, robust, quadrature)
+    return problem if testbed is None else prepare_bed(problem, testbed)
+
+
+def objective(u, soil, rover, data, bed, params, kinds, robust, quadrature, init_x,
+              has_init):
+    """(loss, gradient, residuals, Jacobian of the residuals, their sensitivity to log k and
+    log kφ and to a test-bed run's measured slip and load (residuals, 4; zero for the rover
+    runs), solver unknowns) of one start, from one solve and one forward pass
+    of the residual at its roots (`rover_residuals`); the Jacobian also gives the covariance.
+    The equilibria start from `init_x` where `has_init` (a previous evaluation nearby: fewer
+    Newton iterations, the same root)."""
+    theta = jnp.concatenate([u, jnp.zeros(2, u.dtype)])
+    parts, x = [], init_x
+    if data[0].shape[0]:  # rover runs
+        r, full, x = rover_residuals(theta, soil, rover, data, params, kinds, quadrature,
+                                     init_x, has_init)
+        parts.append((r, full, jnp.zeros((r.shape[0], 2), r.dtype)))
+    if bed is not None:  # test-bed runs
+        parts.append(bed_residuals(theta, soil, bed, params, kinds, quadrature))
+    r = jnp.concatenate([q[0] for q in parts])
+    full = jnp.concatenate([q[1] for q in parts])
+    jac = full[:, :-2]
+    soil_jac = jnp.concatenate([full[:, -2:], jnp.concatenate([q[2] for q in parts])], axis=1)
+    # NaN residuals (a condition without equilibrium at these parameters) make the loss large
+    # but finite, so the line search backs off instead of failing.
+    finite = jnp.isfinite(r) & jnp.all(jnp.isfinite(full), axis=1)
+    r = jnp.where(finite, r, 1e3)
+    jac = jnp.where(finite[:, None], jac, 0.0)
+    soil_jac = jnp.where(finite[:, None], soil_jac, jnp.nan)
+    if robust:
+        return (jnp.sum(jnp.log1p(r * r)), jac.T @ (2.0 * r / (1.0 + r * r)), r, jac, soil_jac,
+                x)
+    return 0.5 * jnp.sum(r * r), jac.T @ r, r, jac, soil_jac, x
+
+
+def evaluate_starts(u, soil, rover, data, bed, params, kinds, robust, quadrature, init_x):
+    """`objective` for every start (rows of `u`), warm-started from `init_x` (starts,
+    n_conditions, 4) where finite; compiled once per problem shape, so repeated fits
+    (coverage studies, design checks) reuse it, and kept across processes (`exported`)."""
+    return exported("fit_evaluation", _evaluate_starts_traced,
+                    (u, soil, rover, data, bed, params, kinds, robust, quadrature, init_x))
+
+
+def _evaluate_starts_traced(u, soil, rover, data, bed, params, kinds, robust, quadrature,
+                            init_x):
+    has_init = jnp.all(jnp.isfinite(init_x), axis=-1)
+    return jax.vmap(lambda v, x0, has: objective(v, soil, rover, data, bed, params, kinds,
+                                                 robust, quadrature, x0, has))(
+        u, init_x, has_init)

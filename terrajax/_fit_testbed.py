@@ -1,0 +1,117 @@
+"""The single-wheel test bed's part of a fit: its runs' model inputs, measurements and weights,
+and their whitened residuals (Fx, Fy, sinkage, torque) with the Jacobian."""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._fit_problem import Problem, mark_absent, se_estimates, se_shares, soil_with_multipliers
+from ._params import Wheel
+from ._statistics import estimated_variance
+from ._testbed import TestbedCampaign, replicate_groups
+from ._variance import replicate_dof, replicate_sigma
+from ._wheel import contact_scalar, sinkage_scalar
+
+__all__ = ["BED_MEASURED", "BED_SINKAGE_STEPS", "bed_channels", "bed_parts", "bed_residuals",
+           "prepare_bed"]
+
+
+#: Regula falsi (Illinois) steps of the test-bed sinkage: 16 reach 48 halvings' root to
+#: 2e-16 m on data/testbed (`tests/test_testbed.py`), in 18 model calls instead of 48.
+BED_SINKAGE_STEPS = 20
+
+
+def bed_parts(bed):
+    """(the model's inputs (load, slip, slip angle, tilt, slope, wheel radius, width), the
+    measurements, their σ) of `Problem.bed`: 7 arrays, then one measurement per channel
+    (Fx, Fy, sinkage, and the torque where logged), then one σ per channel, each (n_bed,)."""
+    channels = (len(bed) - 7) // 2
+    return bed[:7], bed[7:7 + channels], bed[7 + channels:]
+
+
+def bed_residuals(u, soil, bed, params, kinds, quadrature):
+    """Whitened residuals of every test-bed run, (Fx, then Fy [N], then sinkage [m], then,
+    where the logs have it, the torque [N·m]) shape (channels·n_bed,), and their Jacobian in
+    `u` (channels·n_bed, p + 2) (`u` as in `rover_residuals`), and in the run's measured slip and
+    load (channels·n_bed, 2) (the inputs' errors, which `component_weights` adds to σ).
+
+    A run's model: the central sinkage at which the wheel's Fz equals the measured load
+    (`sinkage_scalar`, implicit gradients), then Fx, Fy and T there at the run's slip, slip
+    angle, tilt and bin slope (Eq. 9–31; T = r²∫∫τt)."""
+    (load, slip, slip_angle, contact, slope, radius, width), measured, sigma = bed_parts(bed)
+    channels = len(measured)
+    template = Wheel(radius=1.0, width=1.0)
+
+    def one(w, s, b, g, a, r, wd):
+        def predict(z):  # z = (θ, the run's slip, its load): the inputs' errors count too
+            theta, s, w = z[:-2], z[-2], z[-1]
+            so = soil_with_multipliers(theta, soil, params, kinds)
+            wheel = eqx.tree_at(lambda z: (z.radius, z.width), template, (r, wd))
+            sink = sinkage_scalar(so, wheel, w, s, b, g, a, quadrature, r, BED_SINKAGE_STEPS,
+                                  "illinois")
+            contact = contact_scalar(so, wheel, sink, s, b, g, a, quadrature)
+            out = jnp.stack([contact.total[0], contact.total[1], sink, contact.torque][:channels])
+            return out, out
+
+        return jax.jacfwd(predict, has_aux=True)(jnp.concatenate([u, jnp.stack([s, w])]))
+
+    jac, value = jax.vmap(one)(load, slip, slip_angle, contact, slope, radius, width)
+    sigma = jnp.concatenate(sigma)
+    residuals = (value.T.reshape(-1) - jnp.concatenate(measured)) / sigma
+    jacobian = jnp.concatenate([jac[:, j] for j in range(channels)]) / sigma[:, None]
+    return residuals, jacobian[:, :-2], jacobian[:, -2:]
+
+
+#: The measurements of a test-bed run, in the residuals' order: (field, its SE's field);
+#: the torque only where a test-bed run has it.
+BED_MEASURED = (("drawbar_pull", "drawbar_pull_se"), ("side_force", "side_force_se"),
+                ("sinkage", "sinkage_se"), ("torque", "torque_se"))
+
+
+def bed_channels(testbed: TestbedCampaign):
+    """The measured quantities of `testbed` that the fit uses: Fx, Fy, sinkage, and the
+    torque where a run has it (a run without it leaves out its own torque only)."""
+    torque = any(math.isfinite(r.torque) and math.isfinite(r.torque_se) for r in testbed.runs)
+    return tuple(name for name, _ in BED_MEASURED[:4 if torque else 3])
+
+
+def prepare_bed(problem: Problem, testbed: TestbedCampaign) -> Problem:
+    """`problem` with the test-bed runs appended: the model's inputs (measured load, slip;
+    the metadata's slip angle, tilt, slope, wheel), the measurements (Fx, Fy, sinkage) and
+    their σ² = SE² + the replicates' pooled scatter (`replicate_groups`); the torque too
+    where a run has it (`bed_channels`)."""
+    runs = testbed.runs
+    labels = replicate_groups(runs)
+    index = np.array(labels)
+    used = bed_channels(testbed)
+    # a value a table leaves out: measured 0 with σ = inf (`mark_absent`)
+    parts = [mark_absent(testbed.array(name), testbed.array(se))
+             for name, se in BED_MEASURED if name in used]
+    measured = [value for value, _ in parts]
+    se2 = [se**2 for _, se in parts]
+    scatter2 = [replicate_sigma(labels, testbed.array(name)) ** 2 for name in used]
+    sigma = [np.sqrt(e + r) for e, r in zip(se2, scatter2, strict=True)]
+    # The load is applied (a dead weight, the same for a condition's replicates) and
+    # measured by the force sensor, whose drift the mean's SE does not see: its error is the
+    # replicates' pooled scatter where that is larger.
+    load_error = np.maximum(testbed.array("load_se"),
+                            replicate_sigma(labels, testbed.array("load")))
+    bed = tuple(testbed.array(n) for n in ("load", "slip", "slip_angle", "contact_angle",
+                                           "slope", "wheel_radius", "wheel_width"))
+    bed += tuple(measured) + tuple(sigma)
+    estimated = [(r / sg**2, replicate_dof(index)) for r, sg in zip(scatter2, sigma,
+                                                                    strict=True)]
+    offset = len(problem.sigma)
+    problem = problem._replace(
+        bed=bed, n_bed=len(runs), bed_index=index, bed_se2=np.concatenate(se2),
+        bed_input_se=np.stack([testbed.array("slip_se"), load_error]),
+        sigma=np.concatenate([problem.sigma, *sigma]),
+        measured=np.concatenate([problem.measured, *measured]),
+        se_estimates=problem.se_estimates + tuple(se_estimates(runs, used, offset)))
+    return problem._replace(estimated_variance=problem.estimated_variance + estimated_variance(
+        estimated + se_shares(problem, problem.sigma, offset)))
