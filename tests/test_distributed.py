@@ -60,10 +60,10 @@ def test_a_sweep_in_two_processes_equals_one_process(tmp_path):
 
 def test_a_traverse_in_two_processes_equals_one_process(tmp_path):
     """Three dunes over two processes: one process runs two, the other one (and a padding
-    copy for the exchange)."""
+    copy for the exchange). The single process runs with --quiet, which writes the same."""
     arguments = ["traverse", "--seeds", "3", "--steps", "12", "--controller", "roll"]
     results = _run_processes(arguments, tmp_path / "two")
-    alone = _run_alone(arguments, tmp_path / "one")
+    alone = _run_alone(arguments + ["--quiet"], tmp_path / "one")
     assert alone.returncode == 0, alone.stderr
     _check(results)
     for name in ("traverse_runs.csv", "traverse_seed0.csv"):

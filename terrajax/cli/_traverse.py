@@ -88,6 +88,7 @@ def _run(args, names, rover, terrains, start):
     controllers = tj.table5_controllers(rover, args.speed)
     announce_compilation("traverse")
     bar = progress_bar(f"traverse ({args.seeds} dunes × {len(names)} controllers, steps)")
+    began = time.perf_counter()
     results = {}
     for k, name in enumerate(names):
         def progress(done, total, k=k):
@@ -95,7 +96,7 @@ def _run(args, names, rover, terrains, start):
 
         results[name] = tj.traverse(rover, terrains, controllers[name], start, args.steps,
                                     args.dt, goal_x=args.goal, progress=progress)
-    return results, time.perf_counter() - bar.start
+    return results, time.perf_counter() - began
 
 
 def _summarise(args, names, results, deviation, seeds):
