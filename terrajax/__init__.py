@@ -38,9 +38,12 @@ from ._control import table5_controllers as table5_controllers
 from ._control import yaw_controller as yaw_controller
 from ._design import Design as Design
 from ._design import DesignCheck as DesignCheck
+from ._design import ReferenceCampaign as ReferenceCampaign
+from ._design import candidate_conditions as candidate_conditions
 from ._design import candidate_grid as candidate_grid
 from ._design import check_design as check_design
 from ._design import design_experiment as design_experiment
+from ._design import reference_campaign as reference_campaign
 from ._distributed import distributed_initialize as distributed_initialize
 from ._equilibrium import RESULT_CODES as RESULT_CODES
 from ._equilibrium import Equilibrium as Equilibrium
@@ -56,12 +59,14 @@ from ._logs import LogError as LogError
 from ._logs import RunSlip as RunSlip
 from ._logs import read_campaign as read_campaign
 from ._logs import read_log as read_log
+from ._optimize import ROLL_STRATEGIES as ROLL_STRATEGIES
 from ._optimize import CostWeights as CostWeights
 from ._optimize import RollOptimum as RollOptimum
 from ._optimize import configured_rover as configured_rover
 from ._optimize import evaluate_roll as evaluate_roll
 from ._optimize import optimal_roll as optimal_roll
 from ._optimize import roll_cost as roll_cost
+from ._optimize import roll_strategies as roll_strategies
 from ._optimize import rollover_risk as rollover_risk
 from ._outliers import Outlier as Outlier
 from ._outliers import find_outliers as find_outliers
@@ -83,6 +88,7 @@ from ._rollout import rollout as rollout
 from ._rollout import traverse as traverse
 from ._sweep import PAYLOAD_KG as PAYLOAD_KG
 from ._sweep import Sweep as Sweep
+from ._sweep import lateral_loads as lateral_loads
 from ._sweep import roll_grid as roll_grid
 from ._sweep import solve_conditions as solve_conditions
 from ._sweep import sweep as sweep
@@ -97,6 +103,7 @@ from ._testbed import TestbedRun as TestbedRun
 from ._testbed import read_testbed as read_testbed
 from ._testbed import read_testbed_log as read_testbed_log
 from ._tuning import GAIN_NAMES as GAIN_NAMES
+from ._tuning import TABLE5_GAINS as TABLE5_GAINS
 from ._tuning import TuningResult as TuningResult
 from ._tuning import gains_controller as gains_controller
 from ._tuning import tune_gains as tune_gains

@@ -27,6 +27,7 @@ Predicted standard errors are √diag(A⁻¹BA⁻¹).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -39,7 +40,8 @@ from ._params import FITTABLE, Rover, Soil, field_value, with_fields
 from ._wheel import DEFAULT_QUADRATURE
 
 __all__ = ["Design", "DesignCheck", "design_experiment", "check_design", "information",
-           "soil_jacobian", "soil_scatter", "RIG_LIMITS", "candidate_grid", "candidate_conditions"]
+           "soil_jacobian", "soil_scatter", "RIG_LIMITS", "candidate_grid", "candidate_conditions",
+           "ReferenceCampaign", "reference_campaign"]
 
 #: Candidate grid within the sandbox rig's limits (assumed; the paper gives Table 2 only):
 #: El-Dorado-II-A with 0–20 kg of payload, the sandbox tilted 5–30°, roll 0–20° (Table 2's).
@@ -82,6 +84,36 @@ def candidate_conditions(grid):
     mesh = np.meshgrid(grid["masses"], np.radians(grid["slopes_deg"]),
                        np.radians(grid["rolls_deg"]), indexing="ij")
     return np.stack([g.ravel() for g in mesh], axis=1)
+
+
+class ReferenceCampaign(NamedTuple):
+    """A logged campaign as a design's reference (`reference_campaign`)."""
+
+    conditions: np.ndarray  # (n, 3) its distinct (mass [kg], slope [rad], roll [rad])
+    runs: int  # runs per condition (the campaign's runs over its conditions, rounded)
+    sigma_slip: float  # a run's σ of the slip [-]
+    sigma_slip_angle: float  # a run's σ of the slip angle [rad]
+    soil_variation: float | None  # the run-to-run variation v of k and kφ, or None (pooled)
+
+
+def reference_campaign(campaign, result) -> ReferenceCampaign:
+    """The campaign that `design_experiment` compares its proposal with, and the noise it
+    assumes, from the logged `campaign` and its fit `result` (`fit`, with weights
+    "soil-variation" or "pooled"): the campaign's distinct conditions and runs per
+    condition; each run's σ the RMS of the logs' standard errors, with the soil variation v
+    the fit estimated (the replicates' scatter then comes from v), or, where the fit pooled,
+    with the replicates' pooled scatter added."""
+    keys = sorted({(round(float(m), 6), round(float(a), 8), round(float(p), 8))
+                   for m, a, p in zip(campaign.mass, campaign.slope, campaign.roll, strict=True)})
+    conditions = np.array(keys)
+    runs = max(1, round(len(campaign.runs) / len(conditions)))
+    se_s = math.sqrt(float(np.mean(campaign.slip_se**2)))
+    se_b = math.sqrt(float(np.mean(campaign.slip_angle_se**2)))
+    if result.soil_variation is not None:
+        return ReferenceCampaign(conditions, runs, se_s, se_b, result.soil_variation)
+    return ReferenceCampaign(conditions, runs,
+                             math.sqrt(se_s**2 + result.sigma_replicate[0] ** 2),
+                             math.sqrt(se_b**2 + result.sigma_replicate[1] ** 2), None)
 
 
 class Design(eqx.Module):

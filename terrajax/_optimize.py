@@ -28,7 +28,7 @@ from ._quadrature import Quadrature
 from ._wheel import DEFAULT_QUADRATURE
 
 __all__ = ["CostWeights", "RollOptimum", "configured_rover", "rollover_risk", "roll_cost",
-           "optimal_roll", "evaluate_roll"]
+           "optimal_roll", "evaluate_roll", "roll_strategies", "ROLL_STRATEGIES"]
 
 
 class CostWeights(eqx.Module):
@@ -246,3 +246,23 @@ def evaluate_roll(rover: Rover, soil: Soil, slope, roll, mass=None, *,
     tol = 1e-10 if dtype == jnp.float64 else 1e-5
     result = _evaluate_batch(rover, soil, *flat, weights, quadrature, 40, tol)
     return jax.tree_util.tree_map(lambda v: v.reshape(shape), result)
+
+
+#: The strategies `roll_strategies` compares, in its order.
+ROLL_STRATEGIES = ("optimal", "levelled", "zero_roll")
+
+
+def roll_strategies(rover: Rover, soil: Soil, slope, mass=None, *,
+                    weights: CostWeights = DEFAULT_WEIGHTS,
+                    quadrature: Quadrature = DEFAULT_QUADRATURE) -> dict:
+    """The three roll strategies of a side slope: {"optimal": `optimal_roll`, "levelled": the
+    body levelled (ψh = α, within the rover's roll range), "zero_roll": ψh = 0 (within it)},
+    each a `RollOptimum` at every slope α [rad] (shape as `slope`) for the `mass` [kg]."""
+    low, high = float(rover.roll_min), float(rover.roll_max)
+    slope = np.asarray(slope, dtype=float)
+    common = dict(weights=weights, quadrature=quadrature)
+    return {"optimal": optimal_roll(rover, soil, slope, mass, **common),
+            "levelled": evaluate_roll(rover, soil, slope, np.clip(slope, low, high), mass,
+                                      **common),
+            "zero_roll": evaluate_roll(rover, soil, slope, np.clip(0.0, low, high), mass,
+                                       **common)}

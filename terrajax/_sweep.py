@@ -23,7 +23,8 @@ from ._params import Rover, Soil
 from ._quadrature import Quadrature
 from ._wheel import DEFAULT_QUADRATURE
 
-__all__ = ["Sweep", "sweep", "solve_conditions", "roll_grid", "sweep_panels", "PAYLOAD_KG"]
+__all__ = ["Sweep", "sweep", "solve_conditions", "roll_grid", "sweep_panels", "lateral_loads",
+           "PAYLOAD_KG"]
 
 #: The payload [kg] of the default loaded configuration (Table 2: 23.8 kg, loaded 33.8 kg).
 PAYLOAD_KG = 10.0
@@ -172,3 +173,12 @@ def sweep(rover: Rover, soil: Soil, slopes, rolls, masses=None, *,
                             devices=devices, progress=progress)
     grid = jax.tree_util.tree_map(lambda v: v.reshape(a.shape + v.shape[1:]), flat)
     return Sweep(slopes=slopes, rolls=rolls, masses=masses, equilibrium=grid)
+
+
+def lateral_loads(equilibrium, slope, roll):
+    """(uphill, downhill) lateral load per wheel [N] (Fig. 10): each wheel's gravity load
+    (`Equilibrium.load_uphill`, `load_downhill`, Eq. 3–4) times sin(α − ψh), the part along
+    the axle of a body rolled by ψh on a slope α [rad]; shapes as the equilibrium's."""
+    tilt = np.sin(np.asarray(slope, dtype=float) - np.asarray(roll, dtype=float))
+    return (np.asarray(equilibrium.load_uphill) * tilt,
+            np.asarray(equilibrium.load_downhill) * tilt)

@@ -39,17 +39,27 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._control import combine, roll_controller, yaw_controller
+from ._control import (
+    TABLE5_C_R,
+    TABLE5_K_P,
+    TABLE5_PSI_EPS,
+    combine,
+    roll_controller,
+    yaw_controller,
+)
 from ._errors import InputError
 from ._params import Rover
 from ._rollout import ARRIVED, Pose, rollout
 from ._terrain import Terrain
 
-__all__ = ["GAIN_NAMES", "TuningResult", "gains_controller", "tune_gains"]
+__all__ = ["GAIN_NAMES", "TABLE5_GAINS", "TuningResult", "gains_controller", "tune_gains"]
 
 #: The tuned parameters, in this order: ψd [rad], Cr [m/rad], ψε [rad], K_P [1/s],
 #: K_I [1/s²], K_D [-].
 GAIN_NAMES = ("psi_d", "c_r", "psi_eps", "k_p", "k_i", "k_d")
+#: Table 5's gains (SI units: c_r [m/rad], ψd and ψε [rad]), `tune_gains`' usual start.
+TABLE5_GAINS = dict(psi_d=0.0, c_r=TABLE5_C_R, psi_eps=TABLE5_PSI_EPS, k_p=TABLE5_K_P, k_i=0.0,
+                    k_d=0.0)
 # Optimisation coordinates: (kind, scale). "linear": u = gain/scale, free; "log": u = log gain;
 # "nonnegative": u = gain/scale, projected onto u ≥ 0 after each step (a softplus would start
 # an integral or derivative gain of 0 where its slope vanishes, and it would never move).

@@ -35,10 +35,8 @@ def cmd_design(args):
     campaign = read_logs(args)
     setup_jax()
 
-    import numpy as np
 
     import terrajax as tj
-    from terrajax._design import candidate_conditions, candidate_grid
     from terrajax._io import csv_text
 
     params = fit_params(args)
@@ -52,7 +50,7 @@ def cmd_design(args):
 
     rover, rover_label, base, soil_label = rover_and_soil(args, campaign)
     try:
-        grid = candidate_grid(
+        grid = tj.candidate_grid(
             rover, *(None if text is None else parse_list(text, name) for text, name in
                      ((args.masses, "masses"), (args.slopes, "slopes"), (args.rolls, "rolls"))))
     except tj.InputError as exc:
@@ -78,25 +76,15 @@ def cmd_design(args):
                          f"({failed}); nothing was designed or written (exit "
                          f"{EXIT_FAILED}).\n")
         return EXIT_FAILED
-    keys = sorted({(round(float(m), 6), round(float(a), 8), round(float(p), 8))
-                   for m, a, p in zip(campaign.mass, campaign.slope, campaign.roll, strict=True)})
-    reference = np.array(keys)
-    runs = max(1, round(len(campaign.runs) / len(reference)))
-    se_s = math.sqrt(float(np.mean(campaign.slip_se**2)))
-    se_b = math.sqrt(float(np.mean(campaign.slip_angle_se**2)))
-    if current.soil_variation is not None:
-        variation = current.soil_variation
-        sigma_s, sigma_b = se_s, se_b
-    else:
-        variation = None
-        sigma_s = math.sqrt(se_s**2 + current.sigma_replicate[0] ** 2)
-        sigma_b = math.sqrt(se_b**2 + current.sigma_replicate[1] ** 2)
+    ref = tj.reference_campaign(campaign, current)
+    reference, runs, variation = ref.conditions, ref.runs, ref.soil_variation
+    sigma_s, sigma_b = ref.sigma_slip, ref.sigma_slip_angle
     bar = progress_bar("design (selection steps)", min_seconds=0.0)
     design = tj.design_experiment(current.soil, params, reference, sigma_s, sigma_b,
                                   rover=rover, runs=runs,
                                   soil_variation=variation,
-                                  pooled_weights=current.soil_variation is None, focus=focus,
-                                  candidates=candidate_conditions(grid), progress=bar)
+                                  pooled_weights=variation is None, focus=focus,
+                                  candidates=tj.candidate_conditions(grid), progress=bar)
     # Check by simulation: the same generator, fresh noise and soil, both campaigns, fitted
     # alike, `--campaigns` times each (one campaign's standard error is itself uncertain).
     degrees = [(float(m), math.degrees(a), math.degrees(p)) for m, a, p in reference]

@@ -91,7 +91,6 @@ def _strategies(rover, soil, slopes, masses):
 
     import terrajax as tj
 
-    low, high = float(rover.roll_min), float(rover.roll_max)
     a = np.radians(np.array(slopes))
     announce_compilation("optimize roll")
     bar = progress_bar("optimize roll (masses)", min_seconds=0.0)
@@ -99,10 +98,10 @@ def _strategies(rover, soil, slopes, masses):
     strategies = {label: {} for label, _ in _STRATEGY_KEYS}
     report = []
     for k, m in enumerate(masses):
-        opt = tj.optimal_roll(rover, soil, a, m)
-        level = tj.evaluate_roll(rover, soil, a, np.clip(a, low, high), m)
-        flat = tj.evaluate_roll(rover, soil, a, np.clip(0.0, low, high), m)
-        for (label, _), r in zip(_STRATEGY_KEYS, (opt, level, flat), strict=True):
+        found = tj.roll_strategies(rover, soil, a, m)
+        opt = found["optimal"]
+        for label, key in _STRATEGY_KEYS:
+            r = found[key]
             strategies[label][m] = dict(roll_deg=np.degrees(np.asarray(r.roll)),
                                         slip=np.asarray(r.slip),
                                         slip_angle_deg=np.degrees(np.asarray(r.slip_angle)),
@@ -167,11 +166,9 @@ def cmd_optimize_gains(args):
 
     import terrajax as tj
     from terrajax import plots
-    from terrajax._control import TABLE5_C_R, TABLE5_K_P, TABLE5_PSI_EPS
 
     rover, rover_label = rover_and_soil(args, rover_default="el_dorado_2b", soil=False)
-    table5 = dict(psi_d=0.0, c_r=TABLE5_C_R, psi_eps=TABLE5_PSI_EPS, k_p=TABLE5_K_P, k_i=0.0,
-                  k_d=0.0)
+    table5 = dict(tj.TABLE5_GAINS)
     train_seeds = np.arange(1000, 1000 + args.train)
     heldout_seeds = np.arange(2000, 2000 + args.heldout)
     line = IterationLine()

@@ -70,9 +70,7 @@ def cmd_sweep(args):
         return 0
     codes = np.asarray(eq.code)
     weight = cond_mass * float(soil.gravity)
-    eff = cond_slope - cond_roll
-    lateral_up = np.asarray(eq.load_uphill) * np.sin(eff)
-    lateral_down = np.asarray(eq.load_downhill) * np.sin(eff)
+    lateral_up, lateral_down = tj.lateral_loads(eq, cond_slope, cond_roll)
     rows = []
     for i in range(len(cond_mass)):
         rows.append([float(cond_mass[i]), float(np.degrees(cond_slope[i])),
