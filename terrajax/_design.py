@@ -219,14 +219,7 @@ def design_experiment(soil: Soil, params, reference_conditions, sigma_slip, sigm
     Returns: a `Design`; its conditions are the distinct ones chosen, with their run counts.
     """
     params = tuple(params)
-    for name in params:
-        if name not in FITTABLE:
-            raise InputError(f"cannot design for '{name}': fittable fields are "
-                             f"{', '.join(FITTABLE)}.")
-    if focus is not None and not set(focus) <= set(params):
-        raise InputError(f"focus {tuple(focus)} must be among params {params}.")
-    if not (sigma_slip > 0 and sigma_slip_angle > 0):
-        raise InputError("sigma_slip and sigma_slip_angle must be positive.")
+    _check_design(params, focus, sigma_slip, sigma_slip_angle)
     rover = Rover.el_dorado_2a() if rover is None else rover
     reference = np.asarray(reference_conditions, dtype=float).reshape(-1, 3)
     n_conditions = len(reference) if n_conditions is None else int(n_conditions)
@@ -235,61 +228,34 @@ def design_experiment(soil: Soil, params, reference_conditions, sigma_slip, sigm
     if candidates is None:
         candidates = candidate_conditions(candidate_grid(rover))
     candidates = np.asarray(candidates, dtype=float).reshape(-1, 3)
-    params_t = tuple(params)
-    base = np.array([sigma_slip, sigma_slip_angle]) ** 2
-
-    def model(conds):
-        # every set of conditions padded to the candidates' count (repeating its first), so
-        # the reference reuses the candidates' compiled Jacobians (each compiles for 8 s)
-        n = len(conds)
-        padded = np.concatenate([conds, np.repeat(conds[:1], max(len(candidates) - n, 0),
-                                                  axis=0)])
-        jac = np.asarray(_jacobians(rover, soil, params_t, *_columns(padded),
-                                    DEFAULT_QUADRATURE))[:n]
-        soil_jac = (soil_jacobian(rover, soil, padded)[:n] if soil_variation is not None
-                    else np.zeros((n, 2, 2)))
-        return jac, soil_jac
-
-    jac_c, soil_jac_c = model(candidates)
+    with_soil = soil_variation is not None
+    jac_c, soil_jac_c = _padded_jacobians(rover, soil, params, candidates, len(candidates),
+                                          with_soil)
     usable = np.all(np.isfinite(jac_c.reshape(len(candidates), -1)), axis=1) & \
         np.all(np.isfinite(soil_jac_c.reshape(len(candidates), -1)), axis=1)
     jac_c = np.where(usable[:, None, None], jac_c, 0.0)
     soil_jac_c = np.where(usable[:, None, None], soil_jac_c, 0.0)
-    jac_r, soil_jac_r = model(reference)
+    jac_r, soil_jac_r = _padded_jacobians(rover, soil, params, reference, len(candidates),
+                                          with_soil)
     scale = np.array([FITTABLE[p][1] for p in params])
-
-    def covariance(jac, soil_jac, counts):
-        """The covariance of the fit (natural units) for `counts` runs at each condition:
-        diagonal weights as `fit` uses them, each run's true 2 × 2 covariance (the sandwich;
-        `fit`'s is cluster-robust per run, so it sees the s–β correlation)."""
-        n = counts * runs
-        true = _run_covariance(base, soil_jac, soil_variation)
-        variances = np.einsum("cjj->cj", true)  # (conditions, 2)
-        if pooled_weights:
-            variances = np.broadcast_to(np.einsum("c,cj->j", n, variances) / n.sum(),
-                                        variances.shape)
-        weighted = jac / variances[:, :, None]  # W_c J_c
-        a = np.einsum("c,cji,cjk->ik", n, jac, weighted)
-        b = np.einsum("c,cji,cjl,clk->ik", n, weighted, true, weighted)
-        a_inv = np.linalg.inv(a + 1e-12 * np.diag(1.0 / scale**2))
-        return a_inv @ b @ a_inv
-
+    noise = (np.array([sigma_slip, sigma_slip_angle]) ** 2, soil_variation, pooled_weights)
     focus_index = np.arange(len(params)) if focus is None else \
         np.array([params.index(f) for f in focus])
 
     def score(counts):
         if counts.sum() == 0:
             return -np.inf
-        cov = covariance(jac_c, soil_jac_c, counts) / np.outer(scale, scale)
-        cov = cov[np.ix_(focus_index, focus_index)]
+        cov = _fit_covariance(jac_c, soil_jac_c, counts * runs, *noise, scale)
+        cov = (cov / np.outer(scale, scale))[np.ix_(focus_index, focus_index)]
         sign, logdet = np.linalg.slogdet(cov)
         return -logdet if sign > 0 else -np.inf
 
     counts = _greedy_exchange(score, len(candidates), np.flatnonzero(usable), n_conditions,
                               exchange_passes, progress)
     unique = np.flatnonzero(counts)
-    cov_design = covariance(jac_c, soil_jac_c, counts)
-    cov_reference = covariance(jac_r, soil_jac_r, np.ones(len(reference)))
+    cov_design = _fit_covariance(jac_c, soil_jac_c, counts * runs, *noise, scale)
+    cov_reference = _fit_covariance(jac_r, soil_jac_r, np.ones(len(reference)) * runs, *noise,
+                                    scale)
 
     def stderr(cov):
         return {p: float(math.sqrt(cov[i, i])) for i, p in enumerate(params)}
@@ -302,6 +268,48 @@ def design_experiment(soil: Soil, params, reference_conditions, sigma_slip, sigm
                   stderr_reference=stderr(cov_reference), stderr_design=stderr(cov_design),
                   log_det_reference=log_det_precision(cov_reference),
                   log_det_design=log_det_precision(cov_design))
+
+
+def _check_design(params, focus, sigma_slip, sigma_slip_angle):
+    """`design_experiment`'s arguments checked before any work."""
+    for name in params:
+        if name not in FITTABLE:
+            raise InputError(f"cannot design for '{name}': fittable fields are "
+                             f"{', '.join(FITTABLE)}.")
+    if focus is not None and not set(focus) <= set(params):
+        raise InputError(f"focus {tuple(focus)} must be among params {params}.")
+    if not (sigma_slip > 0 and sigma_slip_angle > 0):
+        raise InputError("sigma_slip and sigma_slip_angle must be positive.")
+
+
+def _padded_jacobians(rover, soil, params, conditions, size, with_soil):
+    """(∂(s, β)/∂params (n, 2, p), ∂(s, β)/∂(log k, log kφ) (n, 2, 2), zeros without
+    `with_soil`) at `conditions` (n, 3), padded to `size` conditions (repeating the first), so
+    that the reference reuses the candidates' compiled Jacobians (each compiles for 8 s)."""
+    n = len(conditions)
+    padded = np.concatenate([conditions, np.repeat(conditions[:1], max(size - n, 0), axis=0)])
+    jac = np.asarray(_jacobians(rover, soil, tuple(params), *_columns(padded),
+                                DEFAULT_QUADRATURE))[:n]
+    soil_jac = (soil_jacobian(rover, soil, padded)[:n] if with_soil
+                else np.zeros((n, 2, 2)))
+    return jac, soil_jac
+
+
+def _fit_covariance(jac, soil_jac, n, base, soil_variation, pooled_weights, scale):
+    """The covariance of the fit (natural units) for `n` (conditions,) runs at each
+    condition: diagonal weights as `fit` uses them (one pooled σ per channel with
+    `pooled_weights`), each run's true 2 × 2 covariance (`base` σ² plus the soil variation's;
+    the sandwich: `fit`'s is cluster-robust per run, so it sees the s–β correlation)."""
+    true = _run_covariance(base, soil_jac, soil_variation)
+    variances = np.einsum("cjj->cj", true)  # (conditions, 2)
+    if pooled_weights:
+        variances = np.broadcast_to(np.einsum("c,cj->j", n, variances) / n.sum(),
+                                    variances.shape)
+    weighted = jac / variances[:, :, None]  # W_c J_c
+    a = np.einsum("c,cji,cjk->ik", n, jac, weighted)
+    b = np.einsum("c,cji,cjl,clk->ik", n, weighted, true, weighted)
+    a_inv = np.linalg.inv(a + 1e-12 * np.diag(1.0 / scale**2))
+    return a_inv @ b @ a_inv
 
 
 def _greedy_exchange(score, n_candidates, candidates_ok, n_conditions, exchange_passes,

@@ -30,7 +30,6 @@ def component_weights(problem: Problem, campaign, soil_jacobian, residuals, weig
     run-to-run offsets), and their known variance adds the measured slip's and load's errors
     carried through the model. Diagonal weights: the s–β correlation within a run is left to
     the cluster-robust covariance, which does not rely on the model for it."""
-    n, m = problem.n_runs, problem.n_bed
     present = present_rows(problem)
     scale = np.where(present, problem.sigma, 0.0)  # the rows without a measurement: 0
     spread = np.sum((soil_jacobian[:, :2] * scale[:, None]) ** 2, axis=1)
@@ -41,23 +40,9 @@ def component_weights(problem: Problem, campaign, soil_jacobian, residuals, weig
     sigma = problem.sigma.copy()
     estimated = []  # the replicate estimates' shares of σ² (`misfit_reference`)
     components = {}
-    parts = []
-    if n:
-        se = np.concatenate([mark_absent(campaign.slip, campaign.slip_se)[1],
-                             mark_absent(campaign.slip_angle, campaign.slip_angle_se)[1]])
-        parts.append(("rover", slice(0, 2 * n), np.asarray(problem.data[3]), se**2,
-                      np.zeros(2 * n), 2, weights == "components"))
-    if m:
-        bed_rows = slice(2 * n, None)
-        # the measured slip's and load's errors, carried through the model
-        inputs2 = np.sum((soil_jacobian[bed_rows, 2:] * scale[bed_rows, None]
-                          * np.tile(problem.bed_input_se.T, (len(problem.bed_se2) // m, 1)))
-                         ** 2, axis=1)
-        if not np.all(np.isfinite(inputs2[present[bed_rows]])):
-            return None
-        channels = len(problem.bed_se2) // m
-        parts.append(("testbed", bed_rows, problem.bed_index, problem.bed_se2, inputs2,
-                      channels, True))
+    parts = _data_sets(problem, campaign, soil_jacobian, scale, present, weights)
+    if parts is None:
+        return None
     total = len(sigma)
     # a table's condition means: n runs whose SD the table gives (`se_estimates`)
     averaged, sd2 = np.ones(total), np.full(total, np.nan)
@@ -94,6 +79,39 @@ def component_weights(problem: Problem, campaign, soil_jacobian, residuals, weig
             estimated += [(share[channel[j]], dof) for j in range(channels)]
     if not np.all(sigma > 0):
         return None
+    return _reweighted(problem, sigma, components, estimated), components
+
+
+def _data_sets(problem: Problem, campaign, soil_jacobian, scale, present, weights):
+    """Per data set (rover runs, test-bed runs): (name, its residual rows, each run's
+    replicate group, the measurements' SE², the inputs' errors carried through the model
+    (rows,), channels, whether σ0 is estimated); None where the inputs' errors are not
+    finite."""
+    n, m = problem.n_runs, problem.n_bed
+    parts = []
+    if n:
+        se = np.concatenate([mark_absent(campaign.slip, campaign.slip_se)[1],
+                             mark_absent(campaign.slip_angle, campaign.slip_angle_se)[1]])
+        parts.append(("rover", slice(0, 2 * n), np.asarray(problem.data[3]), se**2,
+                      np.zeros(2 * n), 2, weights == "components"))
+    if m:
+        bed_rows = slice(2 * n, None)
+        # the measured slip's and load's errors, carried through the model
+        inputs2 = np.sum((soil_jacobian[bed_rows, 2:] * scale[bed_rows, None]
+                          * np.tile(problem.bed_input_se.T, (len(problem.bed_se2) // m, 1)))
+                         ** 2, axis=1)
+        if not np.all(np.isfinite(inputs2[present[bed_rows]])):
+            return None
+        channels = len(problem.bed_se2) // m
+        parts.append(("testbed", bed_rows, problem.bed_index, problem.bed_se2, inputs2,
+                      channels, True))
+    return parts
+
+
+def _reweighted(problem: Problem, sigma, components, estimated) -> Problem:
+    """`problem` with each residual's σ (rows,) in its data, its test-bed runs and its
+    misfit reference."""
+    n, m = problem.n_runs, problem.n_bed
     data = problem.data[:6] + (sigma[:n], sigma[n:2 * n]) + problem.data[8:]
     bed = problem.bed
     if m:
@@ -102,7 +120,7 @@ def component_weights(problem: Problem, campaign, soil_jacobian, residuals, weig
                                         for j in range(len(measured)))
     bed_variation = math.sqrt(components["testbed"].soil2) if m else None
     return problem._replace(data=data, sigma=sigma, bed=bed, bed_variation=bed_variation,
-                            estimated_variance=estimated_variance(estimated)), components
+                            estimated_variance=estimated_variance(estimated))
 
 
 #: Channel names of each data set's fixed scatter, with their SI unit (the report's keys).

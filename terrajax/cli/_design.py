@@ -35,7 +35,6 @@ def cmd_design(args):
     campaign = read_logs(args)
     setup_jax()
 
-
     import terrajax as tj
     from terrajax._io import csv_text
 
@@ -49,12 +48,7 @@ def cmd_design(args):
         return progress
 
     rover, rover_label, base, soil_label = rover_and_soil(args, campaign)
-    try:
-        grid = tj.candidate_grid(
-            rover, *(None if text is None else parse_list(text, name) for text, name in
-                     ((args.masses, "masses"), (args.slopes, "slopes"), (args.rolls, "rolls"))))
-    except tj.InputError as exc:
-        raise UsageError(f"design: {exc}") from None
+    grid = _candidates(args, rover)
     print(f"rover: {rover_label}; soil (the start): {soil_label}; candidates: masses "
           f"{', '.join(f'{m:g}' for m in grid['masses'])} kg, slopes "
           f"{', '.join(f'{a:g}' for a in grid['slopes_deg'])} deg, rolls "
@@ -85,10 +79,35 @@ def cmd_design(args):
                                   soil_variation=variation,
                                   pooled_weights=variation is None, focus=focus,
                                   candidates=tj.candidate_conditions(grid), progress=bar)
-    # Check by simulation: the same generator, fresh noise and soil, both campaigns, fitted
-    # alike, `--campaigns` times each (one campaign's standard error is itself uncertain).
+    # `--campaigns` simulated campaigns each: one campaign's standard error is itself uncertain
     degrees = [(float(m), math.degrees(a), math.degrees(p)) for m, a, p in reference]
     proposed = [(float(m), math.degrees(a), math.degrees(p)) for m, a, p in design.conditions]
+    check = _check(args, design, reference, runs, base, rover, weights, line, fit_progress)
+    failed_fits = sum(f.failure is not None for kind in check.fits
+                      for f in check.fits[kind])
+    table = _report(args, params, focus, campaign, current, design, check, reference, runs,
+                    sigma_s, sigma_b, variation)
+    fig = _figure(params, focus, table, degrees, proposed, design)
+    payload = _payload(params, focus, current, ref, rover_label, soil_label, grid, proposed,
+                       design, table, failed_fits)
+    write_outputs(Path(args.out), {
+        "design.csv": csv_text(["mass_kg", "slope_deg", "roll_deg", "runs"],
+                               [[c[0], c[1], c[2], int(n)]
+                                for c, n in zip(proposed, design.runs, strict=True)]),
+        "design.json": json_text(payload), "design.png": fig})
+    if failed_fits:
+        sys.stderr.write(f"terrajax design: FAILED: {failed_fits} of the simulated campaigns' "
+                         "fits did not converge, so the check's standard errors are not "
+                         f"results; design.json says so (exit {EXIT_FAILED}).\n")
+        return EXIT_FAILED
+    return 0
+
+
+def _check(args, design, reference, runs, base, rover, weights, line, fit_progress):
+    """`check_design`'s simulated campaigns (the same generator, fresh noise and soil, both
+    campaigns, fitted alike), a progress line per fit."""
+    import terrajax as tj
+
     last = {"label": None}
 
     def check_progress(label, it, total, loss):
@@ -101,33 +120,34 @@ def cmd_design(args):
                             start_soil=base, rover=rover, weights=weights,
                             progress=check_progress)
     line.end()
-    failed_fits = sum(f.failure is not None for kind in check.fits
-                      for f in check.fits[kind])
-    table = _report(args, params, focus, campaign, current, design, check, reference, runs,
-                    sigma_s, sigma_b, variation)
-    fig = _figure(params, focus, table, degrees, proposed, design)
-    payload = {"params": list(params), "current_estimate": current.estimate,
-               "sigma_slip": sigma_s, "sigma_slip_angle_rad": sigma_b,
-               "soil_variation": variation, "focus": list(focus),
-               "rover": rover_label, "soil": soil_label, "rig_limits": grid,
-               "criterion": f"log det of the predicted covariance of {', '.join(focus)} "
-                            "(D-optimal, Ds with a focus), greedy then Fedorov exchange until "
-                            "no swap improves it",
-               "proposed": [{"mass_kg": c[0], "slope_deg": c[1], "roll_deg": c[2],
-                             "runs": int(n)} for c, n in zip(proposed, design.runs,
-                                                              strict=True)],
-               "stderr": table, "failed_simulated_fits": failed_fits}
-    write_outputs(Path(args.out), {
-        "design.csv": csv_text(["mass_kg", "slope_deg", "roll_deg", "runs"],
-                               [[c[0], c[1], c[2], int(n)]
-                                for c, n in zip(proposed, design.runs, strict=True)]),
-        "design.json": json_text(payload), "design.png": fig})
-    if failed_fits:
-        sys.stderr.write(f"terrajax design: FAILED: {failed_fits} of the simulated campaigns' "
-                         "fits did not converge, so the check's standard errors are not "
-                         f"results; design.json says so (exit {EXIT_FAILED}).\n")
-        return EXIT_FAILED
-    return 0
+    return check
+
+
+def _candidates(args, rover):
+    """The candidate grid of --masses, --slopes and --rolls (defaults: the rover's)."""
+    import terrajax as tj
+
+    try:
+        return tj.candidate_grid(
+            rover, *(None if text is None else parse_list(text, name) for text, name in
+                     ((args.masses, "masses"), (args.slopes, "slopes"), (args.rolls, "rolls"))))
+    except tj.InputError as exc:
+        raise UsageError(f"design: {exc}") from None
+
+
+def _payload(params, focus, current, ref, rover_label, soil_label, grid, proposed, design,
+             table, failed_fits):
+    """design.json's content."""
+    return {"params": list(params), "current_estimate": current.estimate,
+            "sigma_slip": ref.sigma_slip, "sigma_slip_angle_rad": ref.sigma_slip_angle,
+            "soil_variation": ref.soil_variation, "focus": list(focus),
+            "rover": rover_label, "soil": soil_label, "rig_limits": grid,
+            "criterion": f"log det of the predicted covariance of {', '.join(focus)} "
+                         "(D-optimal, Ds with a focus), greedy then Fedorov exchange until "
+                         "no swap improves it",
+            "proposed": [{"mass_kg": c[0], "slope_deg": c[1], "roll_deg": c[2],
+                          "runs": int(n)} for c, n in zip(proposed, design.runs, strict=True)],
+            "stderr": table, "failed_simulated_fits": failed_fits}
 
 
 def _focus(args, params):

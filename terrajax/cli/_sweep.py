@@ -35,23 +35,7 @@ def cmd_sweep(args):
     rover, rover_label, soil, soil_label = rover_and_soil(args)
     rolls = (parse_list(args.roll, "roll") if args.roll is not None else
              tj.roll_grid(rover, DEFAULT_ROLL_STEP_DEG))
-    if args.mass is None and args.slope is None:
-        panels = tj.sweep_panels(rover)
-    else:
-        masses = parse_list(args.mass, "mass") if args.mass else [float(rover.mass)]
-        slopes = parse_list(args.slope, "slope") if args.slope else [10.0, 15.0, 20.0]
-        check_work(len(masses) * len(slopes) * len(rolls), MAX_CONDITIONS,
-                   "--mass × --slope × --roll", "use coarser steps or several runs")
-        panels = [(m, a) for m in masses for a in slopes]
-    for m, a in panels:
-        if m <= 0:
-            raise UsageError(f"--mass: masses must be positive, got {m:g}.")
-        if not 0 <= a < 60:
-            raise UsageError(f"--slope: slopes must lie in [0, 60) degrees, got {a:g}.")
-    if any(abs(r) >= 60 for r in rolls):
-        raise UsageError("--roll: rolls must lie in (-60, 60) degrees.")
-    check_work(len(panels) * len(rolls), MAX_CONDITIONS, "--mass × --slope × --roll",
-               "use coarser steps or several runs")
+    panels = _panels(args, rover, rolls)
     low, high = np.degrees(float(rover.roll_min)), np.degrees(float(rover.roll_max))
     masses_text = ", ".join(f"{m:g}" for m in dict.fromkeys(m for m, _ in panels))
     print(f"rover: {rover_label}, masses {masses_text} kg; soil: {soil_label}; rolls "
@@ -110,6 +94,31 @@ def cmd_sweep(args):
     print(f"{len(codes)} conditions ({summary}); weight {weight[0]:.1f} N for the first")
     write_outputs(out, {"sweep.csv": table, "sweep_fig16.png": fig16, "sweep_fig10.png": fig10})
     return 0
+
+
+def _panels(args, rover, rolls):
+    """The (mass [kg], slope [deg]) panels of --mass and --slope (default: the rover's
+    `sweep_panels`), checked with --roll."""
+    import terrajax as tj
+
+    if args.mass is None and args.slope is None:
+        panels = tj.sweep_panels(rover)
+    else:
+        masses = parse_list(args.mass, "mass") if args.mass else [float(rover.mass)]
+        slopes = parse_list(args.slope, "slope") if args.slope else [10.0, 15.0, 20.0]
+        check_work(len(masses) * len(slopes) * len(rolls), MAX_CONDITIONS,
+                   "--mass × --slope × --roll", "use coarser steps or several runs")
+        panels = [(m, a) for m in masses for a in slopes]
+    for m, a in panels:
+        if m <= 0:
+            raise UsageError(f"--mass: masses must be positive, got {m:g}.")
+        if not 0 <= a < 60:
+            raise UsageError(f"--slope: slopes must lie in [0, 60) degrees, got {a:g}.")
+    if any(abs(r) >= 60 for r in rolls):
+        raise UsageError("--roll: rolls must lie in (-60, 60) degrees.")
+    check_work(len(panels) * len(rolls), MAX_CONDITIONS, "--mass × --slope × --roll",
+               "use coarser steps or several runs")
+    return panels
 
 
 def add_parser(sub):
