@@ -328,7 +328,8 @@ def roll_controller(psi_d=0.0, c_r=TABLE5_C_R, psi_eps=TABLE5_PSI_EPS, *,
         raise InputError(f"roll_controller: dead_band_width must be None (exact dead band) or "
                          f"a positive angle in rad, got {dead_band_width!r}.")
     geometry = _geometry(rover, speed, wheelbase, tread, wheel_radius)
-    return RollController(as_float_array(psi_d), as_float_array(c_r), as_float_array(psi_eps),
+    # mypy cannot count `*geometry` and sees dead_band_width twice
+    return RollController(as_float_array(psi_d), as_float_array(c_r), as_float_array(psi_eps),  # type: ignore[misc]
                           as_float_array(leg_speed), as_float_array(leg_travel), *geometry,
                           dead_band_width=None if dead_band_width is None
                           else float(dead_band_width))

@@ -400,7 +400,7 @@ def check_design(design: Design, reference_conditions, runs, *, campaigns=5, see
     proposed = [(float(m), math.degrees(a), math.degrees(p)) for m, a, p in design.conditions]
     truth_soil = true_soil()
     truth = {p: float(getattr(truth_soil, p)) for p in params}
-    fits = {"reference": [], "design": []}
+    fits: dict[str, list] = {"reference": [], "design": []}
     for label, conds, counts, offset in (
             ("reference", degrees, [int(runs)] * len(degrees), 0),
             ("design", proposed, [int(n) for n in design.runs], 1)):

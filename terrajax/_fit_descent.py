@@ -52,7 +52,12 @@ class _Stopping:
 class LevenbergMarquardt(_Stopping):
     """Levenberg–Marquardt directions: Gauss–Newton on the whitened residuals, damped by
     Marquardt's rule (the damping falls ×3 after a full step, rises ×4 after a cut; a start
-    ends once a line search fails at the ceiling 1e6). `fit`'s default."""
+    ends once a line search fails at the ceiling 1e6). `fit`'s default.
+
+    Settings (keywords): `max_steps` = 200, `gtol` = 1e-6, `xtol` = 1e-9, `ftol` = 1e-10 (the
+    stopping rules: iterations at most; the gradient's max norm; the accepted step's max norm;
+    the quadratic model's predicted decrease relative to the loss). The profile intervals'
+    constrained fits use this solver with the fit's `ftol`."""
 
     def init(self, u):
         """The damping of every row (B,)."""
@@ -72,7 +77,7 @@ class LevenbergMarquardt(_Stopping):
 @dataclasses.dataclass(frozen=True)
 class LBFGS(_Stopping):
     """optax's L-BFGS directions (its memory per row, updated where a step is accepted); a
-    start ends at its first failed line search."""
+    start ends at its first failed line search. Settings as `LevenbergMarquardt`'s."""
 
     def init(self, u):
         """(the compiled batched update, optax's state of every row)."""

@@ -58,16 +58,16 @@ def profile_intervals(problem: Problem, u_best, x_best, theta, stderr, threshold
             sides = [sd for sd in (-1.0, 1.0) if sd not in ends]
             if not sides:
                 break
-            points = []
+            chosen = []
             for sd in sides:
                 bound = low_bound if sd < 0 else high_bound
                 for off in offsets:
                     v = theta[i] + sd * off * spread
                     if (sd < 0 and v <= bound) or (sd > 0 and v >= bound):
-                        points.append(bound)
+                        chosen.append(bound)
                         break
-                    points.append(v)
-            points = np.array(points)
+                    chosen.append(v)
+            points = np.array(chosen)
             d = _profile_points(problem, i, points, u_best, x_best, threshold_scale[i],
                                 loss_best, width, solver, u_jacobian)
             done += len(points)

@@ -171,7 +171,7 @@ class FitResult:
                  "sigma_sinkage_m": float(sh), "torque_nm": r.torque,
                  "predicted_torque_nm": None if pt is None else float(pt),
                  "sigma_torque_nm": None if st is None else float(st)}
-                for r, px, py, ph, sx, sy, sh, pt, st in zip(
+                for r, px, py, ph, sx, sy, sh, pt, st in zip(  # type: ignore[misc]
                     testbed.runs, self.predicted_drawbar_pull, self.predicted_side_force,
                     self.predicted_sinkage, self.sigma_drawbar_pull, self.sigma_side_force,
                     self.sigma_sinkage, *(([None] * len(testbed.runs),) * 2

@@ -65,14 +65,15 @@ def _model_meat(problem: Problem, jacobian, soil_jacobian, components):
     for row, _, nu in problem.se_estimates:
         averaged[row] = nu + 1
     meat = np.zeros((jac.shape[1], jac.shape[1]))
-    blocks = []
+    blocks: list[tuple] = []  # (rows, v², the inputs' SEs or None) per run
     if n:
         v2 = components["rover"].soil2 if "rover" in components else 0.0
         blocks += [(np.array([i, n + i]), v2, None) for i in range(n)]
     if m:
         v2 = components["testbed"].soil2 if "testbed" in components else 0.0
         channels = (len(present) - 2 * n) // m
-        blocks += [(2 * n + j + m * np.arange(channels), v2, problem.bed_input_se[:, j])
+        inputs_se = np.asarray(problem.bed_input_se)
+        blocks += [(2 * n + j + m * np.arange(channels), v2, inputs_se[:, j])
                    for j in range(m)]
     for rows, v2, inputs in blocks:
         g = sens[rows, :2]

@@ -97,9 +97,9 @@ def _data_sets(problem: Problem, campaign, soil_jacobian, scale, present, weight
     if m:
         bed_rows = slice(2 * n, None)
         # the measured slip's and load's errors, carried through the model
+        inputs_se = np.asarray(problem.bed_input_se).T
         inputs2 = np.sum((soil_jacobian[bed_rows, 2:] * scale[bed_rows, None]
-                          * np.tile(problem.bed_input_se.T, (len(problem.bed_se2) // m, 1)))
-                         ** 2, axis=1)
+                          * np.tile(inputs_se, (len(problem.bed_se2) // m, 1))) ** 2, axis=1)
         if not np.all(np.isfinite(inputs2[present[bed_rows]])):
             return None
         channels = len(problem.bed_se2) // m

@@ -96,7 +96,7 @@ def finite_float(text):
     return value
 
 
-_PRELOADS = []
+_PRELOADS: list = []
 
 
 def preload_plots():
