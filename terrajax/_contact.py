@@ -22,7 +22,7 @@ import numpy as np
 from ._fusion import materialise
 from ._params import Soil, Wheel
 from ._quadrature import Quadrature, gauss_legendre, map_nodes
-from ._trig import cos_half_turn, sincos, sincos_half_turn
+from ._trig import cos_half_turn, rotated_sums, sincos, sincos_half_turn
 
 __all__ = ["contact_geometry", "stresses", "bottom_forces_scalar", "safe_norm",
            "safe_power",
@@ -235,7 +235,7 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
     sigma, shear_per_speed, v_t = _node_stresses(soil, wheel, column, theta, theta_eq, sin_t,
                                                  cos_t, quadrature.slip_speed_eps)
     tau_t = shear_per_speed * v_t
-    fx_fz = jnp.sum(weights * (tau_t + 1j * sigma) * (cos_t + 1j * sin_t))
+    fx, fz = rotated_sums(weights, tau_t, sigma, cos_t, sin_t)
     fy = slice_.v_l * jnp.sum(weights * shear_per_speed)
     torque = r * jnp.sum(weights * tau_t)  # the weights hold r dθ dy
-    return jnp.stack([jnp.real(fx_fz), fy, jnp.imag(fx_fz)]), torque, y_hi - y_lo, plate
+    return jnp.stack([fx, fy, fz]), torque, y_hi - y_lo, plate

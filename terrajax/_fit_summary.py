@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+from ._fit_uncertainty import MISFIT_P_VALUE
 from ._params import SOIL_FIELDS
 
 __all__ = ["summary_text"]
@@ -69,8 +70,6 @@ def _variance_lines(result, rover_runs):
 
 def _misfit_text(result):
     """The misfit warning, saying which test fired."""
-    from terrajax import MISFIT_P_VALUE
-
     lof = result.lack_of_fit
     overall = (f"chi2/dof = {result.chi2_per_dof:.2f} for {result.dof} dof, p = "
                f"{result.p_value:.1e}{_reference_text(result)}")

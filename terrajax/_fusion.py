@@ -11,6 +11,11 @@ be the identity (a loop of one trip, or one that only counts, is removed).
 This relies on how XLA:CPU fuses, measured with jax 0.10.2 (`pyproject.toml` bounds jax to
 the releases measured). On a release that fuses otherwise the values and derivatives stay
 exact (the loop is an identity); only the speed-up can be lost, which `benchmarks/` shows.
+
+`TERRAJAX_PLAIN=1` in the environment (read at import) turns this module's and `_trig`'s
+tuning off: `materialise` is then the identity, and sine and cosine are `jnp.sin` and
+`jnp.cos`, so the physics runs as its equations read (`tests/test_plain_path.py` holds the
+two paths equal).
 """
 
 from __future__ import annotations
@@ -20,7 +25,10 @@ import os
 import jax
 import jax.numpy as jnp
 
-__all__ = ["materialise", "fast_compilation"]
+__all__ = ["materialise", "fast_compilation", "PLAIN"]
+
+#: The plain `jnp` path, without the XLA:CPU tuning (`TERRAJAX_PLAIN=1`).
+PLAIN = os.environ.get("TERRAJAX_PLAIN", "") == "1"
 
 #: XLA:CPU's older (elemental) code generator instead of its fusion emitters: the models
 #: compile in about half the time and run as fast (benchmarks/README.md, "Time to first
@@ -92,3 +100,9 @@ def _loop_identity(values):
 def _loop_identity_vmap(axis_size, in_batched, values):
     # The batched values are plain arrays here: one loop for the whole batch.
     return _loop(values), in_batched[0]
+
+
+if PLAIN:
+    def materialise(values):  # noqa: F811 (the plain path: see the module docstring)
+        """`values` as they are (`TERRAJAX_PLAIN=1`)."""
+        return values

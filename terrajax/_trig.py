@@ -8,6 +8,9 @@ fuse into the surrounding loop: about 1 ns per element for both, agreeing with `
 `jnp.cos` to a few ulp (tests/test_contact.py). Derivatives are exact by construction
 (d sin = cos, d cos = −sin, through `jax.custom_jvp`). The timings are XLA:CPU's of jax
 0.10.2 (`pyproject.toml` bounds jax to the releases measured); the values hold on any.
+`rotated_sums` is the contact's Fx, Fz sum as one complex product, which XLA:CPU reduces in
+one loop instead of two. With `TERRAJAX_PLAIN=1` (`_fusion.PLAIN`) every function here is its
+plain `jnp` form.
 """
 
 from __future__ import annotations
@@ -18,7 +21,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["sincos", "sin", "cos", "sincos_half_turn", "cos_half_turn"]
+from ._fusion import PLAIN
+
+__all__ = ["sincos", "sin", "cos", "sincos_half_turn", "cos_half_turn", "rotated_sums"]
 
 # π/2 split in two, so that x − k·π/2 stays accurate (k·_PIO2_HI is exact for |k| ≤ 2).
 _PIO2_HI = float(np.float64(np.pi / 2))
@@ -120,3 +125,23 @@ def _cos_half_turn_jvp(primals, tangents):
 sincos_half_turn = jax.jit(_sincos_half_turn)
 #: cos x for |x| ≤ π [rad]: one polynomial and three double-angle steps.
 cos_half_turn = jax.jit(_cos_half_turn)
+
+
+def rotated_sums(weights, tangential, normal, cos_t, sin_t):
+    """(Σ w·(τ·cos θ − σ·sin θ), Σ w·(τ·sin θ + σ·cos θ)): a contact's Fx and Fz from its
+    nodes' weights, shear τ and normal stress σ (any common shape), as the real and
+    imaginary parts of Σ w·(τ + iσ)·(cos θ + i·sin θ)."""
+    if PLAIN:
+        return (jnp.sum(weights * (tangential * cos_t - normal * sin_t)),
+                jnp.sum(weights * (tangential * sin_t + normal * cos_t)))
+    both = jnp.sum(weights * (tangential + 1j * normal) * (cos_t + 1j * sin_t))
+    return jnp.real(both), jnp.imag(both)
+
+
+if PLAIN:  # the plain path (module docstring)
+    def sincos(x):  # noqa: F811
+        """(jnp.sin x, jnp.cos x)."""
+        return jnp.sin(x), jnp.cos(x)
+
+    sincos_half_turn = sincos
+    cos_half_turn = jnp.cos
