@@ -34,7 +34,8 @@ import jax
 import jax.numpy as jnp
 
 from ._errors import InputError
-from ._params import as_float_array, check_range
+from ._params import Rover, as_float_array, check_range
+from ._typing import ArrayLike
 
 __all__ = ["Measurement", "Command", "RollController", "YawController", "OpenLoop",
            "Combined", "RollState", "YawState", "CombinedState", "roll_controller",
@@ -108,7 +109,8 @@ class Command(eqx.Module):
     wheel_speed: jax.Array
 
 
-def steering_geometry(curvature, speed, wheelbase, tread, wheel_radius):
+def steering_geometry(curvature: ArrayLike, speed: ArrayLike, wheelbase: ArrayLike,
+                      tread: ArrayLike, wheel_radius: ArrayLike):
     """4WS steering angles and wheel speeds for a turn of curvature κ (Eq. 36–40).
 
     Eq. 37 with ρ0 = 1/κ: δ = ±atan((l/2)·κ / (1 ∓ κd/2)), front wheels towards the turn and
@@ -302,10 +304,12 @@ def _geometry(rover, speed, wheelbase, tread, wheel_radius):
             as_float_array(wheel_radius))
 
 
-def roll_controller(psi_d=0.0, c_r=TABLE5_C_R, psi_eps=TABLE5_PSI_EPS, *,
-                    leg_speed=II_B_LEG_SPEED, leg_travel=II_B_LEG_TRAVEL, speed=0.05,
-                    dead_band_width: float | None = None, rover=None, wheelbase=None,
-                    tread=None, wheel_radius=None) -> RollController:
+def roll_controller(psi_d: float = 0.0, c_r: float = TABLE5_C_R, psi_eps: float = TABLE5_PSI_EPS, *,
+                    leg_speed: float = II_B_LEG_SPEED, leg_travel: float = II_B_LEG_TRAVEL,
+                    speed: float = 0.05, dead_band_width: float | None = None,
+                    rover: Rover | None = None, wheelbase: float | None = None,
+                    tread: float | None = None,
+                    wheel_radius: float | None = None) -> RollController:
     """The roll controller of Eq. 32–34 with Table 5's defaults.
 
     Args:
@@ -335,8 +339,10 @@ def roll_controller(psi_d=0.0, c_r=TABLE5_C_R, psi_eps=TABLE5_PSI_EPS, *,
                           else float(dead_band_width))
 
 
-def yaw_controller(k_p=TABLE5_K_P, k_i=0.0, k_d=0.0, speed=0.05, *, max_curvature=2.0,
-                   rover=None, wheelbase=None, tread=None, wheel_radius=None) -> YawController:
+def yaw_controller(k_p: float = TABLE5_K_P, k_i: float = 0.0, k_d: float = 0.0, speed: float = 0.05,
+                   *, max_curvature: float = 2.0, rover: Rover | None = None,
+                   wheelbase: float | None = None, tread: float | None = None,
+                   wheel_radius: float | None = None) -> YawController:
     """The 4WD/4WS yaw controller of Eq. 35–40 with Table 5's defaults.
 
     Args:
@@ -356,8 +362,8 @@ def yaw_controller(k_p=TABLE5_K_P, k_i=0.0, k_d=0.0, speed=0.05, *, max_curvatur
                          *geometry, as_float_array(max_curvature))
 
 
-def open_loop(speed=0.05, *, rover=None, wheelbase=None, tread=None,
-              wheel_radius=None) -> OpenLoop:
+def open_loop(speed: float = 0.05, *, rover: Rover | None = None, wheelbase: float | None = None,
+              tread: float | None = None, wheel_radius: float | None = None) -> OpenLoop:
     """No control: straight at `speed` [m/s], legs at nominal."""
     return OpenLoop(*_geometry(rover, speed, wheelbase, tread, wheel_radius))
 
@@ -370,7 +376,7 @@ def combine(roll: RollController, yaw: YawController) -> Combined:
     return Combined(roll, yaw)
 
 
-def table5_controllers(rover=None, speed=0.05) -> dict:
+def table5_controllers(rover: Rover | None = None, speed: float = 0.05) -> dict:
     """The paper's three traverse patterns and yaw control alone, with Table 5's values:
     {"none": open_loop, "roll": roll, "yaw": yaw, "roll+yaw": combined}, at `speed` [m/s],
     geometry from `rover` (default El-Dorado-II-B)."""

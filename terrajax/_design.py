@@ -27,6 +27,7 @@ Predicted standard errors are √diag(A⁻¹BA⁻¹).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import equinox as eqx
@@ -36,7 +37,10 @@ import numpy as np
 
 from ._equilibrium import solve_one
 from ._errors import InputError
+from ._fit_result import FitResult
+from ._logs import Campaign
 from ._params import FITTABLE, Rover, Soil, field_value, with_fields
+from ._typing import ArrayLike, Callback
 from ._wheel import DEFAULT_QUADRATURE
 
 __all__ = ["Design", "DesignCheck", "design_experiment", "check_design", "information",
@@ -52,7 +56,9 @@ RIG_LIMITS = dict(masses=(23.8, 28.8, 33.8, 38.8, 43.8),
 PAYLOADS_KG = (0.0, 5.0, 10.0, 15.0, 20.0)
 
 
-def candidate_grid(rover: Rover, masses=None, slopes_deg=None, rolls_deg=None) -> dict:
+def candidate_grid(rover: Rover, masses: Sequence[float] | None = None,
+                   slopes_deg: Sequence[float] | None = None,
+                   rolls_deg: Sequence[float] | None = None) -> dict:
     """The candidate conditions' axes for `rover`: {"masses" [kg], "slopes_deg",
     "rolls_deg"}, each a tuple. Defaults: the rover's mass with `PAYLOADS_KG` on top, the
     sandbox's tilts of `RIG_LIMITS`, and five rolls spanning the rover's roll range
@@ -79,7 +85,7 @@ def candidate_grid(rover: Rover, masses=None, slopes_deg=None, rolls_deg=None) -
     return grid
 
 
-def candidate_conditions(grid):
+def candidate_conditions(grid: dict):
     """(m, 3) conditions (mass [kg], slope [rad], roll [rad]) of a `candidate_grid`."""
     mesh = np.meshgrid(grid["masses"], np.radians(grid["slopes_deg"]),
                        np.radians(grid["rolls_deg"]), indexing="ij")
@@ -96,7 +102,7 @@ class ReferenceCampaign(NamedTuple):
     soil_variation: float | None  # the run-to-run variation v of k and kφ, or None (pooled)
 
 
-def reference_campaign(campaign, result) -> ReferenceCampaign:
+def reference_campaign(campaign: Campaign, result: FitResult) -> ReferenceCampaign:
     """The campaign that `design_experiment` compares its proposal with, and the noise it
     assumes, from the logged `campaign` and its fit `result` (`fit`, with weights
     "soil-variation" or "pooled"): the campaign's distinct conditions and runs per
@@ -191,11 +197,12 @@ def information(rover: Rover, soil: Soil, params, conditions, sigma_slip, sigma_
     return np.einsum("nji,njk,nkl->nil", jac, np.linalg.inv(cov), jac)
 
 
-def design_experiment(soil: Soil, params, reference_conditions, sigma_slip, sigma_slip_angle,
-                      *, rover: Rover | None = None, n_conditions: int | None = None,
-                      runs: int = 3, candidates=None, exchange_passes: int = 5,
-                      soil_variation=None, pooled_weights=False, focus=None,
-                      progress=None) -> Design:
+def design_experiment(soil: Soil, params: tuple[str, ...] | list[str],
+                      reference_conditions: ArrayLike, sigma_slip: float, sigma_slip_angle: float,
+                      *, rover: Rover | None = None, n_conditions: int | None = None, runs: int = 3,
+                      candidates: ArrayLike | None = None, exchange_passes: int = 5,
+                      soil_variation: float | None = None, pooled_weights: bool = False,
+                      focus: tuple[str, ...] | None = None, progress: Callback = None) -> Design:
     """Propose `n_conditions` × `runs` sandbox runs (default: as many conditions as the
     reference) maximising the information about `params` at the estimates in `soil`.
 
@@ -374,9 +381,9 @@ class DesignCheck(eqx.Module):
     covered: dict
 
 
-def check_design(design: Design, reference_conditions, runs, *, campaigns=5, seed=7,
-                 start_soil=None, rover=None, weights="soil-variation",
-                 progress=None) -> DesignCheck:
+def check_design(design: Design, reference_conditions: ArrayLike, runs: int, *, campaigns: int = 5,
+                 seed: int = 7, start_soil: Soil | None = None, rover: Rover | None = None,
+                 weights: str = "soil-variation", progress: Callback = None) -> DesignCheck:
     """Check a design by simulation: `campaigns` synthetic campaigns of the reference
     (`reference_conditions` (n, 3) = (mass [kg], slope [rad], roll [rad]), `runs` each) and
     as many of the design, from the generator of `data/sandbox` (`_synthetic`: fresh soil

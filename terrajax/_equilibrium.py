@@ -34,6 +34,7 @@ from ._newton import implicit_root, newton_batch, root_solve
 from ._params import Rover, Soil, as_float_array, concrete_or_none
 from ._quadrature import SLIP_SPEED_CONTINUATION, Quadrature
 from ._results import EQUILIBRIUM_RESULTS
+from ._typing import ArrayLike
 from ._wheel import DEFAULT_QUADRATURE, contact_scalar
 
 __all__ = ["Equilibrium", "solve_equilibrium", "RESULT_CODES", "residual"]
@@ -432,8 +433,8 @@ def unknowns_of(init: Equilibrium, rover, roll):
                      axis=-1)
 
 
-def solve_equilibrium(rover: Rover, soil: Soil, slope, roll, *, grade=None,
-                      init: Equilibrium | None = None,
+def solve_equilibrium(rover: Rover, soil: Soil, slope: ArrayLike, roll: ArrayLike, *,
+                      grade: ArrayLike | None = None, init: Equilibrium | None = None,
                       quadrature: Quadrature = DEFAULT_QUADRATURE, max_steps: int = 40,
                       tol: float | None = None) -> Equilibrium:
     """Static equilibrium of the rover on a side slope (Eq. 3–8): slip, slip angle, sinkages.

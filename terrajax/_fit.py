@@ -51,8 +51,10 @@ from ._fit_weights import component_weights, variance_report
 from ._logs import Campaign
 from ._outliers import find_outliers
 from ._params import FITTABLE, Rover, Soil, with_fields
+from ._quadrature import Quadrature
 from ._results import FIT_RESULTS
 from ._testbed import TestbedCampaign
+from ._typing import Callback
 from ._wheel import DEFAULT_QUADRATURE
 
 __all__ = ["fit", "FitResult", "LevenbergMarquardt", "LBFGS", "WEIGHTS", "CONVERGED",
@@ -75,11 +77,12 @@ CONVERGED, MAX_STEPS_REACHED, MODEL_FAILED = (
 _CODES = FIT_RESULTS.names
 
 
-def fit(campaign: Campaign | None, soil: Soil, params=("k", "delta", "ca"),
-        rover: Rover | None = None, *, solver: LevenbergMarquardt | LBFGS = DEFAULT_SOLVER,
-        robust: bool = False, starts: int = 3, seed: int = 0, quadrature=DEFAULT_QUADRATURE,
-        profile: bool = True, weights: str = "components", curves=None, progress=True,
-        profile_progress=None, testbed: TestbedCampaign | None = None,
+def fit(campaign: Campaign | None, soil: Soil,
+        params: tuple[str, ...] | list[str] = ("k", "delta", "ca"), rover: Rover | None = None, *,
+        solver: LevenbergMarquardt | LBFGS = DEFAULT_SOLVER, robust: bool = False, starts: int = 3,
+        seed: int = 0, quadrature: Quadrature = DEFAULT_QUADRATURE, profile: bool = True,
+        weights: str = "components", curves: tuple | None = None, progress: bool | Callback = True,
+        profile_progress: Callback = None, testbed: TestbedCampaign | None = None,
         outliers: str = "refuse") -> FitResult:
     """Fit `params` (fields of `soil`) to the measured slip ratio and slip angle of `campaign`,
     and/or the measured forces and sinkage of single-wheel `testbed` runs.

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -59,15 +59,16 @@ class LevenbergMarquardt(_Stopping):
     the quadratic model's predicted decrease relative to the loss). The profile intervals'
     constrained fits use this solver with the fit's `ftol`."""
 
-    def init(self, u):
+    def init(self, u: np.ndarray):
         """The damping of every row (B,)."""
         return np.full(len(u), 1e-3)
 
-    def directions(self, state, u, grad, residuals, jacobian, moving, robust):
+    def directions(self, state: Any, u: np.ndarray, grad: np.ndarray, residuals: np.ndarray,
+                   jacobian: np.ndarray, moving: np.ndarray, robust: bool):
         """(steps (B, p), the state to keep where a step is accepted)."""
         return _marquardt_steps(jacobian, residuals, grad, moving, state, robust), state
 
-    def after_search(self, state, new_state, accepted, t):
+    def after_search(self, state: Any, new_state: Any, accepted: np.ndarray, t: np.ndarray):
         """(the next state, which rows cannot go on)."""
         damping = np.where(accepted & (t == 1.0), np.maximum(state / 3.0, 1e-9),
                            np.minimum(state * 4.0, 1e6))
@@ -79,7 +80,7 @@ class LBFGS(_Stopping):
     """optax's L-BFGS directions (its memory per row, updated where a step is accepted); a
     start ends at its first failed line search. Settings as `LevenbergMarquardt`'s."""
 
-    def init(self, u):
+    def init(self, u: np.ndarray):
         """(the compiled batched update, optax's state of every row)."""
         import optax
 
@@ -87,12 +88,13 @@ class LBFGS(_Stopping):
         update = jax.jit(jax.vmap(lambda g, st, x: optimizer.update(g, st, x)))
         return update, jax.vmap(optimizer.init)(jnp.asarray(u))
 
-    def directions(self, state, u, grad, residuals, jacobian, moving, robust):
+    def directions(self, state: Any, u: np.ndarray, grad: np.ndarray, residuals: np.ndarray,
+                   jacobian: np.ndarray, moving: np.ndarray, robust: bool):
         update, memory = state
         updates, new_memory = update(jnp.asarray(grad), memory, jnp.asarray(u))
         return np.array(updates) * moving, (update, new_memory)
 
-    def after_search(self, state, new_state, accepted, t):
+    def after_search(self, state: Any, new_state: Any, accepted: np.ndarray, t: np.ndarray):
         (update, memory), (_, new_memory) = state, new_state
         kept = jax.tree_util.tree_map(
             lambda new, old: jnp.where(accepted.reshape((-1,) + (1,) * (new.ndim - 1)), new,

@@ -205,7 +205,7 @@ class FitResult:
         return (f"FitResult({self.code}, {estimates}, chi2/dof={self.chi2_per_dof:.3g}, "
                 f"misfit={self.misfit}; .summary() for the table)")
 
-    def to_json(self, campaign: Campaign | None = None, indent=2,
+    def to_json(self, campaign: Campaign | None = None, indent: int | None = 2,
                 testbed: TestbedCampaign | None = None) -> str:
         """`to_dict` as strict JSON: a value that is not finite is null (an interval's null
         end is one the data do not bound)."""

@@ -21,6 +21,8 @@ two paths equal).
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -52,7 +54,7 @@ def fast_compilation() -> bool:
 
 
 @jax.custom_jvp
-def materialise(values):
+def _materialise(values):
     """`values` (a pytree of arrays), computed once and written to memory (see module doc).
 
     The identity for values and derivatives (forward and reverse mode): the loop runs on the
@@ -63,11 +65,11 @@ def materialise(values):
     return _loop_identity(values)
 
 
-@materialise.defjvp
+@_materialise.defjvp
 def _materialise_jvp(primals, tangents):
     (values,), (values_dot,) = primals, tangents
-    # materialise, not the loop itself: higher derivatives differentiate this line again.
-    return materialise(values), values_dot
+    # _materialise, not the loop itself: higher derivatives differentiate this line again.
+    return _materialise(values), values_dot
 
 
 def _loop(values):
@@ -102,7 +104,11 @@ def _loop_identity_vmap(axis_size, in_batched, values):
     return _loop(values), in_batched[0]
 
 
-if PLAIN:
-    def materialise(values):  # noqa: F811 (the plain path: see the module docstring)
-        """`values` as they are (`TERRAJAX_PLAIN=1`)."""
-        return values
+def _as_they_are(values):
+    """`values` as they are (the plain path, `TERRAJAX_PLAIN=1`)."""
+    return values
+
+
+#: `values` (a pytree of arrays) computed once and written to memory: the identity for values
+#: and derivatives (`_materialise`; with `PLAIN`, the identity itself).
+materialise: Callable[[Any], Any] = _as_they_are if PLAIN else _materialise

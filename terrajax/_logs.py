@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ._errors import InputError
+from ._typing import PathLike
 
 __all__ = ["LogError", "RunSlip", "read_log", "read_campaign", "Campaign"]
 
@@ -91,7 +92,7 @@ def _unit_of(name, prefix, table, path, line):
     return table[unit]
 
 
-def parse_log(path):
+def parse_log(path) -> tuple[Path, dict, list, int, list]:
     path = Path(path)
     if not path.is_file():  # a FIFO or device would block or never end
         raise LogError(path, None, "is not a regular file.")
@@ -110,7 +111,10 @@ def parse_log(path):
     except UnicodeDecodeError as exc:
         line = raw[:exc.start].count(b"\n") + 1
         raise LogError(path, line, "is not UTF-8 text (binary junk?).") from None
-    metadata, header, rows, seen = {}, None, [], {}
+    metadata: dict = {}
+    header: list | None = None
+    rows: list = []
+    seen: dict = {}
     for number, line in enumerate(text.splitlines(), start=1):
         stripped = line.strip()
         if not stripped:
@@ -136,12 +140,12 @@ def parse_log(path):
                                              "columns: not a log.")
             header = [c.strip() for c in stripped.split(",")]
             header_line = number
-            seen_columns, twice = set(), set()
+            seen_columns: set = set()
+            repeated: set = set()
             for c in header:  # one pass: a header of millions of commas stays linear
-                (twice if c in seen_columns else seen_columns).add(c)
-            twice = sorted(twice)
-            if twice:
-                raise LogError(path, number, f"column '{twice[0]}' appears twice.")
+                (repeated if c in seen_columns else seen_columns).add(c)
+            if repeated:
+                raise LogError(path, number, f"column '{sorted(repeated)[0]}' appears twice.")
             continue
         fields = stripped.count(",") + 1  # counted before splitting: a huge row stays cheap
         if fields != len(header):
@@ -188,7 +192,7 @@ def find_column(header, prefix, table, path, line, required=True):
     return i, _unit_of(header[i], prefix, table, path, line)
 
 
-def read_log(path) -> RunSlip:
+def read_log(path: PathLike) -> RunSlip:
     """Read one sandbox log and measure its slip ratio and slip angle (Eq. 1–2).
 
     Steady part (the documented rule): the samples where the mean wheel speed is at least
@@ -340,7 +344,7 @@ class Campaign:
     runs: tuple
     skipped: tuple = ()
 
-    def array(self, name):
+    def array(self, name: str | None):
         return np.array([getattr(r, name) for r in self.runs], dtype=float)
 
     @property
@@ -372,7 +376,7 @@ class Campaign:
         return self.array("slip_angle_se")
 
 
-def read_campaign(folder, *, skip_bad=False) -> Campaign:
+def read_campaign(folder: PathLike, *, skip_bad: bool = False) -> Campaign:
     """Read every `*.csv` log in `folder` (sorted by name). With `skip_bad`, malformed logs are
     left out and listed in `Campaign.skipped`; otherwise the first one raises `LogError`."""
     runs, skipped = read_folder(folder, read_log, "sandbox", skip_bad)

@@ -16,6 +16,7 @@ Interface (used by `_equilibrium` and `_axles`): `NewtonState`, `newton_init`, `
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import equinox as eqx
 import jax
@@ -182,100 +183,111 @@ def newton_run(fn, state: NewtonState, schedule, max_steps, tol, project, step_l
     it). The iterates are the same; `f`, `jac` and `aux` are then not kept (`evaluated`
     stays False).
     """
+    if trials not in ("jacobian", "residual"):
+        raise ValueError(f"trials must be 'jacobian' or 'residual', got {trials!r}")
     schedule = jnp.asarray(schedule, state.x.dtype)
-    last = schedule.shape[0] - 1
-    limits = jnp.asarray(step_limits, state.x.dtype)
     first = state.iterations
-    stage_tol = jnp.maximum(STAGE_TOL, tol)
-    evaluate = _default_jacobian(fn) if jacobian is None else jacobian
+    loop = _Loop(fn=fn, schedule=schedule, last=schedule.shape[0] - 1,
+                 limits=jnp.asarray(step_limits, state.x.dtype), tol=tol,
+                 stage_tol=jnp.maximum(STAGE_TOL, tol), project=project,
+                 evaluate=_default_jacobian(fn) if jacobian is None else jacobian)
 
     def cond(st):
         going = (~st.done) & (st.iterations < max_steps)
         return going if budget is None else going & (st.iterations - first < budget)
 
-    def body(st):
-        eps = schedule[st.stage]
-        trial = st.x - st.t * st.step
-        point = jnp.where(st.evaluated, project(trial), st.x)
-        jac, f, aux = evaluate(point, eps)
-        new_norm = _norm(f)
-        fresh_step = _newton_step(jac, f, limits)
+    body = _trial_pass if trials == "jacobian" else _textbook_iteration
+    return jax.lax.while_loop(cond, lambda st: body(loop, st), state)
 
-        # A first evaluation (or one after a stage handed over) at x: take its step next.
-        started = dataclasses.replace(st, evaluated=jnp.asarray(True), f=f, jac=jac, aux=aux,
-                                      step=fresh_step, t=jnp.asarray(1.0, st.t.dtype),
-                                      trial=jnp.asarray(0))
 
-        # A trial of the step: accept it, or halve the step and try again.
-        accepted = new_norm <= (1.0 - 1e-4 * st.t) * _norm(st.f)
-        moves = accepted | (st.trial + 1 >= LINE_SEARCH_STEPS)
-        backtracked = dataclasses.replace(st, t=0.5 * st.t, trial=st.trial + 1)
+@dataclasses.dataclass(frozen=True)
+class _Loop:
+    """What every pass of `newton_run`'s loop reads (closed over, not carried)."""
 
-        # The Newton iteration ends at the trial point.
-        clipped = jnp.any(point != trial)
-        improved = new_norm < 0.9 * st.best
-        best = jnp.where(improved, new_norm, st.best)
-        stall = jnp.where(improved, 0, st.stall + 1)
-        pinned = jnp.where(clipped, st.pinned + 1, 0)
-        final = st.stage == last
-        stuck_step = jnp.max(jnp.abs(point - st.x)) < 1e-15
-        reached = (new_norm < jnp.where(final, tol, stage_tol)) | stuck_step
-        advance = reached & ~final
-        gave_up = ((stall >= STALL_PATIENCE) | (pinned >= PIN_PATIENCE)) & ~reached
-        done = ((reached & final) | gave_up) & ~advance
-        moved = dataclasses.replace(
-            started, x=point, iterations=st.iterations + 1, done=done,
-            best=jnp.where(advance, jnp.inf, best), stall=jnp.where(advance, 0, stall),
-            pinned=jnp.where(advance, 0, pinned),
-            stage=st.stage + advance.astype(st.stage.dtype), evaluated=~advance,
-            solved=reached & final & (new_norm < tol))
-        moved = _restart_or_stop(moved, gave_up, last)
-        return _select(~st.evaluated, started, _select(moves, moved, backtracked))
+    fn: Callable  # the residual fn(x, eps)
+    schedule: jax.Array  # the stages' eps, (stages,)
+    last: int  # the last stage's index
+    limits: jax.Array  # each unknown's step cap, (d,)
+    tol: float  # the last stage's tolerance on ‖F‖₂
+    stage_tol: jax.Array  # an intermediate stage's
+    project: Callable  # onto the bounds
+    evaluate: Callable  # (∂F/∂x, F, aux) at (x, eps)
 
-    def textbook_body(st):
-        x = st.x
-        eps = schedule[st.stage]
-        jac, f, _ = evaluate(x, eps)
-        step = _newton_step(jac, f, limits)
-        f_norm = _norm(f)
 
-        def ls_cond(ls):
-            t, _, f_new, k, _ = ls
-            accepted = _norm(f_new) <= (1.0 - 1e-4 * t) * f_norm
-            return (k == 0) | ((k < LINE_SEARCH_STEPS) & ~accepted)
+def _trial_pass(loop: _Loop, st: NewtonState) -> NewtonState:
+    """One pass of the one-evaluation loop: the first evaluation at x (its step next), or a
+    line-search trial, accepted (the iteration ends there) or halved."""
+    eps = loop.schedule[st.stage]
+    trial = st.x - st.t * st.step
+    point = jnp.where(st.evaluated, loop.project(trial), st.x)
+    jac, f, aux = loop.evaluate(point, eps)
+    new_norm = _norm(f)
+    fresh_step = _newton_step(jac, f, loop.limits)
+    # A first evaluation (or one after a stage handed over) at x: take its step next.
+    started = dataclasses.replace(st, evaluated=jnp.asarray(True), f=f, jac=jac, aux=aux,
+                                  step=fresh_step, t=jnp.asarray(1.0, st.t.dtype),
+                                  trial=jnp.asarray(0))
+    # A trial of the step: accept it, or halve the step and try again.
+    accepted = new_norm <= (1.0 - 1e-4 * st.t) * _norm(st.f)
+    moves = accepted | (st.trial + 1 >= LINE_SEARCH_STEPS)
+    backtracked = dataclasses.replace(st, t=0.5 * st.t, trial=st.trial + 1)
+    # The Newton iteration ends at the trial point.
+    moved, gave_up, advance = _iterated(loop, started, st, point, new_norm,
+                                        jnp.any(point != trial))
+    moved = _restart_or_stop(dataclasses.replace(moved, evaluated=~advance), gave_up,
+                             loop.last)
+    return _select(~st.evaluated, started, _select(moves, moved, backtracked))
 
-        def ls_body(ls):
-            t, _, _, k, _ = ls
-            t = jnp.where(k == 0, 1.0, 0.5 * t)
-            trial = x - t * step
-            x_new = project(trial)
-            return t, x_new, fn(x_new, eps), k + 1, jnp.any(x_new != trial)
 
-        _, x_new, f_new, _, clipped = jax.lax.while_loop(
-            ls_cond, ls_body,
-            (jnp.asarray(1.0, x.dtype), x, f, jnp.asarray(0), jnp.asarray(False)))
-        new_norm = _norm(f_new)
-        improved = new_norm < 0.9 * st.best
-        best = jnp.where(improved, new_norm, st.best)
-        stall = jnp.where(improved, 0, st.stall + 1)
-        pinned = jnp.where(clipped, st.pinned + 1, 0)
-        final = st.stage == last
-        stuck_step = jnp.max(jnp.abs(x_new - x)) < 1e-15
-        reached = (new_norm < jnp.where(final, tol, stage_tol)) | stuck_step
-        advance = reached & ~final
-        gave_up = ((stall >= STALL_PATIENCE) | (pinned >= PIN_PATIENCE)) & ~reached
-        done = ((reached & final) | gave_up) & ~advance
-        moved = dataclasses.replace(
-            st, x=x_new, iterations=st.iterations + 1, done=done,
-            best=jnp.where(advance, jnp.inf, best), stall=jnp.where(advance, 0, stall),
-            pinned=jnp.where(advance, 0, pinned),
-            stage=st.stage + advance.astype(st.stage.dtype),
-            solved=reached & final & (new_norm < tol))
-        return _restart_or_stop(moved, gave_up, last)
+def _textbook_iteration(loop: _Loop, st: NewtonState) -> NewtonState:
+    """One iteration of the textbook loop: the Jacobian at x, then the residual alone at each
+    line-search trial."""
+    x = st.x
+    eps = loop.schedule[st.stage]
+    jac, f, _ = loop.evaluate(x, eps)
+    step = _newton_step(jac, f, loop.limits)
+    f_norm = _norm(f)
 
-    if trials not in ("jacobian", "residual"):
-        raise ValueError(f"trials must be 'jacobian' or 'residual', got {trials!r}")
-    return jax.lax.while_loop(cond, body if trials == "jacobian" else textbook_body, state)
+    def ls_cond(ls):
+        t, _, f_new, k, _ = ls
+        accepted = _norm(f_new) <= (1.0 - 1e-4 * t) * f_norm
+        return (k == 0) | ((k < LINE_SEARCH_STEPS) & ~accepted)
+
+    def ls_body(ls):
+        t, _, _, k, _ = ls
+        t = jnp.where(k == 0, 1.0, 0.5 * t)
+        trial = x - t * step
+        x_new = loop.project(trial)
+        return t, x_new, loop.fn(x_new, eps), k + 1, jnp.any(x_new != trial)
+
+    _, x_new, f_new, _, clipped = jax.lax.while_loop(
+        ls_cond, ls_body,
+        (jnp.asarray(1.0, x.dtype), x, f, jnp.asarray(0), jnp.asarray(False)))
+    moved, gave_up, _ = _iterated(loop, st, st, x_new, _norm(f_new), clipped)
+    return _restart_or_stop(moved, gave_up, loop.last)
+
+
+def _iterated(loop: _Loop, base: NewtonState, st: NewtonState, x_new, new_norm, clipped):
+    """(`base` at the end of the Newton iteration from `st` to `x_new` with ‖F‖₂ `new_norm`,
+    whether it gave up, whether its stage handed over): the stall and pin counts, the stage
+    hand-over at the stage's tolerance, done at the last stage's."""
+    improved = new_norm < 0.9 * st.best
+    best = jnp.where(improved, new_norm, st.best)
+    stall = jnp.where(improved, 0, st.stall + 1)
+    pinned = jnp.where(clipped, st.pinned + 1, 0)
+    final = st.stage == loop.last
+    stuck_step = jnp.max(jnp.abs(x_new - st.x)) < 1e-15
+    reached = (new_norm < jnp.where(final, loop.tol, loop.stage_tol)) | stuck_step
+    advance = reached & ~final
+    gave_up = ((stall >= STALL_PATIENCE) | (pinned >= PIN_PATIENCE)) & ~reached
+    done = ((reached & final) | gave_up) & ~advance
+    moved = dataclasses.replace(
+        base, x=x_new, iterations=st.iterations + 1, done=done,
+        best=jnp.where(advance, jnp.inf, best), stall=jnp.where(advance, 0, stall),
+        pinned=jnp.where(advance, 0, pinned),
+        stage=st.stage + advance.astype(st.stage.dtype),
+        solved=reached & final & (new_norm < loop.tol))
+    return moved, gave_up, advance
 
 
 def newton_solve(fn, x0, schedule, max_steps, tol, project, step_limits, active=True,

@@ -25,6 +25,7 @@ from ._equilibrium import solve_one
 from ._errors import InputError
 from ._params import Rover, Soil, as_float_array
 from ._quadrature import Quadrature
+from ._typing import ArrayLike
 from ._wheel import DEFAULT_QUADRATURE
 
 __all__ = ["CostWeights", "RollOptimum", "configured_rover", "rollover_risk", "roll_cost",
@@ -43,7 +44,7 @@ class CostWeights(eqx.Module):
 DEFAULT_WEIGHTS = CostWeights()
 
 
-def configured_rover(rover: Rover, roll) -> Rover:
+def configured_rover(rover: Rover, roll: ArrayLike) -> Rover:
     """The rover with its centre of gravity moved by the legs that set the roll ψh [rad].
 
     The legs extend on one side and shorten on the other by equal amounts (Eq. 33), so the
@@ -62,7 +63,7 @@ def configured_rover(rover: Rover, roll) -> Rover:
                         rover.wheel.radius + body * jnp.cos(roll)))
 
 
-def rollover_risk(rover: Rover, slope, gravity=9.81):
+def rollover_risk(rover: Rover, slope: ArrayLike, gravity: float = 9.81):
     """(Wd − Wu)/(Wd + Wu) [-] for the rover as configured: 0 with equal wheel loads, 1 when
     the uphill wheels lift (Eq. 3–4)."""
     up, down = rover.wheel_loads(slope, gravity)
@@ -79,7 +80,8 @@ def _cost_and_equilibrium(rover, soil, slope, roll, weights, quadrature, max_ste
     return cost, (eq, risk)
 
 
-def roll_cost(rover: Rover, soil: Soil, slope, roll, weights: CostWeights = DEFAULT_WEIGHTS, *,
+def roll_cost(rover: Rover, soil: Soil, slope: ArrayLike, roll: ArrayLike,
+              weights: CostWeights = DEFAULT_WEIGHTS, *,
               quadrature: Quadrature = DEFAULT_QUADRATURE):
     """J(ψh) of the module docstring for one condition (slope α, roll ψh [rad]); NaN where the
     equilibrium does not converge. Differentiable (implicit equilibrium)."""
@@ -169,8 +171,9 @@ def _optimise_batch(rover, soil, slope, mass, low, high, weights, coarse, iterat
     return jax.vmap(one)(slope, mass)
 
 
-def optimal_roll(rover: Rover, soil: Soil, slope, mass=None, *,
-                 weights: CostWeights = DEFAULT_WEIGHTS, roll_range=None, coarse: int = 17,
+def optimal_roll(rover: Rover, soil: Soil, slope: ArrayLike, mass: ArrayLike | None = None, *,
+                 weights: CostWeights = DEFAULT_WEIGHTS,
+                 roll_range: tuple[float, float] | None = None, coarse: int = 17,
                  iterations: int = 30, quadrature: Quadrature = DEFAULT_QUADRATURE,
                  max_steps: int = 40, tol: float | None = None) -> RollOptimum:
     """The roll ψh minimising J (module docstring) over the reachable range, per condition.
@@ -233,8 +236,8 @@ def _evaluate_batch(rover, soil, slope, roll, mass, weights, quadrature, max_ste
     return jax.vmap(one)(slope, roll, mass)
 
 
-def evaluate_roll(rover: Rover, soil: Soil, slope, roll, mass=None, *,
-                  weights: CostWeights = DEFAULT_WEIGHTS,
+def evaluate_roll(rover: Rover, soil: Soil, slope: ArrayLike, roll: ArrayLike,
+                  mass: ArrayLike | None = None, *, weights: CostWeights = DEFAULT_WEIGHTS,
                   quadrature: Quadrature = DEFAULT_QUADRATURE) -> RollOptimum:
     """J, its gradient and the equilibrium at given rolls (e.g. ψh = 0 or ψh = α, or a dense
     grid to check `optimal_roll`); slope, roll [rad] and mass [kg] broadcast together."""
@@ -252,7 +255,7 @@ def evaluate_roll(rover: Rover, soil: Soil, slope, roll, mass=None, *,
 ROLL_STRATEGIES = ("optimal", "levelled", "zero_roll")
 
 
-def roll_strategies(rover: Rover, soil: Soil, slope, mass=None, *,
+def roll_strategies(rover: Rover, soil: Soil, slope: ArrayLike, mass: ArrayLike | None = None, *,
                     weights: CostWeights = DEFAULT_WEIGHTS,
                     quadrature: Quadrature = DEFAULT_QUADRATURE) -> dict:
     """The three roll strategies of a side slope: {"optimal": `optimal_roll`, "levelled": the

@@ -80,7 +80,7 @@ def find_outliers(campaign: Campaign | None = None,
     return tuple(found)
 
 
-def without_outliers(campaign: Campaign | None, testbed: TestbedCampaign | None, outliers):
+def without_outliers(campaign: Campaign | None, testbed: TestbedCampaign | None, outliers: tuple):
     """(campaign, testbed) without the runs of `outliers`, each listed in its data set's
     `skipped` with the reason."""
     def drop(runs, name):

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
@@ -22,12 +22,13 @@ import numpy as np
 
 from . import _toml
 from ._errors import InputError
+from ._typing import ArrayLike, PathLike
 
 __all__ = ["Soil", "Wheel", "Rover", "as_float_array", "check_range", "SoilField", "SOIL_FIELDS",
            "FITTABLE", "field_value", "with_fields"]
 
 
-def as_float_array(value):
+def as_float_array(value) -> jax.Array:
     """Convert a number or array to a floating JAX array (tracers pass through)."""
     if isinstance(value, jax.core.Tracer):
         return value
@@ -45,7 +46,7 @@ def _number(owner, name):
     return convert
 
 
-def concrete_or_none(value):
+def concrete_or_none(value) -> np.ndarray | None:
     """The value as a NumPy array, or None when it is a tracer."""
     if isinstance(value, jax.core.Tracer):
         return None
@@ -256,7 +257,7 @@ class Soil(_Params):
         return inside
 
     @classmethod
-    def toyoura(cls, **overrides) -> Soil:
+    def toyoura(cls, **overrides: Any) -> Soil:
         """Toyoura sand with the El-Dorado-II-A wheel (Table 3), λ(s) of docs/model.md.
 
         Keyword arguments override fields, e.g. `Soil.toyoura(delta=0.2, ca=200.0)`.
@@ -280,7 +281,7 @@ class Soil(_Params):
         return cls(**values)
 
     @classmethod
-    def cohesive_sand(cls, **overrides) -> Soil:
+    def cohesive_sand(cls, **overrides: Any) -> Soil:
         """An illustrative cohesive, adhesive sand (not from the paper; used in tests).
 
         c = 800 Pa, φ = 33°, c_a = 400 Pa, δ = 18°, constant λ = 0.6.
@@ -292,7 +293,7 @@ class Soil(_Params):
         return cls(**values)
 
     @classmethod
-    def regolith_simulant(cls, **overrides) -> Soil:
+    def regolith_simulant(cls, **overrides: Any) -> Soil:
         """An illustrative lunar-regolith-simulant-like soil (not from the paper; in tests).
 
         c = 600 Pa, φ = 36°, c_a = 250 Pa, δ = 22°, λ(s) = 0.7 − s + s².
@@ -304,7 +305,7 @@ class Soil(_Params):
         return cls(**values)
 
     @classmethod
-    def from_toml(cls, path) -> Soil:
+    def from_toml(cls, path: PathLike) -> Soil:
         """The soil in a TOML file (keys: `SOIL_FIELDS`' TOML units, `lam` a list; format:
         `terrajax._toml`; presets in terrajax/presets/)."""
         table = _toml.read_table(path)
@@ -320,7 +321,7 @@ class Soil(_Params):
         values = _toml.read_fields(path, rest, _SOIL_TOML, "", optional=("gravity",))
         return _toml.construct(path, cls, dict(lam=lam, **values))
 
-    def to_toml(self, path=None, name=None) -> str:
+    def to_toml(self, path: PathLike | None = None, name: str | None = None) -> str:
         """This soil as TOML text (SI units, angles in radians with degrees in a comment);
         written to `path` if given. `Soil.from_toml` reads it back exactly."""
         lines = [] if name is None else [f'name = "{name}"']
@@ -335,7 +336,8 @@ class Soil(_Params):
         return _toml.write_text("\n".join(lines) + "\n", path)
 
     @classmethod
-    def from_bekker(cls, kc, kphi, n, *, width, c, phi, rho, base: Soil, gravity=None) -> Soil:
+    def from_bekker(cls, kc: float, kphi: float, n: float, *, width: float, c: float, phi: float,
+                    rho: float, base: Soil, gravity: float | None = None) -> Soil:
         """A soil from Bekker's pressure–sinkage parameters, the other fields from `base`.
 
         Bekker's p = (kc/b + kφ)·zⁿ and Reece's p = (c·k'c + ρ·g·b·k'φ)·(z/b)ⁿ (the form this
@@ -378,7 +380,7 @@ class Soil(_Params):
         return base.replace(kc=kc_reece, kphi=kphi_reece, n=n, c=c, phi=phi, rho=rho,
                             gravity=g)
 
-    def to_bekker(self, width) -> tuple:
+    def to_bekker(self, width: float) -> tuple:
         """(kc [N/m^(n+1)], kφ [N/m^(n+2)], n [-]): Bekker's parameters that give this soil's
         pressure at plate width `width` [m] term by term (kc = c·k'c·b^(1−n),
         kφ = ρ·g·k'φ·b^(1−n); `from_bekker` is the inverse)."""
@@ -389,7 +391,7 @@ class Soil(_Params):
         return (float(self.c) * float(self.kc) * scale,
                 float(self.rho) * float(self.gravity) * float(self.kphi) * scale, n)
 
-    def exit_angle_coefficient(self, slip):
+    def exit_angle_coefficient(self, slip: ArrayLike):
         """λ(s), the exit-angle coefficient at slip ratio `slip` [-] (docs/model.md §Bottom)."""
         return jnp.polyval(jnp.flip(self.lam, axis=-1), slip)
 
@@ -475,7 +477,7 @@ class Rover(_Params):
                    roll_max=math.radians(31.0))
 
     @classmethod
-    def from_toml(cls, path) -> Rover:
+    def from_toml(cls, path: PathLike) -> Rover:
         """The rover in a TOML file (keys: `_ROVER_TOML`, a [wheel] table of `_WHEEL_TOML`;
         format: `terrajax._toml`; presets in terrajax/presets/)."""
         table = _toml.read_table(path)
@@ -488,7 +490,7 @@ class Rover(_Params):
         return _toml.construct(path, cls, dict(
             wheel=wheel, **_toml.read_fields(path, rest, _ROVER_TOML, "")))
 
-    def to_toml(self, path=None, name=None) -> str:
+    def to_toml(self, path: PathLike | None = None, name: str | None = None) -> str:
         """This rover as TOML text (SI units, angles in radians with degrees in a comment);
         written to `path` if given. `Rover.from_toml` reads it back exactly."""
         lines = [] if name is None else [f'name = "{name}"']
@@ -503,7 +505,7 @@ class Rover(_Params):
                                                                  "rover"), what))
         return _toml.write_text("\n".join(lines) + "\n", path)
 
-    def wheel_loads(self, slope, gravity=9.81):
+    def wheel_loads(self, slope: ArrayLike, gravity: float = 9.81):
         """(Wu, Wd) [N]: the gravity load on each uphill and each downhill wheel (Eq. 3–4)."""
         weight = self.mass * gravity
         denom = 2.0 * (self.lu + self.ld) * jnp.cos(slope)

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._errors import InputError
+from ._typing import ArrayLike
 
 __all__ = ["Quadrature", "gauss_legendre", "map_nodes", "SLIP_SPEED_CONTINUATION"]
 
@@ -67,7 +68,7 @@ class Quadrature(eqx.Module):
             raise InputError("Quadrature.slip_speed_eps must be a number in (0, 0.1] (a slip "
                              f"speed as a fraction of r*omega), got {eps!r}.")
 
-    def with_slip_speed_eps(self, eps) -> Quadrature:
+    def with_slip_speed_eps(self, eps: ArrayLike) -> Quadrature:
         """The same rule with the shear-direction regularisation ε = `eps` (may be traced)."""
         return eqx.tree_at(lambda q: q.slip_speed_eps, self, eps)
 

@@ -11,6 +11,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ._typing import ArrayLike
+
 __all__ = ["Outcome", "Outcomes", "EQUILIBRIUM_RESULTS", "ROLLOUT_STATUS", "FIT_RESULTS"]
 
 
@@ -40,15 +42,15 @@ class Outcomes:
         """The integer of the result called `name`."""
         return self._codes[name]
 
-    def name(self, code) -> str:
+    def name(self, code: int) -> str:
         """The name of result `code`."""
         return self.outcomes[int(code)].name
 
-    def message(self, code) -> str:
+    def message(self, code: int) -> str:
         """What result `code` means, as a sentence."""
         return self.outcomes[int(code)].message
 
-    def names_of(self, codes) -> np.ndarray:
+    def names_of(self, codes: ArrayLike) -> np.ndarray:
         """The names of an array of codes (NumPy object array of the same shape)."""
         return np.vectorize(self.names.get, otypes=[object])(np.asarray(codes))
 

@@ -40,7 +40,8 @@ Units: SI and radians throughout.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from collections.abc import Sequence
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
@@ -56,6 +57,7 @@ from ._params import Rover, as_float_array
 from ._quadrature import Quadrature
 from ._results import ROLLOUT_STATUS
 from ._terrain import Terrain
+from ._typing import ArrayLike, Callback
 from ._wheel import DEFAULT_QUADRATURE
 
 __all__ = ["Pose", "Trajectory", "rollout", "traverse", "STATUS_CODES", "downhill_deviation"]
@@ -321,9 +323,10 @@ def _validate(rover, terrain, controller, initial_state, steps, dt, max_steps):
         raise InputError(f"max_steps must be a positive integer, got {max_steps!r}.")
 
 
-def rollout(rover: Rover, terrain: Terrain, controller, initial_state: Pose, steps: int,
-            dt=1.0, *, goal_x=None, quadrature: Quadrature = DEFAULT_QUADRATURE,
-            max_steps: int = 40, tol: float | None = None) -> Trajectory:
+def rollout(rover: Rover, terrain: Terrain, controller: Any, initial_state: Pose, steps: int,
+            dt: ArrayLike = 1.0, *, goal_x: float | None = None,
+            quadrature: Quadrature = DEFAULT_QUADRATURE, max_steps: int = 40,
+            tol: float | None = None) -> Trajectory:
     """Drive the rover across the terrain under a controller: a `lax.scan` of the plant.
 
     Args:
@@ -353,9 +356,10 @@ def rollout(rover: Rover, terrain: Terrain, controller, initial_state: Pose, ste
 
 
 
-def traverse(rover: Rover, terrains: Terrain, controller, initial_state: Pose, steps: int,
-             dt=1.0, *, goal_x=None, chunk_steps: int = 20, group_size: int | None = None,
-             devices=None, progress=None, quadrature: Quadrature = DEFAULT_QUADRATURE,
+def traverse(rover: Rover, terrains: Terrain, controller: Any, initial_state: Pose, steps: int,
+             dt: ArrayLike = 1.0, *, goal_x: float | None = None, chunk_steps: int = 20,
+             group_size: int | None = None, devices: Sequence[jax.Device] | None = None,
+             progress: Callback = None, quadrature: Quadrature = DEFAULT_QUADRATURE,
              max_steps: int = 40, tol: float | None = None) -> Trajectory:
     """`rollout` over a batch of terrains (one controller, one start), sharded over devices.
 

@@ -30,6 +30,7 @@ from ._errors import InputError
 from ._fusion import materialise
 from ._params import Soil, as_float_array
 from ._trig import sincos
+from ._typing import ArrayLike
 
 __all__ = ["wall_resistance", "wedge_factors", "wedge_validity", "VALIDITY_LIMIT"]
 
@@ -227,8 +228,8 @@ def optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
     return resistance, mu, degenerate
 
 
-def wall_resistance(depth, wall_angle, surface_angle, soil: Soil, *, passive: bool = True,
-                    pile: bool = False, n_mu: int = 64, n_refine: int = 3):
+def wall_resistance(depth: ArrayLike, wall_angle: ArrayLike, surface_angle: ArrayLike, soil: Soil,
+                    *, passive: bool = True, pile: bool = False, n_mu: int = 64, n_refine: int = 3):
     """Earth resistance on a plane wall, N per metre of wall (Reece, Eq. 26–29, docs/model.md).
 
     Args:

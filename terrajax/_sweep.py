@@ -9,6 +9,8 @@ same code runs on one CPU.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -21,6 +23,7 @@ from ._errors import InputError
 from ._export import exported
 from ._params import Rover, Soil
 from ._quadrature import Quadrature
+from ._typing import ArrayLike, Callback
 from ._wheel import DEFAULT_QUADRATURE
 
 __all__ = ["Sweep", "sweep", "solve_conditions", "roll_grid", "sweep_panels", "lateral_loads",
@@ -41,7 +44,8 @@ def roll_grid(rover: Rover, step_deg: float = 1.0) -> list:
     return [low + i * step_deg for i in range(count)]
 
 
-def sweep_panels(rover: Rover, slopes_deg=(10.0, 15.0, 20.0), payload_kg: float = PAYLOAD_KG):
+def sweep_panels(rover: Rover, slopes_deg: Sequence[float] = (10.0, 15.0, 20.0),
+                 payload_kg: float = PAYLOAD_KG):
     """Table 2's pattern for `rover`: its own mass on each of `slopes_deg` and, loaded with
     `payload_kg`, on the steepest: [(mass [kg], slope [deg]), ...] (El-Dorado-II-A: Table 2's
     23.8 kg on 10, 15, 20° and 33.8 kg on 20°)."""
@@ -89,10 +93,11 @@ def _solve_chunk_traced(rover, soil, slope, roll, mass, quadrature, max_steps, t
 _solve_chunk_jit = eqx.filter_jit(_solve_chunk_traced)
 
 
-def solve_conditions(rover: Rover, soil: Soil, slope, roll, mass, *,
-                     quadrature: Quadrature = DEFAULT_QUADRATURE, max_steps: int = 40,
-                     tol: float | None = None, chunk_size: int = 4096, devices=None,
-                     progress=None) -> Equilibrium:
+def solve_conditions(rover: Rover, soil: Soil, slope: ArrayLike, roll: ArrayLike, mass: ArrayLike,
+                     *, quadrature: Quadrature = DEFAULT_QUADRATURE, max_steps: int = 40,
+                     tol: float | None = None, chunk_size: int = 4096,
+                     devices: Sequence[jax.Device] | None = None,
+                     progress: Callback = None) -> Equilibrium:
     """Equilibria of flat arrays of conditions (slope [rad], roll [rad], mass [kg]), shape (N,).
 
     Chunks of `chunk_size` conditions (padded; one compilation) are sharded over `devices`
@@ -143,10 +148,10 @@ def solve_conditions(rover: Rover, soil: Soil, slope, roll, mass, *,
     return joined
 
 
-def sweep(rover: Rover, soil: Soil, slopes, rolls, masses=None, *,
-          quadrature: Quadrature = DEFAULT_QUADRATURE, max_steps: int = 40,
-          tol: float | None = None, chunk_size: int = 4096, devices=None,
-          progress=None) -> Sweep:
+def sweep(rover: Rover, soil: Soil, slopes: ArrayLike, rolls: ArrayLike,
+          masses: ArrayLike | None = None, *, quadrature: Quadrature = DEFAULT_QUADRATURE,
+          max_steps: int = 40, tol: float | None = None, chunk_size: int = 4096,
+          devices: Sequence[jax.Device] | None = None, progress: Callback = None) -> Sweep:
     """The equilibrium on the full grid slopes × rolls × masses (Fig. 16's simulation).
 
     Args:
@@ -175,7 +180,7 @@ def sweep(rover: Rover, soil: Soil, slopes, rolls, masses=None, *,
     return Sweep(slopes=slopes, rolls=rolls, masses=masses, equilibrium=grid)
 
 
-def lateral_loads(equilibrium, slope, roll):
+def lateral_loads(equilibrium: Equilibrium, slope: ArrayLike, roll: ArrayLike):
     """(uphill, downhill) lateral load per wheel [N] (Fig. 10): each wheel's gravity load
     (`Equilibrium.load_uphill`, `load_downhill`, Eq. 3–4) times sin(α − ψh), the part along
     the axle of a body rolled by ψh on a slope α [rad]; shapes as the equilibrium's."""

@@ -39,6 +39,7 @@ from ._logs import (
     RunSlip,
 )
 from ._testbed import TestbedCampaign, TestbedRun
+from ._typing import PathLike
 
 __all__ = ["read_table", "is_table", "TABLE_SIGNATURE"]
 
@@ -167,7 +168,7 @@ def _column(header, prefix, units, path, line):
     return None, None, None
 
 
-def read_table(path):
+def read_table(path: PathLike):
     """Read a table of steady-state results: a `TestbedCampaign` (kind testbed) or a
     `Campaign` (kind rover), one run per row (a row of `n` replicates is one run whose value
     is their mean and whose SE is SD/√n). Each run's `path` is 'file:line'."""

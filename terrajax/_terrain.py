@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from statistics import NormalDist
+from typing import Any
 
 import equinox as eqx
 import jax
@@ -28,6 +29,7 @@ import numpy as np
 
 from ._errors import InputError
 from ._params import Soil, as_float_array
+from ._typing import ArrayLike
 
 __all__ = ["Terrain", "TerrainSample", "dune", "dunes", "dune_soils"]
 
@@ -67,7 +69,9 @@ class Terrain(eqx.Module):
     soil_loose: Soil
 
     @classmethod
-    def from_maps(cls, height, looseness=None, *, origin=(0.0, 0.0), spacing=(0.1, 0.1),
+    def from_maps(cls, height: ArrayLike, looseness: ArrayLike | None = None, *,
+                  origin: tuple[float, float] = (0.0, 0.0),
+                  spacing: tuple[float, float] = (0.1, 0.1),
                   soil_firm: Soil | None = None, soil_loose: Soil | None = None) -> Terrain:
         """A terrain from a user's maps.
 
@@ -85,14 +89,14 @@ class Terrain(eqx.Module):
                              f"nodes each way, got shape {height.shape}.")
         if not np.all(np.isfinite(height)):
             raise InputError("Terrain height contains NaN or infinite values.")
-        spacing = np.asarray(spacing, dtype=float)
-        origin = np.asarray(origin, dtype=float)
-        if spacing.shape != (2,) or not np.all(spacing > 0):
+        step = np.asarray(spacing, dtype=float)
+        corner = np.asarray(origin, dtype=float)
+        if step.shape != (2,) or not np.all(step > 0):
             raise InputError(f"Terrain spacing must be two positive lengths (ΔX, ΔY) in m, "
-                             f"got {spacing.tolist()}.")
-        if origin.shape != (2,) or not np.all(np.isfinite(origin)):
+                             f"got {step.tolist()}.")
+        if corner.shape != (2,) or not np.all(np.isfinite(corner)):
             raise InputError(f"Terrain origin must be two finite coordinates (X0, Y0) in m, "
-                             f"got {origin.tolist()}.")
+                             f"got {corner.tolist()}.")
         if looseness is None:
             looseness = np.zeros_like(height)
         looseness = np.asarray(looseness, dtype=float)
@@ -105,7 +109,7 @@ class Terrain(eqx.Module):
         soil_firm = default_firm if soil_firm is None else soil_firm
         soil_loose = default_loose if soil_loose is None else soil_loose
         _check_soils(soil_firm, soil_loose)
-        return _assemble(jnp.asarray(origin), jnp.asarray(spacing), jnp.asarray(height),
+        return _assemble(jnp.asarray(corner), jnp.asarray(step), jnp.asarray(height),
                          jnp.asarray(looseness), soil_firm, soil_loose)
 
     @property
@@ -116,7 +120,7 @@ class Terrain(eqx.Module):
         dx, dy = (float(v) for v in np.asarray(self.spacing).reshape(-1, 2)[0])
         return (x0, x0 + (nx - 1) * dx), (y0, y0 + (ny - 1) * dy)
 
-    def sample(self, point) -> TerrainSample:
+    def sample(self, point: ArrayLike) -> TerrainSample:
         """The terrain at a horizontal point (X, Y) [m], shape (2,): bilinear interpolation,
         clamped at the edges (`inside` says whether the point is on the map)."""
         point = as_float_array(point)
@@ -187,9 +191,11 @@ def _smooth_noise(key, xs, ys, n_modes, wavelength_min, wavelength_max):
     return jnp.sum(waves, axis=0) * math.sqrt(2.0 / n_modes)
 
 
-def dune(seed=0, *, slope_start_deg=(10.0, 15.0), slope_end_deg=(25.0, 32.0),
-         length=10.0, x_start=-1.0, y_range=(-7.0, 3.0), spacing=0.1, waviness=0.03,
-         loose_fraction=0.35, patch_size=1.5, soils=None) -> Terrain:
+def dune(seed: int = 0, *, slope_start_deg: tuple[float, float] = (10.0, 15.0),
+         slope_end_deg: tuple[float, float] = (25.0, 32.0), length: float = 10.0,
+         x_start: float = -1.0, y_range: tuple[float, float] = (-7.0, 3.0), spacing: float = 0.1,
+         waviness: float = 0.03, loose_fraction: float = 0.35, patch_size: float = 1.5,
+         soils: tuple[Soil, Soil] | None = None) -> Terrain:
     """A seeded procedural dune like the paper's site (§5.3). Pure JAX: `seed` may be an int or,
     under `jax.vmap`, a traced int (see `dunes` for a batch).
 
@@ -233,7 +239,7 @@ def dune(seed=0, *, slope_start_deg=(10.0, 15.0), slope_end_deg=(25.0, 32.0),
     return _assemble(origin, step, height, looseness, firm, loose)
 
 
-def dunes(seeds, **kwargs) -> Terrain:
+def dunes(seeds: ArrayLike, **kwargs: Any) -> Terrain:
     """A batch of `dune`s, one per seed (array leaves with a leading axis of len(seeds))."""
     seeds = jnp.asarray(seeds)
     if seeds.ndim != 1 or not jnp.issubdtype(seeds.dtype, jnp.integer):

@@ -35,6 +35,7 @@ from ._logs import (
     read_folder,
     steady_part,
 )
+from ._typing import PathLike
 
 __all__ = ["TestbedRun", "TestbedCampaign", "read_testbed_log", "read_testbed", "is_testbed"]
 
@@ -120,7 +121,7 @@ def _batch_mean(v):
     return float(np.mean(v)), float(np.std(batches, ddof=1) / math.sqrt(BATCHES))
 
 
-def read_testbed_log(path) -> TestbedRun:
+def read_testbed_log(path: PathLike) -> TestbedRun:
     """Read one test-bed log and measure its steady means.
 
     Steady part: the rover logs' rule on the wheel's ω (the samples where ω is at least 90 % of
@@ -239,11 +240,11 @@ class TestbedCampaign:
     runs: tuple
     skipped: tuple = ()
 
-    def array(self, name):
+    def array(self, name: str | None):
         return np.array([getattr(r, name) for r in self.runs], dtype=float)
 
 
-def read_testbed(folder, *, skip_bad=False) -> TestbedCampaign:
+def read_testbed(folder: PathLike, *, skip_bad: bool = False) -> TestbedCampaign:
     """Read every `*.csv` test-bed log in `folder` (sorted by name). With `skip_bad`,
     malformed logs are left out and listed in `skipped`; otherwise the first raises
     `LogError`."""

@@ -16,6 +16,8 @@ plain `jnp` form.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -70,9 +72,15 @@ def _sincos_jvp(primals, tangents):
     return (s, c), (c * dx, -s * dx)
 
 
-#: Jitted, so that a model tracing it many times (and transforming it: jvp, vmap) handles one
-#: cached equation per use instead of the polynomials' forty (XLA inlines it when compiling).
-sincos = jax.jit(_sincos)
+def _plain_sincos(x):
+    """(jnp.sin x, jnp.cos x): the plain path (`PLAIN`)."""
+    return jnp.sin(x), jnp.cos(x)
+
+
+#: (sin x, cos x) [rad]. Jitted, so that a model tracing it many times (and transforming it:
+#: jvp, vmap) handles one cached equation per use instead of the polynomials' forty (XLA
+#: inlines it when compiling).
+sincos: Callable[[Any], tuple[Any, Any]] = _plain_sincos if PLAIN else jax.jit(_sincos)
 
 
 def sin(x):
@@ -122,9 +130,10 @@ def _cos_half_turn_jvp(primals, tangents):
 
 
 #: (sin x, cos x) for |x| ≤ π [rad], cheaper than `sincos` (no range reduction).
-sincos_half_turn = jax.jit(_sincos_half_turn)
+sincos_half_turn: Callable[[Any], tuple[Any, Any]] = (_plain_sincos if PLAIN else
+                                                      jax.jit(_sincos_half_turn))
 #: cos x for |x| ≤ π [rad]: one polynomial and three double-angle steps.
-cos_half_turn = jax.jit(_cos_half_turn)
+cos_half_turn: Callable[[Any], Any] = jnp.cos if PLAIN else jax.jit(_cos_half_turn)
 
 
 def rotated_sums(weights, tangential, normal, cos_t, sin_t):
@@ -136,12 +145,3 @@ def rotated_sums(weights, tangential, normal, cos_t, sin_t):
                 jnp.sum(weights * (tangential * sin_t + normal * cos_t)))
     both = jnp.sum(weights * (tangential + 1j * normal) * (cos_t + 1j * sin_t))
     return jnp.real(both), jnp.imag(both)
-
-
-if PLAIN:  # the plain path (module docstring)
-    def sincos(x):  # noqa: F811
-        """(jnp.sin x, jnp.cos x)."""
-        return jnp.sin(x), jnp.cos(x)
-
-    sincos_half_turn = sincos
-    cos_half_turn = jnp.cos

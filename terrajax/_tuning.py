@@ -51,6 +51,7 @@ from ._errors import InputError
 from ._params import Rover
 from ._rollout import ARRIVED, Pose, rollout
 from ._terrain import Terrain
+from ._typing import Callback
 
 __all__ = ["GAIN_NAMES", "TABLE5_GAINS", "TuningResult", "gains_controller", "tune_gains"]
 
@@ -68,7 +69,8 @@ _COORDINATES = (("linear", math.radians(1.0)), ("log", 1.0), ("log", 1.0), ("log
                 ("nonnegative", 0.02), ("nonnegative", 0.2))
 
 
-def gains_controller(gains, rover: Rover, *, speed=0.05, dead_band_width=None):
+def gains_controller(gains: dict, rover: Rover, *, speed: float = 0.05,
+                     dead_band_width: float | None = None):
     """The combined controller with `gains` (dict of GAIN_NAMES, SI units)."""
     roll = roll_controller(gains["psi_d"], gains["c_r"], gains["psi_eps"], speed=speed,
                            rover=rover, dead_band_width=dead_band_width)
@@ -108,11 +110,12 @@ class TuningResult(eqx.Module):
     stopped: str
 
 
-def tune_gains(rover: Rover, terrains: Terrain, initial: dict, *, steps: int, dt=1.0,
-               goal_x=8.0, start: Pose | None = None, speed=0.05, learning_rate=0.05,
-               iterations: int = 20, patience: int = 4, rtol: float = 1e-3,
-               dead_band_width=0.5 * math.pi / 180, traction_weight=0.2,
-               slip_limit=0.3, progress=None) -> TuningResult:
+def tune_gains(rover: Rover, terrains: Terrain, initial: dict, *, steps: int, dt: float = 1.0,
+               goal_x: float = 8.0, start: Pose | None = None, speed: float = 0.05,
+               learning_rate: float = 0.05, iterations: int = 20, patience: int = 4,
+               rtol: float = 1e-3, dead_band_width: float | None = 0.5 * math.pi / 180,
+               traction_weight: float = 0.2, slip_limit: float = 0.3,
+               progress: Callback = None) -> TuningResult:
     """Tune the combined controller's gains on a batch of training terrains (module docstring).
 
     Args:

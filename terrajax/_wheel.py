@@ -21,6 +21,7 @@ from ._params import Soil, Wheel, as_float_array, concrete_or_none
 from ._quadrature import Quadrature, map_nodes
 from ._sidewall import VALIDITY_LIMIT, optimal_resistance, wedge_validity
 from ._trig import cos
+from ._typing import ArrayLike
 
 __all__ = ["ContactForces", "contact_forces", "wheel_forces", "bottom_forces",
            "sidewall_forces", "stress_field", "StressField", "sinkage_for_load"]
@@ -210,8 +211,9 @@ def _check_domain(names, state, wheel):
                              "this sinkage and contact angle): outside the model.")
 
 
-def contact_forces(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_angle=0.0,
-                   slope=0.0, *, quadrature: Quadrature = DEFAULT_QUADRATURE) -> ContactForces:
+def contact_forces(soil: Soil, wheel: Wheel, sinkage: ArrayLike, slip: ArrayLike,
+                   slip_angle: ArrayLike, contact_angle: ArrayLike = 0.0, slope: ArrayLike = 0.0, *,
+                   quadrature: Quadrature = DEFAULT_QUADRATURE) -> ContactForces:
     """Wheel–soil contact forces with their breakdown (Eq. 9–31); see `ContactForces`.
 
     Args:
@@ -289,8 +291,9 @@ def _chunked(one, flat_state):
                                   result)
 
 
-def wheel_forces(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_angle=0.0,
-                 slope=0.0, *, quadrature: Quadrature = DEFAULT_QUADRATURE):
+def wheel_forces(soil: Soil, wheel: Wheel, sinkage: ArrayLike, slip: ArrayLike,
+                 slip_angle: ArrayLike, contact_angle: ArrayLike = 0.0, slope: ArrayLike = 0.0, *,
+                 quadrature: Quadrature = DEFAULT_QUADRATURE):
     """Wheel forces (Fx, Fy, Fz) [N] in the wheel frame, shape S + (3,) (Eq. 9).
 
     Fx is the drawbar pull, Fy the side force (positive uphill), Fz the vertical force. Arguments
@@ -300,15 +303,17 @@ def wheel_forces(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_an
                           quadrature=quadrature).total
 
 
-def bottom_forces(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_angle=0.0,
-                  slope=0.0, *, quadrature: Quadrature = DEFAULT_QUADRATURE):
+def bottom_forces(soil: Soil, wheel: Wheel, sinkage: ArrayLike, slip: ArrayLike,
+                  slip_angle: ArrayLike, contact_angle: ArrayLike = 0.0, slope: ArrayLike = 0.0, *,
+                  quadrature: Quadrature = DEFAULT_QUADRATURE):
     """Bottom forces (Fxb, Fyb, Fzb) [N], shape S + (3,) (Eq. 10–13)."""
     return contact_forces(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope,
                           quadrature=quadrature).bottom
 
 
-def sidewall_forces(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_angle=0.0,
-                    slope=0.0, *, quadrature: Quadrature = DEFAULT_QUADRATURE):
+def sidewall_forces(soil: Soil, wheel: Wheel, sinkage: ArrayLike, slip: ArrayLike,
+                    slip_angle: ArrayLike, contact_angle: ArrayLike = 0.0, slope: ArrayLike = 0.0,
+                    *, quadrature: Quadrature = DEFAULT_QUADRATURE):
     """Sidewall forces (Fxs, Fys, Fzs) [N], shape S + (3,) (Eq. 26–31)."""
     return contact_forces(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope,
                           quadrature=quadrature).sidewall
@@ -330,8 +335,9 @@ class StressField(eqx.Module):
     tau_l: jax.Array
 
 
-def stress_field(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_angle=0.0, *,
-                 n_theta: int = 121, n_y: int = 41,
+def stress_field(soil: Soil, wheel: Wheel, sinkage: ArrayLike, slip: ArrayLike,
+                 slip_angle: ArrayLike, contact_angle: ArrayLike = 0.0, *, n_theta: int = 121,
+                 n_y: int = 41,
                  slip_speed_eps: float = DEFAULT_QUADRATURE.slip_speed_eps) -> StressField:
     """σ, τt and τl on a regular (θ, y) grid covering the contact patch (Eq. 17–25).
 
@@ -356,9 +362,10 @@ def stress_field(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, contact_an
     return StressField(theta=theta, y=y, sigma=sigma, tau_t=tau_t, tau_l=tau_l)
 
 
-def sinkage_for_load(soil: Soil, wheel: Wheel, load, slip, slip_angle, contact_angle=0.0,
-                     slope=0.0, *, quadrature: Quadrature = DEFAULT_QUADRATURE,
-                     max_sinkage=None, iterations: int = 60):
+def sinkage_for_load(soil: Soil, wheel: Wheel, load: ArrayLike, slip: ArrayLike,
+                     slip_angle: ArrayLike, contact_angle: ArrayLike = 0.0, slope: ArrayLike = 0.0,
+                     *, quadrature: Quadrature = DEFAULT_QUADRATURE,
+                     max_sinkage: ArrayLike | None = None, iterations: int = 60):
     """Central sinkage h'c [m] at which the wheel's Fz equals `load` [N].
 
     Broadcasts over its arguments. Fz rises monotonically with sinkage, so bisection on
