@@ -69,7 +69,8 @@ def main():
     result = tj.fit(campaign, soil, PARAMS, starts=2, profile=False, progress=False)
     t_tj = time.perf_counter() - t0
     print(f"terrajax.fit (2 starts, as the CLI): {t_tj:.1f} s including compilation, "
-          f"{result.iterations} iterations, loss {result.loss:.6f}, {result.code}")
+          f"{result.diagnostics.iterations} iterations, loss {result.diagnostics.loss:.6f}, "
+          f"{result.code}")
 
     # the same loss for Nelder-Mead, forward only
     rover = tj.Rover.el_dorado_2a()
@@ -80,7 +81,8 @@ def main():
     cond = jnp.asarray(np.array(unique))
     # the weights the fit ended with (per condition, from the soil variation it estimated):
     # the baseline gets them for free
-    sig_s, sig_b = jnp.asarray(result.sigma_slip), jnp.asarray(result.sigma_slip_angle)
+    sig_s = jnp.asarray(result.rover_runs.sigma_slip)
+    sig_b = jnp.asarray(result.rover_runs.sigma_slip_angle)
     slip, beta = jnp.asarray(campaign.slip), jnp.asarray(campaign.slip_angle)
 
     lower, upper = (jnp.asarray(b) for b in u_bounds(KINDS))
@@ -105,7 +107,7 @@ def main():
 
     start = np.array([to_unconstrained(k, v, soil) for k, v in zip(
         KINDS, (float(soil.k), 0.1 * float(soil.phi), 20.0), strict=True)])
-    target = result.loss * (1 + 1e-6)
+    target = result.diagnostics.loss * (1 + 1e-6)
     trace = []
     t0 = time.perf_counter()
 
@@ -121,7 +123,7 @@ def main():
           f"(restarts included), final loss {res.fun:.6f}")
     if reached is None:
         # a lower bound: the baseline's whole run, which ended at a higher loss
-        print(f"Nelder-Mead never reached terrajax's loss {result.loss:.6f} "
+        print(f"Nelder-Mead never reached terrajax's loss {result.diagnostics.loss:.6f} "
               f"(best {min(v for _, v in trace):.6f}): terrajax is at least "
               f"{t_nm / t_tj:.1f}x faster, compilation included")
     else:

@@ -67,7 +67,8 @@ def main(argv=None):
         for w in weightings:
             result = tj.fit(campaign, tj.Soil.toyoura(), params, starts=2, weights=w,
                             progress=False)
-            row = {"misfit": result.misfit, "chi2": result.chi2_per_dof, "code": result.code}
+            d = result.diagnostics
+            row = {"misfit": d.misfit, "chi2": d.chi2_per_dof, "code": result.code}
             for p in params:
                 lo, hi = result.interval95[p]
                 wlo, whi = result.wald_interval95[p]
@@ -75,8 +76,8 @@ def main(argv=None):
                           result.verdict[p], wlo <= truth[p] <= whi)
             rows[w].append(row)
             print(f"campaign {i + 1}/{args.campaigns} (seed {seed}, {w}, {result.code}, "
-                  f"chi2/dof {result.chi2_per_dof:.2f}"
-                  f"{', MISFIT ' + str(result.misfit_kind) if result.misfit else ''}, "
+                  f"chi2/dof {d.chi2_per_dof:.2f}"
+                  f"{', MISFIT ' + str(d.misfit_kind) if d.misfit else ''}, "
                   f"{time.perf_counter() - start:.0f} s): " + ", ".join(
                       f"{p} = {row[p][0]:.4g} ± {row[p][1]:.2g} "
                       f"({'covers' if row[p][2] else 'MISSES'}, {row[p][3]})" for p in params),

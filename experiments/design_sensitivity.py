@@ -47,7 +47,7 @@ def main():
 
             _design._jacobians = perturbed
             d = tj.design_experiment(current.soil, params, reference, se_s, se_b, rover=rover,
-                                     runs=runs, soil_variation=current.soil_variation)
+                                     runs=runs, soil_variation=current.diagnostics.soil_variation)
             proposal = ", ".join(f"{int(n)} × ({c[0]:.1f} kg, {math.degrees(c[1]):.0f}°, "
                                  f"{math.degrees(c[2]):.0f}°)"
                                  for c, n in zip(d.conditions, d.runs, strict=True))

@@ -114,7 +114,8 @@ def main(argv=None):
         result = tj.fit(campaign, tj.Soil.toyoura(), ("k", "delta", "ca"), progress=False)
         print(f"campaign {c + 1} (seed {seed}): truth {t1 - t0:.0f} s, fit "
               f"{time.perf_counter() - t1:.0f} s, {result.code}, chi2/dof = "
-              f"{result.chi2_per_dof:.2f} (p = {result.p_value:.2g}, misfit: {result.misfit})")
+              f"{result.diagnostics.chi2_per_dof:.2f} (p = {result.diagnostics.p_value:.2g}, "
+              f"misfit: {result.diagnostics.misfit})")
         for p, true in TRUTH.items():
             lo, hi = result.interval95[p]
             wlo, whi = result.wald_interval95[p]

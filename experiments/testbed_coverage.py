@@ -70,10 +70,10 @@ def main(argv=None):
             covered[p].append(low <= truth[p] <= high)
             estimates[p].append(result.estimate[p])
             stderrs[p].append(result.stderr[p])
-        chi2.append(result.chi2_per_dof)
-        misfits += result.misfit
+        chi2.append(result.diagnostics.chi2_per_dof)
+        misfits += result.diagnostics.misfit
         print(f"campaign {i + 1}/{args.campaigns} (seed {seed}): chi2/dof "
-              f"{result.chi2_per_dof:.2f}, covers "
+              f"{result.diagnostics.chi2_per_dof:.2f}, covers "
               f"{', '.join(p for p in PARAMS if covered[p][-1]) or 'none'} "
               f"({time.perf_counter() - began:.0f} s)", flush=True)
     print(f"\n{args.campaigns} campaigns ({args.truth} truth, soil variation "

@@ -50,8 +50,11 @@ from ._equilibrium import Equilibrium as Equilibrium
 from ._equilibrium import solve_equilibrium as solve_equilibrium
 from ._fit import LBFGS as LBFGS
 from ._fit import MISFIT_P_VALUE as MISFIT_P_VALUE
+from ._fit import FitDiagnostics as FitDiagnostics
 from ._fit import FitResult as FitResult
 from ._fit import LevenbergMarquardt as LevenbergMarquardt
+from ._fit import RoverPredictions as RoverPredictions
+from ._fit import TestbedPredictions as TestbedPredictions
 from ._fit import fit as fit
 from ._fusion import fast_compilation as fast_compilation
 from ._logs import Campaign as Campaign

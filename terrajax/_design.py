@@ -115,11 +115,11 @@ def reference_campaign(campaign: Campaign, result: FitResult) -> ReferenceCampai
     runs = max(1, round(len(campaign.runs) / len(conditions)))
     se_s = math.sqrt(float(np.mean(campaign.slip_se**2)))
     se_b = math.sqrt(float(np.mean(campaign.slip_angle_se**2)))
-    if result.soil_variation is not None:
-        return ReferenceCampaign(conditions, runs, se_s, se_b, result.soil_variation)
+    if result.diagnostics.soil_variation is not None:
+        return ReferenceCampaign(conditions, runs, se_s, se_b, result.diagnostics.soil_variation)
     return ReferenceCampaign(conditions, runs,
-                             math.sqrt(se_s**2 + result.sigma_replicate[0] ** 2),
-                             math.sqrt(se_b**2 + result.sigma_replicate[1] ** 2), None)
+                             math.sqrt(se_s**2 + result.diagnostics.sigma_replicate[0] ** 2),
+                             math.sqrt(se_b**2 + result.diagnostics.sigma_replicate[1] ** 2), None)
 
 
 class Design(eqx.Module):

@@ -44,7 +44,7 @@ from ._fit_problem import (
     start_points,
 )
 from ._fit_profile import Profile, profile_intervals
-from ._fit_result import FitResult
+from ._fit_result import FitDiagnostics, FitResult, RoverPredictions, TestbedPredictions
 from ._fit_testbed import bed_channels
 from ._fit_uncertainty import MISFIT_P_VALUE, Uncertainty, inseparable_pairs, uncertainty, verdicts
 from ._fit_weights import component_weights, variance_report
@@ -57,15 +57,16 @@ from ._testbed import TestbedCampaign
 from ._typing import Callback
 from ._wheel import DEFAULT_QUADRATURE
 
-__all__ = ["fit", "FitResult", "LevenbergMarquardt", "LBFGS", "WEIGHTS", "CONVERGED",
-           "MAX_STEPS_REACHED", "MODEL_FAILED", "MISFIT_P_VALUE"]
+__all__ = ["fit", "FitResult", "FitDiagnostics", "RoverPredictions", "TestbedPredictions",
+           "LevenbergMarquardt", "LBFGS", "WEIGHTS", "CONVERGED", "MAX_STEPS_REACHED",
+           "MODEL_FAILED", "MISFIT_P_VALUE"]
 
 #: `fit`'s weightings: the variance model estimated from the replicates (default), its
 #: soil-variation part alone, or one pooled replicate scatter per channel.
 WEIGHTS = ("components", "soil-variation", "pooled")
 
 
-#: The `weights` each weighting reports in `FitResult.weights`.
+#: The `weights` each weighting reports in `FitDiagnostics.weights`.
 _WEIGHTS_LABEL = {"components": "variance components", "soil-variation": "soil variation",
                   "pooled": "pooled"}
 
@@ -114,7 +115,7 @@ def fit(campaign: Campaign | None, soil: Soil,
             condition. Without replicates all three are SE² alone.
         curves: optional (run index (M,), roll [rad] (M,)): the fitted model is also
             evaluated at each run's rover, mass and slope with these rolls (a plot's curves;
-            `FitResult.curve_slip`), with the fit's own compiled evaluation, so a plot adds
+            `RoverPredictions.curve_slip`), with the fit's own compiled evaluation, so a plot adds
             no compilation.
         progress: True (default): a line on stderr per descent iteration and per batch of
             the profiles' constrained fits; False or None: silent; or a callback(iteration,
@@ -232,13 +233,33 @@ def _result(problem: Problem, run: Descent, best, found: _Estimate, history, ite
     channels = 0 if testbed is None else len(bed_channels(testbed))
     bed_predicted = predicted[2 * n_runs:].reshape(channels, n_bed)
     bed_sigma = problem.sigma[2 * n_runs:].reshape(channels, n_bed)
-    bed = {} if not n_bed else dict(
+    bed = None if not n_bed else TestbedPredictions(
         predicted_drawbar_pull=bed_predicted[0], predicted_side_force=bed_predicted[1],
         predicted_sinkage=bed_predicted[2], sigma_drawbar_pull=bed_sigma[0],
         sigma_side_force=bed_sigma[1], sigma_sinkage=bed_sigma[2],
         **({} if channels < 4 else dict(predicted_torque=bed_predicted[3],
-                                        sigma_torque=bed_sigma[3])),
-        testbed_soil_variation=problem.bed_variation)
+                                        sigma_torque=bed_sigma[3])))
+    rover = None if not n_runs else RoverPredictions(
+        predicted_slip=predicted[:n_runs], predicted_slip_angle=predicted[n_runs:2 * n_runs],
+        sigma_slip=problem.sigma[:n_runs], sigma_slip_angle=problem.sigma[n_runs:2 * n_runs],
+        curve_slip=curve[0], curve_slip_angle=curve[1])
+    diagnostics = FitDiagnostics(
+        iterations=iterations, starts=starts, loss_history=np.array(history),
+        loss=float(run.value[best]), chi2=unc.chi2, dof=unc.dof,
+        chi2_per_dof=unc.chi2 / unc.dof, p_value=unc.p_value, misfit=unc.misfit,
+        information_eigenvalues=unc.information_eigenvalues, covariance_kind=unc.kind,
+        profile_found_lower_loss=bool(profiled is not None and profiled.lower_loss),
+        weights=_WEIGHTS_LABEL[weights] if components is not None else "pooled",
+        sigma_replicate=problem.sigma_replicate,
+        soil_variation=(math.sqrt(components["rover"].soil2)
+                        if components is not None and "rover" in components else None),
+        testbed_soil_variation=problem.bed_variation if n_bed else None,
+        variance=variance_report(components, problem), sigma_dof=unc.sigma_dof,
+        lack_of_fit=unc.lack_of_fit, misfit_kind=unc.misfit_kind,
+        chi2_parts={kind: (float(np.sum(res[rows] ** 2)), int(np.sum(present[rows])))
+                    for kind, rows in (("rover", slice(0, 2 * n_runs)),
+                                       ("testbed", slice(2 * n_runs, None)))
+                    if len(res[rows])})
     return FitResult(
         params=params, estimate={p: float(theta[i]) for i, p in enumerate(params)},
         stderr={p: float(unc.stderr[i]) for i, p in enumerate(params)},
@@ -248,27 +269,9 @@ def _result(problem: Problem, run: Descent, best, found: _Estimate, history, ite
         interval_kind="profile likelihood" if profiled is not None else "Wald",
         profile=None if profiled is None else profiled.values,
         soil=with_fields(problem.soil, params, [float(v) for v in theta]),
-        loss_history=np.array(history), loss=float(run.value[best]),
-        chi2_per_dof=unc.chi2 / unc.dof, chi2=unc.chi2, dof=unc.dof, p_value=unc.p_value,
-        sigma_dof=unc.sigma_dof, misfit=unc.misfit,
-        profile_found_lower_loss=bool(profiled is not None and profiled.lower_loss),
-        predicted_slip=predicted[:n_runs], predicted_slip_angle=predicted[n_runs:2 * n_runs],
-        code=_CODES[found.code], iterations=iterations, failure=found.failure,
-        information_eigenvalues=unc.information_eigenvalues, verdict=found.verdict,
-        reason=found.reason, sigma_replicate=problem.sigma_replicate, starts=starts,
-        covariance_kind=unc.kind,
-        weights=_WEIGHTS_LABEL[weights] if components is not None else "pooled",
-        soil_variation=(math.sqrt(components["rover"].soil2)
-                        if components is not None and "rover" in components else None),
-        variance=variance_report(components, problem),
-        lack_of_fit=unc.lack_of_fit, misfit_kind=unc.misfit_kind,
-        sigma_slip=problem.sigma[:n_runs], sigma_slip_angle=problem.sigma[n_runs:2 * n_runs],
-        curve_slip=curve[0], curve_slip_angle=curve[1], **bed,
-        inseparable=inseparable_pairs(params, unc),
-        chi2_parts={kind: (float(np.sum(res[rows] ** 2)), int(np.sum(present[rows])))
-                    for kind, rows in (("rover", slice(0, 2 * n_runs)),
-                                       ("testbed", slice(2 * n_runs, None)))
-                    if len(res[rows])})
+        verdict=found.verdict, reason=found.reason, code=_CODES[found.code],
+        diagnostics=diagnostics, rover_runs=rover, testbed_runs=bed,
+        inseparable=inseparable_pairs(params, unc), failure=found.failure)
 
 
 def _progress_callbacks(progress, profile_progress):

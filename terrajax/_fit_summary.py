@@ -12,9 +12,10 @@ __all__ = ["summary_text"]
 
 def _reference_text(result):
     """How the p-value counts the σ that the replicates estimated (nothing where none was)."""
-    if not math.isfinite(result.sigma_dof):
+    d = result.diagnostics
+    if not math.isfinite(d.sigma_dof):
         return ""
-    return (f"; F reference: the replicates estimated part of sigma, {result.sigma_dof:.0f} "
+    return (f"; F reference: the replicates estimated part of sigma, {d.sigma_dof:.0f} "
             "effective dof")
 
 
@@ -44,8 +45,9 @@ def _variance_lines(result, rover_runs):
     replicates separate them, and each run's σ; or the pooled scatter."""
     import numpy as np
 
+    d = result.diagnostics
     lines = []
-    for name, report in result.variance.items():
+    for name, report in d.variance.items():
         parts = [_component_text(_COMPONENT_LABELS[key][0], part, *_COMPONENT_LABELS[key][1:])
                  for key, part in report.items() if key in _COMPONENT_LABELS]
         what = "rover runs" if name == "rover" else "test bed"
@@ -55,30 +57,31 @@ def _variance_lines(result, rover_runs):
             lines.append(f"  the replicates cannot tell the soil's variation from the fixed "
                          f"scatter (their estimates correlate, r = {report['correlation']:.2f}); "
                          "the weights are what the replicates support, the split is not")
-    if rover_runs and "rover" in result.variance:
-        lines.append(f"  each run's sigma: slip {np.min(result.sigma_slip):.4f}–"
-                     f"{np.max(result.sigma_slip):.4f}, slip angle "
-                     f"{math.degrees(np.min(result.sigma_slip_angle)):.3f}–"
-                     f"{math.degrees(np.max(result.sigma_slip_angle)):.3f} deg")
+    if rover_runs and "rover" in d.variance:
+        lines.append(f"  each run's sigma: slip {np.min(result.rover_runs.sigma_slip):.4f}–"
+                     f"{np.max(result.rover_runs.sigma_slip):.4f}, slip angle "
+                     f"{math.degrees(np.min(result.rover_runs.sigma_slip_angle)):.3f}–"
+                     f"{math.degrees(np.max(result.rover_runs.sigma_slip_angle)):.3f} deg")
     elif rover_runs:
         lines.append(f"weights: pooled, one run-to-run scatter for every condition (slip "
-                     f"{result.sigma_replicate[0]:.4f}, slip angle "
-                     f"{math.degrees(result.sigma_replicate[1]):.3f} deg) with each run's "
+                     f"{d.sigma_replicate[0]:.4f}, slip angle "
+                     f"{math.degrees(d.sigma_replicate[1]):.3f} deg) with each run's "
                      "standard error")
     return lines
 
 
 def _misfit_text(result):
     """The misfit warning, saying which test fired."""
-    lof = result.lack_of_fit
-    overall = (f"chi2/dof = {result.chi2_per_dof:.2f} for {result.dof} dof, p = "
-               f"{result.p_value:.1e}{_reference_text(result)}")
-    if result.misfit_kind == "lack of fit":
+    d = result.diagnostics
+    lof = d.lack_of_fit
+    overall = (f"chi2/dof = {d.chi2_per_dof:.2f} for {d.dof} dof, p = "
+               f"{d.p_value:.1e}{_reference_text(result)}")
+    if d.misfit_kind == "lack of fit":
         return (f"MISFIT (lack of fit): the condition means do not fit the model (F = "
                 f"{lof[0]:.2f} on {lof[1]} and {lof[2]} dof against the replicates' scatter, "
                 f"p = {lof[3]:.1e} < {MISFIT_P_VALUE:g}; {overall}): the model does not "
                 "describe these data; intervals are widened and the estimates may be biased.")
-    if result.misfit_kind == "scatter":
+    if d.misfit_kind == "scatter":
         return (f"MISFIT (scatter): the condition means fit the model (lack of fit p = "
                 f"{lof[3]:.2g}), but the runs scatter otherwise than the weights assume "
                 f"({overall} < {MISFIT_P_VALUE:g}): intervals are widened by sqrt(chi2/dof); "
@@ -93,18 +96,19 @@ def summary_text(result, counts=None) -> str:
     """The fit's summary (code, iterations, χ²/dof and its p-value), its weights, a misfit
     warning, and the parameter table with each verdict's reason, as `terrajax fit` prints it.
     `counts` ("60 rover runs", ...) opens the first line where given."""
+    d = result.diagnostics
     params = result.params
     lines = []
     head = (" + ".join(counts) + ", ") if counts else ""
     lines.append(f"{head}{len(params)} parameters, {result.code} after "
-                 f"{result.iterations} iterations, chi2/dof = {result.chi2_per_dof:.2f} "
-                 f"({result.dof} dof, p = {result.p_value:.2g}{_reference_text(result)})")
-    if len(result.chi2_parts) > 1:
+                 f"{d.iterations} iterations, chi2/dof = {d.chi2_per_dof:.2f} "
+                 f"({d.dof} dof, p = {d.p_value:.2g}{_reference_text(result)})")
+    if len(d.chi2_parts) > 1:
         lines.append("per data set: " + "; ".join(
             f"{kind} chi2/residuals = {c / n:.2f} ({n} residuals)"
-            for kind, (c, n) in result.chi2_parts.items()))
-    lines += _variance_lines(result, "rover" in result.chi2_parts)
-    if result.misfit:
+            for kind, (c, n) in d.chi2_parts.items()))
+    lines += _variance_lines(result, "rover" in d.chi2_parts)
+    if d.misfit:
         lines.append(_misfit_text(result))
     lines.append(f"{'parameter':14s} {'estimate':>12s} {'std error':>12s} "
                  f"{'95 % profile interval':>24s} {'95 % Wald interval':>24s}  verdict")
@@ -131,7 +135,7 @@ def summary_text(result, counts=None) -> str:
         else:
             lines.append(f"  the data cannot separate {a} and {b} (a flat direction of the "
                          "loss): fix one, or add runs that move them apart.")
-    if result.profile_found_lower_loss:
+    if d.profile_found_lower_loss:
         lines.append("  warning: a profile point reached a lower loss than the fit; the fit "
                      "may have stopped short of the minimum (try more --starts).")
     return "\n".join(lines)

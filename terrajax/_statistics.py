@@ -21,7 +21,7 @@ def estimated_variance(parts):
 def misfit_reference(dof, estimated_variance, rows=None):
     """(ν, b): the misfit test refers χ²/dof / b to F(dof, ν)·ν/(ν − 2), where part of the
     residuals' σ² was estimated from the replicates; (inf, 1), the χ²(dof) reference, where
-    none was. ν: the effective degrees of freedom of the estimated σ (`FitResult.sigma_dof`).
+    none was. ν: the effective degrees of freedom of the estimated σ (`FitDiagnostics.sigma_dof`).
     `rows`: how many residuals there are (default: the estimates' rows added up; give it where
     several estimates share a residual's σ², or some residuals have none).
 

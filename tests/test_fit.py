@@ -30,22 +30,22 @@ def test_fit_recovers_k_and_delta_within_intervals(subset, capsys):
     # by default a line per descent iteration on stderr, then the profiles' progress
     lines = capsys.readouterr().err.splitlines()
     descent = [x for x in lines if x.startswith("fit: descent iteration")]
-    assert len(descent) == result.iterations > 0
+    assert len(descent) == result.diagnostics.iterations > 0
     assert any(x.startswith("fit: profile intervals") for x in lines[len(descent):])
     for p in ("k", "delta"):
         lo, hi = result.interval95[p]
         assert lo <= TRUE[p] <= hi, (p, result.estimate[p], result.interval95[p])
         assert result.verdict[p] == "determined"
     # the loss decreased and the predictions are close to the data
-    assert result.loss_history[-1] < result.loss_history[0]
-    assert np.max(np.abs(result.predicted_slip - subset.slip)) < 0.02
+    assert result.diagnostics.loss_history[-1] < result.diagnostics.loss_history[0]
+    assert np.max(np.abs(result.rover_runs.predicted_slip - subset.slip)) < 0.02
     assert result.covariance.shape == (2, 2)
     assert np.allclose(np.diag(result.correlation), 1.0)
-    assert 0.3 < result.chi2_per_dof < 3.0
+    assert 0.3 < result.diagnostics.chi2_per_dof < 3.0
     # the JSON form carries the same numbers, strictly (no NaN tokens), with the runs
     payload = json.loads(result.to_json(subset))
     assert payload["estimate"] == result.estimate and len(payload["runs"]) == len(subset.runs)
-    assert payload["runs"][0]["sigma_slip"] == pytest.approx(float(result.sigma_slip[0]))
+    assert payload["runs"][0]["sigma_slip"] == pytest.approx(float(result.rover_runs.sigma_slip[0]))
 
 
 def test_fit_validation(subset):
@@ -104,28 +104,30 @@ def test_misfit_is_flagged_for_a_different_model_and_not_for_the_same(tmp_path):
     campaign = simulated(tmp_path, 7, true_soil())
     same = tj.fit(campaign, tj.Soil.toyoura(), ("k", "delta", "ca"), starts=1, profile=False)
     assert same.code == "converged"
-    assert not same.misfit and same.p_value > 0.01, (same.chi2_per_dof, same.p_value)
-    assert "misfit" not in same.covariance_kind
+    d = same.diagnostics
+    assert not d.misfit and d.p_value > 0.01, (d.chi2_per_dof, d.p_value)
+    assert "misfit" not in same.diagnostics.covariance_kind
     # The default weights estimate the 3 % run-to-run variation of k and kφ within 50 % (10
     # conditions x 3 runs: seeds 7, 8, 9 give 2.1, 2.4, 3.8 %; the estimator itself is checked
     # on known scatter above); a run's σ is at least its standard error and differs between
     # conditions. The pooled weights, the other option, estimate none and land nearby.
-    assert same.weights == "variance components"
-    assert 0.5 * VARIATION < same.soil_variation < 1.5 * VARIATION
-    assert np.all(same.sigma_slip >= campaign.slip_se)
-    assert np.ptp(same.sigma_slip) > 0.5 * np.min(same.sigma_slip)
+    assert same.diagnostics.weights == "variance components"
+    assert 0.5 * VARIATION < same.diagnostics.soil_variation < 1.5 * VARIATION
+    assert np.all(same.rover_runs.sigma_slip >= campaign.slip_se)
+    assert np.ptp(same.rover_runs.sigma_slip) > 0.5 * np.min(same.rover_runs.sigma_slip)
     pooled = tj.fit(campaign, tj.Soil.toyoura(), ("k", "delta", "ca"), starts=1,
                     profile=False, weights="pooled")
-    assert pooled.weights == "pooled" and pooled.soil_variation is None
+    assert pooled.diagnostics.weights == "pooled" and pooled.diagnostics.soil_variation is None
     assert pooled.estimate["k"] == pytest.approx(same.estimate["k"], rel=0.02)
 
     other = tj.fit(simulated(tmp_path, 7, true_soil().replace(lam=(0.82,))), tj.Soil.toyoura(),
                    ("k", "delta", "ca"), starts=1, profile=False)
     assert other.code == "converged"
-    assert other.misfit and other.p_value < 0.01, (other.chi2_per_dof, other.p_value)
-    assert "widened" in other.covariance_kind
+    d = other.diagnostics
+    assert d.misfit and d.p_value < 0.01, (d.chi2_per_dof, d.p_value)
+    assert "widened" in other.diagnostics.covariance_kind
     # the reported covariance is the unwidened one times chi2/dof
-    assert other.chi2_per_dof > 1.5
+    assert other.diagnostics.chi2_per_dof > 1.5
 
 
 def test_profile_interval_of_a_boundary_estimate_covers_the_bound(tmp_path):

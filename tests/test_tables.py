@@ -96,8 +96,8 @@ def test_a_table_of_condition_means_fits_like_its_logs():
                   profile=False)
     table = tj.fit(read_table(DATA / "tables" / "sandbox_conditions.csv"), soil,
                    ("k", "delta"), starts=1, profile=False)
-    assert table.code == "converged" and not table.misfit, (table.chi2_per_dof,
-                                                             table.lack_of_fit)
+    d = table.diagnostics
+    assert table.code == "converged" and not d.misfit, (d.chi2_per_dof, d.lack_of_fit)
     for p in ("k", "delta"):
         assert abs(table.estimate[p] - logs.estimate[p]) < logs.stderr[p], p
-    assert table.soil_variation == pytest.approx(logs.soil_variation, rel=0.2)
+    assert d.soil_variation == pytest.approx(logs.diagnostics.soil_variation, rel=0.2)

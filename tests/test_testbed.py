@@ -216,15 +216,16 @@ def test_the_testbed_fit_recovers_the_shipped_truth():
     start = tj.Soil.toyoura(phi=math.radians(35.0), kphi=100.0)
     result = tj.fit(None, start, tuple(TRUE), testbed=tj.read_testbed(TESTBED), starts=2)
     assert result.code == "converged"
-    assert 0.85 < result.chi2_per_dof < 1.2
+    assert 0.85 < result.diagnostics.chi2_per_dof < 1.2
     for p, value in TRUE.items():
         lo, hi = result.interval95[p]
         assert lo <= value <= hi, (p, result.estimate[p], result.interval95[p])
         assert result.verdict[p] in ("determined", "weakly determined"), (p, result.reason[p])
-    assert result.predicted_torque is not None and result.testbed_soil_variation > 0
-    assert set(result.chi2_parts) == {"testbed"}
-    assert result.p_value > 0.01 and 500 < result.sigma_dof < result.dof
-    assert result.lack_of_fit[3] > 1e-3
+    d = result.diagnostics
+    assert result.testbed_runs.predicted_torque is not None and d.testbed_soil_variation > 0
+    assert result.rover_runs is None and set(d.chi2_parts) == {"testbed"}
+    assert d.p_value > 0.01 and 500 < d.sigma_dof < d.dof
+    assert d.lack_of_fit[3] > 1e-3
 
 
 @pytest.mark.slow

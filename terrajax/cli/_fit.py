@@ -208,13 +208,13 @@ def _figure(result, campaign, params, panels):
         part = slice(index * len(panels.rolls), (index + 1) * len(panels.rolls))
         runs = [campaign.runs[i] for i in here]
         drawn.append(dict(
-            slope_deg=a, mass=m, roll_deg=panels.rolls, slip=result.curve_slip[part],
-            slip_angle_deg=np.degrees(result.curve_slip_angle[part]),
+            slope_deg=a, mass=m, roll_deg=panels.rolls, slip=result.rover_runs.curve_slip[part],
+            slip_angle_deg=np.degrees(result.rover_runs.curve_slip_angle[part]),
             meas_roll_deg=[math.degrees(r.roll) for r in runs],
             meas_slip=[r.slip for r in runs],
-            meas_slip_err=[1.96 * float(result.sigma_slip[i]) for i in here],
+            meas_slip_err=[1.96 * float(result.rover_runs.sigma_slip[i]) for i in here],
             meas_slip_angle_deg=[math.degrees(r.slip_angle) for r in runs],
-            meas_slip_angle_err=[1.96 * math.degrees(float(result.sigma_slip_angle[i]))
+            meas_slip_angle_err=[1.96 * math.degrees(float(result.rover_runs.sigma_slip_angle[i]))
                                  for i in here],
             **({"label": Path(runs[0].metadata.get("rover", "")).name}
                if len(set(panels.group)) > 1 else {})))
@@ -233,13 +233,14 @@ def _testbed_figure(result, testbed, params):
     load = np.round(testbed.array("load"), -1)
     tilt = np.degrees(testbed.array("contact_angle")).round(1)
     beta = np.degrees(testbed.array("slip_angle")).round(1)
-    torque = result.predicted_torque is not None
+    bed = result.testbed_runs
+    torque = bed.predicted_torque is not None
     measured = np.stack([testbed.array("drawbar_pull"), testbed.array("side_force"),
                          1000 * testbed.array("sinkage")] + [testbed.array("torque")] * torque)
-    fitted = np.stack([result.predicted_drawbar_pull, result.predicted_side_force,
-                       1000 * result.predicted_sinkage] + [result.predicted_torque] * torque)
-    error = 1.96 * np.stack([result.sigma_drawbar_pull, result.sigma_side_force,
-                             1000 * result.sigma_sinkage] + [result.sigma_torque] * torque)
+    fitted = np.stack([bed.predicted_drawbar_pull, bed.predicted_side_force,
+                       1000 * bed.predicted_sinkage] + [bed.predicted_torque] * torque)
+    error = 1.96 * np.stack([bed.sigma_drawbar_pull, bed.sigma_side_force,
+                             1000 * bed.sigma_sinkage] + [bed.sigma_torque] * torque)
     slip = testbed.array("slip")
     rows = []
     for w, g in sorted(set(zip(load, tilt, strict=True))):
