@@ -281,7 +281,7 @@ def test_a_campaign_of_two_rovers_is_fitted_with_each_runs_own_rover(tmp_path):
     import jax.numpy as jnp
 
     from terrajax import _fit, _fit_objective, _fit_problem, _fit_rover
-    from terrajax.cli._common import rover_and_soil
+    from terrajax.cli._rover_soil import rover_and_soil
 
     mixed = tmp_path / "mixed"
     mixed.mkdir()

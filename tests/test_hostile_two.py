@@ -191,7 +191,7 @@ def test_a_logs_rover_outside_its_folder_is_used_only_when_named(tmp_path, capsy
     assert main(["fit", str(folder), "--params", "k", "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert "lies outside the log's folder" in err and "--rover" in err
-    from terrajax.cli._common import _inside_folder
+    from terrajax.cli._rover_soil import _inside_folder
 
     class Run:
         path = str(folder / "x.csv")

@@ -12,17 +12,16 @@ from terrajax._params import SOIL_FIELDS
 from ._common import (
     IterationLine,
     UsageError,
-    add_rover_soil_flags,
     announce_compilation,
     fit_params,
     parse_list,
     positive_int,
     progress_bar,
     read_logs,
-    rover_and_soil,
     setup_jax,
     write_outputs,
 )
+from ._rover_soil import add_rover_soil_flags, rover_and_soil
 
 #: Exit code when the fit of the logs, or a simulated campaign's fit, failed (not a result).
 EXIT_FAILED = 3

@@ -14,17 +14,15 @@ from ._common import (
     MAX_STARTS,
     IterationLine,
     UsageError,
-    add_rover_soil_flags,
     announce_compilation,
     check_work,
-    choose_soil,
     fit_params,
     positive_int,
     preload_plots,
-    rover_and_soil,
     setup_jax,
     write_outputs,
 )
+from ._rover_soil import add_rover_soil_flags, choose_soil, rover_and_soil
 
 #: Exit code of `terrajax fit` when the fit failed (not converged, or no finite covariance):
 #: fit.json is still written, marked failed, for diagnosis; no verdict says "determined".

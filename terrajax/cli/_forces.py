@@ -6,13 +6,12 @@ from pathlib import Path
 
 from ._common import (
     UsageError,
-    add_rover_soil_flags,
     finite_float,
     parse_list,
-    rover_and_soil,
     setup_jax,
     write_outputs,
 )
+from ._rover_soil import add_rover_soil_flags, rover_and_soil
 
 
 def cmd_forces(args):

@@ -12,19 +12,16 @@ from ._common import (
     MAX_STATE_UPDATES,
     IterationLine,
     UsageError,
-    add_dune_soil_flags,
-    add_rover_soil_flags,
     announce_compilation,
     check_work,
-    dune_soils_from,
     finite_float,
     parse_list,
     positive_int,
     progress_bar,
-    rover_and_soil,
     setup_jax,
     write_outputs,
 )
+from ._rover_soil import add_dune_soil_flags, add_rover_soil_flags, dune_soils_from, rover_and_soil
 
 #: Exit code when an optimisation did not converge (its outputs are written, marked).
 EXIT_FAILED = 3

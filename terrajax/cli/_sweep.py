@@ -8,7 +8,6 @@ from ._common import (
     MAX_CONDITIONS,
     UsageError,
     add_process_flags,
-    add_rover_soil_flags,
     announce_compilation,
     check_work,
     main_process,
@@ -16,10 +15,10 @@ from ._common import (
     positive_int,
     preload_plots,
     progress_bar,
-    rover_and_soil,
     setup_jax,
     write_outputs,
 )
+from ._rover_soil import add_rover_soil_flags, rover_and_soil
 
 #: The default roll grid's step [deg] over the rover's roll range.
 DEFAULT_ROLL_STEP_DEG = 1.0

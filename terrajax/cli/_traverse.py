@@ -10,20 +10,17 @@ from terrajax._io import json_text
 from ._common import (
     MAX_STATE_UPDATES,
     UsageError,
-    add_dune_soil_flags,
     add_process_flags,
-    add_rover_soil_flags,
     announce_compilation,
     check_work,
-    dune_soils_from,
     finite_float,
     main_process,
     positive_int,
     progress_bar,
-    rover_and_soil,
     setup_jax,
     write_outputs,
 )
+from ._rover_soil import add_dune_soil_flags, add_rover_soil_flags, dune_soils_from, rover_and_soil
 
 CONTROLLERS = ("none", "roll", "yaw", "roll+yaw")
 PAPER_RATIOS = {"roll": 0.37, "roll+yaw": 0.45}  # §5.3, one run each
