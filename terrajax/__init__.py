@@ -36,6 +36,7 @@ from ._control import roll_controller as roll_controller
 from ._control import steering_geometry as steering_geometry
 from ._control import table5_controllers as table5_controllers
 from ._control import yaw_controller as yaw_controller
+from ._design import CampaignPlan as CampaignPlan
 from ._design import Design as Design
 from ._design import DesignCheck as DesignCheck
 from ._design import ReferenceCampaign as ReferenceCampaign
@@ -43,6 +44,7 @@ from ._design import candidate_conditions as candidate_conditions
 from ._design import candidate_grid as candidate_grid
 from ._design import check_design as check_design
 from ._design import design_experiment as design_experiment
+from ._design import plan_campaign as plan_campaign
 from ._design import reference_campaign as reference_campaign
 from ._distributed import distributed_initialize as distributed_initialize
 from ._equilibrium import RESULT_CODES as RESULT_CODES

@@ -27,6 +27,7 @@ Predicted standard errors are √diag(A⁻¹BA⁻¹).
 from __future__ import annotations
 
 import math
+import tempfile
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -37,15 +38,17 @@ import numpy as np
 
 from ._equilibrium import solve_one
 from ._errors import InputError
+from ._fit import fit
 from ._fit_result import FitResult
-from ._logs import Campaign
+from ._logs import Campaign, read_campaign
 from ._params import FITTABLE, Rover, Soil, field_value, with_fields
+from ._synthetic import simulate_campaign, true_soil
 from ._typing import ArrayLike, Callback
 from ._wheel import DEFAULT_QUADRATURE
 
 __all__ = ["Design", "DesignCheck", "design_experiment", "check_design", "information",
            "soil_jacobian", "soil_scatter", "RIG_LIMITS", "candidate_grid", "candidate_conditions",
-           "ReferenceCampaign", "reference_campaign"]
+           "ReferenceCampaign", "reference_campaign", "CampaignPlan", "plan_campaign"]
 
 #: Candidate grid within the sandbox rig's limits (assumed; the paper gives Table 2 only):
 #: El-Dorado-II-A with 0–20 kg of payload, the sandbox tilted 5–30°, roll 0–20° (Table 2's).
@@ -392,12 +395,6 @@ def check_design(design: Design, reference_conditions: ArrayLike, runs: int, *, 
     (default Toyoura) for `design.params` as
     `fit` does with `weights`. One campaign's standard error is itself uncertain: hence
     several. `progress(label, iteration, total, loss)` follows each fit."""
-    import tempfile
-
-    from ._fit import fit
-    from ._logs import read_campaign
-    from ._synthetic import simulate_campaign, true_soil
-
     if not isinstance(campaigns, int) or campaigns < 1:
         raise InputError(f"campaigns must be a positive integer, got {campaigns!r}.")
     params = design.params
@@ -428,3 +425,44 @@ def check_design(design: Design, reference_conditions: ArrayLike, runs: int, *, 
                    for p in params} for k, v in fits.items()}
     return DesignCheck(params=params, campaigns=campaigns, truth=truth, fits=fits,
                        reported=reported, spread=spread, covered=covered)
+
+
+class CampaignPlan(NamedTuple):
+    """`plan_campaign`'s answer: the fit of the logs, the campaign they came from, the proposal
+    and its check by simulation (the last three None where the fit is not a result)."""
+
+    current: FitResult  # the fit of the logged campaign: the estimates the design is for
+    reference: ReferenceCampaign | None
+    design: Design | None
+    check: DesignCheck | None
+
+
+def plan_campaign(campaign: Campaign, start_soil: Soil, params: tuple[str, ...] | list[str], *,
+                  rover: Rover | None = None, weights: str = "soil-variation",
+                  focus: tuple[str, ...] | None = None, candidates: ArrayLike | None = None,
+                  campaigns: int = 5, seed: int = 7, fit_progress: Callback = None,
+                  design_progress: Callback = None,
+                  check_progress: Callback = None) -> CampaignPlan:
+    """Propose the sandbox runs that best pin `params` down after a logged `campaign`
+    (what `terrajax design` does): fit the logs (`fit` from `start_soil`, two starts, Wald
+    intervals, with `weights`: "soil-variation" models the replicates' scatter per
+    condition, "pooled" takes one σ for every condition), take the logged campaign as the
+    reference (`reference_campaign`), propose as many runs (`design_experiment` at the fitted
+    soil, within `candidates`, D- or, with `focus`, Ds-optimal), and check both by
+    simulation (`check_design`, `campaigns` each from `seed`). The progress callbacks are
+    the fit's, the selection's and the check's (None: silent)."""
+    params = tuple(params)
+    current = fit(campaign, start_soil, params, rover=rover, starts=2, profile=False,
+                  weights=weights, progress=fit_progress)
+    if current.failure is not None:  # nothing to design around
+        return CampaignPlan(current, None, None, None)
+    ref = reference_campaign(campaign, current)
+    design = design_experiment(current.soil, params, ref.conditions, ref.sigma_slip,
+                               ref.sigma_slip_angle, rover=rover, runs=ref.runs,
+                               soil_variation=ref.soil_variation,
+                               pooled_weights=ref.soil_variation is None, focus=focus,
+                               candidates=candidates, progress=design_progress)
+    check = check_design(design, ref.conditions, ref.runs, campaigns=campaigns, seed=seed,
+                         start_soil=start_soil, rover=rover, weights=weights,
+                         progress=check_progress)
+    return CampaignPlan(current, ref, design, check)

@@ -59,29 +59,30 @@ def cmd_design(args):
     # error with the replicates' RMS scatter) for every condition, in the fits and the design.
     weights = "pooled" if args.homoscedastic else "soil-variation"
     announce_compilation("design")
-    current = tj.fit(campaign, base, params, rover=rover, starts=2, profile=False,
-                     weights=weights,
-                     progress=fit_progress("fit the logs"))
+    selection = {}
+
+    def selection_progress(done, total):
+        if not selection:  # the fit of the logs is done: end its line, start the bar
+            line.end()
+            selection["bar"] = progress_bar("design (selection steps)", min_seconds=0.0)
+        selection["bar"](done, total)
+
+    plan = tj.plan_campaign(campaign, base, params, rover=rover, weights=weights, focus=focus,
+                            candidates=tj.candidate_conditions(grid), campaigns=args.campaigns,
+                            seed=args.seed, fit_progress=fit_progress("fit the logs"),
+                            design_progress=selection_progress,
+                            check_progress=_check_progress(line, fit_progress))
     line.end()
-    failed = current.failure
-    if failed:  # nothing to design around: no output
+    current, ref, design, check = plan
+    if current.failure:  # nothing to design around: no output
         sys.stderr.write(f"terrajax design: FAILED: the fit of the logs is not a result "
-                         f"({failed}); nothing was designed or written (exit "
+                         f"({current.failure}); nothing was designed or written (exit "
                          f"{EXIT_FAILED}).\n")
         return EXIT_FAILED
-    ref = tj.reference_campaign(campaign, current)
     reference, runs, variation = ref.conditions, ref.runs, ref.soil_variation
     sigma_s, sigma_b = ref.sigma_slip, ref.sigma_slip_angle
-    bar = progress_bar("design (selection steps)", min_seconds=0.0)
-    design = tj.design_experiment(current.soil, params, reference, sigma_s, sigma_b,
-                                  rover=rover, runs=runs,
-                                  soil_variation=variation,
-                                  pooled_weights=variation is None, focus=focus,
-                                  candidates=tj.candidate_conditions(grid), progress=bar)
-    # `--campaigns` simulated campaigns each: one campaign's standard error is itself uncertain
     degrees = [(float(m), math.degrees(a), math.degrees(p)) for m, a, p in reference]
     proposed = [(float(m), math.degrees(a), math.degrees(p)) for m, a, p in design.conditions]
-    check = _check(args, design, reference, runs, base, rover, weights, line, fit_progress)
     failed_fits = sum(f.failure is not None for kind in check.fits
                       for f in check.fits[kind])
     table = _report(args, params, focus, campaign, current, design, check, reference, runs,
@@ -102,24 +103,17 @@ def cmd_design(args):
     return 0
 
 
-def _check(args, design, reference, runs, base, rover, weights, line, fit_progress):
-    """`check_design`'s simulated campaigns (the same generator, fresh noise and soil, both
-    campaigns, fitted alike), a progress line per fit."""
-    import terrajax as tj
-
+def _check_progress(line, fit_progress):
+    """The simulated campaigns' progress: a line per fit, ended when the next fit starts."""
     last = {"label": None}
 
-    def check_progress(label, it, total, loss):
+    def progress(label, it, total, loss):
         if last["label"] not in (None, label):
             line.end()
         last["label"] = label
         fit_progress(label)(it, total, loss)
 
-    check = tj.check_design(design, reference, runs, campaigns=args.campaigns, seed=args.seed,
-                            start_soil=base, rover=rover, weights=weights,
-                            progress=check_progress)
-    line.end()
-    return check
+    return progress
 
 
 def _candidates(args, rover):
