@@ -80,11 +80,13 @@ EQUILIBRIUM_RESULTS = Outcomes("equilibrium", [
 ROLLOUT_STATUS = Outcomes("rollout", [
     ("driving", "the rover is still on its way."),
     ("arrived", "the rover reached the goal line."),
-    ("stuck", "the equilibrium was lost with the rover making no headway: it stalled."),
+    ("stuck", "the equilibrium was lost along the slope for too little drawbar pull: the "
+              "rover stalled."),
     ("tipped", "the uphill wheels lost their load: the rover tipped over."),
     ("off_map", "the rover left the terrain's map."),
     ("solver_failed", "the equilibrium solve failed for another reason (see its code)."),
-    ("slid", "the equilibrium was lost with the rover sliding downhill."),
+    ("slid", "the equilibrium was lost across the slope, or the wheels could not brake on "
+             "a downhill grade: the rover slid."),
 ])
 
 #: `fit`'s codes (`FitResult.code`).
