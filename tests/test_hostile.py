@@ -205,7 +205,10 @@ def test_a_signal_during_the_move_waits_until_the_new_set_is_in_place(tmp_path, 
 
         def replace_and_signal(src, dst, signum=signum, real=real_replace, calls=calls):
             if not calls:
-                os.kill(os.getpid(), signum)  # held: the renames go on
+                # to this thread, so that its handler runs before the rename, not later in
+                # some other test (os.kill may wake another thread first, and the signal
+                # then arrives after write_outputs has put the default handler back)
+                signal.raise_signal(signum)  # held: the renames go on
             calls.append(dst)
             real(src, dst)
 
