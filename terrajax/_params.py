@@ -98,7 +98,8 @@ class SoilField(NamedTuple):
     per_si: float  # a shown value is the SI value times this
     si_unit: str  # the SI unit range errors name
     toml_units: dict | None  # TOML key suffix → factor to SI ("" a bare key); None: not a key
-    domain: tuple | None  # (low, high, low_open, high_open) in SI, None bounds missing
+    domain: tuple | None  # (low, high, low_open, high_open) in SI, None for an open end;
+    #                       None: checked apart (λ) or not at all
     fit: str | None  # the fit's bound transform (`_fit_problem`), None: not fittable
     scale: float  # a typical magnitude in SI: the fit's verdicts and the design's scaling
 
