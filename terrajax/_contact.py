@@ -221,10 +221,17 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
     skid = 2.0 * jnp.arcsin(jnp.sqrt(0.5 * (q + jnp.sqrt(q * q + eps * eps))))
     skid_front = jnp.minimum(skid, theta_m)
     skid_rear = jnp.maximum(-skid, theta_r)
-    bounds = jnp.concatenate(jnp.broadcast_arrays(theta_r, skid_rear, skid_front, theta_m,
-                                                  theta_f), axis=-1)  # (n_y, 5)
-    lower = bounds[..., piece]
-    half = 0.5 * (bounds[..., piece + 1] - lower)
+    # Each node's piece bounds by broadcasting along the piece's nodes (a gather of the
+    # bounds by piece index costs more in the forward-mode tangents).
+    bounds = jnp.broadcast_arrays(theta_r, skid_rear, skid_front, theta_m, theta_f)
+    shape = bounds[0].shape[:-1]
+
+    def along_nodes(ends):  # (n_y, 1) per piece → (n_y, nodes)
+        return jnp.concatenate([jnp.broadcast_to(b, shape + (m,))
+                                for b, m in zip(ends, counts, strict=True)], axis=-1)
+
+    lower = along_nodes(bounds[:4])
+    half = 0.5 * (along_nodes(bounds[1:]) - lower)
     theta = lower + half * u  # (n_y, nodes)
     theta_eq = _equivalent_angle(column, theta, rear=piece < 3)
     weights = y_weights[:, None] * half * jnp.asarray(node_weight, dtype)

@@ -12,7 +12,7 @@ backtracking line search and bounds (sinkage positive, s < 1); `jax.lax.custom_r
 gradients by the implicit function theorem, so nothing is differentiated through the iterations.
 
 Interface for the library's other modules (not re-exported by the package): `solve_one` (one
-condition), `solve_many` (a batch, compacted), `solve_many_primal` (the same without
+condition), `solve_many` (a batch), `solve_many_primal` (the same without
 gradients, for sweeps), `solve_many_sensitivity` (a batch and the unknowns' derivatives in a
 parameter vector, for the fit's Jacobian), `unknowns_of` (an `Equilibrium` back to the
 solver's unknowns, for warm starts), and the pieces a coupled solve is built of
@@ -231,9 +231,18 @@ def stage_schedule(quadrature):
                             eps[None]])
 
 
-def first_stage(warm):
-    """A warm start (near a root of the rule's own ε) skips the smoother stages."""
-    return jnp.where(warm, len(SLIP_SPEED_CONTINUATION), 0)
+#: A rover rolled this far from levelled (|α − ψh| [rad]) starts at the rule's own ε: the
+#: smoother stages are for the levelled rover, whose equilibrium at small ε is stiff. Within
+#: 5° of levelled a direct start can reach another root on a weak soil (benchmarks/README.md,
+#: "Equilibrium"), hence twice that.
+DIRECT_START = math.radians(10.0)
+
+
+def first_stage(warm, slope=None, roll=None):
+    """A warm start (near a root of the rule's own ε), or one at `slope` and `roll` [rad]
+    more than `DIRECT_START` from levelled, skips the smoother stages."""
+    direct = warm if slope is None else warm | (jnp.abs(slope - roll) > DIRECT_START)
+    return jnp.where(direct, len(SLIP_SPEED_CONTINUATION), 0)
 
 
 def finish(rover, soil, slope, roll, x, iterations, quadrature, max_steps, tol, grade=0.0,
@@ -303,7 +312,8 @@ def solve_one(rover, soil, slope, roll, init_x, has_init, quadrature, max_steps,
     guess = start_point(rover, soil, slope, roll, init_x, has_init)
     warm = has_init & jnp.all(jnp.isfinite(init_x))
     x, iterations = root_solve(fn, guess, stage_schedule(quadrature), max_steps, tol,
-                               project_unknowns, _STEP_LIMITS, active, first_stage(warm),
+                               project_unknowns, _STEP_LIMITS, active,
+                               first_stage(warm, slope, roll),
                                jacobian, _wheels_shape(guess.dtype))
     return finish(rover, soil, slope, roll, x, iterations, quadrature, max_steps, tol, grade)
 
@@ -314,8 +324,8 @@ def solve_many(make, shared, batched, init_x, has_init, quadrature, max_steps, t
     `make(shared, b)` gives (rover, soil, slope, roll, grade) of one condition, `b` an element
     of the pytree `batched` (leading axis N; masses, slopes, rolls, ...) and `shared` what all
     conditions share (rover, soil, ...). `init_x` (N, 4) and `has_init` (N,) are warm starts.
-    The Newton iterations (`newton_batch`, compacting the unfinished elements of a large
-    batch) see neither gradient; `implicit_root` then attaches the implicit gradients with
+    The Newton iterations (`newton_batch`: a large batch's passes in chunks, the finished
+    elements skipped) see neither gradient; `implicit_root` then attaches the implicit gradients with
     respect to everything in `shared` and `batched`. Returns an `Equilibrium` of leading
     shape (N,).
     """
@@ -349,18 +359,18 @@ def _newton_unknowns(make, shared, batched, init_x, has_init, quadrature, max_st
 
     def guess(b, x0, has):
         rover, soil, slope, roll, _ = make(shared, b)
-        return start_point(rover, soil, slope, roll, x0, has)
+        warm = has & jnp.all(jnp.isfinite(x0))
+        return start_point(rover, soil, slope, roll, x0, has), first_stage(warm, slope, roll)
 
     def default_jacobian(b, x, eps):
         rover, soil, slope, roll, grade = make(shared, b)
         return _residual_and_jacobian(rover, soil, slope, roll, x,
                                       quadrature.with_slip_speed_eps(eps), grade)
 
-    guesses = jax.vmap(guess)(batched, init_x, has_init)
-    warm = has_init & jnp.all(jnp.isfinite(init_x), axis=-1)
+    guesses, stages = jax.vmap(guess)(batched, init_x, has_init)
     if jacobian is None:
         jacobian, aux = default_jacobian, _wheels_shape(guesses.dtype)
-    return newton_batch(fn, batched, guesses, first_stage(warm), stage_schedule(quadrature),
+    return newton_batch(fn, batched, guesses, stages, stage_schedule(quadrature),
                         max_steps, tol, project_unknowns, _STEP_LIMITS, jacobian, aux)
 
 

@@ -1,4 +1,5 @@
-"""Control over XLA's operator fusion: `materialise` computes values once, into memory;
+"""Control over XLA's operator fusion and memory: `materialise` computes values once, into
+memory; `vmap_in_chunks` keeps a large batch's temporaries small enough for the caches;
 `fast_compilation` chooses XLA:CPU's faster-compiling code generator.
 
 XLA fuses a value's computation into each loop that reads it, and where that loop broadcasts
@@ -27,7 +28,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-__all__ = ["materialise", "fast_compilation", "PLAIN"]
+__all__ = ["materialise", "vmap_in_chunks", "map_in_chunks", "fast_compilation", "PLAIN"]
 
 #: The plain `jnp` path, without the XLA:CPU tuning (`TERRAJAX_PLAIN=1`).
 PLAIN = os.environ.get("TERRAJAX_PLAIN", "") == "1"
@@ -112,3 +113,35 @@ def _as_they_are(values):
 #: `values` (a pytree of arrays) computed once and written to memory: the identity for values
 #: and derivatives (`_materialise`; with `PLAIN`, the identity itself).
 materialise: Callable[[Any], Any] = _as_they_are if PLAIN else _materialise
+
+
+def vmap_in_chunks(fn: Callable, chunk: int, *args):
+    """`jax.vmap(fn)(*args)` (every leaf of `args` batched along its leading axis, N), run
+    through `lax.map` in equal chunks of at most `chunk` elements when N is larger.
+
+    A vmapped model's temporaries grow with the batch; once they outgrow the caches every
+    element costs more (benchmarks/README.md)."""
+    return map_in_chunks(lambda a: jax.vmap(fn)(*a), chunk, args)
+
+
+def map_in_chunks(fn: Callable, chunk: int, args):
+    """`fn(args)` for a batch `args` (a pytree, every leaf batched along its leading axis,
+    N), where `fn` maps a batch to a batch of the same size, through `lax.map` in equal
+    chunks of at most `chunk` elements when N is larger. Equal chunks (the last padded with
+    copies of the last element, then dropped) compile `fn` once, not once more for a
+    remainder."""
+    size = jax.tree_util.tree_leaves(args)[0].shape[0]
+    if size <= chunk:
+        return fn(args)
+    chunks = -(-size // chunk)
+    width = -(-size // chunks)
+    pad = chunks * width - size
+
+    def split(x):
+        if pad:
+            x = jnp.concatenate([x, jnp.broadcast_to(x[-1:], (pad,) + x.shape[1:])])
+        return x.reshape((chunks, width) + x.shape[1:])
+
+    result = jax.lax.map(fn, jax.tree_util.tree_map(split, args))
+    return jax.tree_util.tree_map(lambda a: a.reshape((chunks * width,) + a.shape[2:])[:size],
+                                  result)

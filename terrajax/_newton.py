@@ -22,6 +22,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from ._fusion import map_in_chunks
+
 __all__ = ["NewtonState", "newton_init", "newton_run", "newton_solve", "newton_batch",
            "root_solve", "implicit_root"]
 
@@ -153,10 +155,10 @@ def _select(flag, new, old):
 
 
 def newton_run(fn, state: NewtonState, schedule, max_steps, tol, project, step_limits,
-               budget=None, jacobian=None, trials="jacobian") -> NewtonState:
+               jacobian=None, trials="jacobian") -> NewtonState:
     """Damped Newton with backtracking on ‖F‖₂ and projection onto the bounds, from `state`,
-    for at most `budget` more iterations (None: no limit), returning the state so that a batch
-    can resume its unfinished elements (`newton_batch`).
+    until done, returning the state (`newton_batch` runs the same passes over a batch
+    itself, `_trial_pass`, to pause and resume its unfinished elements).
 
     `fn(x, eps)` is the residual at stage parameter `eps = schedule[stage]` (`schedule` a 1-D
     array; its last entry is the problem to solve); `jacobian(x, eps)` gives (∂fn/∂x, fn,
@@ -185,19 +187,21 @@ def newton_run(fn, state: NewtonState, schedule, max_steps, tol, project, step_l
     """
     if trials not in ("jacobian", "residual"):
         raise ValueError(f"trials must be 'jacobian' or 'residual', got {trials!r}")
-    schedule = jnp.asarray(schedule, state.x.dtype)
-    first = state.iterations
-    loop = _Loop(fn=fn, schedule=schedule, last=schedule.shape[0] - 1,
-                 limits=jnp.asarray(step_limits, state.x.dtype), tol=tol,
-                 stage_tol=jnp.maximum(STAGE_TOL, tol), project=project,
-                 evaluate=_default_jacobian(fn) if jacobian is None else jacobian)
+    loop = _make_loop(fn, schedule, tol, project, step_limits, jacobian, state.x.dtype)
 
-    def cond(st):
-        going = (~st.done) & (st.iterations < max_steps)
-        return going if budget is None else going & (st.iterations - first < budget)
+    def going(st):
+        return (~st.done) & (st.iterations < max_steps)
 
     body = _trial_pass if trials == "jacobian" else _textbook_iteration
-    return jax.lax.while_loop(cond, lambda st: body(loop, st), state)
+    return jax.lax.while_loop(going, lambda st: body(loop, st), state)
+
+
+def _make_loop(fn, schedule, tol, project, step_limits, jacobian, dtype) -> _Loop:
+    schedule = jnp.asarray(schedule, dtype)
+    return _Loop(fn=fn, schedule=schedule, last=schedule.shape[0] - 1,
+                 limits=jnp.asarray(step_limits, dtype), tol=tol,
+                 stage_tol=jnp.maximum(STAGE_TOL, tol), project=project,
+                 evaluate=_default_jacobian(fn) if jacobian is None else jacobian)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -295,18 +299,15 @@ def newton_solve(fn, x0, schedule, max_steps, tol, project, step_limits, active=
     """`newton_run` from x0 to the end (`aux`: the shapes of `jacobian`'s aux, as in
     `newton_init`); returns (x, iterations)."""
     state = newton_run(fn, newton_init(x0, active, stage, aux), schedule, max_steps, tol,
-                       project, step_limits, None, jacobian, trials)
+                       project, step_limits, jacobian, trials)
     state = settle(state, max_steps)
     return state.x, state.iterations
 
 
-#: Batches up to this size run one vmapped Newton loop; larger ones are compacted (small ones
-#: would gain little and pay a second compiled copy of the loop: cold starts matter there).
-COMPACT_ABOVE = 256
-#: Iterations every element of a large batch gets before the unfinished ones are compacted,
-#: and the later rounds' batch size, N / LATER_SHARE (benchmarks/README.md, "Compaction").
-FIRST_ROUND = 9
-LATER_SHARE = 8
+#: Elements per chunk of a batch's pass: beyond a few hundred, the forward-mode model's
+#: temporaries outgrow the caches and each element's pass costs about twice as much
+#: (benchmarks/README.md, "Equilibrium").
+PASS_CHUNK = 256
 
 
 def newton_batch(fn, params, guesses, stages, schedule, max_steps, tol, project, step_limits,
@@ -319,37 +320,43 @@ def newton_batch(fn, params, guesses, stages, schedule, max_steps, tol, project,
     Jacobian and aux at `x`.
 
     Under `vmap` a while loop runs until its slowest element is done, and every element pays
-    for every iteration. So a large batch gets `FIRST_ROUND` iterations for all, then rounds in
-    which (at most N / `LATER_SHARE`) unfinished elements are gathered into a smaller batch and
-    iterated to the end, until none is left. Each element follows exactly the iterations it
-    would alone.
+    for every pass. So a batch larger than `PASS_CHUNK` goes through each pass in chunks of
+    that size, its unfinished elements sorted to the front first, and a chunk with none of
+    them is skipped: an element costs about the passes it takes itself. Each element follows
+    exactly the iterations it would alone.
     """
     n = guesses.shape[0]
 
-    def run(budget):
-        def one(p, st):
-            jac = None if jacobian is None else (lambda x, eps: jacobian(p, x, eps))
-            return newton_run(lambda x, eps: fn(p, x, eps), st, schedule, max_steps, tol,
-                              project, step_limits, budget, jac)
-
-        return jax.vmap(one)
-
-    state = jax.vmap(lambda x0, k: newton_init(x0, True, k, aux))(guesses, stages)
-    if n <= COMPACT_ABOVE:
-        return jax.vmap(lambda st: settle(st, max_steps))(run(None)(params, state))
-    state = run(FIRST_ROUND)(params, state)
-    size = -(-n // LATER_SHARE)
+    def one_pass(p, st):
+        jac = None if jacobian is None else (lambda x, eps: jacobian(p, x, eps))
+        loop = _make_loop(lambda x, eps: fn(p, x, eps), schedule, tol, project, step_limits,
+                          jac, st.x.dtype)
+        return _trial_pass(loop, st)
 
     def pending(st):
         return ~st.done & (st.iterations < max_steps)
 
-    def body(st):
-        picked = jnp.argsort(~pending(st), stable=True)[:size]  # unfinished first
-        sub = run(None)(jax.tree_util.tree_map(lambda a: a[picked], params),
-                        jax.tree_util.tree_map(lambda a: a[picked], st))
-        return jax.tree_util.tree_map(lambda a, b: a.at[picked].set(b), st, sub)
+    def chunk_pass(chunk):
+        ps, st = chunk
+        going = pending(st)
+        return jax.lax.cond(jnp.any(going),
+                            lambda: jax.vmap(_select)(going, jax.vmap(one_pass)(ps, st), st),
+                            lambda: st)
 
-    state = jax.lax.while_loop(lambda st: jnp.any(pending(st)), body, state)
+    def body(carry):
+        # What `jax.vmap` makes of `newton_run`'s loop (iterate while any element goes on,
+        # keep the finished ones as they are), one pass per trip.
+        ps, st, order = carry
+        if n > PASS_CHUNK:
+            front = jnp.argsort(~pending(st), stable=True)  # unfinished first
+            ps, st, order = jax.tree_util.tree_map(lambda a: a[front], (ps, st, order))
+        return ps, map_in_chunks(chunk_pass, PASS_CHUNK, (ps, st)), order
+
+    state = jax.vmap(lambda x0, k: newton_init(x0, True, k, aux))(guesses, stages)
+    _, state, order = jax.lax.while_loop(lambda c: jnp.any(pending(c[1])), body,
+                                         (params, state, jnp.arange(n)))
+    if n > PASS_CHUNK:  # back to the callers' order
+        state = jax.tree_util.tree_map(lambda a: a.at[order].set(a), state)
     return jax.vmap(lambda st: settle(st, max_steps))(state)
 
 

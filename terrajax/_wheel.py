@@ -16,6 +16,7 @@ import numpy as np
 
 from ._contact import bottom_forces_scalar, contact_geometry, entry_angle, stresses
 from ._errors import InputError
+from ._fusion import vmap_in_chunks
 from ._newton import implicit_root
 from ._params import Soil, Wheel, as_float_array, concrete_or_none
 from ._quadrature import Quadrature, map_nodes
@@ -247,7 +248,8 @@ def _contact_batch(soil, wheel, quadrature, *flat_state):
     def one(state):
         return contact_scalar(soil, wheel, *state, quadrature)
 
-    return _flag_outside_domain(soil, wheel, flat_state, _chunked(one, flat_state))
+    return _flag_outside_domain(soil, wheel, flat_state,
+                                vmap_in_chunks(one, _CHUNK, flat_state))
 
 
 def _flag_outside_domain(soil, wheel, flat_state, result):
@@ -273,22 +275,6 @@ def _flag_outside_domain(soil, wheel, flat_state, result):
         return (x * (1.0 + nan_outside).reshape(shape) + poison.reshape(shape)).astype(x.dtype)
 
     return jax.tree_util.tree_map(flag, result)
-
-
-def _chunked(one, flat_state):
-    """`one` vmapped over the flat states, in equal chunks above `_CHUNK`."""
-    size = flat_state[0].shape[0]
-    if size <= _CHUNK:
-        return jax.vmap(one)(flat_state)
-    # Equal chunks (the last padded with copies of the first state, then dropped), so that
-    # the model is compiled once, not once more for a remainder.
-    chunks = -(-size // _CHUNK)
-    chunk = -(-size // chunks)
-    padded = [jnp.concatenate([x, jnp.broadcast_to(x[:1], (chunks * chunk - size,))])
-              .reshape(chunks, chunk) for x in flat_state]
-    result = jax.lax.map(jax.vmap(one), padded)
-    return jax.tree_util.tree_map(lambda a: a.reshape((chunks * chunk,) + a.shape[2:])[:size],
-                                  result)
 
 
 def wheel_forces(soil: Soil, wheel: Wheel, sinkage: ArrayLike, slip: ArrayLike,

@@ -313,10 +313,10 @@ def test_structured_jacobian_equals_jacfwd_of_the_residual():
 def test_compacted_batch_follows_each_condition_alone():
     """A batch above the compaction threshold: every condition takes the iterations and
     reaches the root it would in a plain vmapped loop."""
-    from terrajax._newton import COMPACT_ABOVE as _COMPACT_ABOVE
+    from terrajax._newton import PASS_CHUNK as _PASS_CHUNK
 
     rng = np.random.default_rng(3)
-    n = _COMPACT_ABOVE + 44
+    n = _PASS_CHUNK + 44
     slope, roll = np.radians(rng.uniform(0, 30, n)), np.radians(rng.uniform(-10, 31, n))
     mass = rng.uniform(15, 45, n)
     batch = tj.solve_conditions(ROVER, SOIL, slope, roll, mass)

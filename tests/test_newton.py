@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.test_util import check_grads
 
-from terrajax._newton import COMPACT_ABOVE, implicit_root, newton_batch, newton_solve, root_solve
+from terrajax._newton import PASS_CHUNK, implicit_root, newton_batch, newton_solve, root_solve
 
 
 def no_bounds(x):
@@ -70,7 +70,7 @@ def test_stages_hand_over_and_only_the_last_counts():
 
 
 def test_batch_is_compacted_and_each_system_follows_its_own_iterations():
-    n = COMPACT_ABOVE + 40
+    n = PASS_CHUNK + 40
     targets = jnp.linspace(1.0, 50.0, n)
 
     def fn(c, x, _):
