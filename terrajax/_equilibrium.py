@@ -325,9 +325,9 @@ def solve_many(make, shared, batched, init_x, has_init, quadrature, max_steps, t
     of the pytree `batched` (leading axis N; masses, slopes, rolls, ...) and `shared` what all
     conditions share (rover, soil, ...). `init_x` (N, 4) and `has_init` (N,) are warm starts.
     The Newton iterations (`newton_batch`: a large batch's passes in chunks, the finished
-    elements skipped) see neither gradient; `implicit_root` then attaches the implicit gradients with
-    respect to everything in `shared` and `batched`. Returns an `Equilibrium` of leading
-    shape (N,).
+    elements skipped) see neither gradient; `implicit_root` then attaches the implicit
+    gradients with respect to everything in `shared` and `batched`. Returns an
+    `Equilibrium` of leading shape (N,).
     """
     shared_sg, batched_sg = jax.lax.stop_gradient((shared, batched))
     state = _newton_unknowns(make, shared_sg, batched_sg, init_x, has_init, quadrature,

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._fit_problem import Problem, mark_absent, se_estimates, se_shares, soil_with_multipliers
+from ._fusion import vmap_in_chunks
 from ._params import Wheel
 from ._statistics import estimated_variance
 from ._testbed import TestbedCampaign, replicate_groups
@@ -33,6 +34,11 @@ def bed_parts(bed):
     (Fx, Fy, sinkage, and the torque where logged), then one σ per channel, each (n_bed,)."""
     channels = (len(bed) - 7) // 2
     return bed[:7], bed[7:7 + channels], bed[7 + channels:]
+
+
+#: Runs evaluated together: the forward pass's tangents (the fitted parameters, two
+#: multipliers, slip and load) for more runs at once outgrow the caches.
+BED_CHUNK = 96
 
 
 def bed_residuals(u, soil, bed, params, kinds, quadrature):
@@ -80,7 +86,8 @@ def bed_residuals(u, soil, bed, params, kinds, quadrature):
         jac = jnp.stack([total[0], total[1], dh_dz, total[3]])[:channels]
         return jac, out
 
-    jac, value = jax.vmap(one)(load, slip, slip_angle, contact, slope, radius, width)
+    jac, value = vmap_in_chunks(one, BED_CHUNK, load, slip, slip_angle, contact, slope, radius,
+                                width)
     sigma = jnp.concatenate(sigma)
     residuals = (value.T.reshape(-1) - jnp.concatenate(measured)) / sigma
     jacobian = jnp.concatenate([jac[:, j] for j in range(channels)]) / sigma[:, None]
