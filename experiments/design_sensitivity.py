@@ -4,10 +4,12 @@ seed 1). A robust search would propose the same runs every time.
 
     python experiments/design_sensitivity.py      # about 2 minutes
 
-Measured 2026-12-16: unperturbed, the shipped proposal, 42 × (23.8 kg, 25°, 0°) and 18 ×
-(43.8 kg, 15°, 20°), log det 21.2511; +1e-12: 18 runs move to (43.8 kg, 5°, 20°), 20.8390;
-−1e-12: to (43.8 kg, 10°, 15°), 19.4286; +1e-10: 21 × (23.8 kg, 5°, 10°) and 39 × (23.8 kg,
-5°, 20°), 20.0298 (benchmarks/README.md, "Time to first result").
+Measured 2026-12-16 with the search of single-run swaps: unperturbed, 42 × (23.8 kg, 25°, 0°)
+and 18 × (43.8 kg, 15°, 20°), log det 21.2511; +1e-12: 18 runs move to (43.8 kg, 5°, 20°),
+20.8390; −1e-12: to (43.8 kg, 10°, 15°), 19.4286; +1e-10: 21 × (23.8 kg, 5°, 10°) and 39 ×
+(23.8 kg, 5°, 20°), 20.0298. Measured 2026-12-20 with whole conditions moved as well: all four
+give 42 × (23.8 kg, 25°, 0°) and 18 × (43.8 kg, 15°, 20°), log det 21.7094 (the model's soil
+estimates have moved since the first measurement, hence another log det for the same runs).
 """
 
 from __future__ import annotations

@@ -18,7 +18,8 @@ implicit equilibrium, `jax.jacfwd`):
   textbook (ΣJ_cᵀΣ⁻¹J_c)⁻¹). With `pooled_weights=True` W is one diagonal for every
   condition, Σ_c's diagonal averaged over the runs (`fit`'s `weights="pooled"`).
 
-Greedy selection, then Fedorov exchange passes until no single swap improves the criterion.
+Greedy selection, then Fedorov exchange passes (a run swapped for another candidate, then
+all of one condition's runs moved to another) until no move improves the criterion.
 With `focus`, the criterion is the log det of that block of the covariance (Ds-optimality:
 the other parameters are nuisances).
 Predicted standard errors are √diag(A⁻¹BA⁻¹).
@@ -38,6 +39,7 @@ import numpy as np
 
 from ._equilibrium import solve_one
 from ._errors import InputError
+from ._export import exported
 from ._fit import fit
 from ._fit_result import FitResult
 from ._logs import Campaign, read_campaign
@@ -146,8 +148,15 @@ class Design(eqx.Module):
     log_det_design: float
 
 
-@eqx.filter_jit
 def _jacobians(rover, soil, params, mass, slope, roll, quadrature):
+    """∂(s, β)/∂params (n, 2, p) at each condition (mass [kg], slope, roll [rad], each (n,)),
+    through the implicit equilibrium (compiled once per shape and `params`, and kept across
+    processes where the command line keeps programs: `exported`)."""
+    return exported("design_jacobians", _jacobians_traced,
+                    (rover, soil, params, mass, slope, roll, quadrature))[0]
+
+
+def _jacobians_traced(rover, soil, params, mass, slope, roll, quadrature):
     def outputs(theta, m, a, p):
         s = with_fields(soil, params, tuple(theta))
         r = eqx.tree_at(lambda rv: rv.mass, rover, m)
@@ -156,7 +165,7 @@ def _jacobians(rover, soil, params, mass, slope, roll, quadrature):
         return jnp.stack([eq.slip, eq.slip_angle])
 
     theta = jnp.stack([field_value(soil, n) for n in params])
-    return jax.vmap(jax.jacfwd(outputs), in_axes=(None, 0, 0, 0))(theta, mass, slope, roll)
+    return (jax.vmap(jax.jacfwd(outputs), in_axes=(None, 0, 0, 0))(theta, mass, slope, roll),)
 
 
 def _columns(conditions):
@@ -326,7 +335,8 @@ def _greedy_exchange(score, n_candidates, candidates_ok, n_conditions, exchange_
                      progress):
     """Counts (n_candidates,) of `n_conditions` choices among `candidates_ok` maximising
     `score(counts)`: greedy additions, then Fedorov exchange passes (each slot swapped for the
-    best replacement) until a pass improves nothing. `progress(done, total)` per step."""
+    best replacement, then the best move of all of one condition's runs to another candidate)
+    until a pass improves nothing. `progress(done, total)` per step."""
     counts = np.zeros(n_candidates)
     steps = n_conditions + exchange_passes
 
@@ -345,6 +355,24 @@ def _greedy_exchange(score, n_candidates, candidates_ok, n_conditions, exchange_
         chosen.append(best)
         if progress is not None:
             progress(step + 1, steps)
+    def best_block_move(counts):
+        # All the runs of one chosen condition moved to another candidate at once: a swap
+        # of one slot at a time cannot leave a design whose conditions are each worth
+        # keeping on their own, while another pair of conditions is better.
+        current, move = score(counts) + 1e-10, None
+        for source in np.flatnonzero(counts):
+            runs = counts[source]
+            counts[source] = 0
+            for target in candidates_ok:
+                if target != source:
+                    counts[target] += runs
+                    value = score(counts)
+                    if value > current:
+                        current, move = value, (int(source), int(target))
+                    counts[target] -= runs
+            counts[source] = runs
+        return move
+
     for sweep in range(exchange_passes):
         improved = False
         for slot in range(n_conditions):
@@ -355,6 +383,13 @@ def _greedy_exchange(score, n_candidates, candidates_ok, n_conditions, exchange_
                 chosen[slot] = best
                 improved = True
             counts[chosen[slot]] += 1
+        move = best_block_move(counts)
+        if move is not None:
+            source, target = move
+            chosen = [target if c == source else c for c in chosen]
+            counts[target] += counts[source]
+            counts[source] = 0
+            improved = True
         if progress is not None:
             progress(n_conditions + sweep + 1, steps)
         if not improved:

@@ -17,7 +17,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ._equilibrium import solve_equilibrium
+from ._equilibrium import Equilibrium, solve_equilibrium
+from ._export import exported
 from ._params import Rover, Soil
 
 __all__ = ["TRUE", "TABLE2_CONDITIONS", "true_soil", "simulate_campaign"]
@@ -38,9 +39,14 @@ RUNS = 3
 TABLE2_CONDITIONS = [(m, a, p) for m, a in TABLE2 for p in ROLLS_DEG]
 
 
-@jax.jit
 def _equilibria(rover, soils, mass, slope, roll):
-    """Each run's equilibrium on its own soil (compiled once per campaign size)."""
+    """Each run's equilibrium on its own soil (compiled once per campaign size, and kept
+    across processes where the command line keeps programs: `exported`)."""
+    return exported("synthetic_equilibria", _equilibria_traced,
+                    (rover, soils, mass, slope, roll), Equilibrium)
+
+
+def _equilibria_traced(rover, soils, mass, slope, roll):
     return jax.vmap(lambda so, m, a, p: solve_equilibrium(rover.replace(mass=m), so, a, p))(
         soils, mass, slope, roll)
 

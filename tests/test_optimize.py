@@ -94,6 +94,22 @@ def test_design_information_and_exchange_finds_the_best_pair():
     assert design.log_det_design == pytest.approx(best + np.log(np.prod(scale**2)), rel=1e-9)
 
 
+def test_design_search_moves_all_runs_of_a_condition_at_once():
+    """A criterion that rewards concentrating the runs (as the sandwich's log det can): the
+    greedy start puts every run on candidate 0, where each one-slot swap loses, while all
+    runs on candidate 3 score higher. The search must find that design."""
+    from terrajax._design import _greedy_exchange
+
+    gains = np.array([1.0, 0.1, 0.1, 1.2])
+    bonus = np.array([0.5, 0.0, 0.0, 0.0])
+
+    def score(counts):
+        return float(np.sum(gains * counts**2 + bonus * counts))
+
+    counts = _greedy_exchange(score, 4, np.arange(4), 4, 5, None)
+    assert counts.tolist() == [0, 0, 0, 4]
+
+
 def test_design_sandwich_is_never_better_than_the_gls_bound():
     # With run-to-run soil scatter the fit's pooled diagonal weights are not the optimal
     # ones, so the predicted (sandwich) covariance must be at least the generalised least

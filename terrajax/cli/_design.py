@@ -136,8 +136,8 @@ def _payload(params, focus, current, ref, rover_label, soil_label, grid, propose
             "soil_variation": ref.soil_variation, "focus": list(focus),
             "rover": rover_label, "soil": soil_label, "rig_limits": grid,
             "criterion": f"log det of the predicted covariance of {', '.join(focus)} "
-                         "(D-optimal, Ds with a focus), greedy then Fedorov exchange until "
-                         "no swap improves it",
+                         "(D-optimal, Ds with a focus), greedy then Fedorov exchange (single "
+                         "runs and whole conditions moved) until no move improves it",
             "proposed": [{"mass_kg": c[0], "slope_deg": c[1], "roll_deg": c[2],
                           "runs": int(n)} for c, n in zip(proposed, design.runs, strict=True)],
             "stderr": table, "failed_simulated_fits": failed_fits}
