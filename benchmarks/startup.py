@@ -1,7 +1,7 @@
 """Time to first result: each command's wall time in a fresh process, with an empty cache and
 with a filled one, and where it goes.
 
-    python benchmarks/startup.py            # fit, sweep (3 runs each), design (cold, once)
+    python benchmarks/startup.py            # fit, sweep (5 runs each), design (2 runs)
     python benchmarks/startup.py fit sweep  # only these
     python benchmarks/startup.py testbed joint  # the test-bed fit, alone and with the rover
 
@@ -34,7 +34,7 @@ COMMANDS = {
     "testbed": ["fit", "data/testbed", "--params", "k,delta,ca,phi,kphi"],
     "joint": ["fit", "data/sandbox", "data/testbed", "--params", "k,delta,ca"],
 }
-RUNS = {"fit": 5, "sweep": 5, "design": 1, "testbed": 3, "joint": 3}
+RUNS = {"fit": 5, "sweep": 5, "design": 2, "testbed": 3, "joint": 3}
 #: Run when none is named (the test-bed fits on request: `startup.py testbed joint`).
 DEFAULT = ("fit", "sweep", "design")
 PROBE = """

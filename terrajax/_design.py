@@ -304,14 +304,19 @@ def _check_design(params, focus, sigma_slip, sigma_slip_angle):
 def _padded_jacobians(rover, soil, params, conditions, size, with_soil):
     """(∂(s, β)/∂params (n, 2, p), ∂(s, β)/∂(log k, log kφ) (n, 2, 2), zeros without
     `with_soil`) at `conditions` (n, 3), padded to `size` conditions (repeating the first), so
-    that the reference reuses the candidates' compiled Jacobians (each compiles for 8 s)."""
+    that the reference reuses the candidates' compiled program. Both come from one program,
+    differentiating in `params` and k, kφ together (each program compiles for 10 s)."""
     n = len(conditions)
     padded = np.concatenate([conditions, np.repeat(conditions[:1], max(size - n, 0), axis=0)])
-    jac = np.asarray(_jacobians(rover, soil, tuple(params), *_columns(padded),
-                                DEFAULT_QUADRATURE))[:n]
-    soil_jac = (soil_jacobian(rover, soil, padded)[:n] if with_soil
-                else np.zeros((n, 2, 2)))
-    return jac, soil_jac
+    names = tuple(params)
+    if with_soil:
+        names += tuple(f for f in ("k", "kphi") if f not in names)
+    jac = np.asarray(_jacobians(rover, soil, names, *_columns(padded), DEFAULT_QUADRATURE))[:n]
+    if not with_soil:
+        return jac[..., :len(params)], np.zeros((n, 2, 2))
+    soil_jac = jac[..., [names.index("k"), names.index("kphi")]] * \
+        np.array([float(soil.k), float(soil.kphi)])[None, None, :]
+    return jac[..., :len(params)], soil_jac
 
 
 def _fit_covariance(jac, soil_jac, n, base, soil_variation, pooled_weights, scale):
