@@ -234,7 +234,7 @@ def stage_schedule(quadrature):
 #: A rover rolled this far from levelled (|α − ψh| [rad]) starts at the rule's own ε: the
 #: smoother stages are for the levelled rover, whose equilibrium at small ε is stiff. Within
 #: 5° of levelled a direct start can reach another root on a weak soil (benchmarks/README.md,
-#: "Equilibrium"), hence twice that.
+#: "Chunked passes, direct starts and the design's programs"), hence twice that.
 DIRECT_START = math.radians(10.0)
 
 

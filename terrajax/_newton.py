@@ -157,8 +157,8 @@ def _select(flag, new, old):
 def newton_run(fn, state: NewtonState, schedule, max_steps, tol, project, step_limits,
                jacobian=None, trials="jacobian") -> NewtonState:
     """Damped Newton with backtracking on ‖F‖₂ and projection onto the bounds, from `state`,
-    until done, returning the state (`newton_batch` runs the same passes over a batch
-    itself, `_trial_pass`, to pause and resume its unfinished elements).
+    until done, returning the state (`newton_batch` runs the same passes, `_trial_pass`,
+    over a batch itself, skipping its finished elements).
 
     `fn(x, eps)` is the residual at stage parameter `eps = schedule[stage]` (`schedule` a 1-D
     array; its last entry is the problem to solve); `jacobian(x, eps)` gives (∂fn/∂x, fn,
@@ -188,12 +188,14 @@ def newton_run(fn, state: NewtonState, schedule, max_steps, tol, project, step_l
     if trials not in ("jacobian", "residual"):
         raise ValueError(f"trials must be 'jacobian' or 'residual', got {trials!r}")
     loop = _make_loop(fn, schedule, tol, project, step_limits, jacobian, state.x.dtype)
-
-    def going(st):
-        return (~st.done) & (st.iterations < max_steps)
-
     body = _trial_pass if trials == "jacobian" else _textbook_iteration
-    return jax.lax.while_loop(going, lambda st: body(loop, st), state)
+    return jax.lax.while_loop(lambda st: _pending(st, max_steps), lambda st: body(loop, st),
+                              state)
+
+
+def _pending(st: NewtonState, max_steps):
+    """Whether `st` iterates on: not done and under `max_steps` iterations."""
+    return ~st.done & (st.iterations < max_steps)
 
 
 def _make_loop(fn, schedule, tol, project, step_limits, jacobian, dtype) -> _Loop:
@@ -306,7 +308,7 @@ def newton_solve(fn, x0, schedule, max_steps, tol, project, step_limits, active=
 
 #: Elements per chunk of a batch's pass: beyond a few hundred, the forward-mode model's
 #: temporaries outgrow the caches and each element's pass costs about twice as much
-#: (benchmarks/README.md, "Equilibrium").
+#: (benchmarks/README.md, "Chunked passes, direct starts and the design's programs").
 PASS_CHUNK = 256
 
 
@@ -334,7 +336,7 @@ def newton_batch(fn, params, guesses, stages, schedule, max_steps, tol, project,
         return _trial_pass(loop, st)
 
     def pending(st):
-        return ~st.done & (st.iterations < max_steps)
+        return _pending(st, max_steps)
 
     def chunk_pass(chunk):
         ps, st = chunk
