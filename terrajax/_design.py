@@ -179,6 +179,11 @@ def soil_jacobian(rover: Rover, soil: Soil, conditions, *, quadrature=DEFAULT_QU
     variation v of both gives the run's (s, β) the covariance v²·G_cG_cᵀ (s and β of one run
     share its soil, so their scatter is correlated)."""
     jac = np.asarray(_jacobians(rover, soil, ("k", "kphi"), *_columns(conditions), quadrature))
+    return _per_log_soil(jac, soil)
+
+
+def _per_log_soil(jac, soil):
+    """∂/∂(k, kφ) (n, 2, 2) → ∂/∂(log k, log kφ)."""
     return jac * np.array([float(soil.k), float(soil.kphi)])[None, None, :]
 
 
@@ -314,8 +319,7 @@ def _padded_jacobians(rover, soil, params, conditions, size, with_soil):
     jac = np.asarray(_jacobians(rover, soil, names, *_columns(padded), DEFAULT_QUADRATURE))[:n]
     if not with_soil:
         return jac[..., :len(params)], np.zeros((n, 2, 2))
-    soil_jac = jac[..., [names.index("k"), names.index("kphi")]] * \
-        np.array([float(soil.k), float(soil.kphi)])[None, None, :]
+    soil_jac = _per_log_soil(jac[..., [names.index("k"), names.index("kphi")]], soil)
     return jac[..., :len(params)], soil_jac
 
 
