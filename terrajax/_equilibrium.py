@@ -238,6 +238,14 @@ def stage_schedule(quadrature):
 DIRECT_START = math.radians(10.0)
 
 
+#: A batch's intermediate stage hands over at ‖F‖ < 1e-3 of W (a single solve's at 1e-4,
+#: `_newton.STAGE_TOL`): the stage's root only has to lie in the next one's basin, and a
+#: batch's passes are its cost. The robustness grids (and grids 0.25° apart in roll, both
+#: rovers) keep their result codes and roots at 1e-3; at 1e-2 a few near-levelled conditions
+#: change branch (benchmarks/README.md, "The sweep's code generator and stage hand-over").
+BATCH_STAGE_TOL = 1e-3
+
+
 def first_stage(warm, slope=None, roll=None):
     """A warm start (near a root of the rule's own ε), or one at `slope` and `roll` [rad]
     more than `DIRECT_START` from levelled, skips the smoother stages."""
@@ -371,7 +379,8 @@ def _newton_unknowns(make, shared, batched, init_x, has_init, quadrature, max_st
     if jacobian is None:
         jacobian, aux = default_jacobian, _wheels_shape(guesses.dtype)
     return newton_batch(fn, batched, guesses, stages, stage_schedule(quadrature),
-                        max_steps, tol, project_unknowns, _STEP_LIMITS, jacobian, aux)
+                        max_steps, tol, project_unknowns, _STEP_LIMITS, jacobian, aux,
+                        BATCH_STAGE_TOL)
 
 
 def _finish_batch(make, shared, batched, state, wheels, quadrature, max_steps, tol):

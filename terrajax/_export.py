@@ -25,6 +25,7 @@ __all__ = ["exported", "set_cache_dir"]
 
 _CACHE_DIR: Path | None = None
 _LOADED: dict = {}
+_JITTED: dict = {}  # (fn, compiler options) → its `eqx.filter_jit`, without a cache folder
 _SOURCE_DIGEST: str | None = None
 _LAPACK_LOADED = False
 
@@ -56,22 +57,29 @@ def _key(name, leaves, treedef, static):
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:32]
 
 
-def exported(name, fn, args, rebuild=tuple):
+def exported(name, fn, args, rebuild=tuple, compiler_options=None):
     """`fn(*args)` (array leaves traced, everything else static, as `eqx.filter_jit`), whose
     result is rebuilt from its flat list of arrays by `rebuild` (an exported program returns
-    arrays only: a tuple of arrays as it is, an `eqx.Module` of array fields by its class)."""
+    arrays only: a tuple of arrays as it is, an `eqx.Module` of array fields by its class).
+    `compiler_options`: XLA options for this program's compilation (`jax.jit`'s), e.g. its
+    code generator; the exported program itself does not depend on them."""
+    options = tuple(sorted((compiler_options or {}).items()))
     if _CACHE_DIR is None:
-        return eqx.filter_jit(fn)(*args)
+        jitted = _JITTED.get((fn, options))
+        if jitted is None:
+            jitted = _JITTED[(fn, options)] = eqx.filter_jit(
+                fn, compiler_options=dict(options) or None)
+        return jitted(*args)
     dynamic, static = eqx.partition(args, eqx.is_array)
     leaves, treedef = jax.tree_util.tree_flatten(dynamic)
     key = _key(name, leaves, treedef, static)
-    call = _LOADED.get(key)
+    call = _LOADED.get((key, options))
     if call is None:
         _load_lapack_kernels()
         path = _CACHE_DIR / f"{name}-{key}.bin"
         program = _load(path)
         if program is not None:
-            call = jax.jit(program.call)
+            call = jax.jit(program.call, compiler_options=compiler_options)
             # The program is decoded at its first call: a corrupt entry fails there, and the
             # decoder prints its complaint on the process's stderr, held back until we know.
             with _held_stderr() as held:
@@ -81,12 +89,13 @@ def exported(name, fn, args, rebuild=tuple):
                     failed = True
                 held.keep = not failed
             if not failed:
-                _LOADED[key] = call
+                _LOADED[(key, options)] = call
                 return rebuild(out) if rebuild is tuple else rebuild(*out)
             sys.stderr.write(f"terrajax: the cached program {path.name} is damaged; "
                              "rebuilding it.\n")
-        call = jax.jit(_export_and_store(path, name, fn, leaves, treedef, static).call)
-        _LOADED[key] = call
+        call = jax.jit(_export_and_store(path, name, fn, leaves, treedef, static).call,
+                       compiler_options=compiler_options)
+        _LOADED[(key, options)] = call
     out = call(*leaves)
     return rebuild(out) if rebuild is tuple else rebuild(*out)
 

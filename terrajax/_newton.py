@@ -32,7 +32,8 @@ PIN_PATIENCE = 4  # consecutive iterations whose step the bounds cut before givi
 # Trial steps 1, 1/2, 1/4, 1/8: converging conditions need no more, and under vmap every
 # element pays for the most that any element takes.
 LINE_SEARCH_STEPS = 4
-#: Residual norm at which an intermediate stage hands over to the next (or `tol` if larger).
+#: Residual norm at which an intermediate stage hands over to the next (or `tol` if larger);
+#: `newton_batch` takes its own.
 STAGE_TOL = 1e-4
 
 
@@ -198,11 +199,12 @@ def _pending(st: NewtonState, max_steps):
     return ~st.done & (st.iterations < max_steps)
 
 
-def _make_loop(fn, schedule, tol, project, step_limits, jacobian, dtype) -> _Loop:
+def _make_loop(fn, schedule, tol, project, step_limits, jacobian, dtype,
+               stage_tol=STAGE_TOL) -> _Loop:
     schedule = jnp.asarray(schedule, dtype)
     return _Loop(fn=fn, schedule=schedule, last=schedule.shape[0] - 1,
                  limits=jnp.asarray(step_limits, dtype), tol=tol,
-                 stage_tol=jnp.maximum(STAGE_TOL, tol), project=project,
+                 stage_tol=jnp.maximum(stage_tol, tol), project=project,
                  evaluate=_default_jacobian(fn) if jacobian is None else jacobian)
 
 
@@ -313,10 +315,11 @@ PASS_CHUNK = 256
 
 
 def newton_batch(fn, params, guesses, stages, schedule, max_steps, tol, project, step_limits,
-                 jacobian=None, aux=()):
+                 jacobian=None, aux=(), stage_tol=STAGE_TOL):
     """Newton on N independent systems fn(p, x, eps) = 0, p an element of the pytree `params`
     (leading axis N), from `guesses` (N, d) at first stages `stages` (N,) int;
-    `jacobian(p, x, eps)` and `aux` (its aux's shapes) as in `newton_run` and `newton_init`.
+    `jacobian(p, x, eps)` and `aux` (its aux's shapes) as in `newton_run` and `newton_init`;
+    an intermediate stage hands over at ‖F‖₂ < max(`stage_tol`, tol).
     Returns the final `NewtonState` (leading axis
     N): `x`, `iterations`, and where `evaluated` (and the last stage reached) the residual,
     Jacobian and aux at `x`.
@@ -332,7 +335,7 @@ def newton_batch(fn, params, guesses, stages, schedule, max_steps, tol, project,
     def one_pass(p, st):
         jac = None if jacobian is None else (lambda x, eps: jacobian(p, x, eps))
         loop = _make_loop(lambda x, eps: fn(p, x, eps), schedule, tol, project, step_limits,
-                          jac, st.x.dtype)
+                          jac, st.x.dtype, stage_tol)
         return _trial_pass(loop, st)
 
     def pending(st):

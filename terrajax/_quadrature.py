@@ -19,8 +19,9 @@ from ._typing import ArrayLike
 __all__ = ["Quadrature", "gauss_legendre", "map_nodes", "SLIP_SPEED_CONTINUATION"]
 
 #: The regularisations ε the equilibrium solver passes through before the rule's own
-#: `slip_speed_eps` (each stage starts where the previous one reached ‖F‖ < 1e-4): at ε = 1e-2 the
-#: equilibrium is smooth enough for Newton from a cold start everywhere the model has one.
+#: `slip_speed_eps` (each stage starts where the previous one reached ‖F‖ < 1e-4, in a batch
+#: 1e-3): at ε = 1e-2 the equilibrium is smooth enough for Newton from a cold start everywhere
+#: the model has one.
 SLIP_SPEED_CONTINUATION = (1e-2, 1e-3)
 
 

@@ -69,12 +69,21 @@ class Sweep(eqx.Module):
     equilibrium: Equilibrium
 
 
+#: XLA:CPU options of a chunk's program: its chunked Newton passes run 15-20 % faster and
+#: compile in three quarters of the time with the loop emitters than with the fusion
+#: emitters, and a few % faster again with 512-bit vectors where the processor has them
+#: (benchmarks/README.md, "The sweep's code generator"). Other backends ignore them.
+CHUNK_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False,
+                          "xla_cpu_prefer_vector_width": 512}
+
+
 def _solve_chunk(rover, soil, slope, roll, mass, quadrature, max_steps, tol, devices=1):
     """One chunk's equilibria; on one device through the program kept across processes
     (`exported`), on several through `eqx.filter_jit` (its sharding is the inputs')."""
     args = (rover, soil, slope, roll, mass, quadrature, max_steps, tol)
     if devices == 1:
-        return exported("sweep_chunk", _solve_chunk_traced, args, Equilibrium)
+        return exported("sweep_chunk", _solve_chunk_traced, args, Equilibrium,
+                        CHUNK_COMPILER_OPTIONS)
     return _solve_chunk_jit(*args)
 
 
@@ -90,7 +99,7 @@ def _solve_chunk_traced(rover, soil, slope, roll, mass, quadrature, max_steps, t
                              max_steps, tol)
 
 
-_solve_chunk_jit = eqx.filter_jit(_solve_chunk_traced)
+_solve_chunk_jit = eqx.filter_jit(_solve_chunk_traced, compiler_options=CHUNK_COMPILER_OPTIONS)
 
 
 def solve_conditions(rover: Rover, soil: Soil, slope: ArrayLike, roll: ArrayLike, mass: ArrayLike,

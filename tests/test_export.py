@@ -52,6 +52,27 @@ def test_a_corrupt_entry_is_exported_anew(cache):
     assert entry.read_bytes() != b"not a program"
 
 
+@pytest.mark.parametrize("kept", [True, False])
+def test_compiler_options_reach_the_compilation(kept, tmp_path, monkeypatch):
+    # XLA refuses an option it does not know: reaching it proves that the options are passed
+    # on, from a stored program, a loaded one and without a cache folder alike.
+    monkeypatch.setattr(_export, "_LOADED", {})
+    _export.set_cache_dir(tmp_path if kept else None)
+    try:
+        soil, x = tj.Soil.toyoura(), jnp.arange(4.0)
+        known = {"xla_cpu_use_fusion_emitters": False}
+        out = _export.exported("toy", program, (soil, x, 2), compiler_options=known)
+        np.testing.assert_array_equal(np.asarray(out[0]), np.asarray(program(soil, x, 2)[0]))
+        for clear in (False, True):
+            if clear:
+                _export._LOADED.clear()  # as a new process: from the file
+            with pytest.raises(Exception, match="xla_no_such_option"):
+                _export.exported("toy", program, (soil, x, 2),
+                                 compiler_options={"xla_no_such_option": True})
+    finally:
+        _export.set_cache_dir(None)
+
+
 def test_without_a_cache_folder_it_is_a_plain_jit():
     soil = tj.Soil.toyoura()
     out = _export.exported("toy", program, (soil, jnp.arange(3.0), 2))

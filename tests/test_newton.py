@@ -86,6 +86,23 @@ def test_batch_is_compacted_and_each_system_follows_its_own_iterations():
     assert np.asarray(iterations)[::37].tolist() == alone
 
 
+def test_a_batch_hands_its_stages_over_at_its_own_tolerance():
+    # fn(x, eps) = x³ − eps from x = 3: Newton nears each stage's root from above, so a looser
+    # hand-over takes fewer iterations at the first stage, and the last stage's root is the
+    # same to the tolerance.
+    def fn(_, x, eps):
+        return jnp.stack([x[0] ** 3 - eps])
+
+    schedule = jnp.array([8.0, 1.0])
+    runs = {tol: newton_batch(fn, jnp.zeros(1), jnp.full((1, 1), 3.0), jnp.zeros(1, jnp.int32),
+                              schedule, 60, 1e-12, no_bounds, (100.0,), stage_tol=tol)
+            for tol in (1e-4, 1e-1)}
+    tight, loose = (runs[t] for t in (1e-4, 1e-1))
+    assert int(loose.iterations[0]) < int(tight.iterations[0])
+    for state in (tight, loose):
+        assert abs(float(state.x[0, 0]) - 1.0) < 1e-12
+
+
 def test_implicit_gradients_match_the_closed_form():
     # root of x³ − a = 0 is a^(1/3): d/da = a^(−2/3)/3
     def root(a):
