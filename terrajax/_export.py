@@ -21,7 +21,7 @@ from pathlib import Path
 import equinox as eqx
 import jax
 
-__all__ = ["exported", "set_cache_dir"]
+__all__ = ["exported", "jitted", "set_cache_dir"]
 
 _CACHE_DIR: Path | None = None
 _LOADED: dict = {}
@@ -65,11 +65,7 @@ def exported(name, fn, args, rebuild=tuple, compiler_options=None):
     code generator; the exported program itself does not depend on them."""
     options = tuple(sorted((compiler_options or {}).items()))
     if _CACHE_DIR is None:
-        jitted = _JITTED.get((fn, options))
-        if jitted is None:
-            jitted = _JITTED[(fn, options)] = eqx.filter_jit(
-                fn, compiler_options=dict(options) or None)
-        return jitted(*args)
+        return jitted(fn, compiler_options)(*args)
     dynamic, static = eqx.partition(args, eqx.is_array)
     leaves, treedef = jax.tree_util.tree_flatten(dynamic)
     key = _key(name, leaves, treedef, static)
@@ -98,6 +94,15 @@ def exported(name, fn, args, rebuild=tuple, compiler_options=None):
         _LOADED[(key, options)] = call
     out = call(*leaves)
     return rebuild(out) if rebuild is tuple else rebuild(*out)
+
+
+def jitted(fn, compiler_options=None):
+    """`eqx.filter_jit(fn)` compiled with `compiler_options` (made once per function and
+    options, so that its compilations are kept)."""
+    key = (fn, tuple(sorted((compiler_options or {}).items())))
+    if key not in _JITTED:
+        _JITTED[key] = eqx.filter_jit(fn, compiler_options=compiler_options or None)
+    return _JITTED[key]
 
 
 def _load_lapack_kernels():

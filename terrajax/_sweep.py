@@ -20,7 +20,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from ._distributed import gather_items, my_items, own_devices
 from ._equilibrium import Equilibrium, solve_many_primal
 from ._errors import InputError
-from ._export import exported
+from ._export import exported, jitted
 from ._params import Rover, Soil
 from ._quadrature import Quadrature
 from ._typing import ArrayLike, Callback
@@ -72,7 +72,8 @@ class Sweep(eqx.Module):
 #: XLA:CPU options of a chunk's program: its chunked Newton passes run 15-20 % faster and
 #: compile in three quarters of the time with the loop emitters than with the fusion
 #: emitters, and a few % faster again with 512-bit vectors where the processor has them
-#: (benchmarks/README.md, "The sweep's code generator"). Other backends ignore them.
+#: (benchmarks/README.md, "The sweep's code generator and stage hand-over"). Given on the
+#: CPU only.
 CHUNK_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False,
                           "xla_cpu_prefer_vector_width": 512}
 
@@ -83,8 +84,12 @@ def _solve_chunk(rover, soil, slope, roll, mass, quadrature, max_steps, tol, dev
     args = (rover, soil, slope, roll, mass, quadrature, max_steps, tol)
     if devices == 1:
         return exported("sweep_chunk", _solve_chunk_traced, args, Equilibrium,
-                        CHUNK_COMPILER_OPTIONS)
+                        _chunk_options())
     return _solve_chunk_jit(*args)
+
+
+def _chunk_options():
+    return CHUNK_COMPILER_OPTIONS if jax.default_backend() == "cpu" else None
 
 
 def _solve_chunk_traced(rover, soil, slope, roll, mass, quadrature, max_steps, tol):
@@ -99,7 +104,8 @@ def _solve_chunk_traced(rover, soil, slope, roll, mass, quadrature, max_steps, t
                              max_steps, tol)
 
 
-_solve_chunk_jit = eqx.filter_jit(_solve_chunk_traced, compiler_options=CHUNK_COMPILER_OPTIONS)
+def _solve_chunk_jit(*args):
+    return jitted(_solve_chunk_traced, _chunk_options())(*args)
 
 
 def solve_conditions(rover: Rover, soil: Soil, slope: ArrayLike, roll: ArrayLike, mass: ArrayLike,

@@ -47,9 +47,11 @@ def _check(results):
 def test_a_sweep_in_two_processes_equals_one_process(tmp_path):
     arguments = ["sweep", "--roll", "0:20:2", "--mass", "23.8,33.8", "--slope", "10,20",
                  "--chunk", "8"]
-    results = _run_processes(arguments, tmp_path / "two")
+    # alone first: the two processes then load its compiled chunk (the same program) from
+    # the cache instead of both compiling it at once
     alone = _run_alone(arguments, tmp_path / "one")
     assert alone.returncode == 0, alone.stderr
+    results = _run_processes(arguments, tmp_path / "two")
     _check(results)
     # process 0 prints the table; the other says it solved its share and writes nothing
     assert "44 conditions" in results[0][1]
