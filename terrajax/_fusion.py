@@ -34,8 +34,10 @@ __all__ = ["materialise", "vmap_in_chunks", "map_in_chunks", "fast_compilation",
 PLAIN = os.environ.get("TERRAJAX_PLAIN", "") == "1"
 
 #: XLA:CPU's older (elemental) code generator instead of its fusion emitters: the models
-#: compile in about half the time and run as fast (benchmarks/README.md, "Time to first
-#: result"); the results agree to rounding.
+#: compile in about half the time (benchmarks/README.md, "Time to first result"); at run time
+#: the compiled fit and `wheel_forces` are 10-25 % slower with it, the sweep's chunk faster
+#: (it chooses its own generator either way: "The sweep's code generator and stage
+#: hand-over"). The results agree to rounding.
 FAST_COMPILATION_FLAG = "--xla_cpu_use_fusion_emitters=false"
 
 

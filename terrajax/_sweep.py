@@ -69,7 +69,7 @@ class Sweep(eqx.Module):
     equilibrium: Equilibrium
 
 
-#: XLA:CPU options of a chunk's program: its chunked Newton passes run 15-20 % faster and
+#: XLA:CPU options of a chunk's program: its chunked Newton passes run 15-25 % faster and
 #: compile in three quarters of the time with the loop emitters than with the fusion
 #: emitters, and a few % faster again with 512-bit vectors where the processor has them
 #: (benchmarks/README.md, "The sweep's code generator and stage hand-over"). Given on the
