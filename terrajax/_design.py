@@ -364,6 +364,7 @@ def _greedy_exchange(score, n_candidates, candidates_ok, n_conditions, exchange_
         chosen.append(best)
         if progress is not None:
             progress(step + 1, steps)
+
     def best_block_move(counts):
         # All the runs of one chosen condition moved to another candidate at once: a swap
         # of one slot at a time cannot leave a design whose conditions are each worth

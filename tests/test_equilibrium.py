@@ -215,8 +215,8 @@ def test_sweep_on_two_forced_host_devices_matches_one_device():
 
 @pytest.mark.slow
 def test_float32_path_raises_no_warnings():
-    """In float32 (x64 off, as `benchmarks/equilibrium.py` runs it) the batch solve with
-    compaction, the wheel forces and the sinkage for a load raise no warning from JAX,
+    """In float32 (x64 off, as `benchmarks/equilibrium.py` runs it) the batch solve in
+    chunked passes, the wheel forces and the sinkage for a load raise no warning from JAX,
     equinox or terrajax (a float64 constant truncated, a scatter of mixed types), and most
     conditions converge in float32."""
     script = textwrap.dedent("""
@@ -229,7 +229,7 @@ def test_float32_path_raises_no_warnings():
         import terrajax as tj
         rover, soil, wheel = tj.Rover.el_dorado_2a(), tj.Soil.toyoura(), tj.Wheel.el_dorado_2a()
         rng = np.random.default_rng(0)
-        n = 300  # above the compaction threshold
+        n = 300  # more than one pass chunk (`_newton.PASS_CHUNK`)
         cond = (np.radians(rng.uniform(0, 30, n)), np.radians(rng.uniform(-10, 31, n)),
                 rng.uniform(15, 45, n))
         eq = tj.solve_conditions(rover, soil, *cond, chunk_size=n)
@@ -310,8 +310,8 @@ def test_structured_jacobian_equals_jacfwd_of_the_residual():
 
 
 @pytest.mark.slow
-def test_compacted_batch_follows_each_condition_alone():
-    """A batch above the compaction threshold: every condition takes the iterations and
+def test_chunked_batch_follows_each_condition_alone():
+    """A batch larger than one pass chunk: every condition takes the iterations and
     reaches the root it would in a plain vmapped loop."""
     from terrajax._newton import PASS_CHUNK as _PASS_CHUNK
 

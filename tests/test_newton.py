@@ -69,7 +69,7 @@ def test_stages_hand_over_and_only_the_last_counts():
     assert float(x[0]) == 0.25 and int(iterations) == 1
 
 
-def test_batch_is_compacted_and_each_system_follows_its_own_iterations():
+def test_batch_in_chunks_has_each_system_follow_its_own_iterations():
     n = PASS_CHUNK + 40
     targets = jnp.linspace(1.0, 50.0, n)
 
