@@ -100,8 +100,9 @@ def fit(campaign: Campaign | None, soil: Soil,
             equilibrium, damped) or `LBFGS()` (optax's L-BFGS directions); both take
             `max_steps`, `gtol`, `xtol`, `ftol` and use a backtracking line search on the loss.
         robust: use a Cauchy loss (ρ(r) = log(1 + r²)) instead of squares, against outliers.
-        starts: number of starting points, batched with `vmap` (the first is `soil` itself,
-            the others perturb it by factors drawn in [1/3, 3] in the natural scale).
+        starts: number of starting points, evaluated together in one compiled call (the first
+            is `soil` itself, the others perturb it by factors drawn in [1/3, 3] in the
+            natural scale); a start that has converged costs nothing more.
         seed: the seed of those perturbations.
         quadrature: the contact's discretisation (`Quadrature`).
         profile: compute profile-likelihood intervals (`interval95`; without it they are the
@@ -140,7 +141,7 @@ def fit(campaign: Campaign | None, soil: Soil,
                                                        quadrature, testbed, curves)
     line, progress, profile_progress = _progress_callbacks(progress, profile_progress)
     # One batch width for the starts and the profile's grid, so one compiled evaluation
-    # serves both (the padding repeats the first start).
+    # serves both (the padding repeats the first start and is never evaluated).
     width = max(starts, 2)
     problem, run, best, history, iterations, components = _two_passes(
         problem, campaign, starts, width, seed, weights, solver, progress)
@@ -304,7 +305,7 @@ def _curves(problem: Problem, u_best, campaign, run_rover, runs, rolls, width):
                 np.asarray(rolls[fill], float), *problem.data[3:8], np.asarray(run_rover)[r])
         out = evaluate_starts(u, problem.soil, problem.rover, data, problem.bed,
                               problem.params, problem.kinds, problem.robust,
-                              problem.quadrature, cold)
+                              problem.quadrature, cold, np.arange(width) == 0)
         x = np.asarray(out[5])[0]  # (n, 4) the solver's unknowns (NaN: no equilibrium)
         slip[picked], slip_angle[picked] = x[:len(picked), 2], x[:len(picked), 3]
     return slip, slip_angle
@@ -385,7 +386,8 @@ def _two_passes(problem, campaign, starts, width, seed, weights, solver, progres
     u0 = start_points(problem, starts, seed)
     u0 = np.concatenate([u0, np.repeat(u0[:1], width - starts, axis=0)])
     cold = np.full((width, problem.n_conditions, 4), np.nan)
-    run = descend(problem, u0, cold, solver, progress=progress)
+    padding = np.arange(width) >= starts  # rows that only fill the batch
+    run = descend(problem, u0, cold, solver, progress=progress, rows=~padding)
     best = _best_start(run, starts)
     history, iterations, components = list(run.history), run.iterations, None
     reweighted = (component_weights(problem, campaign, run.soil_jacobian[best],
@@ -398,7 +400,7 @@ def _two_passes(problem, campaign, starts, width, seed, weights, solver, progres
             progress(iterations + it, iterations + total, loss)
 
         run = descend(problem, run.u, run.unknowns, solver,
-                      progress=None if progress is None else second_progress)
+                      progress=None if progress is None else second_progress, rows=~padding)
         best = _best_start(run, starts)
         history += run.history
         iterations += run.iterations

@@ -121,10 +121,13 @@ class Descent(NamedTuple):
 
 
 def descend(problem: Problem, u, init_x, solver=DEFAULT_SOLVER, *, fixed=None,
-            progress=None) -> Descent:
+            progress=None, rows=None, gain_floor=0.0) -> Descent:
     """Minimise the loss from every row of `u` (B, p) at once, the equilibria warm-started from
     `init_x` (B, n_conditions, 4; NaN rows: cold). `fixed` (p,) bool marks coordinates held at
-    their starting value (a profile).
+    their starting value (a profile). `rows` (B,) bool: the rows to descend (default all); the
+    others (a batch's padding) are never evaluated and end where they start, with a NaN loss.
+    `gain_floor`: a loss decrease too small to matter to the caller (a profile's), below which
+    a row stops as below `ftol` times its loss.
 
     The directions are `solver`'s (`LevenbergMarquardt` or `LBFGS`); the step length comes
     from backtracking on the loss, done here so that one compiled function (loss, gradient
@@ -135,16 +138,16 @@ def descend(problem: Problem, u, init_x, solver=DEFAULT_SOLVER, *, fixed=None,
     free = np.ones(u.shape[1], bool) if fixed is None else ~np.asarray(fixed)
     bounds = u_bounds(p.kinds)
 
-    def evaluate(v, x0):
+    def evaluate(v, x0, rows=None):
         out = evaluate_starts(np.asarray(v, float), p.soil, p.rover, p.data, p.bed, p.params,
-                              p.kinds, p.robust, p.quadrature, np.asarray(x0, float))
+                              p.kinds, p.robust, p.quadrature, np.asarray(x0, float), rows)
         value, grad, r, jac, soil_jac, x = (np.array(a) for a in out)
         return value, grad * free, r, jac * free, soil_jac, x
 
     state = solver.init(u)
-    now = (np.array(u, dtype=float), *evaluate(u, init_x))
+    now = (np.array(u, dtype=float), *evaluate(u, init_x, rows))
     history, converged_all, it = [], False, 0
-    active = np.isfinite(now[1])
+    active = np.isfinite(now[1]) & (True if rows is None else np.asarray(rows, bool))
     for it in range(1, solver.max_steps + 1):
         u, value, grad = now[0], now[1], now[2]
         # Coordinates held this iteration: those fixed by the caller, and those at a bound
@@ -160,12 +163,13 @@ def descend(problem: Problem, u, init_x, solver=DEFAULT_SOLVER, *, fixed=None,
         updates[bad] = -grad[bad] / np.maximum(np.abs(grad[bad]).max(axis=1, keepdims=True), 1.0)
         slope_dir = np.sum(updates * grad, axis=1)
         predicted_gain = -0.5 * slope_dir  # of the quadratic model, at the full step
-        # Where the model predicts less gain than the loss's noise, stop without searching.
-        settled = active & (predicted_gain < solver.ftol * np.maximum(np.abs(value), 1e-300))
+        # Where the model predicts less gain than the loss's noise (or than the caller's
+        # floor), stop without searching.
+        noise = np.maximum(solver.ftol * np.maximum(np.abs(value), 1e-300), gain_floor)
+        settled = active & (predicted_gain < noise)
         searching = active & ~settled
         accepted, t, cand, at_noise = _line_search(
-            evaluate, (u, value, grad, *now[3:]), updates, slope_dir, searching, bounds,
-            solver.ftol * np.maximum(np.abs(value), 1e-300))
+            evaluate, (u, value, grad, *now[3:]), updates, slope_dir, searching, bounds, noise)
         state, stuck = solver.after_search(state, new_state, accepted, t)
         step_size = np.max(np.abs(cand[0] - u), axis=1)
         now = cand
@@ -218,7 +222,7 @@ def _line_search(evaluate, now, updates, slope_dir, searching, u_bounds, noise):
     cand = tuple(a.copy() for a in now)
     for _ in range(12 if np.any(searching) else 0):
         trial = np.clip(u + t[:, None] * updates, *u_bounds)
-        out = evaluate(trial, now[6])
+        out = evaluate(trial, now[6], searching & ~accepted)  # the rows still searching
         ok = np.isfinite(out[0]) & (out[0] <= value + 1e-4 * t * slope_dir) & ~accepted & \
             searching
         for c, new in zip(cand, (trial, *out), strict=True):

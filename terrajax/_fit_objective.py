@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._export import exported
 from ._fit_problem import Problem
@@ -56,17 +57,31 @@ def objective(u, soil, rover, data, bed, params, kinds, robust, quadrature, init
     return 0.5 * jnp.sum(r * r), jac.T @ r, r, jac, soil_jac, x
 
 
-def evaluate_starts(u, soil, rover, data, bed, params, kinds, robust, quadrature, init_x):
+def evaluate_starts(u, soil, rover, data, bed, params, kinds, robust, quadrature, init_x,
+                    rows=None):
     """`objective` for every start (rows of `u`), warm-started from `init_x` (starts,
     n_conditions, 4) where finite; compiled once per problem shape, so repeated fits
-    (coverage studies, design checks) reuse it, and kept across processes (`exported`)."""
+    (coverage studies, design checks) reuse it, and kept across processes (`exported`).
+    `rows` (starts,) bool: the rows to evaluate (default all); the others cost nothing and
+    come back NaN (a descent's finished rows, a line search's accepted ones)."""
+    rows = np.ones(len(u), bool) if rows is None else np.asarray(rows, bool)
     return exported("fit_evaluation", _evaluate_starts_traced,
-                    (u, soil, rover, data, bed, params, kinds, robust, quadrature, init_x))
+                    (u, soil, rover, data, bed, params, kinds, robust, quadrature, init_x, rows))
 
 
 def _evaluate_starts_traced(u, soil, rover, data, bed, params, kinds, robust, quadrature,
-                            init_x):
+                            init_x, rows):
     has_init = jnp.all(jnp.isfinite(init_x), axis=-1)
-    return jax.vmap(lambda v, x0, has: objective(v, soil, rover, data, bed, params, kinds,
-                                                 robust, quadrature, x0, has))(
-        u, init_x, has_init)
+
+    def one(v, x0, has):
+        return objective(v, soil, rover, data, bed, params, kinds, robust, quadrature, x0, has)
+
+    shapes = jax.eval_shape(one, u[0], init_x[0], has_init[0])
+
+    def skipped(*_):
+        return jax.tree_util.tree_map(lambda s: jnp.full(s.shape, jnp.nan, s.dtype), shapes)
+
+    # One row after another, so that a row not wanted is skipped, not computed and dropped
+    # (under `vmap` a `cond` computes both branches).
+    return jax.lax.map(lambda a: jax.lax.cond(a[3], one, skipped, *a[:3]),
+                       (u, init_x, has_init, rows))

@@ -19,6 +19,13 @@ __all__ = ["CHI2_95", "Profile", "profile_intervals"]
 CHI2_95 = 3.841458820694124
 
 
+#: A constrained fit of the profile stops once its next step would lower the loss by less than
+#: this many times the threshold's scale c: Δχ²/c is then within 2e-5 of its minimum, which moves
+#: an interval's end by about 1e-5 standard errors (its √(Δχ²/c) rises by about 2 per standard
+#: error there), far below the crossing's interpolation error.
+PROFILE_GAIN_FLOOR = 1e-5
+
+
 #: Profile grid offsets from the estimate, in standard errors: a first round about the
 #: quadratic profile's crossing at 1.96, then rounds ever wider on a side that has not crossed
 #: the threshold yet.
@@ -155,7 +162,8 @@ def _profile_points(problem, i, points, u_best, x_best, scale, loss_best, width,
         u = np.clip(u_best[None, :] + np.outer(moved - u_best[i], follow), low, high)
         u[:, i] = moved
         x0 = np.repeat(x_best[None], width, axis=0)
-        run = descend(problem, u, x0, solver, fixed=fixed)
+        run = descend(problem, u, x0, solver, fixed=fixed, gain_floor=PROFILE_GAIN_FLOOR * scale,
+                      rows=np.arange(width) < len(chunk))  # not the padding
         # 2ΔL is Δχ² for the squared loss (for the Cauchy loss, its analogue)
         out[start:start + len(chunk)] = 2.0 * (run.value[:len(chunk)] - loss_best) / scale
     return out

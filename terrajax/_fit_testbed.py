@@ -36,9 +36,10 @@ def bed_parts(bed):
     return bed[:7], bed[7:7 + channels], bed[7 + channels:]
 
 
-#: Runs evaluated together: the forward pass's tangents (the fitted parameters, two
-#: multipliers, slip and load) for more runs at once outgrow the caches.
-BED_CHUNK = 96
+#: Runs of one start evaluated together (the starts go one after another): the forward pass's
+#: tangents (the fitted parameters, two multipliers, slip and load) for many more runs at once
+#: outgrow the caches (benchmarks/README.md).
+BED_CHUNK = 288
 
 
 def bed_residuals(u, soil, bed, params, kinds, quadrature):

@@ -48,6 +48,46 @@ def test_fit_recovers_k_and_delta_within_intervals(subset, capsys):
     assert payload["runs"][0]["sigma_slip"] == pytest.approx(float(result.rover_runs.sigma_slip[0]))
 
 
+def test_a_finished_or_padding_start_is_not_evaluated(subset, monkeypatch):
+    """One start fills a batch of two: the padding row is never evaluated, and a row left out
+    of an evaluation comes back NaN while the others are what evaluating every row gives."""
+    from terrajax import _fit, _fit_descent
+
+    evaluate, calls = _fit_descent.evaluate_starts, []
+
+    def recorded(*args):
+        calls.append(args)
+        return evaluate(*args)
+
+    monkeypatch.setattr(_fit_descent, "evaluate_starts", recorded)
+    monkeypatch.setattr(_fit, "evaluate_starts", recorded)
+    result = tj.fit(subset, tj.Soil.toyoura(ca=TRUE["ca"]), ("k", "delta"), starts=1,
+                    profile=False, progress=False)
+    assert result.code == "converged" and calls
+    assert all(np.array_equal(c[10], [True, False]) for c in calls)
+    args = calls[-1][:10]
+    both = evaluate(*args, np.array([True, True]))
+    first = evaluate(*args, np.array([True, False]))
+    for a, b in zip(both, first, strict=True):
+        np.testing.assert_array_equal(np.asarray(a)[0], np.asarray(b)[0])
+        assert np.all(np.isnan(np.asarray(b)[1]))
+
+
+def test_the_profile_stops_where_its_intervals_no_longer_move(subset, monkeypatch):
+    """The profile's constrained fits stop once a step would gain less than
+    `PROFILE_GAIN_FLOOR`·c: the interval ends are those of fits run down to the loss's noise
+    within 1e-4 standard errors."""
+    from terrajax import _fit_profile
+
+    soil = tj.Soil.toyoura(ca=TRUE["ca"])
+    quick = tj.fit(subset, soil, ("k", "delta"), starts=1, progress=False)
+    monkeypatch.setattr(_fit_profile, "PROFILE_GAIN_FLOOR", 0.0)
+    tight = tj.fit(subset, soil, ("k", "delta"), starts=1, progress=False)
+    for p in ("k", "delta"):
+        moved = np.abs(np.subtract(quick.interval95[p], tight.interval95[p])) / quick.stderr[p]
+        assert np.all(moved < 1e-4), (p, moved)
+
+
 def test_fit_validation(subset):
     with pytest.raises(ValueError, match="cannot fit 'colour'"):
         tj.fit(subset, tj.Soil.toyoura(), ("colour",))
