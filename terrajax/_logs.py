@@ -92,7 +92,9 @@ def _unit_of(name, prefix, table, path, line):
     return table[unit]
 
 
-def parse_log(path) -> tuple[Path, dict, list, int, list]:
+def parse_log(path) -> tuple[Path, dict, list, int, np.ndarray, np.ndarray]:
+    """(path, metadata, header, the header's line number, the rows (n, columns), each row's
+    line number (n,)) of a CSV log, or `LogError` with the file, the line and what is wrong."""
     path = Path(path)
     if not path.is_file():  # a FIFO or device would block or never end
         raise LogError(path, None, "is not a regular file.")
@@ -111,17 +113,17 @@ def parse_log(path) -> tuple[Path, dict, list, int, list]:
     except UnicodeDecodeError as exc:
         line = raw[:exc.start].count(b"\n") + 1
         raise LogError(path, line, "is not UTF-8 text (binary junk?).") from None
+    lines = text.splitlines()
     metadata: dict = {}
-    header: list | None = None
-    rows: list = []
     seen: dict = {}
-    for number, line in enumerate(text.splitlines(), start=1):
+    header: list | None = None
+    for number, line in enumerate(lines, start=1):
         stripped = line.strip()
         if not stripped:
             continue
         if stripped.startswith("#"):
             body = stripped[1:].strip()
-            if header is None and ":" in body:
+            if ":" in body:
                 key, value = body.split(":", 1)
                 key = key.strip().lower()
                 if key in seen:
@@ -130,27 +132,75 @@ def parse_log(path) -> tuple[Path, dict, list, int, list]:
                 seen[key] = number
                 metadata[key] = value.strip()
             continue
-        if header is None:
-            if "," not in stripped:
-                delim = ";" if ";" in stripped else ("\t" if "\t" in stripped else None)
-                hint = f" (found '{delim}' instead)" if delim else ""
-                raise LogError(path, number, f"the header must be comma-separated{hint}.")
-            if stripped.count(",") >= MAX_COLUMNS:
-                raise LogError(path, number, f"the header has more than {MAX_COLUMNS} "
-                                             "columns: not a log.")
-            header = [c.strip() for c in stripped.split(",")]
-            header_line = number
-            seen_columns: set = set()
-            repeated: set = set()
-            for c in header:  # one pass: a header of millions of commas stays linear
-                (repeated if c in seen_columns else seen_columns).add(c)
-            if repeated:
-                raise LogError(path, number, f"column '{sorted(repeated)[0]}' appears twice.")
+        header, header_line = _header(path, number, stripped), number
+        break
+    if header is None:
+        raise LogError(path, None, "has no header row (an empty file or metadata only).")
+    found = _plain_rows(lines[header_line:], len(header))
+    data, numbers = found if found is not None else _checked_rows(path, lines, header_line,
+                                                                  len(header))
+    if not len(data):
+        raise LogError(path, header_line, "has a header but no data rows.")
+    return path, metadata, header, header_line, data, numbers + header_line + 1
+
+
+def _header(path, number, stripped):
+    """The column names of header line `number`, checked."""
+    if "," not in stripped:
+        delim = ";" if ";" in stripped else ("\t" if "\t" in stripped else None)
+        hint = f" (found '{delim}' instead)" if delim else ""
+        raise LogError(path, number, f"the header must be comma-separated{hint}.")
+    if stripped.count(",") >= MAX_COLUMNS:
+        raise LogError(path, number, f"the header has more than {MAX_COLUMNS} "
+                                     "columns: not a log.")
+    header = [c.strip() for c in stripped.split(",")]
+    seen_columns: set = set()
+    repeated: set = set()
+    for c in header:  # one pass: a header of millions of commas stays linear
+        (repeated if c in seen_columns else seen_columns).add(c)
+    if repeated:
+        raise LogError(path, number, f"column '{sorted(repeated)[0]}' appears twice.")
+    return header
+
+
+def _plain_rows(body, columns):
+    """The rows after the header as one array (n, columns) and their offsets (n,) where every
+    line is a row of `columns` finite numbers (a log as written by a logger), in one pass of
+    NumPy; None for anything else (blank or comment lines, a broken row), which
+    `_checked_rows` then reads line by line and names."""
+    while body and not body[-1].strip():
+        body = body[:-1]  # blank lines at the end
+    if not body:
+        return None
+    block = "\n".join(body)
+    if "#" in block or "\r" in block:
+        return None
+    code = np.frombuffer(block.encode("utf-8"), np.uint8)
+    commas = np.cumsum(code == ord(","))[code == ord("\n")]
+    per_line = np.diff(commas, prepend=0, append=int(np.count_nonzero(code == ord(","))))
+    if np.any(per_line != columns - 1):
+        return None
+    try:
+        values = np.array(block.replace("\n", ",").split(","), dtype=float)
+    except ValueError:
+        return None
+    if not np.all(np.isfinite(values)):
+        return None
+    return values.reshape(len(body), columns), np.arange(len(body))
+
+
+def _checked_rows(path, lines, header_line, columns):
+    """The rows after the header line (1-based `header_line`), each checked; blank and `#`
+    lines skipped. Returns (rows (n, columns), their offsets after the header (n,))."""
+    rows, numbers = [], []
+    for number in range(header_line + 1, len(lines) + 1):
+        stripped = lines[number - 1].strip()
+        if not stripped or stripped.startswith("#"):
             continue
         fields = stripped.count(",") + 1  # counted before splitting: a huge row stays cheap
-        if fields != len(header):
+        if fields != columns:
             raise LogError(path, number, f"has {fields} fields, the header has "
-                                         f"{len(header)} (wrong delimiter or a broken row?).")
+                                         f"{columns} (wrong delimiter or a broken row?).")
         cells = stripped.split(",")
         try:
             values = [float(c) for c in cells]  # float() ignores surrounding blanks
@@ -163,12 +213,9 @@ def parse_log(path) -> tuple[Path, dict, list, int, list]:
         # one sum tells the finite rows (all of them, in a log) from the rest
         if not math.isfinite(sum(values)) and not all(math.isfinite(v) for v in values):
             raise LogError(path, number, "has an empty, NaN or infinite value.")
-        rows.append((number, values))
-    if header is None:
-        raise LogError(path, None, "has no header row (an empty file or metadata only).")
-    if not rows:
-        raise LogError(path, header_line, "has a header but no data rows.")
-    return path, metadata, header, header_line, rows
+        rows.append(values)
+        numbers.append(number - header_line - 1)
+    return np.array(rows, dtype=float).reshape(len(rows), columns), np.array(numbers, int)
 
 
 def _is_float(text):
@@ -202,9 +249,9 @@ def read_log(path: PathLike) -> RunSlip:
     standard errors; rω is the least-squares slope of r times the integrated encoder angle;
     s = 1 − vx/(rω), β = atan(vy/vx), with standard errors by the delta method.
     """
-    path, metadata, header, header_line, rows = parse_log(path)
+    path, metadata, header, header_line, data, lines = parse_log(path)
     meta_values = metadata_values(path, metadata, PLAUSIBLE_METADATA)
-    t, x, y, omega = _series(path, header, header_line, rows)
+    t, x, y, omega = _series(path, header, header_line, data, lines)
     mean_speed = np.mean(omega, axis=1)
     window, (t0, t1) = steady_part(path, t, mean_speed)
     tw = t[window]
@@ -265,7 +312,7 @@ def metadata_values(path, metadata, plausible):
     return values
 
 
-def _series(path, header, header_line, rows):
+def _series(path, header, header_line, data, lines):
     """(t [s], x [m], y [m], the four wheels' ω [rad/s] (n, 4)) in SI units, with enough
     samples, increasing time and no absurd values."""
     t_i, t_scale = find_column(header, "time_", TIME_UNITS, path, header_line)
@@ -274,8 +321,6 @@ def _series(path, header, header_line, rows):
     find_column(header, "heading_", ANGLE_UNITS, path, header_line, required=False)
     wheel_cols = [find_column(header, f"omega_{wheel}_", ANGULAR_SPEED_UNITS, path, header_line)
                   for wheel in WHEELS]
-    data = np.array([v for _, v in rows])
-    lines = np.array([n for n, _ in rows])
     if len(data) < MIN_SAMPLES:
         raise LogError(path, header_line, f"has only {len(data)} samples; at least "
                                           f"{MIN_SAMPLES} are needed.")

@@ -131,7 +131,7 @@ def read_testbed_log(path: PathLike) -> TestbedRun:
     s = 1 − v̄/(r·ω̄), ω̄ the least-squares slope of the integrated encoder angle (the rover
     logs' rule for rω), its standard error by the delta method.
     """
-    path, metadata, header, header_line, rows = parse_log(path)
+    path, metadata, header, header_line, data, lines = parse_log(path)
     if metadata.get("rig", "").strip().lower() != RIG:
         raise LogError(path, None, f"is not a test-bed log (no '# rig: {RIG}' line).")
     meta = metadata_values(path, metadata, PLAUSIBLE_METADATA)
@@ -141,8 +141,6 @@ def read_testbed_log(path: PathLike) -> TestbedRun:
     found = {k: find_column(header, prefix, table, path, header_line)
              for k, (prefix, table) in columns.items()}
     found["torque"] = find_column(header, "torque_", _TORQUE, path, header_line, required=False)
-    data = np.array([v for _, v in rows])
-    lines = np.array([n for n, _ in rows])
     if len(data) < MIN_SAMPLES:
         raise LogError(path, header_line, f"has only {len(data)} samples; at least "
                                           f"{MIN_SAMPLES} are needed.")

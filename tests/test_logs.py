@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import terrajax as tj
@@ -49,6 +50,21 @@ def test_reordered_extra_columns_units_and_comments(tmp_path):
     lines.insert(len(GOOD_META) + 3, "# pause")
     run = tj.read_log(write(tmp_path, "units.csv", lines))
     assert run.slip == pytest.approx(0.1, abs=1e-9)
+
+
+def test_blank_and_comment_lines_read_as_the_plain_log_does(tmp_path):
+    """A log with blank and `#` lines among its rows (read line by line) gives the rows of the
+    same log without them (read in one pass), each with its own line number."""
+    from terrajax._logs import parse_log
+
+    plain = GOOD_META + [HEADER] + rows()
+    spaced = plain[:len(GOOD_META) + 1] + ["", "# pause"] + plain[len(GOOD_META) + 1:] + [""]
+    *_, data, numbers = parse_log(write(tmp_path, "plain.csv", plain))
+    *_, spaced_data, spaced_numbers = parse_log(write(tmp_path, "spaced.csv", spaced))
+    np.testing.assert_array_equal(data, spaced_data)
+    first = len(GOOD_META) + 2  # the line after the header
+    np.testing.assert_array_equal(numbers, np.arange(first, first + len(rows())))
+    np.testing.assert_array_equal(spaced_numbers, numbers + 2)
 
 
 def test_shipped_campaign_reads():
