@@ -173,11 +173,12 @@ def _plain_rows(body, columns):
     if not body:
         return None
     block = "\n".join(body)
-    if "#" in block or "\r" in block:
+    if "#" in block:
         return None
     code = np.frombuffer(block.encode("utf-8"), np.uint8)
-    commas = np.cumsum(code == ord(","))[code == ord("\n")]
-    per_line = np.diff(commas, prepend=0, append=int(np.count_nonzero(code == ord(","))))
+    commas = np.flatnonzero(code == ord(","))
+    before_end = np.searchsorted(commas, np.flatnonzero(code == ord("\n")))
+    per_line = np.diff(before_end, prepend=0, append=len(commas))  # commas on each line
     if np.any(per_line != columns - 1):
         return None
     try:
