@@ -328,14 +328,17 @@ def _fit_covariance(jac, soil_jac, n, base, soil_variation, pooled_weights, scal
     condition: diagonal weights as `fit` uses them (one pooled σ per channel with
     `pooled_weights`), each run's true 2 × 2 covariance (`base` σ² plus the soil variation's;
     the sandwich: `fit`'s is cluster-robust per run, so it sees the s–β correlation)."""
+    used = n > 0  # the conditions without runs add nothing (a search's candidates mostly)
+    jac, soil_jac, n = jac[used], soil_jac[used], n[used]
     true = _run_covariance(base, soil_jac, soil_variation)
     variances = np.einsum("cjj->cj", true)  # (conditions, 2)
     if pooled_weights:
-        variances = np.broadcast_to(np.einsum("c,cj->j", n, variances) / n.sum(),
-                                    variances.shape)
+        variances = np.broadcast_to(n @ variances / n.sum(), variances.shape)
     weighted = jac / variances[:, :, None]  # W_c J_c
-    a = np.einsum("c,cji,cjk->ik", n, jac, weighted)
-    b = np.einsum("c,cji,cjl,clk->ik", n, weighted, true, weighted)
+    p = jac.shape[2]
+    counted = (n[:, None, None] * weighted).reshape(-1, p)  # Σ_c n_c (W_c J_c)ᵀ ... as one product
+    a = counted.T @ jac.reshape(-1, p)
+    b = counted.T @ (true @ weighted).reshape(-1, p)
     a_inv = np.linalg.inv(a + 1e-12 * np.diag(1.0 / scale**2))
     return a_inv @ b @ a_inv
 

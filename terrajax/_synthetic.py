@@ -136,7 +136,7 @@ def _log_text(rng, mass, slope_deg, roll_deg, run, slip, slip_angle, seed, r, ro
         counts = np.floor(angle * counts_per_rad)
         measured = np.diff(counts, prepend=counts[0]) / counts_per_rad / dt
         wheel_cols.append(measured)
-    for i in range(t.size):
-        w = ",".join(f"{c[i]:.5f}" for c in wheel_cols)
-        lines.append(f"{t[i]:.3f},{x[i]:.5f},{y[i]:.5f},{heading[i]:.3f},{w}")
+    row = "%.3f,%.5f,%.5f,%.3f,%.5f,%.5f,%.5f,%.5f"  # one format per row: the text of f"{v:.5f}"
+    columns = [a.tolist() for a in (t, x, y, heading, *wheel_cols)]
+    lines += [row % values for values in zip(*columns, strict=True)]
     return "\n".join(lines) + "\n"
