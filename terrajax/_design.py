@@ -33,11 +33,10 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._equilibrium import solve_one
+from ._equilibrium import solve_many_sensitivity
 from ._errors import InputError
 from ._export import exported
 from ._fit import fit
@@ -150,22 +149,28 @@ class Design(eqx.Module):
 
 def _jacobians(rover, soil, params, mass, slope, roll, quadrature):
     """∂(s, β)/∂params (n, 2, p) at each condition (mass [kg], slope, roll [rad], each (n,)),
-    through the implicit equilibrium (compiled once per shape and `params`, and kept across
-    processes where the command line keeps programs: `exported`)."""
+    by the implicit function theorem at the batch's roots (NaN where a condition has none);
+    compiled once per shape and `params`, and kept across processes where the command line
+    keeps programs (`exported`)."""
     return exported("design_jacobians", _jacobians_traced,
                     (rover, soil, params, mass, slope, roll, quadrature))[0]
 
 
 def _jacobians_traced(rover, soil, params, mass, slope, roll, quadrature):
-    def outputs(theta, m, a, p):
-        s = with_fields(soil, params, tuple(theta))
-        r = eqx.tree_at(lambda rv: rv.mass, rover, m)
-        eq = solve_one(r, s, a, p, jnp.zeros(4, a.dtype), jnp.asarray(False), quadrature,
-                       40, 1e-10)
-        return jnp.stack([eq.slip, eq.slip_angle])
+    def make(shared, theta, b):
+        base_rover, base_soil = shared
+        m, a, p = b
+        return (eqx.tree_at(lambda rv: rv.mass, base_rover, m),
+                with_fields(base_soil, params, tuple(theta)), a, p, 0.0)
 
     theta = jnp.stack([field_value(soil, n) for n in params])
-    return (jax.vmap(jax.jacfwd(outputs), in_axes=(None, 0, 0, 0))(theta, mass, slope, roll),)
+    n = mass.shape[0]
+    # The batch solver's own sensitivities: the model compiled once, where forward mode
+    # through a single solve's implicit rule compiled it once per stage and tangent.
+    _, dx = solve_many_sensitivity(make, (rover, soil), theta, (mass, slope, roll),
+                                   jnp.full((n, 4), jnp.nan, mass.dtype), jnp.zeros(n, bool),
+                                   quadrature, 40, 1e-10)
+    return (dx[:, 2:4, :],)  # the unknowns' s and β
 
 
 def _columns(conditions):
@@ -310,7 +315,7 @@ def _padded_jacobians(rover, soil, params, conditions, size, with_soil):
     """(∂(s, β)/∂params (n, 2, p), ∂(s, β)/∂(log k, log kφ) (n, 2, 2), zeros without
     `with_soil`) at `conditions` (n, 3), padded to `size` conditions (repeating the first), so
     that the reference reuses the candidates' compiled program. Both come from one program,
-    differentiating in `params` and k, kφ together (each program compiles for 10 s)."""
+    differentiating in `params` and k, kφ together (a program compiles for several seconds)."""
     n = len(conditions)
     padded = np.concatenate([conditions, np.repeat(conditions[:1], max(size - n, 0), axis=0)])
     names = tuple(params)
