@@ -4,8 +4,8 @@ D-optimal design for the identification (`fit`): among candidate conditions (mas
 roll within the rig's limits), choose N (a condition may be chosen more than once: more
 replicates) that maximise log det of the fit's precision, the inverse of the covariance its
 estimator will have. With J_c = ∂(s, β)/∂θ the Jacobian of the equilibrium's slip ratio and
-slip angle with respect to the fitted parameters θ at the current estimates (through the
-implicit equilibrium, `jax.jacfwd`):
+slip angle with respect to the fitted parameters θ at the current estimates (the implicit
+function theorem at the equilibrium's root, −(∂F/∂x)⁻¹ ∂F/∂θ):
 
 - each run's true covariance at condition c is Σ_c = diag(σ_s², σ_β²) + v²·G_cG_cᵀ: the
   measurement's standard errors plus the run-to-run scatter that a relative variation v of
