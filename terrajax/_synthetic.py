@@ -15,11 +15,13 @@ import math
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-from ._equilibrium import Equilibrium, solve_equilibrium
+from ._equilibrium import Equilibrium, solve_many_primal
 from ._export import exported
 from ._params import Rover, Soil
+from ._wheel import DEFAULT_QUADRATURE
 
 __all__ = ["TRUE", "TABLE2_CONDITIONS", "true_soil", "simulate_campaign"]
 
@@ -47,8 +49,17 @@ def _equilibria(rover, soils, mass, slope, roll):
 
 
 def _equilibria_traced(rover, soils, mass, slope, roll):
-    return jax.vmap(lambda so, m, a, p: solve_equilibrium(rover.replace(mass=m), so, a, p))(
-        soils, mass, slope, roll)
+    def make(shared, run):
+        soil, m, a, p = run
+        return shared.replace(mass=m), soil, a, p, 0.0
+
+    n = mass.shape[0]
+    tol = 1e-10 if mass.dtype == jnp.float64 else 1e-5  # `solve_equilibrium`'s defaults
+    # The batch solver without gradients: the model compiled once, where a vmapped
+    # `solve_equilibrium` holds it in the Newton loop, the implicit rule and the finish.
+    return solve_many_primal(make, rover, (soils, mass, slope, roll),
+                             jnp.zeros((n, 4), mass.dtype), jnp.zeros(n, bool),
+                             DEFAULT_QUADRATURE, 40, tol)
 
 
 def true_soil():
