@@ -458,6 +458,8 @@ def check_design(design: Design, reference_conditions: ArrayLike, runs: int, *, 
     truth_soil = true_soil()
     truth = {p: float(getattr(truth_soil, p)) for p in params}
     fits: dict[str, list] = {"reference": [], "design": []}
+    # both campaigns' fits in one compiled program: the one with fewer conditions padded
+    slots = max(len(degrees), len(proposed))
     for label, conds, counts, offset in (
             ("reference", degrees, [int(runs)] * len(degrees), 0),
             ("design", proposed, [int(n) for n in design.runs], 1)):
@@ -469,7 +471,8 @@ def check_design(design: Design, reference_conditions: ArrayLike, runs: int, *, 
                 lambda it, total, loss, label=label, r=r: progress(
                     f"simulate and fit the {label} ({r + 1}/{campaigns})", it, total, loss))
             fits[label].append(fit(simulated, start_soil, params, rover=rover, starts=2,
-                                   profile=False, weights=weights, progress=callback))
+                                   profile=False, weights=weights, progress=callback,
+                                   condition_slots=slots))
     reported = {k: {p: float(np.mean([f.stderr[p] for f in v])) for p in params}
                 for k, v in fits.items()}
     spread = {k: {p: float(np.std([f.estimate[p] for f in v], ddof=1)) if campaigns > 1

@@ -84,7 +84,7 @@ def fit(campaign: Campaign | None, soil: Soil,
         seed: int = 0, quadrature: Quadrature = DEFAULT_QUADRATURE, profile: bool = True,
         weights: str = "components", curves: tuple | None = None, progress: bool | Callback = True,
         profile_progress: Callback = None, testbed: TestbedCampaign | None = None,
-        outliers: str = "refuse") -> FitResult:
+        outliers: str = "refuse", condition_slots: int | None = None) -> FitResult:
     """Fit `params` (fields of `soil`) to the measured slip ratio and slip angle of `campaign`,
     and/or the measured forces and sinkage of single-wheel `testbed` runs.
 
@@ -136,9 +136,10 @@ def fit(campaign: Campaign | None, soil: Soil,
         A `FitResult`.
     """
     params = _check_arguments(campaign, soil, params, solver, weights, starts, testbed)
-    _check_options(campaign, testbed, outliers, progress, profile_progress)
+    _check_options(campaign, testbed, outliers, progress, profile_progress, condition_slots)
     campaign, problem, run_rover, curves = _problem_of(campaign, soil, params, rover, robust,
-                                                       quadrature, testbed, curves)
+                                                       quadrature, testbed, curves,
+                                                       condition_slots)
     line, progress, profile_progress = _progress_callbacks(progress, profile_progress)
     # One batch width for the starts and the profile's grid, so one compiled evaluation
     # serves both (the padding repeats the first start and is never evaluated).
@@ -155,7 +156,8 @@ def fit(campaign: Campaign | None, soil: Soil,
                    starts, weights, testbed)
 
 
-def _problem_of(campaign, soil, params, rover, robust, quadrature, testbed, curves):
+def _problem_of(campaign, soil, params, rover, robust, quadrature, testbed, curves,
+                condition_slots=None):
     """(the campaign (empty for None), the `Problem`, each run's rover index, the checked
     `curves`), refusing data that cannot determine `params`."""
     campaign = Campaign(runs=()) if campaign is None else campaign
@@ -165,7 +167,8 @@ def _problem_of(campaign, soil, params, rover, robust, quadrature, testbed, curv
     if 2 * n_runs + 3 * n_bed <= len(params):
         raise InputError(f"{n_runs + n_bed} runs cannot determine {len(params)} parameters.")
     curves = None if curves is None else _check_curves(curves, n_runs)
-    problem = prepare(campaign, soil, params, rovers, run_rover, robust, quadrature, testbed)
+    problem = prepare(campaign, soil, params, rovers, run_rover, robust, quadrature, testbed,
+                      condition_slots)
     measured = int(np.sum(present_rows(problem)))
     if measured <= len(params):
         raise InputError(f"{measured} measured values cannot determine {len(params)} "
@@ -351,9 +354,15 @@ def _check_arguments(campaign, soil, params, solver, weights, starts, testbed=No
     return params
 
 
-def _check_options(campaign, testbed, outliers, progress, profile_progress):
-    """`fit`'s `outliers` and progress arguments checked, and the outliers refused, before
-    any work."""
+def _check_options(campaign, testbed, outliers, progress, profile_progress,
+                   condition_slots=None):
+    """`fit`'s `outliers`, progress and `condition_slots` arguments checked, and the outliers
+    refused, before any work."""
+    if condition_slots is not None and (isinstance(condition_slots, bool)
+                                        or not isinstance(condition_slots, int)
+                                        or condition_slots < 1):
+        raise InputError(f"condition_slots must be a positive integer or None, got "
+                         f"{condition_slots!r}.")
     if outliers not in ("refuse", "keep"):
         raise InputError(f"outliers must be 'refuse' or 'keep', got {outliers!r}.")
     for name, value in (("progress", progress), ("profile_progress", profile_progress)):

@@ -16,12 +16,13 @@ __all__ = ["evaluate_starts", "objective", "prepare"]
 
 
 def prepare(campaign, soil, params, rovers, run_rover, robust, quadrature,
-            testbed=None) -> Problem:
+            testbed=None, condition_slots=None) -> Problem:
     """The problem of a fit of rover runs (`campaign`, `prepare_rover`), test-bed runs
     (`testbed`, a `TestbedCampaign`: `prepare_bed`) or both: the residuals are the rover runs'
     (slip, slip angle) followed by the test-bed runs' (Fx, Fy, sinkage, and the torque where
-    logged)."""
-    problem = prepare_rover(campaign, soil, params, rovers, run_rover, robust, quadrature)
+    logged). `condition_slots`: `fit`'s."""
+    problem = prepare_rover(campaign, soil, params, rovers, run_rover, robust, quadrature,
+                            condition_slots)
     return problem if testbed is None else prepare_bed(problem, testbed)
 
 

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._equilibrium import solve_many_sensitivity, unknowns_of
+from ._errors import InputError
 from ._fit_problem import Problem, mark_absent, se_estimates, se_shares, soil_with_multipliers
 from ._logs import Campaign
 from ._params import FITTABLE
@@ -50,10 +51,12 @@ def rover_residuals(u, soil, rover, data, params, kinds, quadrature, init_x, has
     return residuals, jacobian, x
 
 
-def prepare_rover(campaign, soil, params, rovers, run_rover, robust, quadrature) -> Problem:
+def prepare_rover(campaign, soil, params, rovers, run_rover, robust, quadrature,
+                  condition_slots=None) -> Problem:
     """The problem of the rover runs: conditions (a condition: rover, mass, slope, roll), the
     run → condition index, and the weights σ² = SE² + σ²_rep. `rovers`: the distinct rovers;
-    `run_rover` (n_runs,) each run's index into them; `campaign` None: no rover runs."""
+    `run_rover` (n_runs,) each run's index into them; `campaign` None: no rover runs.
+    `condition_slots`: pad the conditions to this many with copies of the first (`fit`'s)."""
     campaign = Campaign(runs=()) if campaign is None else campaign
     mass, slope, roll = campaign.mass, campaign.slope, campaign.roll
     keys = list(zip(np.asarray(run_rover), np.round(mass, 6), np.round(slope, 8),
@@ -61,6 +64,11 @@ def prepare_rover(campaign, soil, params, rovers, run_rover, robust, quadrature)
     unique = sorted(set(keys))
     index = np.array([unique.index(k) for k in keys])
     cond = np.array(unique, dtype=float).reshape(-1, 4)
+    if condition_slots is not None and len(cond):
+        if condition_slots < len(cond):
+            raise InputError(f"condition_slots={condition_slots} is fewer than the campaign's "
+                             f"{len(cond)} distinct conditions (rover, mass, slope, roll).")
+        cond = np.concatenate([cond, np.repeat(cond[:1], condition_slots - len(cond), axis=0)])
     sig_rep = (replicate_sigma(keys, campaign.slip), replicate_sigma(keys, campaign.slip_angle))
     # a value a table leaves out: measured 0 with σ = inf, so its residual and Jacobian are 0
     slip, slip_se = mark_absent(campaign.slip, campaign.slip_se)

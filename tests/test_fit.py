@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -71,6 +72,40 @@ def test_a_finished_or_padding_start_is_not_evaluated(subset, monkeypatch):
     for a, b in zip(both, first, strict=True):
         np.testing.assert_array_equal(np.asarray(a)[0], np.asarray(b)[0])
         assert np.all(np.isnan(np.asarray(b)[1]))
+
+
+def test_condition_slots_share_one_program_and_change_no_result(subset, monkeypatch):
+    """A campaign of 5 conditions padded to the subset's 10 is evaluated with the subset's
+    program (the same shapes), and its fit is the one without padding."""
+    from terrajax import _fit_descent
+
+    evaluate, shapes = _fit_descent.evaluate_starts, []
+
+    def recorded(*args):
+        shapes.append([np.shape(a) for a in jax.tree_util.tree_leaves(args[3])])
+        return evaluate(*args)
+
+    monkeypatch.setattr(_fit_descent, "evaluate_starts", recorded)
+    soil, params = tj.Soil.toyoura(ca=TRUE["ca"]), ("k", "delta")
+    five = tuple(r for r in subset.runs if round(math.degrees(r.slope)) == 10)
+    five = tj.Campaign(runs=five + five)  # 30 runs, like the subset's
+    assert len(five.runs) == len(subset.runs)
+    options = dict(starts=1, profile=False, progress=False)
+    tj.fit(subset, soil, params, **options)
+    subset_shapes, shapes[:] = shapes[0], []
+    padded = tj.fit(five, soil, params, condition_slots=10, **options)
+    assert shapes and all(s == subset_shapes for s in shapes)
+    plain = tj.fit(five, soil, params, **options)
+    assert padded.code == plain.code == "converged"
+    for p in params:
+        assert padded.estimate[p] == pytest.approx(plain.estimate[p], rel=1e-10, abs=0)
+        assert padded.stderr[p] == pytest.approx(plain.stderr[p], rel=1e-8, abs=0)
+    np.testing.assert_allclose(padded.rover_runs.predicted_slip, plain.rover_runs.predicted_slip,
+                               rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="fewer than the campaign's 5 distinct conditions"):
+        tj.fit(five, soil, params, condition_slots=4, **options)
+    with pytest.raises(ValueError, match="condition_slots must be a positive integer"):
+        tj.fit(five, soil, params, condition_slots=True, **options)
 
 
 def test_the_profile_stops_where_its_intervals_no_longer_move(subset, monkeypatch):
