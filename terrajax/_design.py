@@ -39,7 +39,7 @@ import numpy as np
 from ._equilibrium import solve_many_sensitivity
 from ._errors import InputError
 from ._export import exported
-from ._fit import fit
+from ._fit import fit, fitted_sensitivities
 from ._fit_result import FitResult
 from ._logs import Campaign, read_campaign
 from ._params import FITTABLE, Rover, Soil, field_value, with_fields
@@ -58,6 +58,8 @@ RIG_LIMITS = dict(masses=(23.8, 28.8, 33.8, 38.8, 43.8),
                   rolls_deg=(0.0, 5.0, 10.0, 15.0, 20.0))
 #: The payloads [kg] of the default candidate masses (on top of the rover's own mass).
 PAYLOADS_KG = (0.0, 5.0, 10.0, 15.0, 20.0)
+#: Fedorov exchange passes at most after the greedy start (`design_experiment`).
+EXCHANGE_PASSES = 5
 
 
 def candidate_grid(rover: Rover, masses: Sequence[float] | None = None,
@@ -222,7 +224,8 @@ def information(rover: Rover, soil: Soil, params, conditions, sigma_slip, sigma_
 def design_experiment(soil: Soil, params: tuple[str, ...] | list[str],
                       reference_conditions: ArrayLike, sigma_slip: float, sigma_slip_angle: float,
                       *, rover: Rover | None = None, n_conditions: int | None = None, runs: int = 3,
-                      candidates: ArrayLike | None = None, exchange_passes: int = 5,
+                      candidates: ArrayLike | None = None,
+                      exchange_passes: int = EXCHANGE_PASSES,
                       soil_variation: float | None = None, pooled_weights: bool = False,
                       focus: tuple[str, ...] | None = None, progress: Callback = None) -> Design:
     """Propose `n_conditions` × `runs` sandbox runs (default: as many conditions as the
@@ -248,24 +251,37 @@ def design_experiment(soil: Soil, params: tuple[str, ...] | list[str],
     Returns: a `Design`; its conditions are the distinct ones chosen, with their run counts.
     """
     params = tuple(params)
-    _check_design(params, focus, sigma_slip, sigma_slip_angle)
     rover = Rover.el_dorado_2a() if rover is None else rover
-    reference = np.asarray(reference_conditions, dtype=float).reshape(-1, 3)
-    n_conditions = len(reference) if n_conditions is None else int(n_conditions)
-    if n_conditions < 1 or runs < 1:
-        raise InputError("n_conditions and runs must be positive.")
     if candidates is None:
         candidates = candidate_conditions(candidate_grid(rover))
     candidates = np.asarray(candidates, dtype=float).reshape(-1, 3)
     with_soil = soil_variation is not None
-    jac_c, soil_jac_c = _padded_jacobians(rover, soil, params, candidates, len(candidates),
-                                          with_soil)
+
+    def jacobians(conditions):
+        return _padded_jacobians(rover, soil, params, conditions, len(candidates), with_soil)
+
+    return _design_experiment(jacobians, params, reference_conditions, sigma_slip,
+                              sigma_slip_angle, n_conditions, runs, candidates, exchange_passes,
+                              soil_variation, pooled_weights, focus, progress)
+
+
+def _design_experiment(jacobians, params, reference_conditions, sigma_slip, sigma_slip_angle,
+                       n_conditions, runs, candidates, exchange_passes, soil_variation,
+                       pooled_weights, focus, progress) -> Design:
+    """`design_experiment` with the sensitivities from `jacobians(conditions (n, 3))` →
+    (∂(s, β)/∂params (n, 2, p), ∂(s, β)/∂(log k, log kφ) (n, 2, 2), zeros without soil
+    variation)."""
+    _check_design(params, focus, sigma_slip, sigma_slip_angle)
+    reference = np.asarray(reference_conditions, dtype=float).reshape(-1, 3)
+    n_conditions = len(reference) if n_conditions is None else int(n_conditions)
+    if n_conditions < 1 or runs < 1:
+        raise InputError("n_conditions and runs must be positive.")
+    jac_c, soil_jac_c = jacobians(candidates)
     usable = np.all(np.isfinite(jac_c.reshape(len(candidates), -1)), axis=1) & \
         np.all(np.isfinite(soil_jac_c.reshape(len(candidates), -1)), axis=1)
     jac_c = np.where(usable[:, None, None], jac_c, 0.0)
     soil_jac_c = np.where(usable[:, None, None], soil_jac_c, 0.0)
-    jac_r, soil_jac_r = _padded_jacobians(rover, soil, params, reference, len(candidates),
-                                          with_soil)
+    jac_r, soil_jac_r = jacobians(reference)
     scale = np.array([FITTABLE[p][1] for p in params])
     noise = (np.array([sigma_slip, sigma_slip_angle]) ** 2, soil_variation, pooled_weights)
     focus_index = np.arange(len(params)) if focus is None else \
@@ -504,20 +520,30 @@ def plan_campaign(campaign: Campaign, start_soil: Soil, params: tuple[str, ...] 
     intervals, with `weights`: "soil-variation" models the replicates' scatter per
     condition, "pooled" takes one σ for every condition), take the logged campaign as the
     reference (`reference_campaign`), propose as many runs (`design_experiment` at the fitted
-    soil, within `candidates`, D- or, with `focus`, Ds-optimal), and check both by
-    simulation (`check_design`, `campaigns` each from `seed`). The progress callbacks are
-    the fit's, the selection's and the check's (None: silent)."""
+    soil, within `candidates`, D- or, with `focus`, Ds-optimal; its sensitivities come from
+    the fit's compiled evaluation, `fitted_sensitivities`), and check both by simulation
+    (`check_design`, `campaigns` each from `seed`). The progress callbacks are the fit's,
+    the selection's and the check's (None: silent)."""
     params = tuple(params)
     current = fit(campaign, start_soil, params, rover=rover, starts=2, profile=False,
                   weights=weights, progress=fit_progress)
     if current.failure is not None:  # nothing to design around
         return CampaignPlan(current, None, None, None)
     ref = reference_campaign(campaign, current)
-    design = design_experiment(current.soil, params, ref.conditions, ref.sigma_slip,
-                               ref.sigma_slip_angle, rover=rover, runs=ref.runs,
-                               soil_variation=ref.soil_variation,
-                               pooled_weights=ref.soil_variation is None, focus=focus,
-                               candidates=candidates, progress=design_progress)
+    rover_used = Rover.el_dorado_2a() if rover is None else rover
+    candidates = candidate_conditions(candidate_grid(rover_used)) if candidates is None else \
+        np.asarray(candidates, dtype=float).reshape(-1, 3)
+
+    def jacobians(conditions):
+        # the logs' fit's own compiled evaluation: no program of the design's own
+        jac, soil_jac = fitted_sensitivities(campaign, start_soil, params, rover,
+                                             current.estimate, conditions)
+        return jac, soil_jac if ref.soil_variation is not None else np.zeros_like(soil_jac)
+
+    design = _design_experiment(jacobians, params, ref.conditions, ref.sigma_slip,
+                                ref.sigma_slip_angle, None, ref.runs, candidates, EXCHANGE_PASSES,
+                                ref.soil_variation, ref.soil_variation is None, focus,
+                                design_progress)
     check = check_design(design, ref.conditions, ref.runs, campaigns=campaigns, seed=seed,
                          start_soil=start_soil, rover=rover, weights=weights,
                          progress=check_progress)

@@ -42,6 +42,7 @@ from ._fit_problem import (
     natural_and_slope,
     present_rows,
     start_points,
+    to_unconstrained,
 )
 from ._fit_profile import Profile, profile_intervals
 from ._fit_result import FitDiagnostics, FitResult, RoverPredictions, TestbedPredictions
@@ -292,26 +293,68 @@ def _progress_callbacks(progress, profile_progress):
 
 def _curves(problem: Problem, u_best, campaign, run_rover, runs, rolls, width):
     """The model's (s, β) at the fitted soil for each (run's rover, mass, slope; roll), by the
-    fit's own compiled evaluation: the conditions go into its condition slots (n_conditions
-    at a time, the rest padded), so nothing new is compiled."""
-    n = problem.n_conditions
-    slip, slip_angle = np.full(len(runs), np.nan), np.full(len(runs), np.nan)
-    u = np.repeat(u_best[None, :], width, axis=0)
+    fit's own compiled evaluation (`_in_condition_slots`), so nothing new is compiled."""
+    conditions = (np.asarray(campaign.mass[runs], float), np.asarray(campaign.slope[runs], float),
+                  np.asarray(rolls, float), np.asarray(run_rover)[runs])
+    x, _, _ = _in_condition_slots(problem, u_best, conditions, width)
+    return x[:, 2], x[:, 3]
+
+
+def _in_condition_slots(problem: Problem, u, conditions, width):
+    """(solver unknowns (M, 4), ∂(s, β)/∂u (M, 2, p), ∂(s, β)/∂(log k, log kφ) (M, 2, 2)) at
+    M conditions (mass [kg] (M,), slope [rad], roll [rad], rover index (M,)) for the descent
+    coordinates `u` (p,), by the fit's own compiled evaluation: the conditions go into its
+    n_conditions slots (the last batch padded with its first), and its runs are set to
+    measure nothing (σ = 1) at slots 0, 1, ..., so that the first n_conditions rows of each
+    channel's Jacobian are the slots' sensitivities. NaN where a condition has no
+    equilibrium. Needs as many rover runs as slots (a campaign has at least one per
+    condition)."""
+    n, n_runs = problem.n_conditions, problem.n_runs
+    total = len(conditions[0])
+    x_all, jac_all, soil_all = (np.full((total, 4), np.nan), np.full((total, 2, len(u)), np.nan),
+                                np.full((total, 2, 2), np.nan))
+    index = np.arange(n_runs) % n
+    zeros, ones = np.zeros(n_runs), np.ones(n_runs)
+    u_rows = np.repeat(np.asarray(u, float)[None, :], width, axis=0)
     cold = np.full((width, n, 4), np.nan)
-    for start in range(0, len(runs), n):
-        picked = np.arange(start, min(start + n, len(runs)))
+    for start in range(0, total, n):
+        picked = np.arange(start, min(start + n, total))
         fill = np.concatenate([picked, np.full(n - len(picked), picked[0])])
-        r = runs[fill]
+        mass, slope, roll, rover_index = (np.asarray(c)[fill] for c in conditions)
         # the descent's compiled program, test-bed part and all: evaluating that part too
         # (tens of ms a call with 288 runs) costs less than compiling a rover-only program
-        data = (np.asarray(campaign.mass[r], float), np.asarray(campaign.slope[r], float),
-                np.asarray(rolls[fill], float), *problem.data[3:8], np.asarray(run_rover)[r])
-        out = evaluate_starts(u, problem.soil, problem.rover, data, problem.bed,
+        data = (np.asarray(mass, float), np.asarray(slope, float), np.asarray(roll, float),
+                index, zeros, zeros, ones, ones, np.asarray(rover_index, int))
+        out = evaluate_starts(u_rows, problem.soil, problem.rover, data, problem.bed,
                               problem.params, problem.kinds, problem.robust,
                               problem.quadrature, cold, np.arange(width) == 0)
-        x = np.asarray(out[5])[0]  # (n, 4) the solver's unknowns (NaN: no equilibrium)
-        slip[picked], slip_angle[picked] = x[:len(picked), 2], x[:len(picked), 3]
-    return slip, slip_angle
+        m = len(picked)
+        jac, soil_jac = np.asarray(out[3])[0], np.asarray(out[4])[0]
+        x_all[picked] = np.asarray(out[5])[0][:m]
+        jac_all[picked] = np.stack([jac[:m], jac[n_runs:n_runs + m]], axis=1)
+        soil_all[picked] = np.stack([soil_jac[:m, :2], soil_jac[n_runs:n_runs + m, :2]], axis=1)
+    return x_all, jac_all, soil_all
+
+
+def fitted_sensitivities(campaign: Campaign, soil: Soil, params, rover: Rover | None,
+                         estimate: dict, conditions) -> tuple[np.ndarray, np.ndarray]:
+    """(∂(s, β)/∂params (M, 2, p) in their natural units, ∂(s, β)/∂(log k, log kφ)
+    (M, 2, 2)) at `conditions` (M, 3) = (mass [kg], slope [rad], roll [rad]) for the soil
+    `estimate` (name → value) of `fit(campaign, soil, params, rover=rover)`, through that
+    fit's compiled evaluation (nothing new is compiled); NaN where a condition has no
+    equilibrium. `rover`: one rover (None: El-Dorado-II-A)."""
+    params = tuple(params)
+    _, problem, _, _ = _problem_of(campaign, soil, params, rover, False, DEFAULT_QUADRATURE,
+                                   None, None)
+    u = np.array([to_unconstrained(k, estimate[p], problem.soil)
+                  for p, k in zip(params, problem.kinds, strict=True)])
+    slope_du = np.array([natural_and_slope(k, u[i], problem.soil)[1]
+                         for i, k in enumerate(problem.kinds)])
+    conditions = np.asarray(conditions, float).reshape(-1, 3)
+    _, jac, soil_jac = _in_condition_slots(
+        problem, u, (conditions[:, 0], conditions[:, 1], conditions[:, 2],
+                     np.zeros(len(conditions), int)), 2)
+    return jac / slope_du, soil_jac
 
 
 def _check_arguments(campaign, soil, params, solver, weights, starts, testbed=None):

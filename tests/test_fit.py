@@ -108,6 +108,33 @@ def test_condition_slots_share_one_program_and_change_no_result(subset, monkeypa
         tj.fit(five, soil, params, condition_slots=True, **options)
 
 
+def test_fitted_sensitivities_are_the_batch_solvers(subset):
+    """The sensitivities through the fit's compiled evaluation (12 conditions in its 10 slots:
+    two batches; in the descent coordinates, chained to natural units) are the batch
+    solver's own in the natural parameters (`solve_many_sensitivity` at θ = the values)."""
+    import jax.numpy as jnp
+
+    from terrajax._design import _jacobians
+    from terrajax._fit import fitted_sensitivities
+    from terrajax._wheel import DEFAULT_QUADRATURE
+
+    soil = tj.Soil.toyoura(ca=TRUE["ca"])
+    estimate = {"k": 0.027, "delta": math.radians(14.0)}
+    conditions = np.array([(m, math.radians(a), math.radians(p)) for m in (23.8, 33.8)
+                           for a in (10.0, 20.0, 25.0) for p in (0.0, 15.0)])
+    jac, soil_jac = fitted_sensitivities(subset, soil, ("k", "delta"), None, estimate,
+                                         conditions)
+    at = soil.replace(**estimate)
+    columns = tuple(jnp.asarray(c) for c in conditions.T)
+    ref = np.asarray(_jacobians(tj.Rover.el_dorado_2a(), at, ("k", "delta", "kphi"), *columns,
+                                DEFAULT_QUADRATURE))
+    ref_soil = ref[..., [0, 2]] * np.array([at.k, at.kphi])  # ∂/∂log k, ∂/∂log kφ
+    assert np.all(np.isfinite(jac)) and np.all(np.isfinite(soil_jac))
+    for ours, theirs in ((jac, ref[..., :2]), (soil_jac, ref_soil)):
+        scale = np.max(np.abs(theirs), axis=2, keepdims=True)
+        assert np.all(np.abs(ours - theirs) <= 1e-8 * scale + 1e-300)
+
+
 def test_the_profile_stops_where_its_intervals_no_longer_move(subset, monkeypatch):
     """The profile's constrained fits stop once a step would gain less than
     `PROFILE_GAIN_FLOOR`·c: the interval ends are those of fits run down to the loss's noise
