@@ -287,20 +287,21 @@ def _design_experiment(jacobians, params, reference_conditions, sigma_slip, sigm
     focus_index = np.arange(len(params)) if focus is None else \
         np.array([params.index(f) for f in focus])
 
-    def score(counts):
-        if counts.sum() == 0:
-            return -np.inf
-        cov = _fit_covariance(jac_c, soil_jac_c, counts * runs, *noise, scale)
-        cov = (cov / np.outer(scale, scale))[np.ix_(focus_index, focus_index)]
-        sign, logdet = np.linalg.slogdet(cov)
-        return -logdet if sign > 0 else -np.inf
+    covariances = _fit_covariances(jac_c, soil_jac_c, *noise, scale)
+    scaled = np.outer(scale, scale)[np.ix_(focus_index, focus_index)]
 
-    counts = _greedy_exchange(score, len(candidates), np.flatnonzero(usable), n_conditions,
+    def scores(counts):
+        """−log det of the focus block of the scaled covariance, one per row of counts."""
+        cov = covariances(counts * runs)[:, focus_index][:, :, focus_index] / scaled
+        sign, logdet = np.linalg.slogdet(cov)
+        return np.where((sign > 0) & (counts.sum(axis=1) > 0), -logdet, -np.inf)
+
+    counts = _greedy_exchange(scores, len(candidates), np.flatnonzero(usable), n_conditions,
                               exchange_passes, progress)
     unique = np.flatnonzero(counts)
-    cov_design = _fit_covariance(jac_c, soil_jac_c, counts * runs, *noise, scale)
-    cov_reference = _fit_covariance(jac_r, soil_jac_r, np.ones(len(reference)) * runs, *noise,
-                                    scale)
+    cov_design = covariances(counts * runs)[0]
+    cov_reference = _fit_covariances(jac_r, soil_jac_r, *noise, scale)(
+        np.ones(len(reference)) * runs)[0]
 
     def stderr(cov):
         return {p: float(math.sqrt(cov[i, i])) for i, p in enumerate(params)}
@@ -344,42 +345,63 @@ def _padded_jacobians(rover, soil, params, conditions, size, with_soil):
     return jac[..., :len(params)], soil_jac
 
 
-def _fit_covariance(jac, soil_jac, n, base, soil_variation, pooled_weights, scale):
-    """The covariance of the fit (natural units) for `n` (conditions,) runs at each
-    condition: diagonal weights as `fit` uses them (one pooled σ per channel with
-    `pooled_weights`), each run's true 2 × 2 covariance (`base` σ² plus the soil variation's;
-    the sandwich: `fit`'s is cluster-robust per run, so it sees the s–β correlation)."""
-    used = n > 0  # the conditions without runs add nothing (a search's candidates mostly)
-    jac, soil_jac, n = jac[used], soil_jac[used], n[used]
-    true = _run_covariance(base, soil_jac, soil_variation)
-    variances = np.einsum("cjj->cj", true)  # (conditions, 2)
-    if pooled_weights:
-        variances = np.broadcast_to(n @ variances / n.sum(), variances.shape)
-    weighted = jac / variances[:, :, None]  # W_c J_c
-    p = jac.shape[2]
-    counted = (n[:, None, None] * weighted).reshape(-1, p)  # Σ_c n_c (W_c J_c)ᵀ ... as one product
-    a = counted.T @ jac.reshape(-1, p)
-    b = counted.T @ (true @ weighted).reshape(-1, p)
-    a_inv = np.linalg.inv(a + 1e-12 * np.diag(1.0 / scale**2))
-    return a_inv @ b @ a_inv
+def _fit_covariances(jac, soil_jac, base, soil_variation, pooled_weights, scale):
+    """The covariance of the fit (natural units) as a function of the runs at each condition:
+    `counts` (K, conditions) → (K, p, p), one design per row. Diagonal weights as `fit` uses
+    them (one pooled σ per channel with `pooled_weights`), each run's true 2 × 2 covariance
+    (`base` σ² plus the soil variation's; the sandwich: `fit`'s is cluster-robust per run, so
+    it sees the s–β correlation). The per-condition products are formed once, so a search
+    scores all its trial designs in a few matrix products."""
+    true = _run_covariance(base, soil_jac, soil_variation)  # (conditions, 2, 2)
+    variances = np.einsum("cjj->cj", true)
+    m, p = jac.shape[0], jac.shape[2]
+    if pooled_weights:  # the weights depend on the design: per-channel pieces
+        pieces_a = np.einsum("cip,ciq->icpq", jac, jac).reshape(2, m, p * p)
+        pieces_b = np.einsum("cip,cij,cjq->ijcpq", jac, true, jac).reshape(2, 2, m, p * p)
+    else:
+        weighted = jac / variances[:, :, None]  # W_c J_c
+        pieces_a = np.einsum("cip,ciq->cpq", weighted, jac).reshape(m, p * p)
+        pieces_b = np.einsum("cip,cij,cjq->cpq", weighted, true, weighted).reshape(m, p * p)
+    ridge = 1e-12 * np.diag(1.0 / np.asarray(scale, float) ** 2)
+
+    def covariances(counts):
+        counts = np.atleast_2d(np.asarray(counts, float))
+        if pooled_weights:
+            with np.errstate(invalid="ignore", divide="ignore"):  # no runs: no score
+                inv_v = counts.sum(axis=1, keepdims=True) / (counts @ variances)  # (K, 2)
+            a = np.einsum("ki,kix->kx", inv_v, np.tensordot(counts, pieces_a, ([1], [1])))
+            b = np.einsum("ki,kj,kijx->kx", inv_v, inv_v,
+                          np.tensordot(counts, pieces_b, ([1], [2])))
+        else:
+            a, b = counts @ pieces_a, counts @ pieces_b
+        a_inv = np.linalg.inv(a.reshape(-1, p, p) + ridge)
+        return a_inv @ b.reshape(-1, p, p) @ a_inv
+
+    return covariances
 
 
-def _greedy_exchange(score, n_candidates, candidates_ok, n_conditions, exchange_passes,
+def _greedy_exchange(scores, n_candidates, candidates_ok, n_conditions, exchange_passes,
                      progress):
-    """Counts (n_candidates,) of `n_conditions` choices among `candidates_ok` maximising
-    `score(counts)`: greedy additions, then Fedorov exchange passes (each slot swapped for the
-    best replacement, then the best move of all of one condition's runs to another candidate)
+    """Counts (n_candidates,) of `n_conditions` choices among `candidates_ok` maximising the
+    score (`scores(counts (K, n_candidates))` → (K,), a batch of trial designs at a time):
+    greedy additions, then Fedorov exchange passes (each slot swapped for the best
+    replacement, then the best move of all of one condition's runs to another candidate)
     until a pass improves nothing. `progress(done, total)` per step."""
     counts = np.zeros(n_candidates)
     steps = n_conditions + exchange_passes
 
+    def score(counts):
+        return float(scores(counts[None])[0])
+
+    def with_one_more(counts, targets, runs=1):
+        trial = np.repeat(counts[None], len(targets), axis=0)
+        trial[np.arange(len(targets)), targets] += runs
+        return trial
+
     def best_addition(counts):
-        scores = []
-        for i in candidates_ok:
-            counts[i] += 1
-            scores.append(score(counts))
-            counts[i] -= 1
-        return int(candidates_ok[int(np.argmax(scores))]), max(scores)
+        values = scores(with_one_more(counts, candidates_ok))
+        best = int(np.argmax(values))  # the first of equals, as a scan in order keeps it
+        return int(candidates_ok[best]), float(values[best])
 
     chosen = []
     for step in range(n_conditions):
@@ -395,16 +417,13 @@ def _greedy_exchange(score, n_candidates, candidates_ok, n_conditions, exchange_
         # keeping on their own, while another pair of conditions is better.
         current, move = score(counts) + 1e-10, None
         for source in np.flatnonzero(counts):
-            runs = counts[source]
-            counts[source] = 0
-            for target in candidates_ok:
-                if target != source:
-                    counts[target] += runs
-                    value = score(counts)
-                    if value > current:
-                        current, move = value, (int(source), int(target))
-                    counts[target] -= runs
-            counts[source] = runs
+            rest = counts.copy()
+            rest[source] = 0
+            targets = candidates_ok[candidates_ok != source]
+            values = scores(with_one_more(rest, targets, counts[source]))
+            best = int(np.argmax(values))
+            if values[best] > current:
+                current, move = float(values[best]), (int(source), int(targets[best]))
         return move
 
     for sweep in range(exchange_passes):

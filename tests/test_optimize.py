@@ -103,10 +103,10 @@ def test_design_search_moves_all_runs_of_a_condition_at_once():
     gains = np.array([1.0, 0.1, 0.1, 1.2])
     bonus = np.array([0.5, 0.0, 0.0, 0.0])
 
-    def score(counts):
-        return float(np.sum(gains * counts**2 + bonus * counts))
+    def scores(counts):  # one per row of trial designs
+        return np.sum(gains * counts**2 + bonus * counts, axis=1)
 
-    counts = _greedy_exchange(score, 4, np.arange(4), 4, 5, None)
+    counts = _greedy_exchange(scores, 4, np.arange(4), 4, 5, None)
     assert counts.tolist() == [0, 0, 0, 4]
 
 
