@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 import tempfile
 from collections.abc import Sequence
+from pathlib import Path
 from typing import NamedTuple
 
 import equinox as eqx
@@ -43,7 +44,7 @@ from ._fit import fit, fitted_sensitivities
 from ._fit_result import FitResult
 from ._logs import Campaign, read_campaign
 from ._params import FITTABLE, Rover, Soil, field_value, with_fields
-from ._synthetic import simulate_campaign, true_soil
+from ._synthetic import simulate_campaigns, true_soil
 from ._typing import ArrayLike, Callback
 from ._wheel import DEFAULT_QUADRATURE
 
@@ -495,12 +496,18 @@ def check_design(design: Design, reference_conditions: ArrayLike, runs: int, *, 
     fits: dict[str, list] = {"reference": [], "design": []}
     # both campaigns' fits in one compiled program: the one with fewer conditions padded
     slots = max(len(degrees), len(proposed))
-    for label, conds, counts, offset in (
-            ("reference", degrees, [int(runs)] * len(degrees), 0),
-            ("design", proposed, [int(n) for n in design.runs], 1)):
+    kinds = (("reference", degrees, [int(runs)] * len(degrees), 0),
+             ("design", proposed, [int(n) for n in design.runs], 1))
+    # every campaign's equilibria in one batch, each from its own seed
+    simulated_logs = iter(simulate_campaigns(
+        [(seed + 2 * r + offset, conds, counts) for _, conds, counts, offset in kinds
+         for r in range(campaigns)], rover=rover))
+    for label, _, _, _ in kinds:
         for r in range(campaigns):
+            logs, _, _ = next(simulated_logs)
             with tempfile.TemporaryDirectory() as tmp:
-                simulate_campaign(seed + 2 * r + offset, tmp, conds, counts, rover=rover)
+                for name, text in logs:
+                    (Path(tmp) / name).write_text(text)
                 simulated = read_campaign(tmp)
             callback = None if progress is None else (
                 lambda it, total, loss, label=label, r=r: progress(

@@ -23,7 +23,7 @@ from ._export import exported
 from ._params import Rover, Soil
 from ._wheel import DEFAULT_QUADRATURE
 
-__all__ = ["TRUE", "TABLE2_CONDITIONS", "true_soil", "simulate_campaign"]
+__all__ = ["TRUE", "TABLE2_CONDITIONS", "true_soil", "simulate_campaign", "simulate_campaigns"]
 
 TRUE = dict(k=0.025, delta=math.radians(15.0), ca=250.0)
 VARIATION = 0.03  # relative run-to-run variation of k and kphi
@@ -81,16 +81,40 @@ def simulate_campaign(seed, out=None, conditions=None, runs_per_condition=None, 
     Writes the logs into `out` if given.
 
     Returns (logs, true slips, true slip angles [rad]): logs as (file name, text) pairs."""
-    rng = np.random.default_rng(seed)
+    (logs, slip, slip_angle), = simulate_campaigns(
+        [(seed, conditions, runs_per_condition)], truth=truth, rover=rover,
+        rover_name=rover_name, generator=generator, variation=variation,
+        run_scatter=run_scatter)
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        for name, text in logs:
+            (out / name).write_text(text)
+    return logs, slip, slip_angle
+
+
+def simulate_campaigns(campaigns, truth=None, rover=None, rover_name="el_dorado_2a",
+                       generator="experiments/make_sandbox.py", variation=VARIATION,
+                       run_scatter=(0.0, 0.0)):
+    """`simulate_campaign` of several campaigns, `campaigns` a sequence of (seed, conditions,
+    runs_per_condition) (None: the defaults), the other arguments shared; all their runs'
+    equilibria in one batch. Each campaign draws from its own seed's stream as it would
+    alone. Returns one (logs, true slips, true slip angles [rad]) per campaign."""
     base = true_soil() if truth is None else truth
     rover = Rover.el_dorado_2a() if rover is None else rover
-    conditions = conditions or [(m, a, p) for m, a in TABLE2 for p in ROLLS_DEG]
-    counts = [RUNS] * len(conditions) if runs_per_condition is None else runs_per_condition
-    runs = [(m, a, p, k) for (m, a, p), n in zip(conditions, counts, strict=True)
-            for k in range(n)]
-    k_run = base.k * (1 + variation * rng.standard_normal(len(runs)))
-    kphi_run = base.kphi * (1 + variation * rng.standard_normal(len(runs)))
-    soils = jax.vmap(lambda k, kp: base.replace(k=k, kphi=kp))(k_run, kphi_run)
+    drawn = []
+    for seed, conditions, runs_per_condition in campaigns:
+        rng = np.random.default_rng(seed)
+        conditions = conditions or [(m, a, p) for m, a in TABLE2 for p in ROLLS_DEG]
+        counts = [RUNS] * len(conditions) if runs_per_condition is None else runs_per_condition
+        runs = [(m, a, p, k) for (m, a, p), n in zip(conditions, counts, strict=True)
+                for k in range(n)]
+        k_run = base.k * (1 + variation * rng.standard_normal(len(runs)))
+        kphi_run = base.kphi * (1 + variation * rng.standard_normal(len(runs)))
+        drawn.append((seed, rng, runs, k_run, kphi_run))
+    runs = [run for _, _, rs, _, _ in drawn for run in rs]
+    soils = jax.vmap(lambda k, kp: base.replace(k=k, kphi=kp))(
+        np.concatenate([d[3] for d in drawn]), np.concatenate([d[4] for d in drawn]))
     mass = np.array([r[0] for r in runs])
     slope = np.radians([r[1] for r in runs])
     roll = np.radians([r[2] for r in runs])
@@ -98,21 +122,22 @@ def simulate_campaign(seed, out=None, conditions=None, runs_per_condition=None, 
     eq = _equilibria(rover, soils, mass, slope, roll)
     if not np.all(np.asarray(eq.converged)):
         raise RuntimeError("an equilibrium of the synthetic campaign did not converge")
-    slip, slip_angle = np.asarray(eq.slip), np.asarray(eq.slip_angle)
-    if any(run_scatter):  # drawn only when asked for: the default campaign's stream unchanged
-        slip = slip + run_scatter[0] * rng.standard_normal(len(runs))
-        slip_angle = slip_angle + run_scatter[1] * rng.standard_normal(len(runs))
-    logs = []
-    for i, (m, a, p, k) in enumerate(runs):
-        text = _log_text(rng, m, a, p, k, float(slip[i]), float(slip_angle[i]), seed,
-                         float(rover.wheel.radius), rover_name, generator)
-        logs.append((f"m{m:g}_a{a:02.0f}_r{p:02.0f}_{k + 1}.csv", text))
-    if out is not None:
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
-        for name, text in logs:
-            (out / name).write_text(text)
-    return logs, slip, slip_angle
+    slips, slip_angles = np.asarray(eq.slip), np.asarray(eq.slip_angle)
+    results, first = [], 0
+    for seed, rng, runs, _, _ in drawn:
+        slip = slips[first:first + len(runs)]
+        slip_angle = slip_angles[first:first + len(runs)]
+        first += len(runs)
+        if any(run_scatter):  # drawn only when asked for: the default stream unchanged
+            slip = slip + run_scatter[0] * rng.standard_normal(len(runs))
+            slip_angle = slip_angle + run_scatter[1] * rng.standard_normal(len(runs))
+        logs = []
+        for i, (m, a, p, k) in enumerate(runs):
+            text = _log_text(rng, m, a, p, k, float(slip[i]), float(slip_angle[i]), seed,
+                             float(rover.wheel.radius), rover_name, generator)
+            logs.append((f"m{m:g}_a{a:02.0f}_r{p:02.0f}_{k + 1}.csv", text))
+        results.append((logs, slip, slip_angle))
+    return results
 
 
 def _log_text(rng, mass, slope_deg, roll_deg, run, slip, slip_angle, seed, r, rover_name,
