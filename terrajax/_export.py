@@ -21,19 +21,37 @@ from pathlib import Path
 import equinox as eqx
 import jax
 
-__all__ = ["exported", "jitted", "set_cache_dir"]
+__all__ = ["before_next_call", "clear_before_next_call", "exported", "jitted", "set_cache_dir"]
 
 _CACHE_DIR: Path | None = None
 _LOADED: dict = {}
 _JITTED: dict = {}  # (fn, compiler options) → its `eqx.filter_jit`, without a cache folder
 _SOURCE_DIGEST: str | None = None
 _LAPACK_LOADED = False
+_BEFORE_NEXT_CALL: list = []  # callbacks for the next program's first call (`before_next_call`)
 
 
 def set_cache_dir(path):
     """Keep exported programs under `path` / "exports" (None: do not)."""
     global _CACHE_DIR
     _CACHE_DIR = None if path is None else Path(path) / "exports"
+
+
+def before_next_call(callback):
+    """Run `callback()` once, just before the next exported program that is not yet loaded
+    runs for the first time: its compilation (or its loading from the cache) releases the
+    GIL, so a thread started then overlaps XLA's work instead of the tracing before it."""
+    _BEFORE_NEXT_CALL.append(callback)
+
+
+def clear_before_next_call():
+    """Forget the callbacks that no program has run yet (a command that compiled nothing)."""
+    _BEFORE_NEXT_CALL.clear()
+
+
+def _run_before_next_call():
+    while _BEFORE_NEXT_CALL:
+        _BEFORE_NEXT_CALL.pop(0)()
 
 
 def _source_digest():
@@ -78,6 +96,7 @@ def exported(name, fn, args, rebuild=tuple, compiler_options=None):
             call = jax.jit(program.call, compiler_options=compiler_options)
             # The program is decoded at its first call: a corrupt entry fails there, and the
             # decoder prints its complaint on the process's stderr, held back until we know.
+            _run_before_next_call()
             with _held_stderr() as held:
                 try:
                     out, failed = call(*leaves), False
@@ -92,6 +111,7 @@ def exported(name, fn, args, rebuild=tuple, compiler_options=None):
         call = jax.jit(_export_and_store(path, name, fn, leaves, treedef, static).call,
                        compiler_options=compiler_options)
         _LOADED[(key, options)] = call
+        _run_before_next_call()
     out = call(*leaves)
     return rebuild(out) if rebuild is tuple else rebuild(*out)
 

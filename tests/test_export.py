@@ -40,6 +40,33 @@ def test_exported_program_is_stored_reloaded_and_gives_the_same_results(cache):
     assert not [p for p in cache.iterdir() if p.name.startswith(".")]  # no temporary left
 
 
+def test_a_callback_waits_for_the_next_program_to_compile_or_load(cache, monkeypatch):
+    """`before_next_call`: run once, after the tracing and before the first call of a program
+    not yet loaded (stored anew, or loaded from the file), not by a program already loaded."""
+    monkeypatch.setattr(_export, "_BEFORE_NEXT_CALL", [])
+    soil, x = tj.Soil.toyoura(), jnp.arange(3.0)
+    calls, trace = [], []
+
+    def traced(soil, x, power):
+        trace.append(len(calls))  # how many callbacks had run when this was traced
+        return program(soil, x, power)
+
+    _export.before_next_call(lambda: calls.append("stored"))
+    _export.exported("toy", traced, (soil, x, 2))
+    assert calls == ["stored"] and trace and trace[0] == 0  # after the tracing
+    _export.before_next_call(lambda: calls.append("loaded"))
+    _export.exported("toy", traced, (soil, x, 2))  # already loaded: nothing compiles
+    assert calls == ["stored"]
+    _export._LOADED.clear()  # as a new process: from the file
+    _export.exported("toy", traced, (soil, x, 2))
+    assert calls == ["stored", "loaded"]
+    _export.before_next_call(lambda: calls.append("never"))
+    _export.clear_before_next_call()
+    _export._LOADED.clear()
+    _export.exported("toy", traced, (soil, x, 2))
+    assert calls == ["stored", "loaded"]
+
+
 def test_a_corrupt_entry_is_exported_anew(cache):
     soil = tj.Soil.toyoura()
     x = jnp.arange(3.0)

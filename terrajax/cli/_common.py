@@ -100,20 +100,31 @@ _PRELOADS: list = []
 
 
 def preload_plots():
-    """Import matplotlib (`terrajax.plots`) on a thread while the command computes: XLA's
-    compiled work releases the GIL, so the 0.3–0.5 s of import overlap it. `main` joins the
-    thread before it returns."""
+    """Import matplotlib (`terrajax.plots`) on a thread while the command computes, started
+    when the command's first program compiles or loads (`_export.before_next_call`): XLA's
+    work releases the GIL, so the 0.3–0.5 s of import overlap it, where a thread started
+    earlier would compete with the tracing. Without a program to wait for (nothing compiled,
+    no cache folder), the figure imports it when drawn. `main` joins the thread before it
+    returns."""
     import threading
+
+    from terrajax import _export
 
     def load():
         import terrajax.plots  # noqa: F401
 
-    thread = threading.Thread(target=load, name="terrajax-preload-plots", daemon=True)
-    thread.start()
-    _PRELOADS.append(thread)
+    def start():
+        thread = threading.Thread(target=load, name="terrajax-preload-plots", daemon=True)
+        thread.start()
+        _PRELOADS.append(thread)
+
+    _export.before_next_call(start)
 
 
 def join_preloads(timeout=30.0):
+    from terrajax import _export
+
+    _export.clear_before_next_call()  # a command that compiled nothing started no thread
     while _PRELOADS:
         _PRELOADS.pop().join(timeout)
 
