@@ -135,7 +135,7 @@ VERBOSITY = [0]
 
 #: About how long each command takes on a first run (compilation) on 2 CPU cores [s].
 FIRST_RUN_SECONDS = {"fit": 10, "sweep": 7, "traverse": 25, "optimize roll": 15,
-                     "optimize gains": 90, "design": 50}
+                     "optimize gains": 90, "design": 25}
 
 
 def quiet():

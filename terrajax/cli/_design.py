@@ -16,6 +16,7 @@ from ._common import (
     fit_params,
     parse_list,
     positive_int,
+    preload_plots,
     progress_bar,
     read_logs,
     setup_jax,
@@ -58,6 +59,7 @@ def cmd_design(args):
     # weights each run by it. --homoscedastic instead takes one pooled σ (each run's standard
     # error with the replicates' RMS scatter) for every condition, in the fits and the design.
     weights = "pooled" if args.homoscedastic else "soil-variation"
+    preload_plots()  # the checks are done: the figure will be needed
     announce_compilation("design")
     selection = {}
 
