@@ -253,9 +253,7 @@ def design_experiment(soil: Soil, params: tuple[str, ...] | list[str],
     """
     params = tuple(params)
     rover = Rover.el_dorado_2a() if rover is None else rover
-    if candidates is None:
-        candidates = candidate_conditions(candidate_grid(rover))
-    candidates = np.asarray(candidates, dtype=float).reshape(-1, 3)
+    candidates = _candidates_of(candidates, rover)
     with_soil = soil_variation is not None
 
     def jacobians(conditions):
@@ -264,6 +262,13 @@ def design_experiment(soil: Soil, params: tuple[str, ...] | list[str],
     return _design_experiment(jacobians, params, reference_conditions, sigma_slip,
                               sigma_slip_angle, n_conditions, runs, candidates, exchange_passes,
                               soil_variation, pooled_weights, focus, progress)
+
+
+def _candidates_of(candidates, rover):
+    """The candidate conditions (m, 3): as given, or the rover's `candidate_grid`."""
+    if candidates is None:
+        return candidate_conditions(candidate_grid(rover))
+    return np.asarray(candidates, dtype=float).reshape(-1, 3)
 
 
 def _design_experiment(jacobians, params, reference_conditions, sigma_slip, sigma_slip_angle,
@@ -556,15 +561,13 @@ def plan_campaign(campaign: Campaign, start_soil: Soil, params: tuple[str, ...] 
     if current.failure is not None:  # nothing to design around
         return CampaignPlan(current, None, None, None)
     ref = reference_campaign(campaign, current)
-    rover_used = Rover.el_dorado_2a() if rover is None else rover
-    candidates = candidate_conditions(candidate_grid(rover_used)) if candidates is None else \
-        np.asarray(candidates, dtype=float).reshape(-1, 3)
+    candidates = _candidates_of(candidates, Rover.el_dorado_2a() if rover is None else rover)
 
     def jacobians(conditions):
         # the logs' fit's own compiled evaluation: no program of the design's own
         jac, soil_jac = fitted_sensitivities(campaign, start_soil, params, rover,
                                              current.estimate, conditions)
-        return jac, soil_jac if ref.soil_variation is not None else np.zeros_like(soil_jac)
+        return jac, (soil_jac if ref.soil_variation is not None else np.zeros_like(soil_jac))
 
     design = _design_experiment(jacobians, params, ref.conditions, ref.sigma_slip,
                                 ref.sigma_slip_angle, None, ref.runs, candidates, EXCHANGE_PASSES,

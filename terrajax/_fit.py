@@ -307,9 +307,10 @@ def _in_condition_slots(problem: Problem, u, conditions, width):
     n_conditions slots (the last batch padded with its first), and its runs are set to
     measure nothing (σ = 1) at slots 0, 1, ..., so that the first n_conditions rows of each
     channel's Jacobian are the slots' sensitivities. NaN where a condition has no
-    equilibrium. Needs as many rover runs as slots (a campaign has at least one per
-    condition)."""
+    equilibrium. A call reads as many slots as there are runs at most (fewer runs than
+    slots: `condition_slots` beyond the campaign's runs)."""
     n, n_runs = problem.n_conditions, problem.n_runs
+    per_call = min(n, n_runs)
     total = len(conditions[0])
     x_all, jac_all, soil_all = (np.full((total, 4), np.nan), np.full((total, 2, len(u)), np.nan),
                                 np.full((total, 2, 2), np.nan))
@@ -317,8 +318,8 @@ def _in_condition_slots(problem: Problem, u, conditions, width):
     zeros, ones = np.zeros(n_runs), np.ones(n_runs)
     u_rows = np.repeat(np.asarray(u, float)[None, :], width, axis=0)
     cold = np.full((width, n, 4), np.nan)
-    for start in range(0, total, n):
-        picked = np.arange(start, min(start + n, total))
+    for start in range(0, total, per_call):
+        picked = np.arange(start, min(start + per_call, total))
         fill = np.concatenate([picked, np.full(n - len(picked), picked[0])])
         mass, slope, roll, rover_index = (np.asarray(c)[fill] for c in conditions)
         # the descent's compiled program, test-bed part and all: evaluating that part too

@@ -124,15 +124,15 @@ def simulate_campaigns(campaigns, truth=None, rover=None, rover_name="el_dorado_
         raise RuntimeError("an equilibrium of the synthetic campaign did not converge")
     slips, slip_angles = np.asarray(eq.slip), np.asarray(eq.slip_angle)
     results, first = [], 0
-    for seed, rng, runs, _, _ in drawn:
-        slip = slips[first:first + len(runs)]
-        slip_angle = slip_angles[first:first + len(runs)]
-        first += len(runs)
+    for seed, rng, own_runs, _, _ in drawn:
+        slip = slips[first:first + len(own_runs)]
+        slip_angle = slip_angles[first:first + len(own_runs)]
+        first += len(own_runs)
         if any(run_scatter):  # drawn only when asked for: the default stream unchanged
-            slip = slip + run_scatter[0] * rng.standard_normal(len(runs))
-            slip_angle = slip_angle + run_scatter[1] * rng.standard_normal(len(runs))
+            slip = slip + run_scatter[0] * rng.standard_normal(len(own_runs))
+            slip_angle = slip_angle + run_scatter[1] * rng.standard_normal(len(own_runs))
         logs = []
-        for i, (m, a, p, k) in enumerate(runs):
+        for i, (m, a, p, k) in enumerate(own_runs):
             text = _log_text(rng, m, a, p, k, float(slip[i]), float(slip_angle[i]), seed,
                              float(rover.wheel.radius), rover_name, generator)
             logs.append((f"m{m:g}_a{a:02.0f}_r{p:02.0f}_{k + 1}.csv", text))
