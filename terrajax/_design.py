@@ -43,7 +43,7 @@ from ._export import exported
 from ._fit import fit, fitted_sensitivities
 from ._fit_result import FitResult
 from ._logs import Campaign, read_campaign
-from ._params import FITTABLE, Rover, Soil, field_value, with_fields
+from ._params import FITTABLE, Rover, Soil, field_value
 from ._synthetic import simulate_campaigns, true_soil
 from ._typing import ArrayLike, Callback
 from ._wheel import DEFAULT_QUADRATURE
@@ -160,19 +160,18 @@ def _jacobians(rover, soil, params, mass, slope, roll, quadrature):
 
 
 def _jacobians_traced(rover, soil, params, mass, slope, roll, quadrature):
-    def make(shared, theta, b):
+    def make(shared, b):
         base_rover, base_soil = shared
         m, a, p = b
-        return (eqx.tree_at(lambda rv: rv.mass, base_rover, m),
-                with_fields(base_soil, params, tuple(theta)), a, p, 0.0)
+        return eqx.tree_at(lambda rv: rv.mass, base_rover, m), base_soil, a, p, 0.0
 
     theta = jnp.stack([field_value(soil, n) for n in params])
     n = mass.shape[0]
     # The batch solver's own sensitivities: the model compiled once, where forward mode
     # through a single solve's implicit rule compiled it once per stage and tangent.
-    _, dx = solve_many_sensitivity(make, (rover, soil), theta, (mass, slope, roll),
-                                   jnp.full((n, 4), jnp.nan, mass.dtype), jnp.zeros(n, bool),
-                                   quadrature, 40, 1e-10)
+    _, dx = solve_many_sensitivity(make, (rover, soil), tuple(params), theta,
+                                   (mass, slope, roll), jnp.full((n, 4), jnp.nan, mass.dtype),
+                                   jnp.zeros(n, bool), quadrature, 40, 1e-10)
     return (dx[:, 2:4, :],)  # the unknowns' s and β
 
 

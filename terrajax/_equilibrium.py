@@ -22,6 +22,7 @@ uses them). Everything with an underscore is this module's own.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import equinox as eqx
@@ -31,7 +32,7 @@ import numpy as np
 
 from ._errors import InputError
 from ._newton import implicit_root, newton_batch, root_solve
-from ._params import Rover, Soil, as_float_array, concrete_or_none
+from ._params import Rover, Soil, as_float_array, concrete_or_none, with_fields
 from ._quadrature import SLIP_SPEED_CONTINUATION, Quadrature
 from ._results import EQUILIBRIUM_RESULTS
 from ._typing import ArrayLike
@@ -163,15 +164,64 @@ def _residual_and_jacobian(rover, soil, slope, roll, x, quadrature, grade=0.0):
     forces, d, wall_valid = _pair_jacobian(soil, rover.wheel, jnp.stack([h_up, h_down]), slip,
                                            slip_angle, roll, slope, quadrature)
     res = _assemble(rover, soil, slope, roll, forces, grade)
-    dh_dx = jnp.exp(x[:2])  # h = exp(x) − b/2·|tanγ|
+    weight = rover.mass * soil.gravity
+    jac = jnp.einsum("kwc,wcj->kj", jnp.asarray(_FORCE_SUMS, res.dtype),
+                     _forces_in_unknowns(d, x)) / weight
+    return jac, res, (forces, wall_valid)
+
+
+def _forces_in_unknowns(d, x):
+    """dF[wheel, component]/d(x0, x1, s, β) (2, 3, 4) from each wheel's derivatives in its
+    own (sinkage, s, β), `d` (2, 3, 3): h = exp(x) − b/2·|tanγ|, and a wheel's forces do not
+    depend on the other wheel's sinkage."""
+    dh_dx = jnp.exp(x[:2])
     zero = jnp.zeros_like(d[0, :, 0])
-    # dF[wheel, component] / d(x0, x1, s, β)
-    d_forces = jnp.stack([
+    return jnp.stack([
         jnp.stack([d[0, :, 0] * dh_dx[0], zero, d[0, :, 1], d[0, :, 2]], axis=-1),
         jnp.stack([zero, d[1, :, 0] * dh_dx[1], d[1, :, 1], d[1, :, 2]], axis=-1)])
-    weight = rover.mass * soil.gravity
-    jac = jnp.einsum("kwc,wcj->kj", jnp.asarray(_FORCE_SUMS, res.dtype), d_forces) / weight
-    return jac, res, (forces, wall_valid)
+
+
+@functools.partial(jax.jit, static_argnames="fields")
+def _pair_sensitivity(soil, wheel, fields, theta, sinkages, slip, slip_angle, roll, slope,
+                      quadrature):
+    """Forces (2, 3) [N] of both wheels, their derivatives (2, 3, 3 + P) with respect to each
+    wheel's own (sinkage, s, β) and then the soil's `fields` (P names) at values `theta`, and
+    wall_valid (2,): `_pair_jacobian` with P more tangents."""
+    def one(h):
+        def total(v):
+            c = contact_scalar(with_fields(soil, fields, v[3:]), wheel, v[0], v[1], v[2], roll,
+                               slope, quadrature)
+            return c.total, (c.total, c.wall_valid)
+
+        return jax.jacfwd(total, has_aux=True)(
+            jnp.concatenate([jnp.stack([h, slip, slip_angle]), theta]))
+
+    derivatives, (forces, wall_valid) = jax.vmap(one)(sinkages)
+    return forces, derivatives, wall_valid
+
+
+def _residual_and_sensitivity(rover, soil, slope, roll, x, fields, theta, quadrature,
+                              grade=0.0):
+    """(∂residual/∂x (4, 4), residual (4,), (∂residual/∂θ (4, P), (forces (2, 3) [N],
+    wall_valid (2,)))) of Eq. 8 / W at x, with the soil's `fields` set to `theta` (P,), as
+    `jax.jacfwd` in (x, θ) would give them. Each wheel's model carries 3 + P tangents
+    (`_pair_sensitivity`), where `jax.jacfwd` of the residual would push 4 + P (a wheel's
+    forces do not depend on the other wheel's sinkage); the rest is the chain rule through
+    `_assemble`, on scalars."""
+    def assembled(t, forces):
+        return _assemble(rover, with_fields(soil, fields, t), slope, roll, forces, grade)
+
+    h_up, h_down, slip, slip_angle = _unpack(x, _half_tilt(rover, roll))
+    forces, d, wall_valid = _pair_sensitivity(
+        with_fields(soil, fields, theta), rover.wheel, fields, theta,
+        jnp.stack([h_up, h_down]), slip, slip_angle, roll, slope, quadrature)
+    res = assembled(theta, forces)
+    by_forces = jax.jacfwd(assembled, argnums=1)(theta, forces)  # (4, 2, 3)
+    jac = jnp.einsum("kwc,wcj->kj", by_forces, _forces_in_unknowns(d[..., :3], x))
+    # θ moves the residual through the forces and, where it is the gravity, the weights
+    jac_theta = jax.jacfwd(assembled)(theta, forces) + jnp.einsum(
+        "kwc,wcj->kj", by_forces, d[..., 3:])
+    return jac, res, (jac_theta, (forces, wall_valid))
 
 
 @jax.jit
@@ -405,33 +455,30 @@ def solve_many_primal(make, shared, batched, init_x, has_init, quadrature, max_s
     return _finish_batch(make, shared, batched, state, state.aux, quadrature, max_steps, tol)
 
 
-def solve_many_sensitivity(make, shared, theta, batched, init_x, has_init, quadrature,
-                           max_steps, tol):
+def solve_many_sensitivity(make, shared, fields, theta, batched, init_x, has_init,
+                           quadrature, max_steps, tol):
     """Equilibria of N conditions (as `solve_many`, without gradients) and the derivatives of
-    each condition's solver unknowns with respect to the parameter vector `theta` (P,):
-    dx/dθ = −(∂F/∂x)⁻¹ ∂F/∂θ at the root, shape (N, 4, P).
+    each condition's solver unknowns with respect to the soil's `fields` (P names) at the
+    values `theta` (P,): dx/dθ = −(∂F/∂x)⁻¹ ∂F/∂θ at the root, shape (N, 4, P).
 
-    `make(shared, theta, b)` gives (rover, soil, slope, roll, grade) of one condition. This is
-    the implicit function theorem that `implicit_root`'s JVP applies, assembled here as one
-    Jacobian: every Newton evaluation pushes 4 + P tangents through the residual, so the
-    root's ∂F/∂x and ∂F/∂θ come out of the solve itself and the compiled program holds the
-    model once (forward mode through the solve's custom rule compiles it four times;
+    `make(shared, b)` gives (rover, soil, slope, roll, grade) of one condition, as for
+    `solve_many`; its soil's `fields` are then set to `theta`. This is the implicit function
+    theorem that `implicit_root`'s JVP applies, assembled here as one Jacobian: every Newton
+    evaluation pushes 3 + P tangents through each wheel's model (`_residual_and_sensitivity`),
+    so the root's ∂F/∂x and ∂F/∂θ come out of the solve itself and the compiled program holds
+    the model once (forward mode through the solve's custom rule compiles it four times;
     benchmarks/README.md, "Time to first result"). Where the solve did not converge the
     derivatives are NaN, like the outputs."""
     shared, theta, batched = jax.lax.stop_gradient((shared, theta, batched))
 
-    def jacobian(b, x, eps):
-        def with_wheels(z):
-            rover, soil, slope, roll, grade = make(shared, z[4:], b)
-            res, pair = _evaluate(rover, soil, slope, roll, z[:4],
-                                  quadrature.with_slip_speed_eps(eps), grade)
-            return res, (res, (pair.total, pair.wall_valid))
-
-        jac, (res, wheels) = jax.jacfwd(with_wheels, has_aux=True)(jnp.concatenate([x, theta]))
-        return jac[:, :4], res, (jac[:, 4:], wheels)
-
     def make_fixed(sh, b):
-        return make(sh, theta, b)
+        rover, soil, slope, roll, grade = make(sh, b)
+        return rover, with_fields(soil, fields, theta), slope, roll, grade
+
+    def jacobian(b, x, eps):
+        rover, soil, slope, roll, grade = make(shared, b)
+        return _residual_and_sensitivity(rover, soil, slope, roll, x, fields, theta,
+                                         quadrature.with_slip_speed_eps(eps), grade)
 
     aux = (jax.ShapeDtypeStruct((4, theta.shape[0]), theta.dtype),
            _wheels_shape(theta.dtype))

@@ -16,7 +16,8 @@ from ._params import FITTABLE, Rover, Soil, field_value, with_fields
 
 __all__ = ["Problem", "clip_to_domain", "domain_of", "mark_absent", "natural_and_slope",
            "present_rows", "se_estimates", "se_shares", "soil_of", "soil_with_multipliers",
-           "start_points", "to_natural", "to_unconstrained", "u_bounds"]
+           "start_points", "to_natural", "to_unconstrained", "u_bounds", "varied_fields",
+           "varied_values"]
 
 
 class Problem(NamedTuple):
@@ -138,6 +139,26 @@ def soil_with_multipliers(theta, soil, params, kinds):
     s = soil_of(theta[:-2], soil, params, kinds)
     return eqx.tree_at(lambda z: (z.k, z.kphi), s,
                        (s.k * jnp.exp(theta[-2]), s.kphi * jnp.exp(theta[-1])))
+
+
+def varied_fields(params):
+    """The soil fields that `soil_with_multipliers` sets: `params`, then k and kφ where they
+    are not among them (the multipliers')."""
+    return tuple(dict.fromkeys(tuple(params) + ("k", "kphi")))
+
+
+def varied_values(theta, soil, params, kinds):
+    """(values (F,), their derivatives in `theta` (F, p + 2)) of the `varied_fields` of
+    `soil_with_multipliers(theta, ...)`. A model's tangents pushed along these F fields and
+    chained through the derivatives give its Jacobian in θ with F tangents instead of p + 2:
+    a multiplier's column is its field's, scaled, where the field is fitted too."""
+    names = varied_fields(params)
+
+    def values(t):
+        s = soil_with_multipliers(t, soil, params, kinds)
+        return jnp.stack([field_value(s, name) for name in names])
+
+    return values(theta), jax.jacfwd(values)(theta)
 
 
 def mark_absent(values, se):

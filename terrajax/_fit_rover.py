@@ -10,7 +10,14 @@ import numpy as np
 
 from ._equilibrium import solve_many_sensitivity, unknowns_of
 from ._errors import InputError
-from ._fit_problem import Problem, mark_absent, se_estimates, se_shares, soil_with_multipliers
+from ._fit_problem import (
+    Problem,
+    mark_absent,
+    se_estimates,
+    se_shares,
+    varied_fields,
+    varied_values,
+)
 from ._logs import Campaign
 from ._params import FITTABLE
 from ._statistics import estimated_variance
@@ -30,18 +37,22 @@ def rover_residuals(u, soil, rover, data, params, kinds, quadrature, init_x, has
     kφ (zero in every call): their Jacobian columns are the sensitivities of the run-to-run
     soil-variation model (`component_weights`), had in the same pass. The Jacobian is
     the implicit function's (`solve_many_sensitivity`): s and β are two of the solver's
-    unknowns."""
+    unknowns. Its tangents go along the soil fields that `u` sets (`varied_values`), then
+    the chain rule gives the columns in `u`."""
     mass, slope, roll, index, slip, slip_angle, sigma_s, sigma_b, rover_index = data
+    names = varied_fields(params)
+    values, dvalues_du = varied_values(u, soil, params, kinds)
 
-    def make(shared, theta, b):
+    def make(shared, b):
         rovers, so = shared
         mi, ai, pi, ri = b
-        s = soil_with_multipliers(theta, so, params, kinds)
         rv = jax.tree_util.tree_map(lambda leaf: leaf[ri], rovers)
-        return eqx.tree_at(lambda r: r.mass, rv, mi), s, ai, pi, 0.0
+        return eqx.tree_at(lambda r: r.mass, rv, mi), so, ai, pi, 0.0
 
-    eq, dx = solve_many_sensitivity(make, (rover, soil), u, (mass, slope, roll, rover_index),
-                                    init_x, has_init, quadrature, 40, 1e-10)
+    eq, dx = solve_many_sensitivity(make, (rover, soil), names, values,
+                                    (mass, slope, roll, rover_index), init_x, has_init,
+                                    quadrature, 40, 1e-10)
+    dx = dx @ dvalues_du  # (conditions, 4, p + 2)
     per_condition = jax.tree_util.tree_map(lambda leaf: leaf[rover_index], rover)
     x = unknowns_of(eq, per_condition, roll)
     residuals = jnp.concatenate([(eq.slip[index] - slip) / sigma_s,

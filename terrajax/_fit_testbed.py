@@ -10,9 +10,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._fit_problem import Problem, mark_absent, se_estimates, se_shares, soil_with_multipliers
+from ._fit_problem import (
+    Problem,
+    mark_absent,
+    se_estimates,
+    se_shares,
+    varied_fields,
+    varied_values,
+)
 from ._fusion import vmap_in_chunks
-from ._params import Wheel
+from ._params import Wheel, with_fields
 from ._statistics import estimated_variance
 from ._testbed import TestbedCampaign, replicate_groups
 from ._variance import replicate_dof, replicate_sigma
@@ -37,7 +44,7 @@ def bed_parts(bed):
 
 
 #: Runs of one start evaluated together (the starts go one after another): the forward pass's
-#: tangents (the fitted parameters, two multipliers, slip and load) for many more runs at once
+#: tangents (the sinkage, the soil fields the fit varies, the slip) for many more runs at once
 #: outgrow the caches (benchmarks/README.md).
 BED_CHUNK = 288
 
@@ -58,31 +65,33 @@ def bed_residuals(u, soil, bed, params, kinds, quadrature):
     (load, slip, slip_angle, contact, slope, radius, width), measured, sigma = bed_parts(bed)
     channels = len(measured)
     template = Wheel(radius=1.0, width=1.0)
+    names = varied_fields(params)
+    # The tangents go along the soil fields that u sets (F of them), not along u itself
+    # (p + 2): the chain rule through `values`' derivatives gives the same Jacobian.
+    values, dvalues_du = varied_values(u, soil, params, kinds)
+    load_column = jnp.asarray([0.0, 0.0, -1.0, 0.0], values.dtype)[:, None]  # ∂(Fz − load)
 
     def one(w, s, b, g, a, r, wd):
         wheel = eqx.tree_at(lambda z: (z.radius, z.width), template, (r, wd))
-        z0 = jnp.concatenate([u, jnp.stack([s, w])])  # (θ, the run's slip, its load)
-
-        def soil_of(z):
-            return soil_with_multipliers(z[:-2], soil, params, kinds)
-
         # The returned Jacobian takes the sinkage's derivatives from the contact's below; the
         # sinkage keeps its own (implicit) ones for whoever differentiates the residuals.
-        sink = sinkage_scalar(soil_of(z0), wheel, z0[-1], z0[-2], b, g, a, quadrature, r,
-                              BED_SINKAGE_STEPS, BED_SINKAGE_METHOD)
+        sink = sinkage_scalar(with_fields(soil, names, values), wheel, w, s, b, g, a,
+                              quadrature, r, BED_SINKAGE_STEPS, BED_SINKAGE_METHOD)
 
-        def forces(v):  # v = (sinkage, z): Fx, Fy, Fz − load, T
-            z = v[1:]
-            contact = contact_scalar(soil_of(z), wheel, v[0], z[-2], b, g, a, quadrature)
-            out = jnp.stack([contact.total[0], contact.total[1], contact.total[2] - z[-1],
+        def forces(v):  # v = (sinkage, the varied fields' values, slip): Fx, Fy, Fz − load, T
+            contact = contact_scalar(with_fields(soil, names, v[1:-1]), wheel, v[0], v[-1], b,
+                                     g, a, quadrature)
+            out = jnp.stack([contact.total[0], contact.total[1], contact.total[2] - w,
                              contact.torque])
             return out, out
 
         # One forward pass with the sinkage as a tangent too; the sinkage's own derivative
-        # is the implicit function's, dh/dz = −∂(Fz − load)/∂z / ∂Fz/∂h.
-        d, value = jax.jacfwd(forces, has_aux=True)(jnp.concatenate([sink[None], z0]))
-        dh_dz = -d[2, 1:] / d[2, 0]
-        total = d[:, 1:] + d[:, :1] * dh_dz[None, :]
+        # is the implicit function's, dh/dz = −∂(Fz − load)/∂z / ∂Fz/∂h, z = (u, slip, load).
+        d, value = jax.jacfwd(forces, has_aux=True)(
+            jnp.concatenate([sink[None], values, s[None]]))
+        d_z = jnp.concatenate([d[:, 1:-1] @ dvalues_du, d[:, -1:], load_column], axis=1)
+        dh_dz = -d_z[2] / d[2, 0]
+        total = d_z + d[:, :1] * dh_dz[None, :]
         out = jnp.stack([value[0], value[1], sink, value[3]])[:channels]
         jac = jnp.stack([total[0], total[1], dh_dz, total[3]])[:channels]
         return jac, out
