@@ -35,7 +35,7 @@ import numpy as np
 
 from ._errors import InputError
 from ._fit_descent import DEFAULT_SOLVER, LBFGS, Descent, LevenbergMarquardt, descend
-from ._fit_objective import evaluate_starts, prepare
+from ._fit_objective import cold_state, evaluate_starts, prepare
 from ._fit_problem import (
     Problem,
     clip_to_domain,
@@ -317,7 +317,7 @@ def _in_condition_slots(problem: Problem, u, conditions, width):
     index = np.arange(n_runs) % n
     zeros, ones = np.zeros(n_runs), np.ones(n_runs)
     u_rows = np.repeat(np.asarray(u, float)[None, :], width, axis=0)
-    cold = np.full((width, n, 4), np.nan)
+    cold = cold_state(problem, width)
     for start in range(0, total, per_call):
         picked = np.arange(start, min(start + per_call, total))
         fill = np.concatenate([picked, np.full(n - len(picked), picked[0])])
@@ -331,7 +331,7 @@ def _in_condition_slots(problem: Problem, u, conditions, width):
                               problem.quadrature, cold, np.arange(width) == 0)
         m = len(picked)
         jac, soil_jac = np.asarray(out[3])[0], np.asarray(out[4])[0]
-        x_all[picked] = np.asarray(out[5])[0][:m]
+        x_all[picked] = np.asarray(out[5])[0][:4 * n].reshape(n, 4)[:m]
         jac_all[picked] = np.stack([jac[:m], jac[n_runs:n_runs + m]], axis=1)
         soil_all[picked] = np.stack([soil_jac[:m, :2], soil_jac[n_runs:n_runs + m, :2]], axis=1)
     return x_all, jac_all, soil_all
@@ -438,7 +438,7 @@ def _two_passes(problem, campaign, starts, width, seed, weights, solver, progres
     iterations, the variance components per data set (None: pooled weights))."""
     u0 = start_points(problem, starts, seed)
     u0 = np.concatenate([u0, np.repeat(u0[:1], width - starts, axis=0)])
-    cold = np.full((width, problem.n_conditions, 4), np.nan)
+    cold = cold_state(problem, width)
     padding = np.arange(width) >= starts  # rows that only fill the batch
     run = descend(problem, u0, cold, solver, progress=progress, rows=~padding)
     best = _best_start(run, starts)

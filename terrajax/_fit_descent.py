@@ -114,7 +114,7 @@ class Descent(NamedTuple):
     residuals: np.ndarray  # whitened residuals (B, 2·n_runs)
     jacobian: np.ndarray  # ∂residuals/∂u (B, 2·n_runs, p)
     soil_jacobian: np.ndarray  # ∂residuals/∂(log k, log kφ, bed slip, bed load) (B, rows, 4)
-    unknowns: np.ndarray  # the equilibria's solver unknowns (B, n_conditions, 4)
+    unknowns: np.ndarray  # the evaluations' warm state (B, `cold_state`'s layout)
     history: list  # best loss per iteration
     iterations: int
     converged: bool
@@ -122,12 +122,12 @@ class Descent(NamedTuple):
 
 def descend(problem: Problem, u, init_x, solver=DEFAULT_SOLVER, *, fixed=None,
             progress=None, rows=None, gain_floor=0.0) -> Descent:
-    """Minimise the loss from every row of `u` (B, p) at once, the equilibria warm-started from
-    `init_x` (B, n_conditions, 4; NaN rows: cold). `fixed` (p,) bool marks coordinates held at
-    their starting value (a profile). `rows` (B,) bool: the rows to descend (default all); the
-    others (a batch's padding) are never evaluated and end where they start, with a NaN loss.
-    `gain_floor`: a loss decrease too small to matter to the caller (a profile's), below which
-    a row stops as below `ftol` times its loss.
+    """Minimise the loss from every row of `u` (B, p) at once, the equilibria and test-bed
+    sinkages warm-started from `init_x` (B, `cold_state`'s layout; NaN: cold). `fixed` (p,)
+    bool marks coordinates held at their starting value (a profile). `rows` (B,) bool: the
+    rows to descend (default all); the others (a batch's padding) are never evaluated and end
+    where they start, with a NaN loss. `gain_floor`: a loss decrease too small to matter to
+    the caller (a profile's), below which a row stops as below `ftol` times its loss.
 
     The directions are `solver`'s (`LevenbergMarquardt` or `LBFGS`); the step length comes
     from backtracking on the loss, done here so that one compiled function (loss, gradient

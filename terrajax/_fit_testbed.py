@@ -49,11 +49,13 @@ def bed_parts(bed):
 BED_CHUNK = 288
 
 
-def bed_residuals(u, soil, bed, params, kinds, quadrature):
+def bed_residuals(u, soil, bed, params, kinds, quadrature, init_sinkage=None):
     """Whitened residuals of every test-bed run, (Fx, then Fy [N], then sinkage [m], then,
     where the logs have it, the torque [N·m]) shape (channels·n_bed,), and their Jacobian in
     `u` (channels·n_bed, p + 2) (`u` as in `rover_residuals`), and in the run's measured slip and
-    load (channels·n_bed, 2) (the inputs' errors, which `component_weights` adds to σ).
+    load (channels·n_bed, 2) (the inputs' errors, which `component_weights` adds to σ), and
+    each run's model sinkage [m] (n_bed,). `init_sinkage` (n_bed,): a previous evaluation's
+    sinkages, where the sinkage solves start (NaN or None: cold; `sinkage_scalar`'s `guess`).
 
     A run's model: the central sinkage at which the wheel's Fz equals the measured load
     (`sinkage_scalar`), then Fx, Fy and T there at the run's slip, slip angle, tilt and bin
@@ -71,12 +73,12 @@ def bed_residuals(u, soil, bed, params, kinds, quadrature):
     values, dvalues_du = varied_values(u, soil, params, kinds)
     load_column = jnp.asarray([0.0, 0.0, -1.0, 0.0], values.dtype)[:, None]  # ∂(Fz − load)
 
-    def one(w, s, b, g, a, r, wd):
+    def one(w, s, b, g, a, r, wd, h0):
         wheel = eqx.tree_at(lambda z: (z.radius, z.width), template, (r, wd))
         # The returned Jacobian takes the sinkage's derivatives from the contact's below; the
         # sinkage keeps its own (implicit) ones for whoever differentiates the residuals.
         sink = sinkage_scalar(with_fields(soil, names, values), wheel, w, s, b, g, a,
-                              quadrature, r, BED_SINKAGE_STEPS, BED_SINKAGE_METHOD)
+                              quadrature, r, BED_SINKAGE_STEPS, BED_SINKAGE_METHOD, h0)
 
         def forces(v):  # v = (sinkage, the varied fields' values, slip): Fx, Fy, Fz − load, T
             contact = contact_scalar(with_fields(soil, names, v[1:-1]), wheel, v[0], v[-1], b,
@@ -94,14 +96,16 @@ def bed_residuals(u, soil, bed, params, kinds, quadrature):
         total = d_z + d[:, :1] * dh_dz[None, :]
         out = jnp.stack([value[0], value[1], sink, value[3]])[:channels]
         jac = jnp.stack([total[0], total[1], dh_dz, total[3]])[:channels]
-        return jac, out
+        return jac, out, sink
 
-    jac, value = vmap_in_chunks(one, BED_CHUNK, load, slip, slip_angle, contact, slope, radius,
-                                width)
+    if init_sinkage is None:
+        init_sinkage = jnp.full(load.shape, jnp.nan, values.dtype)
+    jac, value, sinkages = vmap_in_chunks(one, BED_CHUNK, load, slip, slip_angle, contact,
+                                          slope, radius, width, init_sinkage)
     sigma = jnp.concatenate(sigma)
     residuals = (value.T.reshape(-1) - jnp.concatenate(measured)) / sigma
     jacobian = jnp.concatenate([jac[:, j] for j in range(channels)]) / sigma[:, None]
-    return residuals, jacobian[:, :-2], jacobian[:, -2:]
+    return residuals, jacobian[:, :-2], jacobian[:, -2:], sinkages
 
 
 #: The measurements of a test-bed run, in the residuals' order: (field, its SE's field);

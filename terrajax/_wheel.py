@@ -378,14 +378,90 @@ def _sinkage_batch(soil, wheel, quadrature, top, iterations, load, slip, slip_an
     return jax.vmap(one)(load, slip, slip_angle, contact_angle, slope)
 
 
+#: A warm-started sinkage (`sinkage_scalar`'s `guess`) has settled once a Newton step moves
+#: log h by less than this: the step's own error, about the log-log curvature times its
+#: square, is then below 1e-17 of h.
+WARM_STEP_TOL = 1e-9
+
+
+def newton_sinkage(fz, load, top, exponent, iterations, guess=None):
+    """(the sinkage h [m] in [0, top] where fz(h) = `load` [N], the model evaluations it took)
+    by `sinkage_scalar`'s "newton" solve: `fz` the wheel's Fz [N] at a central sinkage,
+    `exponent` n of the soil (the cold guess's Fz ∝ h^(n+½)), `guess` the warm start."""
+    zero, end = jnp.zeros_like(load), jnp.full_like(load, top)
+    cold_trips = iterations + 3
+
+    def newton_point(x, f, df, lo, hi):
+        """(the log-log Newton step's point from x, f = Fz(x) − load, df = dFz/dh there,
+        whether it is defined (Fz and its slope positive), whether it also lies inside
+        (lo, hi), the step in log h)."""
+        fz_x = f + load
+        elasticity = x * df / jnp.where(fz_x > 0, fz_x, 1.0)  # d log Fz / d log h
+        ratio = load / jnp.where(fz_x > 0, fz_x, 1.0)
+        log_step = jnp.log(jnp.where(ratio > 0, ratio, 1.0)) / jnp.where(elasticity > 0,
+                                                                          elasticity, 1.0)
+        point = x * jnp.exp(log_step)
+        defined = (fz_x > 0) & (df > 0)
+        return point, defined, defined & (point > lo) & (point < hi), log_step
+
+    # Cold: the bracket's ends first (trips 0 and 1), then a guess from Fz ∝ h^(n+½) (Bekker's
+    # rigid wheel) through Fz(top), then Newton steps on log Fz(h) = log load in log h (Fz is
+    # close to a power of h, so nearly linear there), the derivative from one forward
+    # tangent; a step that would leave the bracket takes regula falsi instead. Warm: Newton
+    # steps from the guess until they stall at rounding. One model call site, one evaluation
+    # per trip; under vmap the trips are the slowest lane's.
+    def body(state):
+        trip, warm, at, lo, hi, f_lo, f_hi, _, done, evaluations = state
+        value, slope = jax.jvp(fz, (at,), (jnp.ones_like(at),))
+        f = value - load
+        bracketing = ~warm & (trip > 1)
+        above = (f > 0) & (bracketing | warm)
+        below = (f <= 0) & (bracketing | warm)
+        lo, hi = jnp.where(below, at, lo), jnp.where(above, at, hi)
+        f_lo = jnp.where((~warm & (trip == 0)) | below, f, f_lo)
+        f_hi = jnp.where((~warm & (trip == 1)) | above, f, f_hi)
+        step, defined, usable, log_step = newton_point(at, f, slope, lo, hi)
+        falsi = (lo * f_hi - hi * f_lo) / jnp.where(f_hi != f_lo, f_hi - f_lo, 1.0)
+        guess_cold = end * jnp.clip(load / jnp.where(f_hi + load > 0, f_hi + load, 1.0),
+                                    0.0, 1.0) ** (1.0 / (exponent + 0.5))
+        cold_next = jnp.where(trip == 0, hi, jnp.where(
+            trip == 1, jnp.clip(guess_cold, lo, hi),
+            jnp.where(usable, step, jnp.clip(falsi, lo, hi))))
+        # (a settled step may land on the bracket's end that its own point set)
+        settled = warm & defined & (jnp.abs(log_step) < WARM_STEP_TOL)
+        # a warm start that leaves the bracket, or does not settle, starts cold
+        restart = warm & ~settled & (~usable | (trip + 1 >= cold_trips))
+        cold_done = ~warm & (trip + 1 >= cold_trips)
+        result = jnp.where(settled, step, jnp.where(
+            f_lo > 0, zero, jnp.where(f_hi < 0, end, jnp.where(-f_lo < f_hi, lo, hi))))
+        next_at = jnp.where(restart, zero, jnp.where(warm, step, cold_next))
+        return (jnp.where(restart, 0, trip + 1), warm & ~restart, next_at,
+                jnp.where(restart, zero, lo), jnp.where(restart, end, hi),
+                jnp.where(restart, zero, f_lo), jnp.where(restart, zero, f_hi), result,
+                settled | cold_done, evaluations + 1)
+
+    start = jax.lax.stop_gradient(jnp.nan if guess is None else guess) * jnp.ones_like(load)
+    warm = (start > 0) & (start < end)
+    state = (jnp.asarray(0), warm, jnp.where(warm, start, zero), zero, end, zero, zero, zero,
+             jnp.asarray(False), jnp.asarray(0))
+    out = jax.lax.while_loop(lambda st: ~st[8], body, state)
+    return out[7], out[9]
+
+
 def sinkage_scalar(soil, wheel, load, slip, slip_angle, contact_angle, slope, quadrature, top,
-                   iterations, method="bisection"):
+                   iterations, method="bisection", guess=None):
     """`sinkage_for_load` of one scalar state (traceable, implicit gradients, NaN beyond the
     capacity Fz(top)): `iterations` halvings of [0, top] [m] (`method="bisection"`), or
     `iterations` Newton steps in log h (`"newton"`: the bracket's ends evaluated first, then
     a guess from Fz ∝ h^(n+½) through Fz(top), then Newton on log Fz = log load, still
     bracketing; 4 reach the bisection's 48-halving root to ~4e-17 m on the test-bed campaign
-    and on soils far from it, `tests/test_testbed.py`)."""
+    and on soils far from it, `tests/test_testbed.py`).
+
+    `guess` [m] (`"newton"` only): a sinkage near the root (the previous evaluation's, in a
+    descent), from which Newton steps start directly, each evaluating the model once, until
+    a step moves log h by less than `WARM_STEP_TOL` (the next iterate is then the root to
+    rounding); a step that would leave [0, top], or more than `iterations` + 3 of them,
+    starts the bracketed solve above instead. NaN, or outside (0, top): that solve."""
     def vertical_imbalance(h):  # (1,) → (1,) [N]
         return contact_scalar(soil, wheel, h[0], slip, slip_angle, contact_angle, slope,
                               quadrature).total[2:] - load
@@ -408,40 +484,7 @@ def sinkage_scalar(soil, wheel, load, slip, slip_angle, contact_angle, slope, qu
         return (0.5 * (lo + hi))[None]
 
     def newton(_, h0):
-        # The bracket's ends first (steps 0 and 1), then a guess from Fz ∝ h^(n+½) (Bekker's
-        # rigid wheel) through Fz(top), then Newton steps on log Fz(h) = log load in log h
-        # (Fz is close to a power of h, so nearly linear there), the derivative from one
-        # forward tangent; a step that would leave the bracket takes regula falsi instead.
-        # One model call site.
-        def body(i, state):
-            lo, hi, f_lo, f_hi, x, f, df = state
-            falsi = (lo * f_hi - hi * f_lo) / jnp.where(f_hi != f_lo, f_hi - f_lo, 1.0)
-            fz_x = f + load
-            elasticity = x * df / jnp.where(fz_x > 0, fz_x, 1.0)  # d log Fz / d log h
-            ratio = load / jnp.where(fz_x > 0, fz_x, 1.0)
-            step = x * jnp.exp(jnp.log(jnp.where(ratio > 0, ratio, 1.0))
-                               / jnp.where(elasticity > 0, elasticity, 1.0))
-            usable = (fz_x > 0) & (df > 0) & (step > lo) & (step < hi)
-            guess = end * jnp.clip(load / jnp.where(f_hi + load > 0, f_hi + load, 1.0),
-                                   0.0, 1.0) ** (1.0 / (soil.n + 0.5))
-            x = jnp.where(i == 0, lo, jnp.where(i == 1, hi, jnp.where(
-                i == 2, jnp.clip(guess, lo, hi), jnp.where(usable, step,
-                                                           jnp.clip(falsi, lo, hi)))))
-            value, slope = jax.jvp(fz, (x,), (jnp.ones_like(x),))
-            f = value - load
-            first, second = i == 0, i == 1
-            above = (f > 0) & (i > 1)
-            below = (f <= 0) & (i > 1)
-            return (jnp.where(below, x, lo), jnp.where(above, x, hi),
-                    jnp.where(first | below, f, f_lo), jnp.where(second | above, f, f_hi),
-                    x, f, slope)
-
-        lo, hi, f_lo, f_hi, *_ = jax.lax.fori_loop(
-            0, iterations + 3, body, (zero, end, zero, zero, zero, zero, zero))
-        # no root inside: Fz(0) above the load (a tilted wheel) gives 0, Fz(top) below, top
-        h = jnp.where(f_lo > 0, zero, jnp.where(f_hi < 0, end,
-                                                jnp.where(-f_lo < f_hi, lo, hi)))
-        return h[None]
+        return newton_sinkage(fz, load, top, soil.n, iterations, guess)[0][None]
 
     solve = {"bisection": bisect, "newton": newton}[method]
     h = implicit_root(vertical_imbalance, jnp.zeros((1,), jnp.result_type(load)), solve)[0]

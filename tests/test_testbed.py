@@ -183,7 +183,7 @@ def test_the_testbed_residuals_have_the_implicit_gradients():
         return bed_residuals(v, soil, bed, params, kinds, q)[0]
 
     # Each derivative under jit: one compiled program instead of op-by-op dispatch.
-    r, jac, inputs = jax.jit(lambda v: bed_residuals(v, soil, bed, params, kinds, q))(u)
+    r, jac, inputs, _ = jax.jit(lambda v: bed_residuals(v, soil, bed, params, kinds, q))(u)
     assert r.shape == (16,) and jac.shape == (16, 7) and inputs.shape == (16, 2)
     assert np.allclose(jac, jax.jit(jax.jacfwd(residuals))(u), rtol=1e-9, atol=1e-9)
     check_grads(jax.jit(residuals), (u,), order=1, modes=["fwd"], eps=1e-6, atol=1e-4,
@@ -284,6 +284,46 @@ def test_the_fits_sinkage_solve_finds_the_bisections_sinkage(change):
     assert np.max(np.abs(solve(BED_SINKAGE_METHOD, BED_SINKAGE_STEPS) - reference)) < 1e-15
 
 
+def test_a_warm_started_sinkage_solve_finds_the_same_sinkage_in_fewer_evaluations():
+    """The fit's sinkage solve from a previous sinkage (`newton_sinkage`'s `guess`, as a
+    descent passes it on), at every run of data/testbed on the true soil and a far one: from
+    guesses 1e-6, 1 % and 30 % off and 3× too deep, within 1e-15 m of 48 halvings; the
+    close ones in at most 3 and 4 model evaluations where the cold solve takes 7; a guess
+    outside (0, top) or NaN takes the cold solve, with its evaluations and result."""
+    from terrajax._fit_testbed import BED_SINKAGE_STEPS
+    from terrajax._wheel import contact_scalar, newton_sinkage, sinkage_scalar
+
+    campaign = tj.read_testbed(TESTBED)
+    wheel, q, top = tj.Wheel(radius=0.1, width=0.1), tj.Quadrature(), 0.1
+    states = [jnp.asarray(campaign.array(n)) for n in ("load", "slip", "slip_angle",
+                                                       "contact_angle", "slope")]
+    for soil in (TRUE_SOIL, TRUE_SOIL.replace(kphi=370.0)):
+        @jax.jit
+        def solve(guess, soil=soil):
+            def one(w, s, b, g, a, h0):
+                def fz(h):
+                    return contact_scalar(soil, wheel, h, s, b, g, a, q).total[2]
+
+                return newton_sinkage(fz, w, top, soil.n, BED_SINKAGE_STEPS, h0)
+
+            return jax.vmap(one)(*states, guess)
+
+        reference = np.asarray(jax.jit(jax.vmap(
+            lambda w, s, b, g, a, soil=soil: sinkage_scalar(
+                soil, wheel, w, s, b, g, a, q, top, 48, "bisection")))(*states))
+        n = len(reference)
+        cold_h, cold_calls = (np.asarray(v) for v in solve(jnp.full(n, jnp.nan)))
+        assert np.all(cold_calls == BED_SINKAGE_STEPS + 3)
+        assert np.max(np.abs(cold_h - reference)) < 1e-15
+        for factor, most in ((1 + 1e-6, 3), (1.01, 4), (0.99, 4), (1.3, 7), (3.0, 14)):
+            found, calls = (np.asarray(v) for v in solve(jnp.asarray(reference * factor)))
+            assert np.max(np.abs(found - reference)) < 1e-15, factor
+            assert np.max(calls) <= most, (factor, np.max(calls))
+        for guess in (0.0, -0.01, top, 0.2, np.nan):
+            found, calls = (np.asarray(v) for v in solve(jnp.full(n, guess)))
+            assert np.array_equal(found, cold_h) and np.all(calls == cold_calls), guess
+
+
 @pytest.mark.slow
 def test_the_exit_angle_coefficients_can_be_fitted_from_the_test_bed():
     """λ(s)'s coefficients as fit parameters (`lam1`, `lam2`), from a start away from the
@@ -326,7 +366,7 @@ def test_the_test_bed_residuals_jacobian_matches_finite_differences():
                              kinds, q)
 
     run = jax.jit(residuals)
-    value, jac, inputs_jac = (np.asarray(a) for a in run(u, columns))
+    value, jac, inputs_jac, _ = (np.asarray(a) for a in run(u, columns))
     assert np.all(np.isfinite(value)) and np.all(np.isfinite(jac))
     for j in range(len(u)):
         h = 1e-5 * max(abs(u[j]), 1.0)
