@@ -31,7 +31,9 @@ __all__ = ["BED_MEASURED", "BED_SINKAGE_METHOD", "BED_SINKAGE_STEPS", "bed_chann
 
 #: The test-bed sinkage's solve: Newton steps in log h after a power-law guess
 #: (`sinkage_scalar`'s "newton"); 4 reach 48 halvings' root to 4e-17 m on data/testbed and
-#: on soils far from it (`tests/test_testbed.py`), in 7 model calls with one tangent each.
+#: on most soils far from it (`tests/test_testbed.py`), in 7 model calls with one tangent
+#: each (up to 4 more where the last step still moves). In a descent each evaluation starts
+#: from the previous one's sinkages, in 2–5 calls.
 BED_SINKAGE_METHOD, BED_SINKAGE_STEPS = "newton", 4
 
 

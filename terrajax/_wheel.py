@@ -382,6 +382,10 @@ def _sinkage_batch(soil, wheel, quadrature, top, iterations, load, slip, slip_an
 #: log h by less than this: the step's own error, about the log-log curvature times its
 #: square, is then below 1e-17 of h.
 WARM_STEP_TOL = 1e-9
+#: The cold solve returns an evaluated bracket end, as far from the root as the last step
+#: would have moved it: after its `iterations` steps, it goes on while a step moves log h by
+#: more than this (1e-14 of h, 3e-16 m at 3 cm).
+COLD_STEP_TOL = 1e-14
 
 
 def newton_sinkage(fz, load, top, exponent, iterations, guess=None):
@@ -431,7 +435,10 @@ def newton_sinkage(fz, load, top, exponent, iterations, guess=None):
         settled = warm & defined & (jnp.abs(log_step) < WARM_STEP_TOL)
         # a warm start that leaves the bracket, or does not settle, starts cold
         restart = warm & ~settled & (~usable | (trip + 1 >= cold_trips))
-        cold_done = ~warm & (trip + 1 >= cold_trips)
+        # a cold lane whose last step still moves log h by more than `COLD_STEP_TOL` (its
+        # returned iterate would be that far off) takes up to `iterations` more
+        cold_done = ~warm & (trip + 1 >= cold_trips) & (
+            (defined & (jnp.abs(log_step) < COLD_STEP_TOL)) | (trip + 1 >= cold_trips + iterations))
         result = jnp.where(settled, step, jnp.where(
             f_lo > 0, zero, jnp.where(f_hi < 0, end, jnp.where(-f_lo < f_hi, lo, hi))))
         next_at = jnp.where(restart, zero, jnp.where(warm, step, cold_next))
@@ -455,7 +462,8 @@ def sinkage_scalar(soil, wheel, load, slip, slip_angle, contact_angle, slope, qu
     `iterations` Newton steps in log h (`"newton"`: the bracket's ends evaluated first, then
     a guess from Fz ∝ h^(n+½) through Fz(top), then Newton on log Fz = log load, still
     bracketing; 4 reach the bisection's 48-halving root to ~4e-17 m on the test-bed campaign
-    and on soils far from it, `tests/test_testbed.py`).
+    and on most soils far from it, `tests/test_testbed.py`; where the last step still moves
+    log h by more than `COLD_STEP_TOL`, up to `iterations` more).
 
     `guess` [m] (`"newton"` only): a sinkage near the root (the previous evaluation's, in a
     descent), from which Newton steps start directly, each evaluating the model once, until

@@ -260,11 +260,13 @@ def test_the_joint_fit_determines_ca_which_the_rover_logs_alone_do_not(tmp_path,
 
 
 @pytest.mark.parametrize("change", [{}, {"k": 0.0075}, {"kphi": 370.0}, {"n": 1.0},
-                                    {"n": 2.5}, {"c": 1000.0, "kc": 30.0}])
+                                    {"n": 2.5}, {"c": 1000.0, "kc": 30.0},
+                                    {"kphi": 370.0, "n": 1.0}])
 def test_the_fits_sinkage_solve_finds_the_bisections_sinkage(change):
     """The fit's sinkage (`BED_SINKAGE_STEPS` steps of `BED_SINKAGE_METHOD`) against 48
     halvings (4e-16 m resolution) at every run of data/testbed, on the true soil and on soils
-    far from it (k ×0.3, kφ ×3, n = 1 and 2.5, a cohesive soil): within 1e-15 m."""
+    far from it (k ×0.3, kφ ×3, n = 1 and 2.5, a cohesive soil, kφ ×3 with n = 1, where the
+    last runs need more than the 4 steps): within 1e-15 m."""
     from terrajax._fit_testbed import BED_SINKAGE_METHOD, BED_SINKAGE_STEPS
     from terrajax._wheel import sinkage_scalar
 
