@@ -140,20 +140,32 @@ _FORCE_SUMS[0, 0, 2] = _FORCE_SUMS[1, 1, 2] = 1.0
 _FORCE_SUMS[2, :, 0] = _FORCE_SUMS[3, :, 1] = 2.0
 
 
-@jax.jit
-def _pair_jacobian(soil, wheel, sinkages, slip, slip_angle, roll, slope, quadrature):
-    """Forces (2, 3) [N] of both wheels and their derivatives (2, 3, 3) with respect to each
-    wheel's own (sinkage, s, β): three tangents per wheel, where `jacfwd` of the residual
-    would push four (each wheel's forces do not depend on the other wheel's sinkage)."""
+@functools.partial(jax.jit, static_argnames="fields")
+def _pair_sensitivity(soil, wheel, fields, theta, sinkages, slip, slip_angle, roll, slope,
+                      quadrature):
+    """Forces (2, 3) [N] of both wheels, their derivatives (2, 3, 3 + P) with respect to each
+    wheel's own (sinkage, s, β) and then the soil's `fields` (P names) at values `theta`, and
+    wall_valid (2,): 3 + P tangents per wheel, where `jacfwd` of the residual would push
+    4 + P (each wheel's forces do not depend on the other wheel's sinkage). Jitted: every
+    use shares one traced model."""
     def one(h):
         def total(v):
-            c = contact_scalar(soil, wheel, v[0], v[1], v[2], roll, slope, quadrature)
+            c = contact_scalar(with_fields(soil, fields, v[3:]), wheel, v[0], v[1], v[2], roll,
+                               slope, quadrature)
             return c.total, (c.total, c.wall_valid)
 
-        return jax.jacfwd(total, has_aux=True)(jnp.stack([h, slip, slip_angle]))
+        return jax.jacfwd(total, has_aux=True)(
+            jnp.concatenate([jnp.stack([h, slip, slip_angle]), theta]))
 
     derivatives, (forces, wall_valid) = jax.vmap(one)(sinkages)
     return forces, derivatives, wall_valid
+
+
+def _pair_jacobian(soil, wheel, sinkages, slip, slip_angle, roll, slope, quadrature):
+    """`_pair_sensitivity` without soil fields: forces (2, 3) [N] of both wheels, their
+    derivatives (2, 3, 3) in each wheel's own (sinkage, s, β), wall_valid (2,)."""
+    return _pair_sensitivity(soil, wheel, (), jnp.zeros((0,), sinkages.dtype), sinkages, slip,
+                             slip_angle, roll, slope, quadrature)
 
 
 def _residual_and_jacobian(rover, soil, slope, roll, x, quadrature, grade=0.0):
@@ -179,25 +191,6 @@ def _forces_in_unknowns(d, x):
     return jnp.stack([
         jnp.stack([d[0, :, 0] * dh_dx[0], zero, d[0, :, 1], d[0, :, 2]], axis=-1),
         jnp.stack([zero, d[1, :, 0] * dh_dx[1], d[1, :, 1], d[1, :, 2]], axis=-1)])
-
-
-@functools.partial(jax.jit, static_argnames="fields")
-def _pair_sensitivity(soil, wheel, fields, theta, sinkages, slip, slip_angle, roll, slope,
-                      quadrature):
-    """Forces (2, 3) [N] of both wheels, their derivatives (2, 3, 3 + P) with respect to each
-    wheel's own (sinkage, s, β) and then the soil's `fields` (P names) at values `theta`, and
-    wall_valid (2,): `_pair_jacobian` with P more tangents."""
-    def one(h):
-        def total(v):
-            c = contact_scalar(with_fields(soil, fields, v[3:]), wheel, v[0], v[1], v[2], roll,
-                               slope, quadrature)
-            return c.total, (c.total, c.wall_valid)
-
-        return jax.jacfwd(total, has_aux=True)(
-            jnp.concatenate([jnp.stack([h, slip, slip_angle]), theta]))
-
-    derivatives, (forces, wall_valid) = jax.vmap(one)(sinkages)
-    return forces, derivatives, wall_valid
 
 
 def _residual_and_sensitivity(rover, soil, slope, roll, x, fields, theta, quadrature,

@@ -436,9 +436,12 @@ def newton_sinkage(fz, load, top, exponent, iterations, guess=None):
         # a warm start that leaves the bracket, or does not settle, starts cold
         restart = warm & ~settled & (~usable | (trip + 1 >= cold_trips))
         # a cold lane whose last step still moves log h by more than `COLD_STEP_TOL` (its
-        # returned iterate would be that far off) takes up to `iterations` more
+        # returned iterate would be that far off) takes up to `iterations` more, unless the
+        # bracket's ends hold no root (the result is then 0 or top)
+        settling = defined & (jnp.abs(log_step) < COLD_STEP_TOL)
+        no_root = (f_lo > 0) | (f_hi < 0)
         cold_done = ~warm & (trip + 1 >= cold_trips) & (
-            (defined & (jnp.abs(log_step) < COLD_STEP_TOL)) | (trip + 1 >= cold_trips + iterations))
+            settling | no_root | (trip + 1 >= cold_trips + iterations))
         result = jnp.where(settled, step, jnp.where(
             f_lo > 0, zero, jnp.where(f_hi < 0, end, jnp.where(-f_lo < f_hi, lo, hi))))
         next_at = jnp.where(restart, zero, jnp.where(warm, step, cold_next))
