@@ -213,7 +213,7 @@ def _estimate(problem: Problem, run: Descent, best, iterations, components, prof
         model_var = np.diag(unc.model_covariance)
         scale = np.where(model_var > 0, se**2 / np.where(model_var > 0, model_var, 1.0), 1.0)
         # the profile's constrained fits: the default descent, stopping at the fit's ftol
-        profiled = profile_intervals(problem, u_best, run.unknowns[best], theta, se,
+        profiled = profile_intervals(problem, u_best, run.warm_state[best], theta, se,
                                      np.maximum(scale, 1e-12), float(run.value[best]), width,
                                      LevenbergMarquardt(ftol=solver.ftol), profile_progress,
                                      run.jacobian[best])
@@ -452,7 +452,7 @@ def _two_passes(problem, campaign, starts, width, seed, weights, solver, progres
         def second_progress(it, total, loss):
             progress(iterations + it, iterations + total, loss)
 
-        run = descend(problem, run.u, run.unknowns, solver,
+        run = descend(problem, run.u, run.warm_state, solver,
                       progress=None if progress is None else second_progress, rows=~padding)
         best = _best_start(run, starts)
         history += run.history

@@ -114,7 +114,7 @@ class Descent(NamedTuple):
     residuals: np.ndarray  # whitened residuals (B, 2·n_runs)
     jacobian: np.ndarray  # ∂residuals/∂u (B, 2·n_runs, p)
     soil_jacobian: np.ndarray  # ∂residuals/∂(log k, log kφ, bed slip, bed load) (B, rows, 4)
-    unknowns: np.ndarray  # the evaluations' warm state (B, `cold_state`'s layout)
+    warm_state: np.ndarray  # the last evaluations' (B, `cold_state`'s layout)
     history: list  # best loss per iteration
     iterations: int
     converged: bool
@@ -184,7 +184,7 @@ def descend(problem: Problem, u, init_x, solver=DEFAULT_SOLVER, *, fixed=None,
             break
     u, value, _, r_now, j_now, sj_now, x_now = now
     return Descent(u=u, value=value, residuals=r_now, jacobian=j_now, soil_jacobian=sj_now,
-                   unknowns=x_now, history=history, iterations=it, converged=converged_all)
+                   warm_state=x_now, history=history, iterations=it, converged=converged_all)
 
 
 def _marquardt_steps(jacobian, residuals, grad, moving, damping, robust):
