@@ -5,14 +5,15 @@ with a filled one, and where it goes.
     python benchmarks/startup.py fit sweep  # only these
     python benchmarks/startup.py testbed joint  # the test-bed fit, alone and with the rover
 
-Each run is `python -m terrajax.cli <command> ...` in its own process (as a user types it),
-with `TERRAJAX_CACHE_DIR` pointing at a folder of this script's: emptied before the cold
-run, kept for the warm ones (JAX's compilation cache and the exported programs,
-`terrajax._export`). Reported per command: the cold wall time, the warm ones, and a
-breakdown of the last warm run from JAX's compile log (`jax_log_compiles`): import,
-tracing, lowering, compilation or cache loading, and the rest (the compiled work, the
-descent's host loop, plots and files). The same estimates in every run are checked (a fit
-that printed other numbers would be a failed benchmark, exit 1).
+Each run is the `terrajax` command (its entry point, `_terrajax_main.run`, with its exit) in
+its own process, as a user types it, with `TERRAJAX_CACHE_DIR` pointing at a folder of this
+script's: emptied before the cold run, kept for the warm ones (JAX's compilation cache and
+the exported programs, `terrajax._export`). Reported per command: the cold wall time, the
+warm ones, and a breakdown of the last warm run from JAX's compile log (`jax_log_compiles`):
+import, tracing, lowering, compilation or cache loading, the rest (the compiled work, the
+descent's host loop, plots and files), and the interpreter's start and exit. The same
+estimates in every run are checked (a fit that printed other numbers would be a failed
+benchmark, exit 1).
 """
 
 from __future__ import annotations
@@ -43,11 +44,16 @@ t0 = time.perf_counter()
 import jax
 jax.config.update("jax_log_compiles", True)
 logging.basicConfig(level=logging.WARNING, format="@%(relativeCreated)d %(message)s")
-from terrajax.cli import main
+import terrajax.cli
+import _terrajax_main
 print(f"@import {time.perf_counter() - t0:.3f}", file=sys.stderr)
-code = main(sys.argv[1:])
-print(f"@total {time.perf_counter() - t0:.3f}", file=sys.stderr)
-sys.exit(code)
+command = terrajax.cli.main
+def main():
+    code = command()
+    print(f"@total {time.perf_counter() - t0:.3f}", file=sys.stderr)
+    return code
+terrajax.cli.main = main
+_terrajax_main.run()  # the `terrajax` command's own entry point, with its exit
 """
 
 
@@ -96,8 +102,9 @@ def main(names):
                 sys.exit(f"{name}: the runs printed different results")
             warm = ", ".join(f"{w:.1f}" for w in walls[1:]) or "-"
             print(f"{name}: empty cache {walls[0]:.1f} s; filled cache {warm} s")
-            print("  last run: " + ", ".join(f"{k} {v:.2f} s"
-                                             for k, v in breakdown(stderr).items()))
+            parts = breakdown(stderr)
+            parts["start and exit"] = wall - sum(parts.values())
+            print("  last run: " + ", ".join(f"{k} {v:.2f} s" for k, v in parts.items()))
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

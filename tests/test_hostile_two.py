@@ -318,6 +318,45 @@ def test_an_interrupted_command_leaves_at_once_with_one_line(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def _entry_point_with(body, stdout):
+    """Run the command line's entry point with `terrajax.cli.main` replaced by `body` (source
+    of a function of no arguments that returns an exit code), its stdout on `stdout`."""
+    code = ("import sys, terrajax.cli, _terrajax_main\n"
+            f"{body}\n"
+            "terrajax.cli.main = main\n"
+            "_terrajax_main.run()\n")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # buffered, as a user's
+    return subprocess.run([sys.executable, "-c", code], stdout=stdout, stderr=subprocess.PIPE,
+                          text=True, timeout=600, cwd=ROOT, env=env)
+
+
+@pytest.mark.parametrize("printing", ["at_the_end", "during_the_command"])
+def test_results_that_cannot_be_printed_do_not_end_in_success(printing):
+    """The entry point leaves without the interpreter's teardown: results still held in the
+    stdout buffer are flushed first, and a reader that went away (`| head`) gives one line and
+    exit 120, not exit 0 and not a traceback."""
+    body = {"at_the_end": "def main():\n    sys.stdout.write('result')\n    return 0",
+            "during_the_command": "def main():\n    print('result', flush=True)\n    return 0",
+            }[printing]
+    read, write = os.pipe()
+    os.close(read)  # no reader: every write to the pipe fails
+    try:
+        done = _entry_point_with(body, write)
+    finally:
+        os.close(write)
+    assert done.returncode == 120, done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+    assert "standard output" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_the_entry_point_prints_everything_before_it_leaves():
+    """Nothing the command printed (unflushed, unterminated) is lost by the fast exit."""
+    done = _entry_point_with("def main():\n    sys.stdout.write('x' * 100)\n    "
+                             "sys.stderr.write('end')\n    return 3", subprocess.PIPE)
+    assert done.returncode == 3
+    assert done.stdout == "x" * 100 and done.stderr == "end"
+
+
 def test_a_huge_sparse_log_is_refused_before_it_is_read(tmp_path):
     path = tmp_path / "huge.csv"
     with open(path, "wb") as handle:
