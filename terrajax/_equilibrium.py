@@ -36,7 +36,7 @@ from ._params import Rover, Soil, as_float_array, concrete_or_none, with_fields
 from ._quadrature import SLIP_SPEED_CONTINUATION, Quadrature
 from ._results import EQUILIBRIUM_RESULTS
 from ._typing import ArrayLike
-from ._wheel import DEFAULT_QUADRATURE, contact_scalar
+from ._wheel import DEFAULT_QUADRATURE, contact_jacobian, contact_scalar
 
 __all__ = ["Equilibrium", "solve_equilibrium", "RESULT_CODES", "residual"]
 
@@ -146,16 +146,16 @@ def _pair_sensitivity(soil, wheel, fields, theta, sinkages, slip, slip_angle, ro
     """Forces (2, 3) [N] of both wheels, their derivatives (2, 3, 3 + P) with respect to each
     wheel's own (sinkage, s, β) and then the soil's `fields` (P names) at values `theta`, and
     wall_valid (2,): 3 + P tangents per wheel, where `jacfwd` of the residual would push
-    4 + P (each wheel's forces do not depend on the other wheel's sinkage). Jitted: every
-    use shares one traced model."""
-    def one(h):
-        def total(v):
-            c = contact_scalar(with_fields(soil, fields, v[3:]), wheel, v[0], v[1], v[2], roll,
-                               slope, quadrature)
-            return c.total, (c.total, c.wall_valid)
+    4 + P (each wheel's forces do not depend on the other wheel's sinkage), and fewer in
+    each part of the contact (`contact_jacobian`). Jitted: every use shares one traced
+    model."""
+    wrt = ("sinkage", "slip", "slip_angle", *fields)
+    at = with_fields(soil, fields, theta)
 
-        return jax.jacfwd(total, has_aux=True)(
-            jnp.concatenate([jnp.stack([h, slip, slip_angle]), theta]))
+    def one(h):
+        contact, d = contact_jacobian(at, wheel, (h, slip, slip_angle, roll, slope), quadrature,
+                                      wrt)
+        return d[:3], (contact.total, contact.wall_valid)
 
     derivatives, (forces, wall_valid) = jax.vmap(one)(sinkages)
     return forces, derivatives, wall_valid

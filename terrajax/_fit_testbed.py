@@ -6,7 +6,6 @@ from __future__ import annotations
 import math
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -23,7 +22,7 @@ from ._params import Wheel, with_fields
 from ._statistics import estimated_variance
 from ._testbed import TestbedCampaign, replicate_groups
 from ._variance import replicate_dof, replicate_sigma
-from ._wheel import contact_scalar, sinkage_scalar
+from ._wheel import contact_jacobian, sinkage_scalar
 
 __all__ = ["BED_MEASURED", "BED_SINKAGE_METHOD", "BED_SINKAGE_STEPS", "bed_channels",
            "bed_parts", "bed_residuals", "prepare_bed"]
@@ -79,20 +78,15 @@ def bed_residuals(u, soil, bed, params, kinds, quadrature, init_sinkage=None):
         wheel = eqx.tree_at(lambda z: (z.radius, z.width), template, (r, wd))
         # The returned Jacobian takes the sinkage's derivatives from the contact's below; the
         # sinkage keeps its own (implicit) ones for whoever differentiates the residuals.
-        sink = sinkage_scalar(with_fields(soil, names, values), wheel, w, s, b, g, a,
-                              quadrature, r, BED_SINKAGE_STEPS, BED_SINKAGE_METHOD, h0)
-
-        def forces(v):  # v = (sinkage, the varied fields' values, slip): Fx, Fy, Fz − load, T
-            contact = contact_scalar(with_fields(soil, names, v[1:-1]), wheel, v[0], v[-1], b,
-                                     g, a, quadrature)
-            out = jnp.stack([contact.total[0], contact.total[1], contact.total[2] - w,
-                             contact.torque])
-            return out, out
-
+        at = with_fields(soil, names, values)
+        sink = sinkage_scalar(at, wheel, w, s, b, g, a, quadrature, r, BED_SINKAGE_STEPS,
+                              BED_SINKAGE_METHOD, h0)
         # One forward pass with the sinkage as a tangent too; the sinkage's own derivative
         # is the implicit function's, dh/dz = −∂(Fz − load)/∂z / ∂Fz/∂h, z = (u, slip, load).
-        d, value = jax.jacfwd(forces, has_aux=True)(
-            jnp.concatenate([sink[None], values, s[None]]))
+        contact, d = contact_jacobian(at, wheel, (sink, s, b, g, a), quadrature,
+                                      ("sinkage", *names, "slip"))
+        value = jnp.stack([contact.total[0], contact.total[1], contact.total[2] - w,
+                           contact.torque])
         d_z = jnp.concatenate([d[:, 1:-1] @ dvalues_du, d[:, -1:], load_column], axis=1)
         dh_dz = -d_z[2] / d[2, 0]
         total = d_z + d[:, :1] * dh_dz[None, :]

@@ -18,7 +18,7 @@ from ._contact import bottom_forces_scalar, contact_geometry, entry_angle, stres
 from ._errors import InputError
 from ._fusion import vmap_in_chunks
 from ._newton import implicit_root
-from ._params import Soil, Wheel, as_float_array, concrete_or_none
+from ._params import Soil, Wheel, as_float_array, concrete_or_none, field_value, with_fields
 from ._quadrature import Quadrature, map_nodes
 from ._sidewall import VALIDITY_LIMIT, optimal_resistance, wedge_validity
 from ._trig import cos
@@ -99,8 +99,27 @@ def face_switch(sin_slip_angle, slip_speed_eps):
 
 
 def contact_scalar(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope, quadrature):
-    bottom, torque, effective_width, plate = bottom_forces_scalar(
-        soil, wheel, sinkage, slip, slip_angle, contact_angle, quadrature)
+    """`ContactForces` of one scalar wheel state: the bottom's (`bottom_forces_scalar`) and
+    the sidewalls' (`_sidewall_scalar`)."""
+    return _combined(bottom_forces_scalar(soil, wheel, sinkage, slip, slip_angle,
+                                          contact_angle, quadrature),
+                     _sidewall_scalar(soil, wheel, sinkage, slip_angle, contact_angle, slope,
+                                      quadrature))
+
+
+def _combined(bottom_part, sidewall_part):
+    (bottom, torque, effective_width, plate) = bottom_part
+    sidewall, passive, active, validity, valid = sidewall_part
+    return ContactForces(
+        total=bottom + sidewall, bottom=bottom, sidewall=sidewall, torque=torque,
+        passive_face=passive, active_face=active, effective_width=effective_width,
+        plate_width=plate, wall_validity=validity, wall_valid=valid)
+
+
+def _sidewall_scalar(soil, wheel, sinkage, slip_angle, contact_angle, slope, quadrature):
+    """(sidewall forces (Fxs, Fys, Fzs) [N], the passive and active faces' forces [N], the
+    wedge's validity [-], wall_valid) of one scalar wheel state (Eq. 26–31); the slip ratio
+    does not enter."""
     half_tan = 0.5 * wheel.width * jnp.tan(contact_angle)
     wall_tilt = contact_angle - slope  # γ' = γ − α; the downhill face's wall angle
     # Sliding downhill (β < 0) bulldozes the downhill face: it is passive, the uphill one active.
@@ -135,11 +154,61 @@ def contact_scalar(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope,
     degenerate = jnp.where(downhill_passive, degen_down, degen_up)
     bearing = passive_in_soil & (mobilised > 1e-3)  # a face at rest carries no wedge
     valid = ~(bearing & ((validity > VALIDITY_LIMIT) | degenerate))
-    return ContactForces(
-        total=bottom + sidewall, bottom=bottom, sidewall=sidewall, torque=torque,
-        passive_face=passive,
-        active_face=active, effective_width=effective_width, plate_width=plate,
-        wall_validity=validity, wall_valid=valid)
+    return sidewall, passive, active, validity, valid
+
+
+#: What each part of the contact reads, for `contact_jacobian`: the bottom neither the
+#: slope nor the wall–soil friction and adhesion; the sidewalls neither the slip ratio nor
+#: the pressure–sinkage, shear-deformation and exit-angle fields. A soil field in neither
+#: list is taken to reach both (`tests/test_wheel.py` checks every fittable field).
+_BOTTOM_IGNORES = frozenset({"slope", "delta", "ca"})
+_SIDEWALL_IGNORES = frozenset({"slip", "k", "kc", "kphi", "n", "a0", "a1"})
+
+
+def _reads(ignores, name):
+    return name not in ignores and not (ignores is _SIDEWALL_IGNORES and name.startswith("lam"))
+
+
+def contact_jacobian(soil, wheel, state, quadrature, wrt):
+    """(`ContactForces` of one scalar wheel state, the derivatives (4, len(wrt)) of its
+    (Fx, Fy, Fz) [N] and torque [N·m] along `wrt`), as `jax.jacfwd` of `contact_scalar` gives
+    them. `state`: (sinkage, slip, slip_angle, contact_angle, slope); `wrt` (static): names of
+    `STATE_NAMES` entries and of soil fields (at `soil`'s values), in the columns' order.
+
+    Forward mode, each part with the tangents it depends on only: along (sinkage, slip,
+    slip_angle, k, δ, c_a, kφ), say, the bottom carries 5 and the sidewalls 4, where one
+    pass through the whole contact would carry 7 through both."""
+    values = dict(zip(STATE_NAMES, state, strict=True))
+
+    def part(fn, ignores, rows):
+        cols = [j for j, name in enumerate(wrt) if _reads(ignores, name)]
+        names = [wrt[j] for j in cols]
+        fields = tuple(n for n in names if n not in STATE_NAMES)
+        start = jnp.stack([values[n] if n in STATE_NAMES else field_value(soil, n) for n in names]
+                          ) if names else jnp.zeros((0,), jnp.result_type(state[0]))
+
+        def evaluate(v):
+            at = dict(values, **{n: v[i] for i, n in enumerate(names) if n in STATE_NAMES})
+            field_values = [v[i] for i, n in enumerate(names) if n not in STATE_NAMES]
+            out = fn(with_fields(soil, fields, field_values) if fields else soil, at)
+            flat = jnp.concatenate([jnp.atleast_1d(out[k]) for k in rows])
+            return flat, out
+
+        d, out = jax.jacfwd(evaluate, has_aux=True)(start)
+        zero = jnp.zeros(d.shape[:1], d.dtype)
+        return out, jnp.stack([d[:, cols.index(j)] if j in cols else zero
+                               for j in range(len(wrt))], axis=1)
+
+    bottom, d_bottom = part(
+        lambda s, at: bottom_forces_scalar(s, wheel, at["sinkage"], at["slip"], at["slip_angle"],
+                                           at["contact_angle"], quadrature),
+        _BOTTOM_IGNORES, (0, 1))  # (Fxb, Fyb, Fzb), T
+    sidewall, d_sidewall = part(
+        lambda s, at: _sidewall_scalar(s, wheel, at["sinkage"], at["slip_angle"],
+                                       at["contact_angle"], at["slope"], quadrature),
+        _SIDEWALL_IGNORES, (0,))  # (Fxs, Fys, Fzs)
+    jac = d_bottom + jnp.concatenate([d_sidewall, jnp.zeros_like(d_sidewall[:1])])
+    return _combined(bottom, sidewall), jac
 
 
 def _check_state(name, value):

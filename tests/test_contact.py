@@ -235,6 +235,47 @@ def test_gradients_wrt_every_soil_field():
         assert np.any(leaf != 0), field
 
 
+@jax.jit
+def _whole_and_split_jacobians(soil, state):
+    """(`jax.jacfwd` of the whole contact's (Fx, Fy, Fz, T) along every state argument and
+    fittable field, `contact_jacobian`'s along the same, `contact_jacobian`'s along a few
+    in another order)."""
+    from terrajax._params import FITTABLE, field_value, with_fields
+    from terrajax._wheel import DEFAULT_QUADRATURE, STATE_NAMES, contact_jacobian, contact_scalar
+
+    names = tuple(FITTABLE)
+
+    def whole(v):
+        c = contact_scalar(with_fields(soil, names, v[5:]), WHEEL, *v[:5], DEFAULT_QUADRATURE)
+        return jnp.concatenate([c.total, c.torque[None]])
+
+    start = jnp.concatenate([jnp.stack(state), jnp.stack([field_value(soil, n) for n in names])])
+    few = ("slip", "k", "sinkage", "delta", "slope")
+    return (jax.jacfwd(whole)(start),
+            contact_jacobian(soil, WHEEL, state, DEFAULT_QUADRATURE, STATE_NAMES + names)[1],
+            contact_jacobian(soil, WHEEL, state, DEFAULT_QUADRATURE, few)[1])
+
+
+@pytest.mark.parametrize("point", AWKWARD)
+def test_the_split_forward_pass_gives_the_whole_contacts_jacobian(point):
+    """`contact_jacobian` pushes the bottom's and the sidewalls' tangents only along what
+    each reads: along every state argument and every fittable field its Jacobian is the
+    whole contact's forward mode (so neither part reads a field it is said to ignore), and
+    any order of the columns gives the same columns."""
+    from terrajax._params import FITTABLE
+    from terrajax._wheel import STATE_NAMES
+
+    soil = tj.Soil.regolith_simulant().replace(lam=(0.6, 0.1, 0.05))
+    state = tuple(jnp.asarray(x) for x in AWKWARD[point])
+    whole, split, few = _whole_and_split_jacobians(soil, state)
+    columns = STATE_NAMES + tuple(FITTABLE)
+    scale = np.max(np.abs(whole), axis=1, keepdims=True)
+    assert np.all(scale > 0)
+    np.testing.assert_allclose(split / scale, whole / scale, rtol=0, atol=1e-13)
+    picked = [columns.index(n) for n in ("slip", "k", "sinkage", "delta", "slope")]
+    np.testing.assert_allclose(few / scale, whole[:, picked] / scale, rtol=0, atol=1e-13)
+
+
 def test_jit_vmap_jacfwd_broadcast():
     soil = SOILS["toyoura"]
     hc = jnp.linspace(0.01, 0.03, 4)[:, None]
