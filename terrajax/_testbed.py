@@ -115,10 +115,16 @@ def is_testbed(path) -> bool:
     return False
 
 
-def _batch_mean(v):
-    """(mean, standard error by `BATCHES` batch means) of the samples `v`."""
-    batches = np.array([b.mean() for b in np.array_split(v, BATCHES)])
-    return float(np.mean(v)), float(np.std(batches, ddof=1) / math.sqrt(BATCHES))
+def _batch_means(samples):
+    """(means (k,), standard errors (k,) by `BATCHES` contiguous batch means) of the rows of
+    `samples` (k, n), n ≥ `BATCHES`: the batches are `np.array_split`'s (the first n mod
+    `BATCHES` one sample longer), all rows at once."""
+    n = samples.shape[1]
+    sizes = np.full(BATCHES, n // BATCHES)
+    sizes[:n % BATCHES] += 1
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    batches = np.add.reduceat(samples, starts, axis=1) / sizes
+    return samples.mean(axis=1), batches.std(axis=1, ddof=1) / math.sqrt(BATCHES)
 
 
 def read_testbed_log(path: PathLike) -> TestbedRun:
@@ -155,7 +161,9 @@ def read_testbed_log(path: PathLike) -> TestbedRun:
         raise LogError(path, int(lines[k]), f"time does not increase ({t[k - 1]:g} s, then "
                                             f"{t[k]:g} s).")
     window, (t0, t1) = steady_part(path, t, series["omega"])
-    means = {k: _batch_mean(v[window]) for k, v in series.items() if k not in ("time", "omega")}
+    names = [k for k in series if k not in ("time", "omega")]
+    mean, se = _batch_means(np.stack([series[k][window] for k in names]))
+    means = {k: (float(m), float(e)) for k, m, e in zip(names, mean, se, strict=True)}
     r = meta["wheel_radius_m"]
     # ω from the slope of the integrated encoder angle, as the rover logs' rω: quantised
     # counts telescope there, where the mean of per-sample speeds keeps a bias of its own

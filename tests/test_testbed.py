@@ -386,3 +386,19 @@ def test_the_test_bed_residuals_jacobian_matches_finite_differences():
         fd = (np.asarray(run(u, up)[0]) - np.asarray(run(u, down)[0])) / (2 * h)
         np.testing.assert_allclose(inputs_jac[:, j], fd, rtol=1e-5,
                                    atol=1e-6 * np.abs(fd).max())
+
+
+@pytest.mark.parametrize("n", [20, 21, 29, 1003])
+def test_the_batch_means_are_those_of_contiguous_array_split_batches(n):
+    """A log's means and their standard errors, all quantities at once, are the definition's:
+    the mean of the samples, and the spread of `np.array_split`'s BATCHES batch means."""
+    from terrajax._testbed import BATCHES, _batch_means
+
+    rng = np.random.default_rng(n)
+    samples = rng.normal(size=(3, n)) * [[1.0], [40.0], [1e-3]] + [[0.0], [80.0], [0.02]]
+    samples[1] += np.linspace(0.0, 5.0, n)  # a drift: the batches differ
+    mean, se = _batch_means(samples)
+    for row, m, e in zip(samples, mean, se, strict=True):
+        batches = [b.mean() for b in np.array_split(row, BATCHES)]
+        assert m == pytest.approx(row.mean(), rel=1e-14)
+        assert e == pytest.approx(np.std(batches, ddof=1) / np.sqrt(BATCHES), rel=1e-12)
