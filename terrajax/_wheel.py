@@ -177,11 +177,17 @@ def contact_jacobian(soil, wheel, state, quadrature, wrt):
 
     Forward mode, each part with the tangents it depends on only: along (sinkage, slip,
     slip_angle, k, δ, c_a, kφ), say, the bottom carries 5 and the sidewalls 4, where one
-    pass through the whole contact would carry 7 through both."""
+    pass through the whole contact would carry 7 through both. Where one part reads them
+    all (along (sinkage, slip, slip_angle) the bottom does), it is one pass: two passes
+    then cost more than the few tangents they save (benchmarks/README.md)."""
     values = dict(zip(STATE_NAMES, state, strict=True))
+    read = {ignores: [j for j, name in enumerate(wrt) if _reads(ignores, name)]
+            for ignores in (_BOTTOM_IGNORES, _SIDEWALL_IGNORES)}
+    if any(len(cols) == len(wrt) for cols in read.values()):
+        return _whole_contact_jacobian(soil, wheel, values, quadrature, wrt)
 
     def part(fn, ignores, rows):
-        cols = [j for j, name in enumerate(wrt) if _reads(ignores, name)]
+        cols = read[ignores]
         names = [wrt[j] for j in cols]
         fields = tuple(n for n in names if n not in STATE_NAMES)
         start = jnp.stack([values[n] if n in STATE_NAMES else field_value(soil, n) for n in names]
@@ -209,6 +215,22 @@ def contact_jacobian(soil, wheel, state, quadrature, wrt):
         _SIDEWALL_IGNORES, (0,))  # (Fxs, Fys, Fzs)
     jac = d_bottom + jnp.concatenate([d_sidewall, jnp.zeros_like(d_sidewall[:1])])
     return _combined(bottom, sidewall), jac
+
+
+def _whole_contact_jacobian(soil, wheel, values, quadrature, wrt):
+    """`contact_jacobian` as one forward pass through `contact_scalar`."""
+    fields = tuple(n for n in wrt if n not in STATE_NAMES)
+    start = jnp.stack([values[n] if n in STATE_NAMES else field_value(soil, n) for n in wrt])
+
+    def evaluate(v):
+        at = dict(values, **{n: v[i] for i, n in enumerate(wrt) if n in STATE_NAMES})
+        field_values = [v[i] for i, n in enumerate(wrt) if n not in STATE_NAMES]
+        contact = contact_scalar(with_fields(soil, fields, field_values) if fields else soil,
+                                 wheel, *(at[n] for n in STATE_NAMES), quadrature)
+        return jnp.concatenate([contact.total, contact.torque[None]]), contact
+
+    d, contact = jax.jacfwd(evaluate, has_aux=True)(start)
+    return contact, d
 
 
 def _check_state(name, value):

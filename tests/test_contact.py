@@ -250,10 +250,13 @@ def _whole_and_split_jacobians(soil, state):
         return jnp.concatenate([c.total, c.torque[None]])
 
     start = jnp.concatenate([jnp.stack(state), jnp.stack([field_value(soil, n) for n in names])])
-    few = ("slip", "k", "sinkage", "delta", "slope")
     return (jax.jacfwd(whole)(start),
             contact_jacobian(soil, WHEEL, state, DEFAULT_QUADRATURE, STATE_NAMES + names)[1],
-            contact_jacobian(soil, WHEEL, state, DEFAULT_QUADRATURE, few)[1])
+            *(contact_jacobian(soil, WHEEL, state, DEFAULT_QUADRATURE, few)[1] for few in FEW))
+
+
+#: Columns in other orders: split in two passes, and one pass (the bottom reads all three).
+FEW = (("slip", "k", "sinkage", "delta", "slope"), ("slip_angle", "sinkage", "slip"))
 
 
 @pytest.mark.parametrize("point", AWKWARD)
@@ -261,19 +264,21 @@ def test_the_split_forward_pass_gives_the_whole_contacts_jacobian(point):
     """`contact_jacobian` pushes the bottom's and the sidewalls' tangents only along what
     each reads: along every state argument and every fittable field its Jacobian is the
     whole contact's forward mode (so neither part reads a field it is said to ignore), and
-    any order of the columns gives the same columns."""
+    other orders and subsets of the columns, split or in one pass, give the same columns."""
     from terrajax._params import FITTABLE
     from terrajax._wheel import STATE_NAMES
 
     soil = tj.Soil.regolith_simulant().replace(lam=(0.6, 0.1, 0.05))
     state = tuple(jnp.asarray(x) for x in AWKWARD[point])
-    whole, split, few = _whole_and_split_jacobians(soil, state)
+    whole, split, *few = _whole_and_split_jacobians(soil, state)
     columns = STATE_NAMES + tuple(FITTABLE)
     scale = np.max(np.abs(whole), axis=1, keepdims=True)
     assert np.all(scale > 0)
     np.testing.assert_allclose(split / scale, whole / scale, rtol=0, atol=1e-13)
-    picked = [columns.index(n) for n in ("slip", "k", "sinkage", "delta", "slope")]
-    np.testing.assert_allclose(few / scale, whole[:, picked] / scale, rtol=0, atol=1e-13)
+    for names, jacobian in zip(FEW, few, strict=True):
+        picked = [columns.index(n) for n in names]
+        np.testing.assert_allclose(jacobian / scale, whole[:, picked] / scale, rtol=0,
+                                   atol=1e-13)
 
 
 def test_jit_vmap_jacfwd_broadcast():
