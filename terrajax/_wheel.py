@@ -160,7 +160,7 @@ def _sidewall_scalar(soil, wheel, sinkage, slip_angle, contact_angle, slope, qua
 #: What each part of the contact reads, for `contact_jacobian`: the bottom neither the
 #: slope nor the wall–soil friction and adhesion; the sidewalls neither the slip ratio nor
 #: the pressure–sinkage, shear-deformation and exit-angle fields. A soil field in neither
-#: list is taken to reach both (`tests/test_wheel.py` checks every fittable field).
+#: list is taken to reach both (`tests/test_contact.py` checks every fittable field).
 _BOTTOM_IGNORES = frozenset({"slope", "delta", "ca"})
 _SIDEWALL_IGNORES = frozenset({"slip", "k", "kc", "kphi", "n", "a0", "a1"})
 
@@ -181,56 +181,51 @@ def contact_jacobian(soil, wheel, state, quadrature, wrt):
     all (along (sinkage, slip, slip_angle) the bottom does), it is one pass: two passes
     then cost more than the few tangents they save (benchmarks/README.md)."""
     values = dict(zip(STATE_NAMES, state, strict=True))
-    read = {ignores: [j for j, name in enumerate(wrt) if _reads(ignores, name)]
-            for ignores in (_BOTTOM_IGNORES, _SIDEWALL_IGNORES)}
-    if any(len(cols) == len(wrt) for cols in read.values()):
-        return _whole_contact_jacobian(soil, wheel, values, quadrature, wrt)
+    # every name is read by one part at least: a part that reads none leaves the other all
+    bottom_cols, sidewall_cols = ([j for j, name in enumerate(wrt) if _reads(ignores, name)]
+                                  for ignores in (_BOTTOM_IGNORES, _SIDEWALL_IGNORES))
+    if len(wrt) in (len(bottom_cols), len(sidewall_cols)):
+        def whole(s, at):
+            contact = contact_scalar(s, wheel, *(at[n] for n in STATE_NAMES), quadrature)
+            return jnp.concatenate([contact.total, contact.torque[None]]), contact
 
-    def part(fn, ignores, rows):
-        cols = read[ignores]
-        names = [wrt[j] for j in cols]
-        fields = tuple(n for n in names if n not in STATE_NAMES)
-        start = jnp.stack([values[n] if n in STATE_NAMES else field_value(soil, n) for n in names]
-                          ) if names else jnp.zeros((0,), jnp.result_type(state[0]))
+        return _jacobian_along(soil, values, wrt, whole)
 
-        def evaluate(v):
-            at = dict(values, **{n: v[i] for i, n in enumerate(names) if n in STATE_NAMES})
-            field_values = [v[i] for i, n in enumerate(names) if n not in STATE_NAMES]
-            out = fn(with_fields(soil, fields, field_values) if fields else soil, at)
-            flat = jnp.concatenate([jnp.atleast_1d(out[k]) for k in rows])
-            return flat, out
+    def bottom(s, at):
+        out = bottom_forces_scalar(s, wheel, at["sinkage"], at["slip"], at["slip_angle"],
+                                   at["contact_angle"], quadrature)
+        return jnp.concatenate([out[0], out[1][None]]), out  # (Fxb, Fyb, Fzb), T
 
-        d, out = jax.jacfwd(evaluate, has_aux=True)(start)
+    def sidewall(s, at):
+        out = _sidewall_scalar(s, wheel, at["sinkage"], at["slip_angle"], at["contact_angle"],
+                               at["slope"], quadrature)
+        return jnp.concatenate([out[0], jnp.zeros_like(out[0][:1])]), out  # (Fxs, Fys, Fzs), 0
+
+    def columns(d, cols):  # `d`'s columns placed at `cols` of the len(wrt) columns, zeros else
         zero = jnp.zeros(d.shape[:1], d.dtype)
-        return out, jnp.stack([d[:, cols.index(j)] if j in cols else zero
-                               for j in range(len(wrt))], axis=1)
+        return jnp.stack([d[:, cols.index(j)] if j in cols else zero for j in range(len(wrt))],
+                         axis=1)
 
-    bottom, d_bottom = part(
-        lambda s, at: bottom_forces_scalar(s, wheel, at["sinkage"], at["slip"], at["slip_angle"],
-                                           at["contact_angle"], quadrature),
-        _BOTTOM_IGNORES, (0, 1))  # (Fxb, Fyb, Fzb), T
-    sidewall, d_sidewall = part(
-        lambda s, at: _sidewall_scalar(s, wheel, at["sinkage"], at["slip_angle"],
-                                       at["contact_angle"], at["slope"], quadrature),
-        _SIDEWALL_IGNORES, (0,))  # (Fxs, Fys, Fzs)
-    jac = d_bottom + jnp.concatenate([d_sidewall, jnp.zeros_like(d_sidewall[:1])])
-    return _combined(bottom, sidewall), jac
+    bottom_part, d_bottom = _jacobian_along(soil, values, [wrt[j] for j in bottom_cols], bottom)
+    sidewall_part, d_sidewall = _jacobian_along(soil, values,
+                                                [wrt[j] for j in sidewall_cols], sidewall)
+    return (_combined(bottom_part, sidewall_part),
+            columns(d_bottom, bottom_cols) + columns(d_sidewall, sidewall_cols))
 
 
-def _whole_contact_jacobian(soil, wheel, values, quadrature, wrt):
-    """`contact_jacobian` as one forward pass through `contact_scalar`."""
-    fields = tuple(n for n in wrt if n not in STATE_NAMES)
-    start = jnp.stack([values[n] if n in STATE_NAMES else field_value(soil, n) for n in wrt])
+def _jacobian_along(soil, values, names, evaluate):
+    """(the output of `evaluate(soil, values)` → (rows (R,), output), the rows' derivatives
+    (R, len(names)) along `names`: entries of the state `values` and soil fields)."""
+    fields = tuple(n for n in names if n not in STATE_NAMES)
+    start = jnp.stack([values[n] if n in STATE_NAMES else field_value(soil, n) for n in names])
 
-    def evaluate(v):
-        at = dict(values, **{n: v[i] for i, n in enumerate(wrt) if n in STATE_NAMES})
-        field_values = [v[i] for i, n in enumerate(wrt) if n not in STATE_NAMES]
-        contact = contact_scalar(with_fields(soil, fields, field_values) if fields else soil,
-                                 wheel, *(at[n] for n in STATE_NAMES), quadrature)
-        return jnp.concatenate([contact.total, contact.torque[None]]), contact
+    def at_point(v):
+        at = dict(values, **{n: v[i] for i, n in enumerate(names) if n in STATE_NAMES})
+        field_values = [v[i] for i, n in enumerate(names) if n not in STATE_NAMES]
+        return evaluate(with_fields(soil, fields, field_values) if fields else soil, at)
 
-    d, contact = jax.jacfwd(evaluate, has_aux=True)(start)
-    return contact, d
+    d, out = jax.jacfwd(at_point, has_aux=True)(start)
+    return out, d
 
 
 def _check_state(name, value):
