@@ -61,7 +61,8 @@ def bed_residuals(u, soil, bed, params, kinds, quadrature, init_sinkage=None):
     A run's model: the central sinkage at which the wheel's Fz equals the measured load
     (`sinkage_scalar`), then Fx, Fy and T there at the run's slip, slip angle, tilt and bin
     slope (Eq. 9–31; T = r²∫∫τt). The derivatives come from one forward pass through the
-    contact with the sinkage among its tangents: the sinkage's own by the implicit function
+    contact (`contact_jacobian`: the bottom's and the sidewalls', each with the tangents it
+    reads) with the sinkage among its tangents: the sinkage's own by the implicit function
     theorem, dh/dz = −∂(Fz − load)/∂z / ∂Fz/∂h, the forces' by the chain rule through it,
     so the tangents go through the model once rather than through the sinkage's implicit
     root and then the contact."""
@@ -81,7 +82,7 @@ def bed_residuals(u, soil, bed, params, kinds, quadrature, init_sinkage=None):
         at = with_fields(soil, names, values)
         sink = sinkage_scalar(at, wheel, w, s, b, g, a, quadrature, r, BED_SINKAGE_STEPS,
                               BED_SINKAGE_METHOD, h0)
-        # One forward pass with the sinkage as a tangent too; the sinkage's own derivative
+        # The forward pass with the sinkage as a tangent too; the sinkage's own derivative
         # is the implicit function's, dh/dz = −∂(Fz − load)/∂z / ∂Fz/∂h, z = (u, slip, load).
         contact, d = contact_jacobian(at, wheel, (sink, s, b, g, a), quadrature,
                                       ("sinkage", *names, "slip"))
