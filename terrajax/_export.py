@@ -6,8 +6,10 @@ a `jax.export.Exported` loaded from `<cache>/exports/` when one was made before,
 program's name, the array shapes and dtypes, its static arguments, the JAX and jaxlib versions,
 the platform and a digest of terrajax's own source (a code change invalidates every entry); it
 exports and stores the program on a miss. Every process runs the exported program, so its
-compilation, cached by JAX, is shared too. Without a cache folder (`set_cache_dir(None)`, the
-default: only the command line sets one) it is `eqx.filter_jit(fn)(*args)`.
+compilation, cached by JAX, is shared too. `exported_together` does the same for several
+programs, compiling or loading them on threads at once. Without a cache folder
+(`set_cache_dir(None)`, the default: only the command line sets one) it is
+`eqx.filter_jit(fn)(*args)`.
 """
 
 from __future__ import annotations
@@ -21,7 +23,8 @@ from pathlib import Path
 import equinox as eqx
 import jax
 
-__all__ = ["before_next_call", "clear_before_next_call", "exported", "jitted", "set_cache_dir"]
+__all__ = ["before_next_call", "clear_before_next_call", "exported", "exported_together",
+           "jitted", "set_cache_dir"]
 
 _CACHE_DIR: Path | None = None
 _LOADED: dict = {}
@@ -81,39 +84,92 @@ def exported(name, fn, args, rebuild=tuple, compiler_options=None):
     arrays only: a tuple of arrays as it is, an `eqx.Module` of array fields by its class).
     `compiler_options`: XLA options for this program's compilation (`jax.jit`'s), e.g. its
     code generator; the exported program itself does not depend on them."""
-    options = tuple(sorted((compiler_options or {}).items()))
+    return exported_together([(name, fn, args, rebuild, compiler_options)])[0]
+
+
+def exported_together(requests):
+    """`exported(*request)` for every request (name, fn, args, rebuild, compiler_options), in
+    order; the programs not yet loaded in this process are compiled (or loaded from the
+    cache) at once, each on a thread of its own: XLA's work releases the GIL, so one
+    program's compilation overlaps the next one's tracing and compilation. Without a cache
+    folder, one after another (`jitted`)."""
     if _CACHE_DIR is None:
-        return jitted(fn, compiler_options)(*args)
-    dynamic, static = eqx.partition(args, eqx.is_array)
-    leaves, treedef = jax.tree_util.tree_flatten(dynamic)
-    key = _key(name, leaves, treedef, static)
-    call = _LOADED.get((key, options))
-    if call is None:
+        return [jitted(fn, options)(*args) for _name, fn, args, _rebuild, options in requests]
+    entries = []
+    for name, fn, args, _rebuild, options in requests:
+        dynamic, static = eqx.partition(args, eqx.is_array)
+        leaves, treedef = jax.tree_util.tree_flatten(dynamic)
+        key = _key(name, leaves, treedef, static)
+        loaded = (key, tuple(sorted((options or {}).items())))
+        entries.append((name, fn, leaves, treedef, static, options, loaded))
+    missing = [e for e in entries if e[-1] not in _LOADED]
+    if missing:
         _load_lapack_kernels()
-        path = _CACHE_DIR / f"{name}-{key}.bin"
-        program = _load(path)
-        if program is not None:
-            call = jax.jit(program.call, compiler_options=compiler_options)
-            # The program is decoded at its first call: a corrupt entry fails there, and the
-            # decoder prints its complaint on the process's stderr, held back until we know.
-            _run_before_next_call()
-            with _held_stderr() as held:
-                try:
-                    out, failed = call(*leaves), False
-                except Exception:  # noqa: BLE001 - any decoder error: rebuild the entry
-                    failed = True
-                held.keep = not failed
-            if not failed:
-                _LOADED[(key, options)] = call
-                return rebuild(out) if rebuild is tuple else rebuild(*out)
-            sys.stderr.write(f"terrajax: the cached program {path.name} is damaged; "
+        damaged = _compile_together(missing, from_cache=True)
+        for entry in damaged:
+            sys.stderr.write(f"terrajax: the cached program {_path(entry).name} is damaged; "
                              "rebuilding it.\n")
-        call = jax.jit(_export_and_store(path, name, fn, leaves, treedef, static).call,
-                       compiler_options=compiler_options)
-        _LOADED[(key, options)] = call
-        _run_before_next_call()
-    out = call(*leaves)
-    return rebuild(out) if rebuild is tuple else rebuild(*out)
+        _compile_together(damaged, from_cache=False)
+    outs = [_LOADED[e[-1]](*e[2]) for e in entries]
+    return [out if request[3] is tuple else request[3](*out)
+            for out, request in zip(outs, requests, strict=True)]
+
+
+def _path(entry):
+    return _CACHE_DIR / f"{entry[0]}-{entry[-1][0]}.bin"
+
+
+def _compile_together(entries, from_cache):
+    """Make each entry's program callable (`_LOADED`): read from the cache where
+    `from_cache` and an entry is there, else exported anew and stored; each compiled (or its
+    compilation loaded) on a thread of its own, started as soon as its program is lowered.
+    Returns the entries whose cached program turned out to be damaged (nothing kept)."""
+    import threading
+
+    pending, damaged = [], []
+    # A cached program is decoded when it is lowered and compiled: a damaged entry fails
+    # there, and the decoder prints its complaint on the process's stderr, held back until
+    # we know.
+    with _held_stderr() as held:
+        for entry in entries:
+            name, fn, leaves, treedef, static, options, loaded = entry
+            program = _load(_path(entry)) if from_cache else None
+            if program is None:
+                program = _export_and_store(_path(entry), name, fn, leaves, treedef, static)
+                from_disk = False
+            else:
+                from_disk = True
+            call = jax.jit(program.call, compiler_options=options)
+            try:
+                lowered = call.lower(*leaves)
+            except Exception:  # noqa: BLE001 - any decoder error: rebuild the entry
+                if not from_disk:
+                    raise
+                damaged.append(entry)
+                continue
+            outcome = {}
+
+            def compile_it(lowered=lowered, outcome=outcome):
+                try:
+                    lowered.compile()  # kept in JAX's own caches for `call`'s first call
+                except Exception as error:  # noqa: BLE001 - judged on the calling thread
+                    outcome["error"] = error
+
+            _run_before_next_call()
+            thread = threading.Thread(target=compile_it, name=f"terrajax-compile-{name}",
+                                      daemon=True)
+            thread.start()
+            pending.append((entry, call, thread, outcome, from_disk))
+        for entry, call, thread, outcome, from_disk in pending:
+            thread.join()
+            if "error" not in outcome:
+                _LOADED[entry[-1]] = call
+            elif from_disk:
+                damaged.append(entry)
+            else:
+                raise outcome["error"]
+        held.keep = not damaged
+    return damaged
 
 
 def jitted(fn, compiler_options=None):

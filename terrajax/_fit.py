@@ -14,8 +14,8 @@ The parts, in the order a fit runs them:
 - `_fit_problem`: the `Problem` every evaluation needs, the bound transforms (log for fields
   positive by nature, projection for c, c_a ≥ 0 and 0 ≤ δ ≤ φ), the starting points;
 - `_fit_objective`: the problem built from both data kinds, and the loss, gradient and
-  Jacobian of a batch of starts in one compiled evaluation (gradients through the implicit
-  equilibrium);
+  Jacobian of a batch of starts, one compiled program per data kind (gradients through the
+  implicit equilibrium);
 - `_fit_descent`: the solvers (`LevenbergMarquardt`, `LBFGS`) and the batched descent with
   its line search; it runs twice, the second time with `_fit_weights`' per-run weights;
 - `_fit_uncertainty`: the covariance (model-based or cluster-robust sandwich), the misfit
@@ -142,8 +142,8 @@ def fit(campaign: Campaign | None, soil: Soil,
                                                        quadrature, testbed, curves,
                                                        condition_slots)
     line, progress, profile_progress = _progress_callbacks(progress, profile_progress)
-    # One batch width for the starts and the profile's grid, so one compiled evaluation
-    # serves both (the padding repeats the first start and is never evaluated).
+    # One batch width for the starts and the profile's grid, so the same compiled programs
+    # serve both (the padding repeats the first start and is never evaluated).
     width = max(starts, 2)
     problem, run, best, history, iterations, components = _two_passes(
         problem, campaign, starts, width, seed, weights, solver, progress)
@@ -322,11 +322,10 @@ def _in_condition_slots(problem: Problem, u, conditions, width):
         picked = np.arange(start, min(start + per_call, total))
         fill = np.concatenate([picked, np.full(n - len(picked), picked[0])])
         mass, slope, roll, rover_index = (np.asarray(c)[fill] for c in conditions)
-        # the descent's compiled program, test-bed part and all: evaluating that part too
-        # (tens of ms a call with 288 runs) costs less than compiling a rover-only program
+        # the descent's compiled rover-runs program, without the test bed's
         data = (np.asarray(mass, float), np.asarray(slope, float), np.asarray(roll, float),
                 index, zeros, zeros, ones, ones, np.asarray(rover_index, int))
-        out = evaluate_starts(u_rows, problem.soil, problem.rover, data, problem.bed,
+        out = evaluate_starts(u_rows, problem.soil, problem.rover, data, None,
                               problem.params, problem.kinds, problem.robust,
                               problem.quadrature, cold, np.arange(width) == 0)
         m = len(picked)

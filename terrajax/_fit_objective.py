@@ -1,5 +1,5 @@
 """A fit's objective over every data kind: the problem built from rover and test-bed runs, and
-the loss, gradient and Jacobian of a batch of starts in one compiled evaluation."""
+the loss, gradient and Jacobian of a batch of starts, one compiled program per data kind."""
 
 from __future__ import annotations
 
@@ -7,12 +7,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._export import exported
+from ._export import exported_together
 from ._fit_problem import Problem
 from ._fit_rover import prepare_rover, rover_residuals
 from ._fit_testbed import bed_residuals, prepare_bed
 
-__all__ = ["cold_state", "evaluate_starts", "objective", "prepare"]
+__all__ = ["bed_objective", "cold_state", "evaluate_starts", "prepare", "rover_objective"]
 
 
 def prepare(campaign, soil, params, rovers, run_rover, robust, quadrature,
@@ -32,31 +32,11 @@ def cold_state(problem: Problem, width):
     return np.full((width, 4 * problem.n_conditions + problem.n_bed), np.nan)
 
 
-def objective(u, soil, rover, data, bed, params, kinds, robust, quadrature, state):
-    """(loss, gradient, residuals, Jacobian of the residuals, their sensitivity to log k and
-    log kφ and to a test-bed run's measured slip and load (residuals, 4; zero for the rover
-    runs), the warm state) of one start, from one solve and one forward pass
-    of the residual at its roots (`rover_residuals`); the Jacobian also gives the covariance.
-    `state` (`cold_state`'s layout) is a previous evaluation's nearby: the equilibria and the
-    test-bed sinkages start from it where it is finite (fewer Newton iterations, the same
-    roots); the returned one is this evaluation's."""
-    theta = jnp.concatenate([u, jnp.zeros(2, u.dtype)])
-    n_conditions = data[0].shape[0]
-    init_x = state[:4 * n_conditions].reshape(n_conditions, 4)
-    parts, x, sinkages = [], init_x, state[4 * n_conditions:]
-    if n_conditions:  # rover runs
-        r, full, x = rover_residuals(theta, soil, rover, data, params, kinds, quadrature,
-                                     init_x, jnp.all(jnp.isfinite(init_x), axis=-1))
-        parts.append((r, full, jnp.zeros((r.shape[0], 2), r.dtype)))
-    if bed is not None:  # test-bed runs
-        *bed_part, sinkages = bed_residuals(theta, soil, bed, params, kinds, quadrature,
-                                            sinkages)
-        parts.append(tuple(bed_part))
-    state = jnp.concatenate([x.reshape(-1), sinkages])
-    r = jnp.concatenate([q[0] for q in parts])
-    full = jnp.concatenate([q[1] for q in parts])
+def _masked(r, full, extra, robust):
+    """(loss, gradient, residuals, Jacobian, soil Jacobian) of one data kind's residuals `r`
+    with their Jacobian `full` in (u, log k, log kφ) and `extra` (residuals, 2) columns."""
     jac = full[:, :-2]
-    soil_jac = jnp.concatenate([full[:, -2:], jnp.concatenate([q[2] for q in parts])], axis=1)
+    soil_jac = jnp.concatenate([full[:, -2:], extra], axis=1)
     # NaN residuals (a condition without equilibrium at these parameters) make the loss large
     # but finite, so the line search backs off instead of failing.
     finite = jnp.isfinite(r) & jnp.all(jnp.isfinite(full), axis=1)
@@ -64,28 +44,68 @@ def objective(u, soil, rover, data, bed, params, kinds, robust, quadrature, stat
     jac = jnp.where(finite[:, None], jac, 0.0)
     soil_jac = jnp.where(finite[:, None], soil_jac, jnp.nan)
     if robust:
-        return (jnp.sum(jnp.log1p(r * r)), jac.T @ (2.0 * r / (1.0 + r * r)), r, jac, soil_jac,
-                state)
-    return 0.5 * jnp.sum(r * r), jac.T @ r, r, jac, soil_jac, state
+        return jnp.sum(jnp.log1p(r * r)), jac.T @ (2.0 * r / (1.0 + r * r)), r, jac, soil_jac
+    return 0.5 * jnp.sum(r * r), jac.T @ r, r, jac, soil_jac
+
+
+def rover_objective(u, soil, rover, data, params, kinds, robust, quadrature, state):
+    """The rover runs' share of one start's (loss, gradient, residuals, Jacobian, soil
+    Jacobian (with zero columns for the test bed's measured slip and load)) and their warm
+    state (the conditions' solver unknowns, 4·n_conditions), from one solve and one forward
+    pass at its roots (`rover_residuals`). `state` (4·n_conditions,): a previous evaluation's
+    nearby unknowns, where the equilibria start where finite (fewer Newton iterations, the
+    same roots)."""
+    theta = jnp.concatenate([u, jnp.zeros(2, u.dtype)])
+    n_conditions = data[0].shape[0]
+    init_x = state.reshape(n_conditions, 4)
+    r, full, x = rover_residuals(theta, soil, rover, data, params, kinds, quadrature,
+                                 init_x, jnp.all(jnp.isfinite(init_x), axis=-1))
+    return (*_masked(r, full, jnp.zeros((r.shape[0], 2), r.dtype), robust), x.reshape(-1))
+
+
+def bed_objective(u, soil, bed, params, kinds, robust, quadrature, state):
+    """The test-bed runs' share, as `rover_objective`'s, with their soil Jacobian's columns
+    for each run's measured slip and load; the warm state is each run's sinkage [m] (n_bed,),
+    where the sinkage solves start (NaN: cold)."""
+    theta = jnp.concatenate([u, jnp.zeros(2, u.dtype)])
+    r, full, extra, sinkages = bed_residuals(theta, soil, bed, params, kinds, quadrature, state)
+    return (*_masked(r, full, extra, robust), sinkages)
 
 
 def evaluate_starts(u, soil, rover, data, bed, params, kinds, robust, quadrature, state,
                     rows=None):
-    """`objective` for every start (rows of `u`), warm-started from `state` (starts, the
-    `cold_state` layout) where finite; compiled once per problem shape, so repeated fits
-    (coverage studies, design checks) reuse it, and kept across processes (`exported`).
-    `rows` (starts,) bool: the rows to evaluate (default all); the others cost nothing and
-    come back NaN (a descent's finished rows, a line search's accepted ones)."""
+    """(loss (B,), gradient (B, p), residuals (B, n), their Jacobian (B, n, p), their
+    sensitivity to log k and log kφ and to a test-bed run's measured slip and load
+    (B, n, 4; zero for the rover runs), the warm state (B, `cold_state`'s layout)) of every
+    start (rows of `u`, B of them), warm-started from `state` where finite. The residuals are
+    the rover runs' (slip, slip angle), then the test-bed runs' (Fx, Fy, sinkage, torque).
+
+    Each data kind is its own compiled program (`rover_objective`, `bed_objective`), compiled
+    once per problem shape, so repeated fits (coverage studies, design checks) reuse it, and
+    kept across processes (`exported`); with both kinds, the two are compiled (or loaded) at
+    once on two threads: XLA's work releases the GIL. `rows` (B,) bool: the rows to evaluate
+    (default all); the others cost nothing and come back NaN (a descent's finished rows, a
+    line search's accepted ones)."""
     rows = np.ones(len(u), bool) if rows is None else np.asarray(rows, bool)
-    return exported("fit_evaluation", _evaluate_starts_traced,
-                    (u, soil, rover, data, bed, params, kinds, robust, quadrature, state, rows))
+    split = 4 * data[0].shape[0]
+    requests = []
+    if split:
+        requests.append(("fit_rover_runs", _rover_starts_traced,
+                         (u, soil, rover, data, params, kinds, robust, quadrature,
+                          state[:, :split], rows), tuple, None))
+    if bed is not None:
+        requests.append(("fit_testbed_runs", _bed_starts_traced,
+                         (u, soil, bed, params, kinds, robust, quadrature, state[:, split:],
+                          rows), tuple, None))
+    parts = [[np.asarray(a) for a in out] for out in exported_together(requests)]
+    if len(parts) == 1:
+        return tuple(parts[0])
+    (loss_a, grad_a, *rest_a), (loss_b, grad_b, *rest_b) = parts
+    return (loss_a + loss_b, grad_a + grad_b,
+            *(np.concatenate(pair, axis=1) for pair in zip(rest_a, rest_b, strict=True)))
 
 
-def _evaluate_starts_traced(u, soil, rover, data, bed, params, kinds, robust, quadrature,
-                            state, rows):
-    def one(v, s):
-        return objective(v, soil, rover, data, bed, params, kinds, robust, quadrature, s)
-
+def _over_starts(one, u, state, rows):
     shapes = jax.eval_shape(one, u[0], state[0])
 
     def skipped(*_):
@@ -94,3 +114,13 @@ def _evaluate_starts_traced(u, soil, rover, data, bed, params, kinds, robust, qu
     # One row after another, so that a row not wanted is skipped, not computed and dropped
     # (under `vmap` a `cond` computes both branches).
     return jax.lax.map(lambda a: jax.lax.cond(a[2], one, skipped, *a[:2]), (u, state, rows))
+
+
+def _rover_starts_traced(u, soil, rover, data, params, kinds, robust, quadrature, state, rows):
+    return _over_starts(lambda v, s: rover_objective(v, soil, rover, data, params, kinds,
+                                                     robust, quadrature, s), u, state, rows)
+
+
+def _bed_starts_traced(u, soil, bed, params, kinds, robust, quadrature, state, rows):
+    return _over_starts(lambda v, s: bed_objective(v, soil, bed, params, kinds, robust,
+                                                   quadrature, s), u, state, rows)

@@ -3,6 +3,7 @@ disk, work that multiplies past any bound, files that are not files, files outsi
 folder, and the API's own arguments. Each ends in a correct answer, one line and exit 2, or a
 rebuilt cache with one warning line."""
 
+import json
 import math
 import os
 import subprocess
@@ -114,6 +115,42 @@ def test_a_damaged_cache_entry_is_rebuilt_with_one_warning(tmp_path):
                                                           "sweep.csv").read_text()
     third = run("c")
     assert third.returncode == 0 and " is damaged; " not in third.stderr
+
+
+@pytest.mark.slow
+def test_one_damaged_program_of_a_fit_that_loads_two_at_once_is_rebuilt_alone(tmp_path):
+    """The joint fit's rover and test-bed programs load together: with the test bed's
+    damaged, the next run names it alone, rebuilds it and gives the same estimates; the
+    rover's is loaded as it was, and the run after it is silent."""
+    env = dict(os.environ, TERRAJAX_CACHE_DIR=str(tmp_path / "cache"))
+    argv = [sys.executable, "-m", "terrajax.cli", "fit", str(SANDBOX), str(TESTBED),
+            "--params", "k", "-q", "--out"]
+
+    def run(out):
+        done = subprocess.run(argv + [str(tmp_path / out)], env=env, capture_output=True,
+                              text=True, timeout=600)
+        estimate = (json.loads((tmp_path / out / "fit.json").read_text())["estimate"]
+                    if done.returncode == 0 else None)
+        return done, estimate
+
+    first, estimate = run("a")
+    assert first.returncode == 0, first.stderr
+    exports = tmp_path / "cache" / "exports"
+    rover, = exports.glob("fit_rover_runs-*.bin")
+    bed, = exports.glob("fit_testbed_runs-*.bin")
+    rover_bytes = rover.read_bytes()
+    data = bytearray(bed.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    bed.write_bytes(bytes(data))
+    second, again = run("b")
+    assert second.returncode == 0, second.stderr
+    warnings = [line for line in second.stderr.splitlines() if " is damaged; " in line]
+    assert len(warnings) == 1 and bed.name in warnings[0], second.stderr
+    assert "deserialize" not in second.stderr
+    assert again == estimate
+    assert rover.read_bytes() == rover_bytes and bed.read_bytes() != bytes(data)
+    third, last = run("c")
+    assert third.returncode == 0 and third.stderr == "" and last == estimate
 
 
 #: Commands whose grids multiply past what one run may do: (argv, words of the refusal).
