@@ -29,6 +29,7 @@ __all__ = ["before_next_call", "clear_before_next_call", "exported", "exported_t
 _CACHE_DIR: Path | None = None
 _LOADED: dict = {}
 _JITTED: dict = {}  # (fn, compiler options) → its `eqx.filter_jit`, without a cache folder
+_COMPILED: set = set()  # what `_jitted_together` compiled: (program key, compiler options)
 _SOURCE_DIGEST: str | None = None
 _LAPACK_LOADED = False
 _BEFORE_NEXT_CALL: list = []  # callbacks for the next program's first call (`before_next_call`)
@@ -92,9 +93,9 @@ def exported_together(requests):
     order; the programs not yet loaded in this process are compiled (or loaded from the
     cache) at once, each on a thread of its own: XLA's work releases the GIL, so one
     program's compilation overlaps the next one's tracing and compilation. Without a cache
-    folder, one after another (`jitted`)."""
+    folder, `jitted(fn)(*args)` each, compiled at once in the same way."""
     if _CACHE_DIR is None:
-        return [jitted(fn, options)(*args) for _name, fn, args, _rebuild, options in requests]
+        return _jitted_together(requests)
     entries = []
     for name, fn, args, _rebuild, options in requests:
         dynamic, static = eqx.partition(args, eqx.is_array)
@@ -115,6 +116,54 @@ def exported_together(requests):
             for out, request in zip(outs, requests, strict=True)]
 
 
+def _jitted_together(requests):
+    """`jitted(fn)(*args)` for every request; with several, those not compiled yet in this
+    process are lowered here and compiled at once on threads of their own."""
+    calls = [(jitted(fn, options), args) for _name, fn, args, _rebuild, options in requests]
+    if len(calls) > 1:
+        keys = []
+        for name, _fn, args, _rebuild, options in requests:
+            dynamic, static = eqx.partition(args, eqx.is_array)
+            leaves, treedef = jax.tree_util.tree_flatten(dynamic)
+            keys.append((_key(name, leaves, treedef, static),
+                         tuple(sorted((options or {}).items()))))
+        fresh = [(call, args, request[0])
+                 for (call, args), key, request in zip(calls, keys, requests, strict=True)
+                 if key not in _COMPILED]
+        if len(fresh) > 1:
+            _join([_compile_on_thread(call.lower(*args), name) for call, args, name in fresh])
+        _COMPILED.update(keys)
+    return [call(*args) for call, args in calls]
+
+
+def _compile_on_thread(lowered, name):
+    """Start `lowered.compile()` on a thread of its own (its compilation is kept in JAX's
+    caches for the jitted function's first call); returns (thread, outcome): `outcome`
+    holds the error, if any, once the thread is done."""
+    import threading
+
+    outcome = {}
+
+    def compile_it():
+        try:
+            lowered.compile()
+        except Exception as error:  # noqa: BLE001 - judged on the calling thread
+            outcome["error"] = error
+
+    thread = threading.Thread(target=compile_it, name=f"terrajax-compile-{name}", daemon=True)
+    thread.start()
+    return thread, outcome
+
+
+def _join(started):
+    """Wait for every (thread, outcome) of `_compile_on_thread`; raise the first error."""
+    for thread, _outcome in started:
+        thread.join()
+    for _thread, outcome in started:
+        if "error" in outcome:
+            raise outcome["error"]
+
+
 def _path(entry):
     return _CACHE_DIR / f"{entry[0]}-{entry[-1][0]}.bin"
 
@@ -124,8 +173,6 @@ def _compile_together(entries, from_cache):
     `from_cache` and an entry is there, else exported anew and stored; each compiled (or its
     compilation loaded) on a thread of its own, started as soon as its program is lowered.
     Returns the entries whose cached program turned out to be damaged (nothing kept)."""
-    import threading
-
     pending, damaged = [], []
     # A cached program is decoded when it is lowered and compiled: a damaged entry fails
     # there, and the decoder prints its complaint on the process's stderr, held back until
@@ -147,19 +194,8 @@ def _compile_together(entries, from_cache):
                     raise
                 damaged.append(entry)
                 continue
-            outcome = {}
-
-            def compile_it(lowered=lowered, outcome=outcome):
-                try:
-                    lowered.compile()  # kept in JAX's own caches for `call`'s first call
-                except Exception as error:  # noqa: BLE001 - judged on the calling thread
-                    outcome["error"] = error
-
             _run_before_next_call()
-            thread = threading.Thread(target=compile_it, name=f"terrajax-compile-{name}",
-                                      daemon=True)
-            thread.start()
-            pending.append((entry, call, thread, outcome, from_disk))
+            pending.append((entry, call, *_compile_on_thread(lowered, name), from_disk))
         for entry, call, thread, outcome, from_disk in pending:
             thread.join()
             if "error" not in outcome:

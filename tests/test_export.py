@@ -100,6 +100,59 @@ def test_compiler_options_reach_the_compilation(kept, tmp_path, monkeypatch):
         _export.set_cache_dir(None)
 
 
+def other_program(soil, x, power):
+    return (jnp.cumsum(x) ** power * soil.c,)
+
+
+@pytest.mark.parametrize("kept", [True, False])
+def test_programs_asked_for_together_compile_on_threads_and_give_their_own_results(
+        kept, tmp_path, monkeypatch):
+    """`exported_together`: each program's results are its own alone, in order; those not
+    compiled yet in the process compile on threads of their own (stored anew, loaded from
+    the files, and without a cache folder alike), and once compiled, nothing compiles again."""
+    import logging
+
+    import jax
+
+    monkeypatch.setattr(_export, "_LOADED", {})
+    monkeypatch.setattr(_export, "_COMPILED", set())
+    _export.set_cache_dir(tmp_path if kept else None)
+    compiled_on = []
+
+    class Threads(logging.Handler):
+        def emit(self, record):
+            if "Finished XLA compilation of" in record.getMessage():
+                compiled_on.append(record.threadName)
+
+    handler, logger = Threads(), logging.getLogger("jax")
+    logger.addHandler(handler)
+    jax.config.update("jax_log_compiles", True)
+    try:
+        soil, x = tj.Soil.regolith_simulant(), jnp.arange(1.0, 6.0)
+        power = 5 if kept else 6  # a static argument no other test compiles with
+        requests = [("toy", program, (soil, x, power), tuple, None),
+                    ("other", other_program, (soil, x, power), tuple, None)]
+        expected = [program(soil, x, power), other_program(soil, x, power)]
+        compiled_on.clear()
+        for as_new_process in (False, True) if kept else (False,):
+            if as_new_process:
+                _export._LOADED.clear()  # from the files
+            compiled_on.clear()
+            outs = _export.exported_together(requests)
+            for out, want in zip(outs, expected, strict=True):
+                assert len(out) == len(want)
+                for a, b in zip(out, want, strict=True):
+                    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+            assert sorted(compiled_on) == ["terrajax-compile-other", "terrajax-compile-toy"]
+        compiled_on.clear()
+        _export.exported_together(requests)  # both compiled already
+        assert compiled_on == []
+    finally:
+        jax.config.update("jax_log_compiles", False)
+        logger.removeHandler(handler)
+        _export.set_cache_dir(None)
+
+
 def test_without_a_cache_folder_it_is_a_plain_jit():
     soil = tj.Soil.toyoura()
     out = _export.exported("toy", program, (soil, jnp.arange(3.0), 2))
