@@ -33,8 +33,9 @@ def cold_state(problem: Problem, width):
 
 
 def _masked(r, full, extra, robust):
-    """(loss, gradient, residuals, Jacobian, soil Jacobian) of one data kind's residuals `r`
-    with their Jacobian `full` in (u, log k, log kφ) and `extra` (residuals, 2) columns."""
+    """(loss, gradient, residuals, Jacobian in u, soil Jacobian) of one data kind's residuals
+    `r` (n,), from their Jacobian `full` (n, p + 2) in (u, log k, log kφ) and `extra` (n, 2),
+    their derivatives in a test-bed run's measured slip and load (zero for rover runs)."""
     jac = full[:, :-2]
     soil_jac = jnp.concatenate([full[:, -2:], extra], axis=1)
     # NaN residuals (a condition without equilibrium at these parameters) make the loss large
@@ -100,9 +101,9 @@ def evaluate_starts(u, soil, rover, data, bed, params, kinds, robust, quadrature
     parts = [[np.asarray(a) for a in out] for out in exported_together(requests)]
     if len(parts) == 1:
         return tuple(parts[0])
-    (loss_a, grad_a, *rest_a), (loss_b, grad_b, *rest_b) = parts
-    return (loss_a + loss_b, grad_a + grad_b,
-            *(np.concatenate(pair, axis=1) for pair in zip(rest_a, rest_b, strict=True)))
+    (rover_loss, rover_grad, *rover_rest), (bed_loss, bed_grad, *bed_rest) = parts
+    return (rover_loss + bed_loss, rover_grad + bed_grad,
+            *(np.concatenate(pair, axis=1) for pair in zip(rover_rest, bed_rest, strict=True)))
 
 
 def _over_starts(one, u, state, rows):
