@@ -16,7 +16,8 @@ import numpy as np
 from ._errors import InputError
 from ._typing import ArrayLike
 
-__all__ = ["Quadrature", "gauss_legendre", "map_nodes", "SLIP_SPEED_CONTINUATION"]
+__all__ = ["Quadrature", "gauss_legendre", "map_nodes", "map_nodes_even",
+           "SLIP_SPEED_CONTINUATION"]
 
 #: The regularisations ε the equilibrium solver passes through before the rule's own
 #: `slip_speed_eps` (each stage starts where the previous one reached ‖F‖ < 1e-4, in a batch
@@ -103,3 +104,22 @@ def map_nodes(n: int, lower, upper):
     weights = half * jnp.asarray(w, dtype=half.dtype)
     return nodes, weights
 
+
+
+def map_nodes_even(n: int, half_width):
+    """The n-point Gauss–Legendre rule on [−half_width, half_width] for an even integrand.
+
+    The rule's nodes come in mirrored pairs ±x (and 0 for odd n); an even integrand has the
+    same value at both, so it is evaluated at the ⌈n/2⌉ nodes x ≥ 0 with the pair's weights
+    summed. Same integral as `map_nodes(n, −half_width, half_width)`, half the evaluations.
+    Returns `(nodes, weights)` of shape S + (⌈n/2⌉,) for `half_width` of shape S.
+    """
+    x, w = gauss_legendre(n)
+    upper = x[n // 2:]  # ascending: the nodes x ≥ 0
+    paired = w[n // 2:] + w[:(n + 1) // 2][::-1]  # each node's and its mirror's weight
+    if n % 2:
+        paired[0] = w[n // 2]  # the middle node x = 0 is its own mirror
+    half_width = jnp.asarray(half_width)[..., None]
+    nodes = half_width * jnp.asarray(upper, dtype=half_width.dtype)
+    weights = half_width * jnp.asarray(paired, dtype=half_width.dtype)
+    return nodes, weights

@@ -1,16 +1,18 @@
-"""Sine and cosine as polynomials that XLA fuses and vectorises.
+"""Sine, cosine and the logarithm as polynomials that XLA fuses and vectorises.
 
 On the CPU, XLA lowers `jnp.sin` and `jnp.cos` to scalar library calls (about 5–7 ns per
 float64 element on the benchmark machine, against 0.7 ns for `jnp.exp`), and the wheel model
 evaluates three of them at every quadrature node. `sincos` does the same job with a
 Cody–Waite reduction to |r| ≤ π/4 and Taylor polynomials (truncation below 5e-17), which
 fuse into the surrounding loop: about 1 ns per element for both, agreeing with `jnp.sin` and
-`jnp.cos` to a few ulp (tests/test_contact.py). Derivatives are exact by construction
+`jnp.cos` to a few ulp (tests/test_trig.py). Derivatives are exact by construction
 (d sin = cos, d cos = −sin, through `jax.custom_jvp`). The timings are XLA:CPU's of jax
 0.10.2 (`pyproject.toml` bounds jax to the releases measured); the values hold on any.
-`rotated_sums` is the contact's Fx, Fz sum as one complex product, which XLA:CPU reduces in
-one loop instead of two. With `TERRAJAX_PLAIN=1` (`_fusion.PLAIN`) every function here is its
-plain `jnp` form.
+`log` does the same for the natural logarithm of positive numbers (fdlibm's reduction to
+[√½, √2) and its polynomial, within 1 ulp): about 1.5 ns per float64 element against 3–5 ns
+for `jnp.log` (in float32 it is `jnp.log`, which XLA vectorises). `rotated_sums` is the
+contact's Fx, Fz sum as one complex product, which XLA:CPU reduces in one loop instead of
+two. With `TERRAJAX_PLAIN=1` (`_fusion.PLAIN`) every function here is its plain `jnp` form.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import numpy as np
 
 from ._fusion import PLAIN
 
-__all__ = ["sincos", "sin", "cos", "sincos_half_turn", "cos_half_turn", "rotated_sums"]
+__all__ = ["sincos", "sin", "cos", "sincos_half_turn", "cos_half_turn", "log", "rotated_sums"]
 
 # π/2 split in two, so that x − k·π/2 stays accurate (k·_PIO2_HI is exact for |k| ≤ 2).
 _PIO2_HI = float(np.float64(np.pi / 2))
@@ -134,6 +136,50 @@ sincos_half_turn: Callable[[Any], tuple[Any, Any]] = (_plain_sincos if PLAIN els
                                                       jax.jit(_sincos_half_turn))
 #: cos x for |x| ≤ π [rad]: one polynomial and three double-angle steps.
 cos_half_turn: Callable[[Any], Any] = jnp.cos if PLAIN else jax.jit(_cos_half_turn)
+
+
+# fdlibm's e_log.c: log(1 + f) = f − f²/2 + s·(f²/2 + R(s²)), s = f/(2 + f), for the
+# mantissa 1 + f in [√½, √2); R's coefficients Lg1…Lg7 (error below 1 ulp in float64).
+_LOG_R = (6.666666666666735130e-01, 3.999999999940941908e-01, 2.857142874366239149e-01,
+          2.222219843214978396e-01, 1.818357216161805012e-01, 1.531383769920937332e-01,
+          1.479819860511658591e-01)
+_LN2_HI, _LN2_LO = 6.93147180369123816490e-01, 1.90821492927058770002e-10
+
+
+@jax.custom_jvp
+def _log(x):
+    """Natural logarithm of positive normal numbers x (a NaN stays NaN)."""
+    x = jnp.asarray(x)
+    if x.dtype != jnp.float64:
+        return jnp.log(x)  # XLA:CPU's float32 log is vectorised already
+    bits = jax.lax.bitcast_convert_type(x, jnp.int64)
+    # The exponent k and mantissa m ∈ [√½, √2) of x = 2^k·m: offsetting the bits by those of
+    # √½ (0x3fe6a09e667f3bcd) before the shift rounds k so that m lands in that interval.
+    offset = 0x3FE6A09E667F3BCD - 0x3FF0000000000000
+    shifted = bits - offset
+    exponent = (shifted >> 52) - 1023
+    m_bits = (shifted & ((1 << 52) - 1)) + offset + (1023 << 52)
+    f = jax.lax.bitcast_convert_type(m_bits, jnp.float64) - 1.0
+    k = exponent.astype(x.dtype)
+    s = f / (2.0 + f)
+    z = s * s
+    w = z * z
+    r = z * (_LOG_R[0] + w * (_LOG_R[2] + w * (_LOG_R[4] + w * _LOG_R[6]))) + \
+        w * (_LOG_R[1] + w * (_LOG_R[3] + w * _LOG_R[5]))
+    half_f2 = 0.5 * f * f
+    result = k * _LN2_HI - ((half_f2 - (s * (half_f2 + r) + k * _LN2_LO)) - f)
+    return jnp.where(x == x, result, x)  # NaN in, NaN out
+
+
+@_log.defjvp
+def _log_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    return _log(x), dx / x
+
+
+#: log x for positive normal x (below the smallest normal number, and for 0, ∞ or negative x,
+#: the value is meaningless: callers clamp first).
+log: Callable[[Any], Any] = jnp.log if PLAIN else jax.jit(_log)
 
 
 def rotated_sums(weights, tangential, normal, cos_t, sin_t):

@@ -19,7 +19,7 @@ from ._errors import InputError
 from ._fusion import vmap_in_chunks
 from ._newton import implicit_root
 from ._params import Soil, Wheel, as_float_array, concrete_or_none, field_value, with_fields
-from ._quadrature import Quadrature, map_nodes
+from ._quadrature import Quadrature, map_nodes_even
 from ._sidewall import VALIDITY_LIMIT, optimal_resistance, wedge_validity
 from ._trig import cos
 from ._typing import ArrayLike
@@ -67,10 +67,13 @@ class ContactForces(eqx.Module):
 
 @jax.jit  # one traced copy for all its uses (see _equilibrium._contact_pair)
 def _face_force(soil, wheel, edge_sinkage, wall_angle, surface_angle, sign, quadrature):
-    """Force of one sidewall face [N]: ∫ P(H(θ))·r·cosθ dθ over the submerged chord (Eq. 28)."""
+    """Force of one sidewall face [N]: ∫ P(H(θ))·r·cosθ dθ over the submerged chord (Eq. 28).
+
+    The depth H(θ) and so the integrand are even in θ: the rule's mirrored nodes share one
+    trial-wedge search (`map_nodes_even`)."""
     r = wheel.radius
     theta_face = entry_angle(edge_sinkage, r)
-    theta, weights = map_nodes(quadrature.n_wall, -theta_face, theta_face)
+    theta, weights = map_nodes_even(quadrature.n_wall, theta_face)
     cos_theta = cos(theta)
     depth = r * (cos_theta - jnp.cos(theta_face)) * jnp.cos(wall_angle)
     depth = jnp.maximum(depth, 0.0)

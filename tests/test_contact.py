@@ -82,6 +82,24 @@ def test_partial_contact_width():
     assert float(f.active_face) >= 0
 
 
+@pytest.mark.parametrize("n", [2, 3, 4, 5, 6, 7, 48])
+def test_the_mirrored_rule_is_the_full_rule_for_even_integrands(n):
+    # The sidewall chord's rule evaluates each mirrored pair of Gauss nodes once.
+    from terrajax._quadrature import map_nodes, map_nodes_even
+
+    half_width = jnp.asarray([0.2, 0.9, 1.4])
+    x, w = map_nodes_even(n, half_width)
+    full_x, full_w = map_nodes(n, -half_width, half_width)
+    assert x.shape == (3, (n + 1) // 2) and bool(jnp.all(x >= 0))
+
+    def even(t):
+        return jnp.cos(t) ** 3 + t**4 - 0.3 * t**2
+
+    np.testing.assert_allclose(jnp.sum(w * even(x), -1), jnp.sum(full_w * even(full_x), -1),
+                               rtol=1e-14)
+    np.testing.assert_allclose(jnp.sum(w, -1), 2 * half_width, rtol=1e-14)
+
+
 @settings(max_examples=9, deadline=None, derandomize=True)  # expensive: reproducible
 @given(
     hc=st.floats(0.002, 0.04),

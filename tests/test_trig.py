@@ -1,4 +1,4 @@
-"""The fusible sine and cosine against NumPy's, their derivatives, and `materialise`."""
+"""The fusible sine, cosine and logarithm against NumPy's, their derivatives, and `materialise`."""
 
 import subprocess
 import sys
@@ -9,7 +9,7 @@ import numpy as np
 from jax.test_util import check_grads
 
 from terrajax._fusion import materialise
-from terrajax._trig import cos_half_turn, sincos, sincos_half_turn
+from terrajax._trig import cos_half_turn, log, sincos, sincos_half_turn
 
 
 def test_sincos_matches_numpy_to_a_few_ulp():
@@ -61,6 +61,38 @@ def test_quarter_angle_derivatives():
                 modes=("fwd", "rev"))
     dc = jax.vmap(jax.grad(cos_half_turn))(x)
     np.testing.assert_allclose(dc, -np.sin(np.asarray(x)), rtol=0, atol=1e-15)
+
+
+def test_log_is_within_one_ulp_of_the_exact_logarithm():
+    rng = np.random.default_rng(3)
+    tiny = np.finfo(np.float64).tiny
+    # the model's range (0, 2], every binade down to the smallest normal number, the
+    # neighbourhood of 1 (where log's relative error is hardest to keep) and the reduction's
+    # edges √½ and √2
+    x = np.concatenate([rng.uniform(0.0, 2.0, 100_000), 10.0 ** rng.uniform(-307.5, 300, 100_000),
+                        1.0 + rng.uniform(-1e-6, 1e-6, 10_000),
+                        np.nextafter(np.sqrt([0.5, 0.5, 2.0, 2.0]), [0.0, 1.0, 0.0, 3.0]),
+                        [tiny, 0.5, 1.0, 2.0, 1e300]])
+    x = x[x >= tiny]
+    got = np.asarray(jax.jit(log)(jnp.asarray(x)))
+    exact = np.log(x.astype(np.longdouble))
+    ulp = np.spacing(np.abs(exact).astype(np.float64)).astype(np.longdouble)
+    error = np.where(exact == 0, np.abs(got), np.abs(got - exact) / ulp)
+    assert np.max(error) < 1.0
+    assert got[x == 1.0][0] == 0.0
+    assert np.isnan(log(jnp.asarray([np.nan]))[0])
+    x32 = rng.uniform(1e-30, 2.0, 1000).astype(np.float32)
+    got32 = log(jnp.asarray(x32))
+    assert got32.dtype == jnp.float32
+    assert np.max(np.abs(np.asarray(got32) - np.log(x32.astype(float)))) < 2e-7 * 70
+
+
+def test_log_derivatives():
+    x = jnp.asarray([0.1, 0.3, 0.7, 1.0, 1.3, 2.0])
+    check_grads(lambda v: log(v) * (1.0 + v), (x,), order=2, modes=("fwd", "rev"))
+    small = jnp.asarray([1e-300, 1e-12, 0.02, 1.5])
+    np.testing.assert_allclose(jax.vmap(jax.grad(log))(small), 1.0 / np.asarray(small),
+                               rtol=1e-16)
 
 
 def test_materialise_is_the_identity_under_every_transformation():
