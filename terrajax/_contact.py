@@ -22,7 +22,7 @@ import numpy as np
 from ._fusion import materialise
 from ._params import Soil, Wheel
 from ._quadrature import Quadrature, gauss_legendre, map_nodes
-from ._trig import cos_half_turn, log, rotated_sums, sincos, sincos_half_turn
+from ._trig import cos_half_turn, inverse_sqrt, log, rotated_sums, sincos, sincos_half_turn
 
 __all__ = ["contact_geometry", "stresses", "bottom_forces_scalar", "safe_norm",
            "safe_power",
@@ -177,10 +177,7 @@ def _node_stresses(soil, wheel, slice_: _SliceConstants, theta, theta_eq, sin_t,
     # direction is a sign function, Fy jumps at β = 0 and Fx grows like √(−s) below s = 0, so
     # the equilibrium at ψh = α (s ≈ 0, β = 0) has no smooth root. ε smooths it; it changes
     # forces only where |v|/(rω) is within a few ε (`Quadrature.slip_speed_eps`).
-    # 1/|v| as √x/x: XLA rewrites 1/√x into its rsqrt, which on CPU costs three times a
-    # square root and a division (benchmarks/README.md, "Wheel forces").
-    speed_sq = v_t * v_t + v_l * v_l + slip_speed_eps * slip_speed_eps
-    inv_speed = jnp.sqrt(speed_sq) / speed_sq
+    inv_speed = inverse_sqrt(v_t * v_t + v_l * v_l + slip_speed_eps * slip_speed_eps)
     return sigma, tau * inv_speed, v_t
 
 

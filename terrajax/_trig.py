@@ -1,4 +1,4 @@
-"""Sine, cosine and the logarithm as polynomials that XLA fuses and vectorises.
+"""Sine, cosine, the logarithm and 1/√x in forms that XLA fuses and vectorises.
 
 On the CPU, XLA lowers `jnp.sin` and `jnp.cos` to scalar library calls (about 5–7 ns per
 float64 element on the benchmark machine, against 0.7 ns for `jnp.exp`), and the wheel model
@@ -10,7 +10,10 @@ fuse into the surrounding loop: about 1 ns per element for both, agreeing with `
 0.10.2 (`pyproject.toml` bounds jax to the releases measured); the values hold on any.
 `log` does the same for the natural logarithm of positive numbers (fdlibm's reduction to
 [√½, √2) and its polynomial, within 1 ulp): about 1.5 ns per float64 element against 3–5 ns
-for `jnp.log` (in float32 it is `jnp.log`, which XLA vectorises). `rotated_sums` is the
+for `jnp.log` (in float32 it is `jnp.log`, which XLA vectorises). `inverse_sqrt` is 1/√x as
+√x/x: XLA rewrites 1/√x into its rsqrt, which on the CPU costs three times a square root and
+a division in float64, six times in float32; its derivative −y³/2 comes from the value y,
+three products per tangent instead of the quotient rule's divisions. `rotated_sums` is the
 contact's Fx, Fz sum as one complex product, which XLA:CPU reduces in one loop instead of
 two. With `TERRAJAX_PLAIN=1` (`_fusion.PLAIN`) every function here is its plain `jnp` form.
 """
@@ -27,7 +30,8 @@ import numpy as np
 
 from ._fusion import PLAIN
 
-__all__ = ["sincos", "sin", "cos", "sincos_half_turn", "cos_half_turn", "log", "rotated_sums"]
+__all__ = ["sincos", "sin", "cos", "sincos_half_turn", "cos_half_turn", "log", "inverse_sqrt",
+           "rotated_sums"]
 
 # π/2 split in two, so that x − k·π/2 stays accurate (k·_PIO2_HI is exact for |k| ≤ 2).
 _PIO2_HI = float(np.float64(np.pi / 2))
@@ -180,6 +184,23 @@ def _log_jvp(primals, tangents):
 #: log x for positive normal x (below the smallest normal number, and for 0, ∞ or negative x,
 #: the value is meaningless: callers clamp first).
 log: Callable[[Any], Any] = jnp.log if PLAIN else jax.jit(_log)
+
+
+@jax.custom_jvp
+def _inverse_sqrt(x):
+    x = jnp.asarray(x)
+    return jnp.sqrt(x) / x
+
+
+@_inverse_sqrt.defjvp
+def _inverse_sqrt_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    y = _inverse_sqrt(x)
+    return y, -0.5 * y * y * y * dx
+
+
+#: 1/√x for x > 0, without XLA's rsqrt in the value or the derivative.
+inverse_sqrt: Callable[[Any], Any] = jax.lax.rsqrt if PLAIN else jax.jit(_inverse_sqrt)
 
 
 def rotated_sums(weights, tangential, normal, cos_t, sin_t):

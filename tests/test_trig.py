@@ -1,4 +1,5 @@
-"""The fusible sine, cosine and logarithm against NumPy's, their derivatives, and `materialise`."""
+"""The fusible sine, cosine, logarithm and 1/√x against NumPy's, their derivatives, and
+`materialise`."""
 
 import subprocess
 import sys
@@ -9,7 +10,7 @@ import numpy as np
 from jax.test_util import check_grads
 
 from terrajax._fusion import materialise
-from terrajax._trig import cos_half_turn, log, sincos, sincos_half_turn
+from terrajax._trig import cos_half_turn, inverse_sqrt, log, sincos, sincos_half_turn
 
 
 def test_sincos_matches_numpy_to_a_few_ulp():
@@ -93,6 +94,20 @@ def test_log_derivatives():
     small = jnp.asarray([1e-300, 1e-12, 0.02, 1.5])
     np.testing.assert_allclose(jax.vmap(jax.grad(log))(small), 1.0 / np.asarray(small),
                                rtol=1e-16)
+
+
+def test_inverse_sqrt_and_its_derivatives_without_rsqrt():
+    x = np.concatenate([10.0 ** np.random.default_rng(4).uniform(-8, 3, 10_000), [1e-8, 1.0]])
+    got = np.asarray(inverse_sqrt(jnp.asarray(x)))
+    np.testing.assert_allclose(got, 1.0 / np.sqrt(x), rtol=4.5e-16, atol=0)
+    points = jnp.asarray([1e-8, 0.2, 1.0, 3.0])
+    check_grads(inverse_sqrt, (points[1:],), order=2, modes=("fwd", "rev"))
+    np.testing.assert_allclose(jax.vmap(jax.grad(inverse_sqrt))(points),
+                               -0.5 * np.asarray(points) ** -1.5, rtol=1e-15)
+    # the point of it: XLA's rsqrt appears neither in the value nor in the tangent
+    text = jax.jit(lambda v, t: jax.jvp(inverse_sqrt, (v,), (t,))).lower(
+        points, points).compile().as_text()
+    assert " rsqrt(" not in text
 
 
 def test_materialise_is_the_identity_under_every_transformation():
