@@ -105,7 +105,6 @@ def map_nodes(n: int, lower, upper):
     return nodes, weights
 
 
-
 def map_nodes_even(n: int, half_width):
     """The n-point Gauss–Legendre rule on [−half_width, half_width] for an even integrand.
 
