@@ -98,10 +98,7 @@ def exported_together(requests):
         return _jitted_together(requests)
     entries = []
     for name, fn, args, _rebuild, options in requests:
-        dynamic, static = eqx.partition(args, eqx.is_array)
-        leaves, treedef = jax.tree_util.tree_flatten(dynamic)
-        key = _key(name, leaves, treedef, static)
-        loaded = (key, tuple(sorted((options or {}).items())))
+        leaves, treedef, static, loaded = _flattened(name, args, options)
         entries.append((name, fn, leaves, treedef, static, options, loaded))
     missing = [e for e in entries if e[-1] not in _LOADED]
     if missing:
@@ -116,17 +113,22 @@ def exported_together(requests):
             for out, request in zip(outs, requests, strict=True)]
 
 
+def _flattened(name, args, options):
+    """(array leaves, their treedef, the static rest, the program's key with its compiler
+    options) of one request's arguments."""
+    dynamic, static = eqx.partition(args, eqx.is_array)
+    leaves, treedef = jax.tree_util.tree_flatten(dynamic)
+    return (leaves, treedef, static,
+            (_key(name, leaves, treedef, static), tuple(sorted((options or {}).items()))))
+
+
 def _jitted_together(requests):
     """`jitted(fn)(*args)` for every request; with several, those not compiled yet in this
     process are lowered here and compiled at once on threads of their own."""
     calls = [(jitted(fn, options), args) for _name, fn, args, _rebuild, options in requests]
     if len(calls) > 1:
-        keys = []
-        for name, _fn, args, _rebuild, options in requests:
-            dynamic, static = eqx.partition(args, eqx.is_array)
-            leaves, treedef = jax.tree_util.tree_flatten(dynamic)
-            keys.append((_key(name, leaves, treedef, static),
-                         tuple(sorted((options or {}).items()))))
+        keys = [_flattened(name, args, options)[-1]
+                for name, _fn, args, _rebuild, options in requests]
         fresh = [(call, args, request[0])
                  for (call, args), key, request in zip(calls, keys, requests, strict=True)
                  if key not in _COMPILED]
