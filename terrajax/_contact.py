@@ -136,8 +136,8 @@ def stresses(soil: Soil, wheel: Wheel, theta, local_sinkage, slip, slip_angle, p
     slice_ = _slice_constants(soil, wheel, local_sinkage, slip, slip_angle, plate_width)
     sin_t, cos_t = sincos_half_turn(theta)
     sigma, shear_per_speed, v_t = _node_stresses(
-        soil, wheel, slice_, theta, _equivalent_angle(slice_, theta), sin_t, cos_t,
-        slip_speed_eps)
+        soil, wheel, slice_, theta, cos_half_turn(_equivalent_angle(slice_, theta)), sin_t,
+        cos_t, slip_speed_eps)
     in_contact = (theta > slice_.theta_r) & (theta < slice_.theta_f) & (local_sinkage > 0) & \
         (plate_width > 0)
     zero = jnp.zeros_like(sigma)
@@ -156,14 +156,13 @@ def _equivalent_angle(slice_: _SliceConstants, theta, rear=None):
     return jnp.where(rear, slice_.theta_f - (theta - slice_.theta_r) * slice_.rear_ratio, theta)
 
 
-def _node_stresses(soil, wheel, slice_: _SliceConstants, theta, theta_eq, sin_t, cos_t,
+def _node_stresses(soil, wheel, slice_: _SliceConstants, theta, cos_eq, sin_t, cos_t,
                    slip_speed_eps):
     """(σ [Pa], τ/|v| [Pa], v_t [-]) at wheel angles `theta` of slices `slice_` (broadcast),
-    given θeq (`_equivalent_angle`) and sin θ, cos θ: τt = τ/|v|·v_t and τl = τ/|v|·v_l.
+    given cos θeq (`_equivalent_angle`) and sin θ, cos θ: τt = τ/|v|·v_t and τl = τ/|v|·v_l.
     Not masked outside [θr, θf]: quadrature nodes lie inside by construction (and carry zero
     weight where a slice has no contact)."""
     r = wheel.radius
-    cos_eq = cos_half_turn(theta_eq)
     sigma = slice_.modulus * safe_power(cos_eq - slice_.cos_f, soil.n)
     # Janosi shear with the Wong–Chiang direction (Eq. 19–25).
     one_minus_s = slice_.one_minus_s
@@ -224,22 +223,22 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
     # Each node's piece bounds by broadcasting along the piece's nodes (a gather of the
     # bounds by piece index costs more in the forward-mode tangents).
     bounds = jnp.broadcast_arrays(theta_r, skid_rear, skid_front, theta_m, theta_f)
-    shape = bounds[0].shape[:-1]
+
+    in_piece = np.eye(4)[piece]  # (nodes, 4): 1 where the node lies on the piece
 
     def along_nodes(ends):  # (n_y, 1) per piece → (n_y, nodes)
-        return jnp.concatenate([jnp.broadcast_to(b, shape + (m,))
-                                for b, m in zip(ends, counts, strict=True)], axis=-1)
+        return sum(e * jnp.asarray(in_piece[:, p], dtype) for p, e in enumerate(ends))
 
     lower = along_nodes(bounds[:4])
     half = 0.5 * (along_nodes(bounds[1:]) - lower)
     theta = lower + half * u  # (n_y, nodes)
     theta_eq = _equivalent_angle(column, theta, rear=piece < 3)
     weights = y_weights[:, None] * half * jnp.asarray(node_weight, dtype)
-    # θ, θeq, the weights, sin θ and cos θ in memory once: each of the loops XLA makes of the
-    # stresses and sums below reads them instead of recomputing them.
-    theta, theta_eq, weights, sin_t, cos_t = materialise(
-        (theta, theta_eq, weights) + sincos_half_turn(theta))
-    sigma, shear_per_speed, v_t = _node_stresses(soil, wheel, column, theta, theta_eq, sin_t,
+    # θ, cos θeq, the weights, sin θ and cos θ in memory once: each of the loops XLA makes of
+    # the stresses and sums below reads them instead of recomputing them.
+    theta, cos_eq, weights, sin_t, cos_t = materialise(
+        (theta, cos_half_turn(theta_eq), weights) + sincos_half_turn(theta))
+    sigma, shear_per_speed, v_t = _node_stresses(soil, wheel, column, theta, cos_eq, sin_t,
                                                  cos_t, quadrature.slip_speed_eps)
     tau_t = shear_per_speed * v_t
     fx, fz = rotated_sums(weights, tau_t, sigma, cos_t, sin_t)

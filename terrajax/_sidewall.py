@@ -162,22 +162,31 @@ def _objective(face, cos_mu, sin_mu, depth, soil):
 
 
 def optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
-    """Resistance P [N/m] at the optimal µ for depths `depth` (shape (m,)) of one face.
+    """Resistance P [N/m] at the optimal µ for depths `depth` (shape F + (m,)) of faces F.
 
-    `wall`, `surf`, `sign`, `pile` and the soil are scalars shared by the face. A grid search
-    over the admissible interval, a parabolic step and `n_refine` parabolic polishing steps on
-    finer stencils (kept inside the grid bracket) find µ* per depth without gradients; P is
-    then evaluated at the fixed µ*, so
-    gradients follow the envelope theorem. Returns (P, mu_star, degenerate).
+    `wall`, `surf`, `sign` and `pile` have the faces' shape F (() for one face) and the soil
+    is shared. A grid search over the admissible interval, a parabolic step and `n_refine`
+    parabolic polishing steps on finer stencils (kept inside the grid bracket) find µ* per
+    depth without gradients; P is then evaluated at the fixed µ*, so gradients follow the
+    envelope theorem. Returns (P, mu_star, degenerate) of shapes F + (m,), F + (m,) and F.
     """
     sg = jax.lax.stop_gradient
+    dtype = jnp.result_type(depth, wall, surf)
+    sign, pile = jnp.asarray(sign, dtype), jnp.asarray(pile, dtype)
     depth_sg, wall_sg, surf_sg = sg(depth), sg(wall), sg(surf)
     soil_sg = jax.tree_util.tree_map(sg, soil)
     delta_eff = _face_delta(wall_sg, surf_sg, soil_sg, sign)  # once per face, not per µ
     lo, hi, degenerate = _mu_interval(wall_sg, surf_sg, soil_sg.phi, delta_eff, sign)
-    step = (hi - lo) / n_mu
-    grid = lo + step * (jnp.arange(n_mu) + 0.5)
-    face_sg = _WedgeFace.of(wall_sg, surf_sg, soil_sg.phi, delta_eff, sign, pile).materialised()
+
+    # The faces' constants with a trailing axis, along which they meet the trial angles
+    # and the depths (faces as array axes: XLA keeps one layout for the whole search).
+    def trailing(x):
+        return x[..., None]
+
+    lo, step = trailing(lo), trailing((hi - lo) / n_mu)
+    grid = lo + step * (jnp.arange(n_mu) + 0.5)  # F + (n_mu,)
+    face_sg = _WedgeFace.of(trailing(wall_sg), trailing(surf_sg), soil_sg.phi,
+                            trailing(delta_eff), trailing(sign), trailing(pile)).materialised()
 
     def search_objective(cos_mu, sin_mu, h):
         return _objective(face_sg, cos_mu, sin_mu, h, soil_sg)
@@ -185,20 +194,21 @@ def optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
     # The factors do not depend on the depth: evaluate them once per face on the grid, and
     # the objective of every depth from them (a few flops per depth and µ).
     sin_grid, cos_grid = sincos(grid)
-    n_rho, n_c, n_ca = face_sg.factors(cos_grid, sin_grid)  # (n_mu,)
+    n_rho, n_c, n_ca = face_sg.factors(cos_grid, sin_grid)  # F + (n_mu,)
     weight_term = soil_sg.rho * soil_sg.gravity * n_rho
     strength_term = soil_sg.c * n_c + soil_sg.ca * n_ca
-    weight_term, strength_term, grid, step, depth_sg = materialise(
-        (weight_term, strength_term, grid, step, depth_sg))
-    depth_col = depth_sg[:, None]
-    values = sign * depth_col * (depth_col * weight_term + strength_term)  # (m, n_mu)
-    best = jnp.clip(jnp.argmin(values, axis=1), 1, n_mu - 2)
-    f_prev, f_mid, f_next = (jnp.take_along_axis(values, (best + k)[:, None], axis=1)[:, 0]
+    weight_term, strength_term, lo, step, depth_sg = materialise(
+        (weight_term, strength_term, lo, step, depth_sg))
+    depth_col = depth_sg[..., None]
+    values = trailing(trailing(sign)) * depth_col * (
+        depth_col * weight_term[..., None, :] + strength_term[..., None, :])  # F + (m, n_mu)
+    best = jnp.clip(jnp.argmin(values, axis=-1), 1, n_mu - 2)
+    f_prev, f_mid, f_next = (jnp.take_along_axis(values, (best + k)[..., None], axis=-1)[..., 0]
                              for k in (-1, 0, 1))
     curvature = f_prev - 2.0 * f_mid + f_next
     convex = curvature > 0
     shift = jnp.where(convex, 0.5 * (f_prev - f_next) / jnp.where(convex, curvature, 1.0), 0.0)
-    centre = grid[best]
+    centre = lo + step * (best + 0.5)  # the grid's point `best`
     mu = centre + jnp.clip(shift, -1.0, 1.0) * step
     bracket_lo, bracket_hi = centre - step, centre + step
 
@@ -220,11 +230,13 @@ def optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
         shift = jnp.where(convex, 0.5 * (f_lo - f_hi) / jnp.where(convex, curvature, 1.0), 0.0)
         mu = jnp.clip(mu + jnp.clip(shift, -2.0, 2.0) * spacing, bracket_lo, bracket_hi)
     mu = sg(mu)
-    face = _WedgeFace.of(wall, surf, soil.phi, _face_delta(wall, surf, soil, sign), sign, pile)
+    face = _WedgeFace.of(trailing(wall), trailing(surf), soil.phi,
+                         trailing(_face_delta(wall, surf, soil, sign)), trailing(sign),
+                         trailing(pile))
     sin_mu, cos_mu = sincos(mu)
-    resistance = sign * _objective(face, cos_mu, sin_mu, depth, soil)
+    resistance = trailing(sign) * _objective(face, cos_mu, sin_mu, depth, soil)
     # Active pressure never pulls on the wall (cohesion can make the formula negative).
-    resistance = jnp.where(sign > 0, resistance, jnp.maximum(resistance, 0.0))
+    resistance = jnp.where(trailing(sign) > 0, resistance, jnp.maximum(resistance, 0.0))
     return resistance, mu, degenerate
 
 

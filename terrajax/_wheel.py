@@ -67,20 +67,21 @@ class ContactForces(eqx.Module):
 
 @jax.jit  # one traced copy for all its uses (see _equilibrium._contact_pair)
 def _face_force(soil, wheel, edge_sinkage, wall_angle, surface_angle, sign, quadrature):
-    """Force of one sidewall face [N]: ∫ P(H(θ))·r·cosθ dθ over the submerged chord (Eq. 28).
+    """Forces of sidewall faces [N]: ∫ P(H(θ))·r·cosθ dθ over each submerged chord (Eq. 28).
 
-    The depth H(θ) and so the integrand are even in θ: the rule's mirrored nodes share one
+    The faces' arguments share a shape F; returns (forces, degenerate), shape F. The depth
+    H(θ) and so the integrand are even in θ: the rule's mirrored nodes share one
     trial-wedge search (`map_nodes_even`)."""
     r = wheel.radius
     theta_face = entry_angle(edge_sinkage, r)
-    theta, weights = map_nodes_even(quadrature.n_wall, theta_face)
+    theta, weights = map_nodes_even(quadrature.n_wall, theta_face)  # F + (nodes,)
     cos_theta = cos(theta)
-    depth = r * (cos_theta - jnp.cos(theta_face)) * jnp.cos(wall_angle)
+    depth = r * (cos_theta - jnp.cos(theta_face)[..., None]) * jnp.cos(wall_angle)[..., None]
     depth = jnp.maximum(depth, 0.0)
     pile = jnp.where(sign > 0, 1.0, 0.0)
     pressure, _, degenerate = optimal_resistance(depth, wall_angle, surface_angle, soil, sign,
                                                  pile, quadrature.n_mu, quadrature.n_refine)
-    force = jnp.sum(weights * pressure * r * cos_theta)
+    force = jnp.sum(weights * pressure * r * cos_theta, axis=-1)
     return force, degenerate & (edge_sinkage > 0)
 
 
@@ -128,13 +129,13 @@ def _sidewall_scalar(soil, wheel, sinkage, slip_angle, contact_angle, slope, qua
     # Sliding downhill (β < 0) bulldozes the downhill face: it is passive, the uphill one active.
     downhill_passive = slip_angle < 0
     sign_down = jnp.where(downhill_passive, 1.0, -1.0)
-    # Both faces through one vmapped call (half the compiled code of two calls):
-    # index 0 is the downhill face (y = −b/2), index 1 the uphill face (y = +b/2).
-    forces, degens = jax.vmap(
-        lambda edge, wall, surf, sign: _face_force(soil, wheel, edge, wall, surf, sign,
-                                                   quadrature))(
-        jnp.stack([sinkage - half_tan, sinkage + half_tan]), jnp.stack([wall_tilt, -wall_tilt]),
-        jnp.stack([-slope, slope]), jnp.stack([sign_down, -sign_down]))
+    # Both faces through one call, along an axis (half the compiled code of two calls):
+    # index 0 is the downhill face (y = −b/2), index 1 the uphill face (y = +b/2). Each
+    # face's arguments are the state's times the face's side (±1), not a stack: under vmap
+    # a stack puts the faces first and the states second, and XLA then transposes.
+    side = jnp.asarray([-1.0, 1.0], jnp.result_type(sinkage, slope))
+    forces, degens = _face_force(soil, wheel, sinkage + side * half_tan, -side * wall_tilt,
+                                 side * slope, -side * sign_down, quadrature)
     force_down, force_up = forces[0], forces[1]
     degen_down, degen_up = degens[0], degens[1]
     passive = jnp.where(downhill_passive, force_down, force_up)
