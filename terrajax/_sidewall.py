@@ -55,6 +55,41 @@ def wedge_factors(mu, wall_angle, surface_angle, phi, delta, sign, pile):
     return face.factors(cos_mu, sin_mu)
 
 
+def _turn(angle):
+    """(cos a, sin a) of an angle |a| ≤ π [rad] (`_trig.sincos_half_turn`, fusible)."""
+    sin_a, cos_a = sincos(angle)
+    return cos_a, sin_a
+
+
+def _plus(a, b):
+    """The turn of the angle a + b from the turns (cos, sin) of a and b."""
+    return a[0] * b[0] - a[1] * b[1], a[1] * b[0] + a[0] * b[1]
+
+
+def _minus(a, b):
+    """The turn of the angle a − b from the turns (cos, sin) of a and b."""
+    return a[0] * b[0] + a[1] * b[1], a[1] * b[0] - a[0] * b[1]
+
+
+class _Turns:
+    """(cos, sin) of a face's wall angle, surface angle and the soil's φ, and of wall −
+    surface: every other angle of the wedge and of the validity is a sum of these and δ, so
+    a face costs three fusible sines and cosines instead of some twenty library calls."""
+
+    def __init__(self, wall, surf, phi):
+        self.wall, self.surf, self.phi = wall, surf, phi
+        self.wall_surf = _minus(wall, surf)
+
+    @classmethod
+    def of(cls, wall, surf, phi):
+        return cls(_turn(wall), _turn(surf), _turn(phi))
+
+    def validity(self, delta):
+        """`wedge_validity` with the wall friction's turn `delta` = (cos δ, sin δ)."""
+        return (_plus(self.phi, delta)[1] * _plus(self.phi, self.surf)[1]
+                / (_minus(delta, self.wall)[0] * self.wall_surf[0]))
+
+
 class _WedgeFace:
     """The µ-independent part of `wedge_factors` for one face.
 
@@ -86,13 +121,19 @@ class _WedgeFace:
 
     @classmethod
     def of(cls, wall, surf, phi, delta, sign, pile):
-        def cs(a):
-            return jnp.cos(a), jnp.sin(a)
+        return cls.of_turns(_Turns.of(wall, surf, phi), _turn(delta), sign, pile)
 
-        pile_coefficient = pile * jnp.sin(surf + phi) / jnp.cos(wall + phi)
-        return cls(jnp.cos(wall), jnp.cos(wall - surf), sign * jnp.sin(phi), jnp.cos(phi),
-                   pile_coefficient, cs(surf), cs(sign * (phi + delta) - wall), cs(wall),
-                   cs(sign * phi - wall), sign)
+    @classmethod
+    def of_turns(cls, turns, delta, sign, pile):
+        """The face of `_Turns` `turns`, the face's wall friction angle as a turn
+        `delta` = (cos δ, sin δ), `sign` and `pile`."""
+        wall, surf, phi = turns.wall, turns.surf, turns.phi
+        phi_signed = (phi[0], sign * phi[1])  # sign·φ
+        friction = _plus(phi, delta)  # φ + δ
+        friction_signed = (friction[0], sign * friction[1])
+        pile_coefficient = pile * _plus(surf, phi)[1] / _plus(wall, phi)[0]
+        return cls(wall[0], turns.wall_surf[0], phi_signed[1], phi[0], pile_coefficient, surf,
+                   _minus(friction_signed, wall), wall, _minus(phi_signed, wall), sign)
 
     def factors(self, cos_mu, sin_mu):
         """(Nρ, Nc, Nca) at the µ whose cosine and sine are given (broadcasting)."""
@@ -131,26 +172,20 @@ def _mu_interval(wall, surf, phi, delta, sign):
 
 def wedge_validity(wall_angle, surface_angle, phi, delta):
     """The square-root argument of Coulomb's Kp: the passive wedge is unbounded as it nears 1."""
-    return (jnp.sin(phi + delta) * jnp.sin(phi + surface_angle)
-            / (jnp.cos(delta - wall_angle) * jnp.cos(wall_angle - surface_angle)))
+    return _Turns.of(wall_angle, surface_angle, phi).validity(_turn(delta))
 
 
-def _saturated_delta(wall, surf, phi, delta):
+def _saturated_delta(turns, validity, wall, phi, delta):
     """δ, lowered where needed so that the passive wedge's validity stays ≤ VALIDITY_LIMIT.
 
     Solves sin(φ + δ)/cos(δ − θw) = L·cos(θw − β)/sin(φ + β) for δ. Beyond the limit the planar
     passive wedge diverges; this keeps the model finite (the face is flagged by the caller).
+    `turns` are the face's `_Turns`, `validity` its `wedge_validity` at δ.
     """
-    target = VALIDITY_LIMIT * jnp.cos(wall - surf) / jnp.sin(phi + surf)
-    delta_limit = jnp.arctan2(target * jnp.cos(wall) - jnp.sin(phi),
-                              jnp.cos(phi) - target * jnp.sin(wall))
-    exceeded = wedge_validity(wall, surf, phi, delta) > VALIDITY_LIMIT
-    return jnp.where(exceeded, jnp.clip(delta_limit, 0.0, delta), delta)
-
-
-def _face_delta(wall, surf, soil, sign):
-    """The wall friction angle the face uses: saturated on a passive face (see above)."""
-    return jnp.where(sign > 0, _saturated_delta(wall, surf, soil.phi, soil.delta), soil.delta)
+    target = VALIDITY_LIMIT * turns.wall_surf[0] / _plus(turns.phi, turns.surf)[1]
+    delta_limit = jnp.arctan2(target * turns.wall[0] - turns.phi[1],
+                              turns.phi[0] - target * turns.wall[1])
+    return jnp.where(validity > VALIDITY_LIMIT, jnp.clip(delta_limit, 0.0, delta), delta)
 
 
 def _objective(face, cos_mu, sin_mu, depth, soil):
@@ -168,25 +203,34 @@ def optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
     is shared. A grid search over the admissible interval, a parabolic step and `n_refine`
     parabolic polishing steps on finer stencils (kept inside the grid bracket) find µ* per
     depth without gradients; P is then evaluated at the fixed µ*, so gradients follow the
-    envelope theorem. Returns (P, mu_star, degenerate) of shapes F + (m,), F + (m,) and F.
+    envelope theorem. Returns (P, mu_star, degenerate, validity) of shapes F + (m,), F + (m,),
+    F and F, the validity the face's `wedge_validity` at the soil's δ.
     """
     sg = jax.lax.stop_gradient
     dtype = jnp.result_type(depth, wall, surf)
     sign, pile = jnp.asarray(sign, dtype), jnp.asarray(pile, dtype)
-    depth_sg, wall_sg, surf_sg = sg(depth), sg(wall), sg(surf)
-    soil_sg = jax.tree_util.tree_map(sg, soil)
-    delta_eff = _face_delta(wall_sg, surf_sg, soil_sg, sign)  # once per face, not per µ
-    lo, hi, degenerate = _mu_interval(wall_sg, surf_sg, soil_sg.phi, delta_eff, sign)
+    turns = _Turns.of(wall, surf, soil.phi)
+    validity = turns.validity(_turn(soil.delta))
+    # A passive face's δ is saturated at the validity limit (once per face, not per µ).
+    delta = jnp.where(sign > 0, _saturated_delta(turns, validity, wall, soil.phi, soil.delta),
+                      soil.delta)
 
     # The faces' constants with a trailing axis, along which they meet the trial angles
     # and the depths (faces as array axes: XLA keeps one layout for the whole search).
     def trailing(x):
         return x[..., None]
 
+    def trailing_turn(turn):
+        return trailing(turn[0]), trailing(turn[1])
+
+    face = _WedgeFace.of_turns(
+        _Turns(trailing_turn(turns.wall), trailing_turn(turns.surf), turns.phi),
+        trailing_turn(_turn(delta)), trailing(sign), trailing(pile))
+    depth_sg, soil_sg = sg(depth), jax.tree_util.tree_map(sg, soil)
+    face_sg = _WedgeFace(*jax.tree_util.tree_map(sg, face._fields())).materialised()
+    lo, hi, degenerate = _mu_interval(sg(wall), sg(surf), soil_sg.phi, sg(delta), sign)
     lo, step = trailing(lo), trailing((hi - lo) / n_mu)
     grid = lo + step * (jnp.arange(n_mu) + 0.5)  # F + (n_mu,)
-    face_sg = _WedgeFace.of(trailing(wall_sg), trailing(surf_sg), soil_sg.phi,
-                            trailing(delta_eff), trailing(sign), trailing(pile)).materialised()
 
     def search_objective(cos_mu, sin_mu, h):
         return _objective(face_sg, cos_mu, sin_mu, h, soil_sg)
@@ -230,14 +274,11 @@ def optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
         shift = jnp.where(convex, 0.5 * (f_lo - f_hi) / jnp.where(convex, curvature, 1.0), 0.0)
         mu = jnp.clip(mu + jnp.clip(shift, -2.0, 2.0) * spacing, bracket_lo, bracket_hi)
     mu = sg(mu)
-    face = _WedgeFace.of(trailing(wall), trailing(surf), soil.phi,
-                         trailing(_face_delta(wall, surf, soil, sign)), trailing(sign),
-                         trailing(pile))
     sin_mu, cos_mu = sincos(mu)
     resistance = trailing(sign) * _objective(face, cos_mu, sin_mu, depth, soil)
     # Active pressure never pulls on the wall (cohesion can make the formula negative).
     resistance = jnp.where(trailing(sign) > 0, resistance, jnp.maximum(resistance, 0.0))
-    return resistance, mu, degenerate
+    return resistance, mu, degenerate, validity
 
 
 def wall_resistance(depth: ArrayLike, wall_angle: ArrayLike, surface_angle: ArrayLike, soil: Soil,
@@ -276,7 +317,8 @@ def _resistance_batch(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
     """`wall_resistance` of flat batches (compiled once per shape: called eagerly, the µ
     search ran op by op)."""
     def one(h, w, a):
-        p, _, degenerate = optimal_resistance(h[None], w, a, soil, sign, pile, n_mu, n_refine)
+        p, _, degenerate, _ = optimal_resistance(h[None], w, a, soil, sign, pile, n_mu,
+                                                 n_refine)
         # A passive face with no admissible failure plane (the surface rises past the limit
         # plane µ = π/2 − φ − δ + θw) has no finite resistance: NaN, not a number that looks
         # like one. (The wheel model uses the widened interval and flags it `wall_valid`.)

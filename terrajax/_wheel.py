@@ -20,8 +20,8 @@ from ._fusion import vmap_in_chunks
 from ._newton import implicit_root
 from ._params import Soil, Wheel, as_float_array, concrete_or_none, field_value, with_fields
 from ._quadrature import Quadrature, map_nodes_even
-from ._sidewall import VALIDITY_LIMIT, optimal_resistance, wedge_validity
-from ._trig import cos
+from ._sidewall import VALIDITY_LIMIT, optimal_resistance
+from ._trig import cos, sin
 from ._typing import ArrayLike
 
 __all__ = ["ContactForces", "contact_forces", "wheel_forces", "bottom_forces",
@@ -69,20 +69,25 @@ class ContactForces(eqx.Module):
 def _face_force(soil, wheel, edge_sinkage, wall_angle, surface_angle, sign, quadrature):
     """Forces of sidewall faces [N]: ∫ P(H(θ))·r·cosθ dθ over each submerged chord (Eq. 28).
 
-    The faces' arguments share a shape F; returns (forces, degenerate), shape F. The depth
+    The faces' arguments share a shape F; returns (forces, degenerate, the passive wedge's
+    validity at the soil's δ (`wedge_validity`)), shape F. The depth
     H(θ) and so the integrand are even in θ: the rule's mirrored nodes share one
     trial-wedge search (`map_nodes_even`)."""
     r = wheel.radius
     theta_face = entry_angle(edge_sinkage, r)
     theta, weights = map_nodes_even(quadrature.n_wall, theta_face)  # F + (nodes,)
-    cos_theta = cos(theta)
-    depth = r * (cos_theta - jnp.cos(theta_face)[..., None]) * jnp.cos(wall_angle)[..., None]
+    # H = (r·cosθ − r·cosθf)·cosθw with r·cosθf = r − h: h − 2r·sin²(θ/2), without the
+    # difference of two cosines near 1 (whose rounding a shallow face's depth would magnify).
+    half_sin = sin(0.5 * theta)
+    cos_theta = 1.0 - 2.0 * half_sin * half_sin
+    depth = (edge_sinkage[..., None] - 2.0 * r * half_sin * half_sin) * cos(wall_angle)[..., None]
     depth = jnp.maximum(depth, 0.0)
     pile = jnp.where(sign > 0, 1.0, 0.0)
-    pressure, _, degenerate = optimal_resistance(depth, wall_angle, surface_angle, soil, sign,
-                                                 pile, quadrature.n_mu, quadrature.n_refine)
+    pressure, _, degenerate, validity = optimal_resistance(
+        depth, wall_angle, surface_angle, soil, sign, pile, quadrature.n_mu,
+        quadrature.n_refine)
     force = jnp.sum(weights * pressure * r * cos_theta, axis=-1)
-    return force, degenerate & (edge_sinkage > 0)
+    return force, degenerate & (edge_sinkage > 0), validity
 
 
 #: The half-width [rad] of the face switch's band at the default ε = 1e-4 (0.5°): outside it
@@ -134,8 +139,9 @@ def _sidewall_scalar(soil, wheel, sinkage, slip_angle, contact_angle, slope, qua
     # face's arguments are the state's times the face's side (±1), not a stack: under vmap
     # a stack puts the faces first and the states second, and XLA then transposes.
     side = jnp.asarray([-1.0, 1.0], jnp.result_type(sinkage, slope))
-    forces, degens = _face_force(soil, wheel, sinkage + side * half_tan, -side * wall_tilt,
-                                 side * slope, -side * sign_down, quadrature)
+    forces, degens, validities = _face_force(
+        soil, wheel, sinkage + side * half_tan, -side * wall_tilt, side * slope,
+        -side * sign_down, quadrature)
     force_down, force_up = forces[0], forces[1]
     degen_down, degen_up = degens[0], degens[1]
     passive = jnp.where(downhill_passive, force_down, force_up)
@@ -151,9 +157,7 @@ def _sidewall_scalar(soil, wheel, sinkage, slip_angle, contact_angle, slope, qua
     sidewall = jnp.stack([-resultant * sin_d * jnp.abs(sin_b),
                           -resultant * cos_d * sin_b,
                           mobilised * resultant * sin_d])
-    validity = jnp.where(downhill_passive,
-                         wedge_validity(wall_tilt, -slope, soil.phi, soil.delta),
-                         wedge_validity(-wall_tilt, slope, soil.phi, soil.delta))
+    validity = jnp.where(downhill_passive, validities[0], validities[1])
     passive_in_soil = jnp.where(downhill_passive, sinkage - half_tan, sinkage + half_tan) > 0
     degenerate = jnp.where(downhill_passive, degen_down, degen_up)
     bearing = passive_in_soil & (mobilised > 1e-3)  # a face at rest carries no wedge
