@@ -22,7 +22,15 @@ import numpy as np
 from ._fusion import materialise
 from ._params import Soil, Wheel
 from ._quadrature import Quadrature, gauss_legendre, map_nodes
-from ._trig import cos_half_turn, inverse_sqrt, log, rotated_sums, sincos, sincos_half_turn
+from ._trig import (
+    acos_one_minus,
+    cos_half_turn,
+    inverse_sqrt,
+    log,
+    rotated_sums,
+    sincos,
+    sincos_half_turn,
+)
 
 __all__ = ["contact_geometry", "stresses", "bottom_forces_scalar", "safe_norm",
            "safe_power",
@@ -52,7 +60,7 @@ def entry_angle(sinkage, radius):
     u = sinkage / radius
     inside = u > 0
     safe = jnp.where(inside, jnp.clip(u, 1e-300, 2.0 - 1e-12), 1.0)
-    return jnp.where(inside, jnp.arccos(1.0 - safe), 0.0)
+    return jnp.where(inside, acos_one_minus(safe), 0.0)
 
 
 def contact_geometry(soil: Soil, wheel: Wheel, sinkage, slip, contact_angle):
@@ -217,13 +225,13 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
     # boundaries move smoothly with s through s = 0: (q + √(q² + ε²))/2.
     eps = quadrature.slip_speed_eps
     q = -slip / (2.0 * (1.0 - slip))
-    skid = 2.0 * jnp.arcsin(jnp.sqrt(0.5 * (q + jnp.sqrt(q * q + eps * eps))))
+    skid = acos_one_minus(q + jnp.sqrt(q * q + eps * eps))  # 2·asin √x = acos(1 − 2x)
     skid_front = jnp.minimum(skid, theta_m)
     skid_rear = jnp.maximum(-skid, theta_r)
-    # Each node's piece bounds by broadcasting along the piece's nodes (a gather of the
-    # bounds by piece index costs more in the forward-mode tangents).
+    # Each node's piece bounds as a sum over the pieces of bound × (node on piece): exact,
+    # and one fused loop (a concatenation along the nodes costs XLA:CPU a select per
+    # element, a gather by piece index more in the forward-mode tangents).
     bounds = jnp.broadcast_arrays(theta_r, skid_rear, skid_front, theta_m, theta_f)
-
     in_piece = np.eye(4)[piece]  # (nodes, 4): 1 where the node lies on the piece
 
     def along_nodes(ends):  # (n_y, 1) per piece → (n_y, nodes)

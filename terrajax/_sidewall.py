@@ -175,7 +175,7 @@ def wedge_validity(wall_angle, surface_angle, phi, delta):
     return _Turns.of(wall_angle, surface_angle, phi).validity(_turn(delta))
 
 
-def _saturated_delta(turns, validity, wall, phi, delta):
+def _saturated_delta(turns, validity, delta):
     """δ, lowered where needed so that the passive wedge's validity stays ≤ VALIDITY_LIMIT.
 
     Solves sin(φ + δ)/cos(δ − θw) = L·cos(θw − β)/sin(φ + β) for δ. Beyond the limit the planar
@@ -209,11 +209,12 @@ def optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
     sg = jax.lax.stop_gradient
     dtype = jnp.result_type(depth, wall, surf)
     sign, pile = jnp.asarray(sign, dtype), jnp.asarray(pile, dtype)
-    turns = _Turns.of(wall, surf, soil.phi)
+    # The turns in memory once: XLA would otherwise evaluate their polynomials again in
+    # each of the loops that computes one of the face's constants from them.
+    turns = _Turns(*materialise((_turn(wall), _turn(surf))), _turn(soil.phi))
     validity = turns.validity(_turn(soil.delta))
     # A passive face's δ is saturated at the validity limit (once per face, not per µ).
-    delta = jnp.where(sign > 0, _saturated_delta(turns, validity, wall, soil.phi, soil.delta),
-                      soil.delta)
+    delta = jnp.where(sign > 0, _saturated_delta(turns, validity, soil.delta), soil.delta)
 
     # The faces' constants with a trailing axis, along which they meet the trial angles
     # and the depths (faces as array axes: XLA keeps one layout for the whole search).
@@ -225,9 +226,9 @@ def optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
 
     face = _WedgeFace.of_turns(
         _Turns(trailing_turn(turns.wall), trailing_turn(turns.surf), turns.phi),
-        trailing_turn(_turn(delta)), trailing(sign), trailing(pile))
+        trailing_turn(_turn(delta)), trailing(sign), trailing(pile)).materialised()
     depth_sg, soil_sg = sg(depth), jax.tree_util.tree_map(sg, soil)
-    face_sg = _WedgeFace(*jax.tree_util.tree_map(sg, face._fields())).materialised()
+    face_sg = _WedgeFace(*jax.tree_util.tree_map(sg, face._fields()))
     lo, hi, degenerate = _mu_interval(sg(wall), sg(surf), soil_sg.phi, sg(delta), sign)
     lo, step = trailing(lo), trailing((hi - lo) / n_mu)
     grid = lo + step * (jnp.arange(n_mu) + 0.5)  # F + (n_mu,)
@@ -237,7 +238,7 @@ def optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
 
     # The factors do not depend on the depth: evaluate them once per face on the grid, and
     # the objective of every depth from them (a few flops per depth and µ).
-    sin_grid, cos_grid = sincos(grid)
+    sin_grid, cos_grid = materialise(sincos(grid))  # once, not in each factor's loop
     n_rho, n_c, n_ca = face_sg.factors(cos_grid, sin_grid)  # F + (n_mu,)
     weight_term = soil_sg.rho * soil_sg.gravity * n_rho
     strength_term = soil_sg.c * n_c + soil_sg.ca * n_ca
@@ -259,11 +260,12 @@ def optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
     # Polish: parabolic steps on ever finer three-point stencils (no nested autodiff, so the
     # compiled model stays small); each shrinks the µ error by about the stencil ratio cubed.
     # The stencil's outer points come from cos µ, sin µ by angle addition.
-    spacing = step
-    for _ in range(n_refine):
-        spacing = 0.25 * spacing
+    # The stencils' spacings step/4, step/16, ... and their turns, all at once.
+    spacings = step[..., None] * 0.25 ** jnp.arange(1, n_refine + 1, dtype=step.dtype)
+    turns_h = materialise(sincos(spacings))
+    for k in range(n_refine):
+        spacing, sin_h, cos_h = spacings[..., k], turns_h[0][..., k], turns_h[1][..., k]
         sin_mu, cos_mu = sincos(mu)
-        sin_h, cos_h = jnp.sin(spacing), jnp.cos(spacing)
         f_lo = search_objective(cos_mu * cos_h + sin_mu * sin_h, sin_mu * cos_h - cos_mu * sin_h,
                                 depth_sg)
         f_0 = search_objective(cos_mu, sin_mu, depth_sg)

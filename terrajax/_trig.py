@@ -31,7 +31,7 @@ import numpy as np
 from ._fusion import PLAIN
 
 __all__ = ["sincos", "sin", "cos", "sincos_half_turn", "cos_half_turn", "log", "inverse_sqrt",
-           "rotated_sums"]
+           "acos_one_minus", "rotated_sums"]
 
 # π/2 split in two, so that x − k·π/2 stays accurate (k·_PIO2_HI is exact for |k| ≤ 2).
 _PIO2_HI = float(np.float64(np.pi / 2))
@@ -184,6 +184,46 @@ def _log_jvp(primals, tangents):
 #: log x for positive normal x (below the smallest normal number, and for 0, ∞ or negative x,
 #: the value is meaningless: callers clamp first).
 log: Callable[[Any], Any] = jnp.log if PLAIN else jax.jit(_log)
+
+
+# fdlibm's e_asin.c: asin x = x + x·R(x²) for |x| ≤ 0.5, R(z) = z·P(z)/Q(z) (error below 1 ulp
+# in float64); acos(1 − u) comes from it by the half-angle identities below.
+_ASIN_P = (1.66666666666666657415e-01, -3.25565818622400915405e-01, 2.01212532134862925881e-01,
+           -4.00555345006794114027e-02, 7.91534994289814532176e-04, 3.47933107596021167570e-05)
+_ASIN_Q = (1.0, -2.40339491173441421878e+00, 2.02094576023350569471e+00,
+           -6.88283971605453293030e-01, 7.70381505559019352791e-02)
+
+
+@jax.custom_jvp
+def _acos_one_minus(u):
+    """acos(1 − u) for u ∈ [0, 2], from u itself (1 − u is not rounded where it matters)."""
+    u = jnp.asarray(u)
+    near_one = u < 0.5  # acos x = 2·asin √((1 − x)/2) = 2·asin √(u/2)
+    near_minus_one = u > 1.5  # acos x = π − 2·asin √((1 + x)/2) = π − 2·asin √(1 − u/2)
+    x = 1.0 - u  # exact (Sterbenz) where it is used, |x| ≤ 0.5: acos x = π/2 − asin x
+    z = jnp.where(near_one, 0.5 * u, jnp.where(near_minus_one, 1.0 - 0.5 * u, x * x))
+    r = z * _horner(_ASIN_P, z) / _horner(_ASIN_Q, z)
+    s = jnp.sqrt(z)
+    middle = _PIO2_HI - (x - (_PIO2_LO - x * r))
+    return jnp.where(near_one, 2.0 * (s + s * r),
+                     jnp.where(near_minus_one, 2.0 * _PIO2_HI - 2.0 * (s + (r * s - _PIO2_LO)),
+                               middle))
+
+
+@_acos_one_minus.defjvp
+def _acos_one_minus_jvp(primals, tangents):
+    (u,), (du,) = primals, tangents
+    return _acos_one_minus(u), du * _inverse_sqrt(u * (2.0 - u))
+
+
+def _plain_acos_one_minus(u):
+    return jnp.arccos(1.0 - u)
+
+
+#: acos(1 − u) [rad] for u ∈ [0, 2] (within 1 ulp of the exact value in float64); its
+#: derivative 1/√(u(2 − u)) is infinite at u = 0 and u = 2, so callers keep u inside.
+acos_one_minus: Callable[[Any], Any] = (_plain_acos_one_minus if PLAIN
+                                        else jax.jit(_acos_one_minus))
 
 
 @jax.custom_jvp

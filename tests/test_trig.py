@@ -1,5 +1,5 @@
-"""The fusible sine, cosine, logarithm and 1/√x against NumPy's, their derivatives, and
-`materialise`."""
+"""The fusible sine, cosine, logarithm, 1/√x and arc cosine against NumPy's, their derivatives,
+and `materialise`."""
 
 import subprocess
 import sys
@@ -10,7 +10,14 @@ import numpy as np
 from jax.test_util import check_grads
 
 from terrajax._fusion import materialise
-from terrajax._trig import cos_half_turn, inverse_sqrt, log, sincos, sincos_half_turn
+from terrajax._trig import (
+    acos_one_minus,
+    cos_half_turn,
+    inverse_sqrt,
+    log,
+    sincos,
+    sincos_half_turn,
+)
 
 
 def test_sincos_matches_numpy_to_a_few_ulp():
@@ -108,6 +115,39 @@ def test_inverse_sqrt_and_its_derivatives_without_rsqrt():
     text = jax.jit(lambda v, t: jax.jvp(inverse_sqrt, (v,), (t,))).lower(
         points, points).compile().as_text()
     assert " rsqrt(" not in text
+
+
+def _exact_acos_one_minus(u):
+    """acos(1 − u) in long double, from the half-angle forms that keep its precision."""
+    u = np.asarray(u, np.longdouble)
+    pi = 4 * np.arctan(np.longdouble(1))
+    return np.where(u < 1, 2 * np.arcsin(np.sqrt(u / 2)), pi - 2 * np.arcsin(np.sqrt(1 - u / 2)))
+
+
+def test_acos_one_minus_is_within_about_one_ulp():
+    rng = np.random.default_rng(5)
+    # all of [0, 2], sinkages down to the smallest normal number, both ends, and the edges of
+    # the three branches (u = 0.5 and 1.5)
+    edges = np.nextafter(np.repeat([0.5, 1.5], 2), [0.0, 1.0, 1.0, 2.0])
+    u = np.concatenate([rng.uniform(0.0, 2.0, 100_000), 10.0 ** rng.uniform(-300, 0, 50_000),
+                        2.0 - 10.0 ** rng.uniform(-15, 0, 50_000), edges,
+                        [0.5, 1.0, 1.5, 2.0]])
+    for dtype, bound in ((np.float64, 1.1), (np.float32, 1.3)):
+        x = u.astype(dtype)
+        x = x[x >= 4 * np.finfo(dtype).tiny]
+        got = np.asarray(acos_one_minus(jnp.asarray(x)))
+        assert got.dtype == dtype
+        exact = _exact_acos_one_minus(x)
+        ulp = np.spacing(exact.astype(dtype)).astype(np.longdouble)
+        assert np.max(np.abs(got - exact) / ulp) < bound, dtype
+    assert acos_one_minus(jnp.asarray(0.0)) == 0.0
+
+
+def test_acos_one_minus_derivatives():
+    u = jnp.asarray([1e-6, 0.1, 0.49, 0.5, 1.0, 1.51, 1.9])
+    check_grads(acos_one_minus, (u[1:],), order=2, modes=("fwd", "rev"))  # finite steps stay in
+    np.testing.assert_allclose(jax.vmap(jax.grad(acos_one_minus))(u),
+                               1.0 / np.sqrt(np.asarray(u) * (2.0 - np.asarray(u))), rtol=1e-15)
 
 
 def test_materialise_is_the_identity_under_every_transformation():
