@@ -242,10 +242,15 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
     theta = lower + half * u  # (n_y, nodes)
     theta_eq = _equivalent_angle(column, theta, rear=piece < 3)
     weights = y_weights[:, None] * half * jnp.asarray(node_weight, dtype)
-    # θ, cos θeq, the weights, sin θ and cos θ in memory once: each of the loops XLA makes of
-    # the stresses and sums below reads them instead of recomputing them.
-    theta, cos_eq, weights, sin_t, cos_t = materialise(
-        (theta, cos_half_turn(theta_eq), weights) + sincos_half_turn(theta))
+    # θ, the weights, sin θ, cos θ and θeq's cosine in memory once: each of the loops XLA
+    # makes of the stresses and sums below reads them instead of recomputing them. In
+    # float64 the cosine itself: σ's logarithm is `_trig.log`, whose division XLA gives a
+    # loop of its own, and both loops would evaluate the cosine. In float32 (XLA's own log,
+    # one loop) θeq, with the cosine in that loop (benchmarks/README.md measures both).
+    in_memory = cos_half_turn(theta_eq) if dtype == jnp.float64 else theta_eq
+    theta, in_memory, weights, sin_t, cos_t = materialise(
+        (theta, in_memory, weights) + sincos_half_turn(theta))
+    cos_eq = in_memory if dtype == jnp.float64 else cos_half_turn(in_memory)
     sigma, shear_per_speed, v_t = _node_stresses(soil, wheel, column, theta, cos_eq, sin_t,
                                                  cos_t, quadrature.slip_speed_eps)
     tau_t = shear_per_speed * v_t

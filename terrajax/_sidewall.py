@@ -29,7 +29,7 @@ import jax.numpy as jnp
 from ._errors import InputError
 from ._fusion import materialise
 from ._params import Soil, as_float_array
-from ._trig import sincos
+from ._trig import sincos, sincos_half_turn
 from ._typing import ArrayLike
 
 __all__ = ["wall_resistance", "wedge_factors", "wedge_validity", "VALIDITY_LIMIT"]
@@ -56,7 +56,7 @@ def wedge_factors(mu, wall_angle, surface_angle, phi, delta, sign, pile):
 
 
 def _turn(angle):
-    """(cos a, sin a) of an angle |a| ≤ π [rad] (`_trig.sincos_half_turn`, fusible)."""
+    """(cos a, sin a) of an angle a [rad] (`_trig.sincos`, fusible)."""
     sin_a, cos_a = sincos(angle)
     return cos_a, sin_a
 
@@ -238,7 +238,9 @@ def optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
 
     # The factors do not depend on the depth: evaluate them once per face on the grid, and
     # the objective of every depth from them (a few flops per depth and µ).
-    sin_grid, cos_grid = materialise(sincos(grid))  # once, not in each factor's loop
+    # The trial angles lie within ±π/2 (the admissible interval, the stencils a little
+    # beyond it): their turns need no range reduction (`sincos_half_turn`).
+    sin_grid, cos_grid = materialise(sincos_half_turn(grid))  # once, not in each factor's loop
     n_rho, n_c, n_ca = face_sg.factors(cos_grid, sin_grid)  # F + (n_mu,)
     weight_term = soil_sg.rho * soil_sg.gravity * n_rho
     strength_term = soil_sg.c * n_c + soil_sg.ca * n_ca
@@ -262,10 +264,10 @@ def optimal_resistance(depth, wall, surf, soil, sign, pile, n_mu, n_refine):
     # The stencil's outer points come from cos µ, sin µ by angle addition.
     # The stencils' spacings step/4, step/16, ... and their turns, all at once.
     spacings = step[..., None] * 0.25 ** jnp.arange(1, n_refine + 1, dtype=step.dtype)
-    turns_h = materialise(sincos(spacings))
+    turns_h = materialise(sincos_half_turn(spacings))
     for k in range(n_refine):
         spacing, sin_h, cos_h = spacings[..., k], turns_h[0][..., k], turns_h[1][..., k]
-        sin_mu, cos_mu = sincos(mu)
+        sin_mu, cos_mu = sincos_half_turn(mu)
         f_lo = search_objective(cos_mu * cos_h + sin_mu * sin_h, sin_mu * cos_h - cos_mu * sin_h,
                                 depth_sg)
         f_0 = search_objective(cos_mu, sin_mu, depth_sg)

@@ -86,7 +86,9 @@ def _face_force(soil, wheel, edge_sinkage, wall_angle, surface_angle, sign, quad
     pressure, _, degenerate, validity = optimal_resistance(
         depth, wall_angle, surface_angle, soil, sign, pile, quadrature.n_mu,
         quadrature.n_refine)
-    force = jnp.sum(weights * pressure * r * cos_theta, axis=-1)
+    integrand = weights * pressure * r * cos_theta
+    # the few nodes added in the loop that computes them, not by a reduction kernel
+    force = sum(integrand[..., k] for k in range(integrand.shape[-1]))
     return force, degenerate & (edge_sinkage > 0), validity
 
 
