@@ -345,6 +345,26 @@ def test_no_nan_in_values_or_gradients(hc, slip, beta, gamma, alpha, soil_name):
         assert np.all(np.isfinite(leaf))
 
 
+def test_float32_derivatives_along_the_state_are_finite():
+    """In float32 the skid boundary's smoothed positive part of q = −s/(2(1 − s)) must not
+    cancel to 0 for driving slips: acos' infinite slope there made the derivatives along s
+    NaN (and, taken together, the others)."""
+    def f32(tree):
+        return jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float32), tree)
+
+    soil, wheel = f32(SOILS["regolith_simulant"]), f32(WHEEL)
+    rng = np.random.default_rng(7)
+    n = 64
+    state = f32((rng.uniform(0.002, 0.04, n), rng.uniform(0.0, 0.9, n),
+                 np.radians(rng.uniform(-30, 30, n)), np.radians(rng.uniform(0, 30, n)),
+                 np.radians(rng.uniform(0, 30, n))))
+    jacobian = jax.jit(jax.vmap(jax.jacfwd(lambda *x: tj.wheel_forces(soil, wheel, *x),
+                                           argnums=(0, 1, 2))))(*state)
+    for column in jacobian:
+        assert column.dtype == jnp.float32
+        assert np.all(np.isfinite(np.asarray(column)))
+
+
 @jax.jit
 def _value_and_grads(soil, state):
     def total(soil, state):
