@@ -226,8 +226,8 @@ def bottom_forces_scalar(soil: Soil, wheel: Wheel, sinkage, slip, slip_angle, co
     eps = quadrature.slip_speed_eps
     q = -slip / (2.0 * (1.0 - slip))
     # q + √(q² + ε²), for q < 0 as ε²/(√(q² + ε²) − q): the difference would cancel to 0 in
-    # float32 (ε² = 1e-8 against q² ≈ 0.5 at s = 0.6), and acos' infinite slope there made
-    # the derivatives along s NaN.
+    # float32 (ε² = 1e-8 against q² ≈ 0.5 at s = 0.6), where acos' slope is infinite and
+    # the derivatives along s would be NaN.
     root = jnp.sqrt(q * q + eps * eps)
     doubled = jnp.where(q > 0, q + root, eps * eps / (root - jnp.minimum(q, 0.0)))
     skid = acos_one_minus(doubled)  # 2·asin √x = acos(1 − 2x)

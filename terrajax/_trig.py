@@ -1,4 +1,4 @@
-"""Sine, cosine, the logarithm and 1/√x in forms that XLA fuses and vectorises.
+"""Sine, cosine, the logarithm, 1/√x and an arc cosine in forms that XLA fuses and vectorises.
 
 On the CPU, XLA lowers `jnp.sin` and `jnp.cos` to scalar library calls (about 5–7 ns per
 float64 element on the benchmark machine, against 0.7 ns for `jnp.exp`), and the wheel model
@@ -13,7 +13,10 @@ fuse into the surrounding loop: about 1 ns per element for both, agreeing with `
 for `jnp.log` (in float32 it is `jnp.log`, which XLA vectorises). `inverse_sqrt` is 1/√x as
 √x/x: XLA rewrites 1/√x into its rsqrt, which on the CPU costs three times a square root and
 a division in float64, six times in float32; its derivative −y³/2 comes from the value y,
-three products per tangent instead of the quotient rule's divisions. `rotated_sums` is the
+three products per tangent instead of the quotient rule's divisions. `acos_one_minus` is
+acos(1 − u) from u itself (fdlibm's asin rational and the half-angle identities, within
+1.1 ulp): about 4 ns per float64 element against 24 ns for `jnp.arccos`, an `atan2` call,
+and 1 − u is never rounded where it matters (a shallow sinkage). `rotated_sums` is the
 contact's Fx, Fz sum as one complex product, which XLA:CPU reduces in one loop instead of
 two. With `TERRAJAX_PLAIN=1` (`_fusion.PLAIN`) every function here is its plain `jnp` form.
 """

@@ -69,10 +69,10 @@ class ContactForces(eqx.Module):
 def _face_force(soil, wheel, edge_sinkage, wall_angle, surface_angle, sign, quadrature):
     """Forces of sidewall faces [N]: ∫ P(H(θ))·r·cosθ dθ over each submerged chord (Eq. 28).
 
-    The faces' arguments share a shape F; returns (forces, degenerate, the passive wedge's
-    validity at the soil's δ (`wedge_validity`)), shape F. The depth
-    H(θ) and so the integrand are even in θ: the rule's mirrored nodes share one
-    trial-wedge search (`map_nodes_even`)."""
+    The faces' arguments share a shape F; returns the forces, whether a face's failure
+    plane had no admissible angle, and the passive wedge's validity at the soil's δ
+    (`wedge_validity`), each of shape F. The depth H(θ) and so the integrand are even in θ:
+    the rule's mirrored nodes share one trial-wedge search (`map_nodes_even`)."""
     r = wheel.radius
     theta_face = entry_angle(edge_sinkage, r)
     theta, weights = map_nodes_even(quadrature.n_wall, theta_face)  # F + (nodes,)
