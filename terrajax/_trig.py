@@ -223,7 +223,7 @@ def _plain_acos_one_minus(u):
     return jnp.arccos(1.0 - u)
 
 
-#: acos(1 − u) [rad] for u ∈ [0, 2] (within 1 ulp of the exact value in float64); its
+#: acos(1 − u) [rad] for u ∈ [0, 2] (within 1.1 ulp of the exact value in float64); its
 #: derivative 1/√(u(2 − u)) is infinite at u = 0 and u = 2, so callers keep u inside.
 acos_one_minus: Callable[[Any], Any] = (_plain_acos_one_minus if PLAIN
                                         else jax.jit(_acos_one_minus))
