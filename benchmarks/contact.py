@@ -46,6 +46,7 @@ def main(argv=None):
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
     import numpy_contact
+    from _ab import machine
 
     import terrajax as tj
 
@@ -89,8 +90,7 @@ def main(argv=None):
     print(f"numpy baseline float64: batch of {n_np} in {dt_np * 1000:.1f} ms = "
           f"{rate_np:,.0f} evaluations/s")
     print(f"speed-up float64 terrajax / numpy: {results['float64'] / rate_np:.1f}x")
-    print(f"(machine: {os.cpu_count()} cores, jax {jax.__version__}, "
-          f"devices {jax.devices()})")
+    print(f"(machine: {machine()}, jax {jax.__version__}, devices {jax.devices()})")
 
 
 if __name__ == "__main__":

@@ -87,6 +87,7 @@ def main():
 
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
+    from _ab import machine
 
     import terrajax as tj
 
@@ -99,7 +100,7 @@ def main():
                        for m, a in ((23.8, 10), (23.8, 15), (23.8, 20), (33.8, 20))
                        for r in (0, 5, 10, 15, 20)]).T
     rates = {}
-    print(f"machine: {os.cpu_count()} cores, jax {jax.__version__}, {jax.devices()}")
+    print(f"machine: {machine()}, jax {jax.__version__}, {jax.devices()}")
     for dtype in (jnp.float64, jnp.float32):
         name = jnp.dtype(dtype).name
         if dtype == jnp.float32:
