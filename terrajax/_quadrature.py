@@ -47,7 +47,8 @@ class Quadrature(eqx.Module):
 
     The defaults were chosen by the convergence study in `experiments/convergence.py`
     (results in docs/validation.md): every force component agrees with a converged reference
-    to within 0.05 % of Fz over the acceptance domain.
+    to within 0.06 % of Fz over the acceptance domain (0.058 % at worst, the regolith
+    simulant's Fx).
     """
 
     n_y: int = eqx.field(static=True, default=5)
