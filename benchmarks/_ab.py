@@ -72,5 +72,6 @@ def machine() -> str:
             elif key.strip() == "flags":
                 flags = set(value.split())
                 break
-    vector = next((v for v in ("avx512f", "avx2", "avx") if v in flags), "no AVX")
-    return f"{name}, {os.cpu_count()} cores, {vector.upper().replace('F', '')}"
+    vector = next((label for flag, label in (("avx512f", "AVX-512"), ("avx2", "AVX2"),
+                                              ("avx", "AVX")) if flag in flags), "no AVX")
+    return f"{name}, {os.cpu_count()} cores, {vector}"
