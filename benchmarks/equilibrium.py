@@ -22,6 +22,13 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(__file__))
 
 
+def conditions(n=10000, seed=0):
+    """Random conditions: slope 0–30°, roll −10° to 31° [rad], mass 15–45 kg."""
+    rng = np.random.default_rng(seed)
+    return (np.radians(rng.uniform(0, 30, n)), np.radians(rng.uniform(-10, 31, n)),
+            rng.uniform(15, 45, n))
+
+
 def timed(fn, repeats=3):
     best = math.inf
     out = None
@@ -92,10 +99,8 @@ def main():
     import terrajax as tj
 
     rover, soil = tj.Rover.el_dorado_2a(), tj.Soil.toyoura()
-    rng = np.random.default_rng(0)
     n_big = 10000
-    big = (np.radians(rng.uniform(0, 30, n_big)), np.radians(rng.uniform(-10, 31, n_big)),
-           rng.uniform(15, 45, n_big))
+    big = conditions(n_big)
     table2 = np.array([(math.radians(a), math.radians(r), m)
                        for m, a in ((23.8, 10), (23.8, 15), (23.8, 20), (33.8, 20))
                        for r in (0, 5, 10, 15, 20)]).T

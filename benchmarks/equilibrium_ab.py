@@ -24,13 +24,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
 from _ab import alternate, machine, report, two_libraries  # noqa: E402
-
-
-def conditions(n=10000, seed=0):
-    """The random conditions of `benchmarks/equilibrium.py`: slope, roll [rad], mass [kg]."""
-    rng = np.random.default_rng(seed)
-    return (np.radians(rng.uniform(0, 30, n)), np.radians(rng.uniform(-10, 31, n)),
-            rng.uniform(15, 45, n))
+from equilibrium import conditions  # noqa: E402
 
 
 def main(argv=None):
