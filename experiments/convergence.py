@@ -4,7 +4,10 @@ Samples random wheel states over the acceptance domain (sinkage 2-40 mm, s in [0
 beta in [-30, 30] deg, gamma and alpha in [0, 30] deg) for three soils, computes the forces with a
 converged reference rule and with candidate rules, and prints the worst |dF|/Fz per component.
 
-    python experiments/convergence.py [--points 300]
+    python experiments/convergence.py [--points 300] [--rule n_theta=6 --rule n_y=4,n_mu=8]
+
+`--rule` (repeatable) replaces the candidate rules by the default rule with the given sizes
+changed.
 """
 
 from __future__ import annotations
@@ -50,7 +53,15 @@ def worst_error(soil, wheel, state, quadrature, reference):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--points", type=int, default=300)
+    parser.add_argument("--rule", action="append", default=[],
+                        help="the default rule with these sizes, e.g. n_theta=6,n_mu=8")
     args = parser.parse_args(argv)
+    try:
+        candidates = [tj.Quadrature(**{key: int(value) for key, value in
+                                       (item.split("=") for item in rule.split(","))})
+                      for rule in args.rule] or CANDIDATES
+    except (TypeError, ValueError) as error:
+        parser.error(f"--rule: {error}")
     wheel = tj.Wheel.el_dorado_2a()
     state = sample_domain(args.points)
     # Corner cases: the deepest, shallowest and most tilted states of the domain.
@@ -63,9 +74,9 @@ def main(argv=None):
     refs = {name: np.asarray(tj.wheel_forces(soil, wheel, *state,
                                              quadrature=tj.Quadrature.reference()))
             for name, soil in SOILS.items()}
-    for quad in CANDIDATES:
-        label = (f"n_y={quad.n_y} n_theta={quad.n_theta} n_wall={quad.n_wall} "
-                 f"n_mu={quad.n_mu} n_ref={quad.n_refine}")
+    for quad in candidates:
+        label = (f"n_y={quad.n_y} n_theta={quad.n_theta} n_skid={quad.n_skid} "
+                 f"n_wall={quad.n_wall} n_mu={quad.n_mu} n_ref={quad.n_refine}")
         cells = []
         for name, soil in SOILS.items():
             err = worst_error(soil, wheel, state, quad, refs[name])
