@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import matplotlib
 import numpy as np
+from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
 __all__ = ["fig11_forces", "fig16_slip", "fig10_lateral_load", "fig23_traverse",
@@ -30,6 +31,10 @@ def _panel_grid(rows, cols, figsize, *, left=0.75, right=0.15, top=0.8, bottom=0
     panel_h = (height - top - bottom - (rows - 1) * hgap) / rows
     fig.subplots_adjust(left=left / width, right=1 - right / width, bottom=bottom / height,
                         top=1 - top / height, wspace=wgap / panel_w, hspace=hgap / panel_h)
+    for ax in np.ravel(axes):
+        # At most 6 ticks an axis: matplotlib builds and draws each tick's artists (a
+        # quarter of a 16-panel figure's rendering at its default density).
+        ax.locator_params(nbins=5)
     return fig, axes
 
 
@@ -68,7 +73,7 @@ def testbed_forces(rows, title="", torque=False):
     """
     n_rows, n_cols = len(rows), 4 if torque else 3
     fig, axes = _panel_grid(n_rows, n_cols, (4 * n_cols, 0.6 + 2.3 * n_rows + 0.55), top=0.75,
-                            squeeze=False)
+                            squeeze=False, sharex=True)
     angles = sorted({s["slip_angle_deg"] for r in rows for s in r["series"]})
     colors = dict(zip(angles, matplotlib.colormaps["viridis"](np.linspace(0.0, 0.85,
                                                                            len(angles))),
@@ -77,15 +82,23 @@ def testbed_forces(rows, title="", torque=False):
     for i, row in enumerate(rows):
         for j in range(n_cols):
             ax = axes[i, j]
+            bars, bar_colors = [], []
             for series in row["series"]:
                 color = colors[series["slip_angle_deg"]]
                 order = np.argsort(series["slip"])
                 slip = np.asarray(series["slip"])[order]
+                measured = np.asarray(series["measured"][j])[order]
+                error = np.asarray(series["error"][j])[order]
                 ax.plot(slip, np.asarray(series["fitted"][j])[order], color=color, lw=1.2,
                         label=f"β = {series['slip_angle_deg']:g}°")
-                ax.errorbar(slip, np.asarray(series["measured"][j])[order],
-                            yerr=np.asarray(series["error"][j])[order], fmt="o", ms=2.5,
-                            color=color, elinewidth=0.8, capsize=0)
+                ax.plot(slip, measured, "o", ms=2.5, color=color)
+                bars.append(np.stack([np.stack([slip, measured - error], axis=-1),
+                                      np.stack([slip, measured + error], axis=-1)], axis=1))
+                bar_colors += [color] * len(slip)
+            # The panel's error bars as one collection: an `errorbar` per series would make
+            # a collection, a line and a container each.
+            ax.add_collection(LineCollection(np.concatenate(bars), colors=bar_colors,
+                                             linewidths=0.8))
             ax.grid(alpha=0.3)
             ax.set_ylabel(names[j], fontsize=8)
             ax.tick_params(labelsize=8)

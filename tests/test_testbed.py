@@ -402,3 +402,41 @@ def test_the_batch_means_are_those_of_contiguous_array_split_batches(n):
         batches = [b.mean() for b in np.array_split(row, BATCHES)]
         assert m == pytest.approx(row.mean(), rel=1e-14)
         assert e == pytest.approx(np.std(batches, ddof=1) / np.sqrt(BATCHES), rel=1e-12)
+
+
+def test_the_testbed_figure_draws_each_run_with_its_error_bar():
+    """`plots.testbed_forces`: in every panel each run's point at (slip, measured), its bar
+    from measured − error to measured + error in its slip angle's colour, and the model's
+    line through the fitted values, sorted by slip."""
+    from matplotlib.collections import LineCollection
+
+    from terrajax import plots
+
+    rng = np.random.default_rng(3)
+
+    def series(beta):
+        slip = rng.permutation(np.linspace(0.0, 0.6, 5))
+        return dict(slip_angle_deg=beta, slip=slip, measured=rng.normal(size=(4, 5)),
+                    error=rng.uniform(0.1, 0.5, (4, 5)), fitted=rng.normal(size=(4, 5)))
+
+    rows = [dict(label=f"row {i}", series=[series(0.0), series(10.0)]) for i in range(2)]
+    fig = plots.testbed_forces(rows, title="t", torque=True)
+    axes = np.array(fig.axes).reshape(2, 4)
+    for i, row in enumerate(rows):
+        for j in range(4):
+            ax = axes[i, j]
+            (bars,) = [c for c in ax.collections if isinstance(c, LineCollection)]
+            segments = bars.get_segments()
+            lines = ax.get_lines()
+            for k, s in enumerate(row["series"]):
+                order = np.argsort(s["slip"])
+                slip, measured = s["slip"][order], s["measured"][j][order]
+                error = s["error"][j][order]
+                ends = np.array(segments[5 * k:5 * k + 5])
+                np.testing.assert_allclose(ends[:, :, 0], np.stack([slip, slip], axis=1))
+                np.testing.assert_allclose(ends[:, 0, 1], measured - error)
+                np.testing.assert_allclose(ends[:, 1, 1], measured + error)
+                model, points = lines[2 * k], lines[2 * k + 1]
+                np.testing.assert_allclose(model.get_ydata(), s["fitted"][j][order])
+                np.testing.assert_allclose(points.get_xydata(), np.stack([slip, measured], 1))
+                np.testing.assert_allclose(bars.get_colors()[5 * k], model.get_color())
