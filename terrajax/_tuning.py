@@ -110,6 +110,30 @@ class TuningResult(eqx.Module):
     stopped: str
 
 
+def _tuning_loss(u, rover, terrains, start, *, steps, dt, goal_x, speed, dead_band_width,
+                 traction_weight, slip_limit):
+    """The training loss (module docstring) of the gains at scaled coordinates `u` (6,)."""
+    ctrl = gains_controller(_to_gains(u), rover, speed=speed, dead_band_width=dead_band_width)
+
+    def ends(t):
+        tr = rollout(rover, t, ctrl, start, steps, dt, goal_x=goal_x)
+        excess = jnp.maximum(tr.slip - slip_limit, 0.0) / (1.0 - slip_limit)
+        not_arrived = (tr.status != ARRIVED)[:, None]
+        return tr.x[-1], tr.y[-1], jnp.mean(jnp.where(not_arrived, excess**2, 0.0))
+
+    final_x, final_y, slip_penalty = jax.vmap(ends)(terrains)
+    length = goal_x - start.x
+    travelled = jnp.maximum(final_x - start.x, 0.1 * length)
+    deviation = ((final_y - start.y) * length / travelled) ** 2
+    return jnp.mean(deviation + traction_weight * slip_penalty)
+
+
+# The terrains, the rover's arrays and the gains are arguments, not constants of the program:
+# other dunes of the same grid and batch size reuse the compiled program (in this process,
+# and from the compilation cache in the next).
+_loss_and_gradient = eqx.filter_jit(jax.value_and_grad(_tuning_loss))
+
+
 def tune_gains(rover: Rover, terrains: Terrain, initial: dict, *, steps: int, dt: float = 1.0,
                goal_x: float = 8.0, start: Pose | None = None, speed: float = 0.05,
                learning_rate: float = 0.05, iterations: int = 20, patience: int = 4,
@@ -136,22 +160,9 @@ def tune_gains(rover: Rover, terrains: Terrain, initial: dict, *, steps: int, dt
     if missing:
         raise InputError(f"initial gains lack {', '.join(missing)}.")
 
-    def loss(u):
-        ctrl = gains_controller(_to_gains(u), rover, speed=speed,
-                                dead_band_width=dead_band_width)
-        def ends(t):
-            tr = rollout(rover, t, ctrl, start, steps, dt, goal_x=goal_x)
-            excess = jnp.maximum(tr.slip - slip_limit, 0.0) / (1.0 - slip_limit)
-            not_arrived = (tr.status != ARRIVED)[:, None]
-            return tr.x[-1], tr.y[-1], jnp.mean(jnp.where(not_arrived, excess**2, 0.0))
-
-        final_x, final_y, slip_penalty = jax.vmap(ends)(terrains)
-        length = goal_x - start.x
-        travelled = jnp.maximum(final_x - start.x, 0.1 * length)
-        deviation = ((final_y - start.y) * length / travelled) ** 2
-        return jnp.mean(deviation + traction_weight * slip_penalty)
-
-    value_and_grad = eqx.filter_jit(jax.value_and_grad(loss))
+    settings = dict(steps=steps, dt=dt, goal_x=goal_x, speed=speed,
+                    dead_band_width=dead_band_width, traction_weight=traction_weight,
+                    slip_limit=slip_limit)
     import optax  # here, not at import: the commands that do not tune skip its 0.1 s
 
     optimiser = optax.adam(learning_rate)
@@ -160,7 +171,7 @@ def tune_gains(rover: Rover, terrains: Terrain, initial: dict, *, steps: int, dt
     history, best_u, best_loss, since_best = [], u, math.inf, 0
     stopped = f"reached {iterations} iterations"
     for it in range(iterations):
-        value, grad = value_and_grad(u)
+        value, grad = _loss_and_gradient(u, rover, terrains, start, **settings)
         value = float(value)
         history.append(value)
         if progress is not None:

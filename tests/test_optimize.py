@@ -139,8 +139,10 @@ def test_tuning_coordinates_round_trip_and_one_step_is_finite():
     back = {k: float(v) for k, v in _to_gains(jnp.asarray(_from_gains(gains))).items()}
     for k in gains:
         assert back[k] == pytest.approx(gains[k], rel=1e-12)
-    result = tj.tune_gains(ROVER, tj.dunes(jnp.arange(2)), gains, steps=4, dt=1.0,
-                           start=tj.Pose(4.0, -0.5, 0.0), iterations=2, patience=5)
+    # examples/traverse_tuning.py's program (one dune, 30 steps, the default start): whichever
+    # of the two runs second loads it from the tests' compilation cache
+    result = tj.tune_gains(ROVER, tj.dunes(jnp.arange(1)), gains, steps=30, dt=1.0,
+                           iterations=2, patience=5)
     assert result.iterations == 2 and np.all(np.isfinite(result.loss_history))
     assert set(result.gains) == set(tj.GAIN_NAMES)
 
