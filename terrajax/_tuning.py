@@ -152,6 +152,9 @@ def tune_gains(rover: Rover, terrains: Terrain, initial: dict, *, steps: int, dt
         dead_band_width: the logistic relaxation of the dead band while training [rad].
         traction_weight, slip_limit: w [m²] and s_lim [-] of the traction penalty.
         progress: optional callback(iteration, iterations, loss).
+
+    The loss and its gradient compile once per rover, batch size and settings: tuning again
+    on other terrains of the same shape reuses the program.
     """
     start = Pose(0.0, 0.0, 0.0) if start is None else start
     if not isinstance(terrains, Terrain) or terrains.height.ndim != 3:
