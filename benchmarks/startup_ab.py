@@ -1,12 +1,12 @@
 """The command line's jobs of this tree against another tree's: fresh processes, alternating.
 
     git worktree add /tmp/base <commit>
-    python benchmarks/startup_ab.py /tmp/base [testbed joint fit design] [--rounds 2]
+    python benchmarks/startup_ab.py /tmp/base [testbed joint fit design] [--rounds 2] [--warm 2]
 
 Each round runs each job (`benchmarks/startup.py`'s COMMANDS) in the other tree and in this
 one, one after the other, as `python -m terrajax.cli ...` in the tree's folder with the tree
 on `PYTHONPATH` (so any commit runs the same way), each time with a new, empty
-`TERRAJAX_CACHE_DIR`: once with the cache empty, then twice with it filled. Prints the wall
+`TERRAJAX_CACHE_DIR`: once with the cache empty, then `--warm` times with it filled. Prints the wall
 times per round, job and tree; a job that fails in either tree ends the benchmark (exit 1).
 """
 
@@ -43,6 +43,7 @@ def main(argv=None):
     parser.add_argument("jobs", nargs="*", choices=list(COMMANDS),
                         help="jobs to run (default: testbed joint fit design)")
     parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--warm", type=int, default=2, help="runs with the cache filled")
     args = parser.parse_args(argv)
     jobs = args.jobs or ["testbed", "joint", "fit", "design"]
     trees = {"base": args.base.resolve(), "this tree": HERE}
@@ -56,9 +57,10 @@ def main(argv=None):
                 for name, tree in trees.items():
                     run = work / f"{round_}-{job}-{name.replace(' ', '-')}"
                     walls = [timed_run(tree, job, run / "cache", run / f"out-{i}")
-                             for i in range(3)]
+                             for i in range(1 + args.warm)]
+                    filled = ", ".join(f"{w:.1f}" for w in walls[1:])
                     print(f"round {round_} {job:8s} {name:10s}: empty cache {walls[0]:.1f} s, "
-                          f"filled {walls[1]:.1f}, {walls[2]:.1f} s", flush=True)
+                          f"filled {filled} s", flush=True)
                     shutil.rmtree(run, ignore_errors=True)
     finally:
         shutil.rmtree(work, ignore_errors=True)

@@ -228,9 +228,6 @@ def _testbed_figure(result, testbed, params):
 
     from terrajax import plots
 
-    load = np.round(testbed.array("load"), -1)
-    tilt = np.degrees(testbed.array("contact_angle")).round(1)
-    beta = np.degrees(testbed.array("slip_angle")).round(1)
     bed = result.testbed_runs
     torque = bed.predicted_torque is not None
     measured = np.stack([testbed.array("drawbar_pull"), testbed.array("side_force"),
@@ -239,6 +236,21 @@ def _testbed_figure(result, testbed, params):
                        1000 * bed.predicted_sinkage] + [bed.predicted_torque] * torque)
     error = 1.96 * np.stack([bed.sigma_drawbar_pull, bed.sigma_side_force,
                              1000 * bed.sigma_sinkage] + [bed.sigma_torque] * torque)
+    est = _estimates_text(result, params)
+    return plots.testbed_forces(testbed_rows(testbed, measured, error, fitted),
+                                title=f"Test-bed runs and the fitted model ({est}); "
+                                      "error bars ±1.96 σ of each run's weight",
+                                torque=torque)
+
+
+def testbed_rows(testbed, measured, error, fitted):
+    """`plots.testbed_forces`' rows: a row per (load, tilt), a series per slip angle, of the
+    per-run columns of `measured`, `error` and `fitted` (each (quantities, n_runs))."""
+    import numpy as np
+
+    load = np.round(testbed.array("load"), -1)
+    tilt = np.degrees(testbed.array("contact_angle")).round(1)
+    beta = np.degrees(testbed.array("slip_angle")).round(1)
     slip = testbed.array("slip")
     rows = []
     for w, g in sorted(set(zip(load, tilt, strict=True))):
@@ -248,10 +260,7 @@ def _testbed_figure(result, testbed, params):
                        error=error[:, here & (beta == b)], fitted=fitted[:, here & (beta == b)])
                   for b in sorted(set(beta[here]))]
         rows.append(dict(label=f"load ≈ {w:g} N, tilt {g:g}°", series=series))
-    est = _estimates_text(result, params)
-    return plots.testbed_forces(rows, title=f"Test-bed runs and the fitted model ({est}); "
-                                            "error bars ±1.96 σ of each run's weight",
-                                torque=torque)
+    return rows
 
 
 def _estimates_text(result, params):
