@@ -4,7 +4,7 @@
 
 For each generator (the default fusion emitters, and `terrajax.fast_compilation`'s
 `--xla_cpu_use_fusion_emitters=false`), in a fresh process each: the residual of Eq. 8, its
-structured Jacobian (`_residual_and_jacobian`, the Newton loop's evaluation) and a 9-tangent
+structured Jacobian (`residual_and_jacobian`, the Newton loop's evaluation) and a 9-tangent
 `jacfwd` (the fit's evaluation), vmapped over 42 conditions; compile time, then run time per
 batch (mean of 20 after a warm-up).
 """
@@ -34,7 +34,7 @@ def tangents9(x, a, r):
     return jax.jacfwd(g)(jnp.concatenate([x, jnp.array([0.025, 0.26, 100., 1e5, 0.6])]))
 programs = {
     "residual": lambda x, a, r: E.residual(rover, soil, a, r, x, Q),
-    "Newton Jacobian": lambda x, a, r: E._residual_and_jacobian(rover, soil, a, r, x, Q),
+    "Newton Jacobian": lambda x, a, r: E.residual_and_jacobian(rover, soil, a, r, x, Q),
     "9-tangent jacfwd": tangents9,
 }
 for name, f in programs.items():

@@ -12,10 +12,12 @@ import jax
 import jax.numpy as jnp
 
 from ._equilibrium import (
+    evaluate,
     finish,
     first_stage,
     project_unknowns,
     residual,
+    residual_and_jacobian,
     stage_schedule,
     start_point,
 )
@@ -29,15 +31,59 @@ def _project_axles(z):
     return _coupled(jax.vmap(project_unknowns)(_axle_unknowns(z)))
 
 
-def _coupled(per_axle):
-    """(7,) coupled unknowns from per-axle ones (2, 4); s from the front axle's."""
-    return jnp.stack([per_axle[0, 0], per_axle[0, 1], per_axle[0, 3], per_axle[1, 0],
-                      per_axle[1, 1], per_axle[1, 3], per_axle[0, 2]])
+#: Where each axle's unknowns (log h_up, log h_down, s, β) sit among the coupled ones.
+_AXLE_COLUMNS = ((0, 1, 6, 2), (3, 4, 6, 5))
 
 
 def _axle_unknowns(z):
     """(2, 4): each axle's (log h_up, log h_down, s, β) from the coupled unknowns."""
-    return jnp.stack([jnp.stack([z[0], z[1], z[6], z[2]]), jnp.stack([z[3], z[4], z[6], z[5]])])
+    return jnp.stack([jnp.stack([z[i] for i in columns]) for columns in _AXLE_COLUMNS])
+
+
+def _coupled(per_axle):
+    """(7,) coupled values from per-axle ones (2, 4) (or (2, 4, 7) → (7, 7)): the unknowns
+    (log h_up, log h_down, β per axle, then s) from each axle's, or the equations, both
+    axles' vertical (up, down) and lateral balances and the rover's longitudinal balance.
+    The slip ratio's entry is the mean of the axles' (for the unknowns, both axles hold the
+    same s; for the equations, each axle's row counts half the weight's share of the drawbar
+    pull)."""
+    return jnp.stack([per_axle[0, 0], per_axle[0, 1], per_axle[0, 3], per_axle[1, 0],
+                      per_axle[1, 1], per_axle[1, 3], 0.5 * (per_axle[0, 2] + per_axle[1, 2])])
+
+
+def _coupled_jacobian(per_axle):
+    """∂(coupled equations)/∂z (7, 7) from each axle's ∂(Eq. 8)/∂(its unknowns) (2, 4, 4):
+    an axle's rows depend on its own unknowns and the common slip ratio only. Placed into
+    zeros, not summed with zero weights, so that a non-finite entry stays in its own place."""
+    d = per_axle.shape[-1] + 3
+    spread = jnp.stack([jnp.zeros((4, d), per_axle.dtype).at[:, list(columns)].set(per_axle[a])
+                        for a, columns in enumerate(_AXLE_COLUMNS)])
+    return _coupled(spread)
+
+
+# Each axle's pieces of `_equilibrium`, vmapped over the axles and jitted at module level: a
+# traverse's solve traces them many times (the residual in the line search, in custom_root's
+# function and its linearisation, at the placeholder's and the scan's trace of `solve_axles`)
+# and every trace after the first with the same shapes reuses the first's jaxpr.
+@jax.jit
+def _axle_residuals(rover, soils, slopes, rolls, grades, z, rule):
+    """Each axle's residual of Eq. 8 / W (2, 4) at coupled unknowns z (7,)."""
+    return jax.vmap(lambda so, a, p, g, x: residual(rover, so, a, p, x, rule, g))(
+        soils, slopes, rolls, grades, _axle_unknowns(z))
+
+
+@jax.jit
+def _axle_jacobians(rover, soils, slopes, rolls, grades, z, rule):
+    """Each axle's (∂residual/∂(its unknowns) (2, 4, 4), residual (2, 4), wheels) at z."""
+    return jax.vmap(lambda so, a, p, g, x: residual_and_jacobian(rover, so, a, p, x, rule, g))(
+        soils, slopes, rolls, grades, _axle_unknowns(z))
+
+
+@jax.jit
+def _axle_evaluations(rover, soils, slopes, rolls, grades, z, rule):
+    """Each axle's (residual (2, 4), `Contact` of its wheels) at z."""
+    return jax.vmap(lambda so, a, p, g, x: evaluate(rover, so, a, p, x, rule, g))(
+        soils, slopes, rolls, grades, _axle_unknowns(z))
 
 
 def solve_axles(rover, soils, slopes, rolls, grades, init_x, has_init, quadrature, max_steps,
@@ -59,25 +105,29 @@ def solve_axles(rover, soils, slopes, rolls, grades, init_x, has_init, quadratur
     """
     def axle_residuals(z, eps):
         rule = quadrature.with_slip_speed_eps(eps)
-        return jax.vmap(lambda so, a, p, g, x: residual(rover, so, a, p, x, rule, g))(
-            soils, slopes, rolls, grades, _axle_unknowns(z))
+        return _axle_residuals(rover, soils, slopes, rolls, grades, z, rule)
 
     def fn(z, eps):
-        r = axle_residuals(z, eps)
-        return jnp.stack([r[0, 0], r[0, 1], r[0, 3], r[1, 0], r[1, 1], r[1, 3],
-                          0.5 * (r[0, 2] + r[1, 2])])
+        return _coupled(axle_residuals(z, eps))
+
+    def jacobian(z, eps):
+        # Each axle's Jacobian from its wheels' own tangents (`residual_and_jacobian`):
+        # 3 per wheel, where `jax.jacfwd` of `fn` would push all 7 unknowns through both axles.
+        rule = quadrature.with_slip_speed_eps(eps)
+        jac, res, _ = _axle_jacobians(rover, soils, slopes, rolls, grades, z, rule)
+        return _coupled_jacobian(jac), _coupled(res), ()
 
     starts = jax.vmap(lambda so, a, p, x0, has: start_point(rover, so, a, p, x0, has))(
         soils, slopes, rolls, init_x, has_init)
-    guess = _coupled(starts).at[6].set(0.5 * (starts[0, 2] + starts[1, 2]))
+    guess = _coupled(starts)
     warm = jnp.all(has_init & jnp.all(jnp.isfinite(init_x), axis=-1))
     z, iterations = root_solve(fn, guess, stage_schedule(quadrature), max_steps, tol,
                                _project_axles,
                                (1.0, 1.0, 0.3, 1.0, 1.0, 0.3, 0.3), active,
-                               first_stage(warm), trials="residual")
-    r = axle_residuals(z, quadrature.slip_speed_eps)
-    longitudinal = 0.5 * (r[0, 2] + r[1, 2])
-    res = r.at[:, 2].set(longitudinal)
-    return jax.vmap(lambda so, a, p, g, x, rr: finish(rover, so, a, p, x, iterations,
-                                                       quadrature, max_steps, tol, g, rr))(
-        soils, slopes, rolls, grades, _axle_unknowns(z), res)
+                               first_stage(warm), jacobian=jacobian, trials="residual")
+    r, pair = _axle_evaluations(rover, soils, slopes, rolls, grades, z, quadrature)
+    res = r.at[:, 2].set(0.5 * (r[0, 2] + r[1, 2]))
+    return jax.vmap(lambda so, a, p, g, x, rr, own, totals, wall: finish(
+        rover, so, a, p, x, iterations, quadrature, max_steps, tol, g, rr,
+        (own, (totals, wall), True)))(
+        soils, slopes, rolls, grades, _axle_unknowns(z), res, r, pair.total, pair.wall_valid)

@@ -16,8 +16,9 @@ condition), `solve_many` (a batch), `solve_many_primal` (the same without
 gradients, for sweeps), `solve_many_sensitivity` (a batch and the unknowns' derivatives in a
 parameter vector, for the fit's Jacobian), `unknowns_of` (an `Equilibrium` back to the
 solver's unknowns, for warm starts), and the pieces a coupled solve is built of
-(`start_point`, `stage_schedule`, `first_stage`, `project_unknowns`, `finish`; `_axles.py`
-uses them). Everything with an underscore is this module's own.
+(`start_point`, `stage_schedule`, `first_stage`, `project_unknowns`, `evaluate`,
+`residual_and_jacobian`, `finish`; `_axles.py` uses them). Everything with an underscore is
+this module's own.
 """
 
 from __future__ import annotations
@@ -99,7 +100,7 @@ def _unpack(x, half_tilt):
     return jnp.exp(x[0]) - half_tilt, jnp.exp(x[1]) - half_tilt, x[2], x[3]
 
 
-def _evaluate(rover, soil, slope, roll, x, quadrature, grade=0.0):
+def evaluate(rover, soil, slope, roll, x, quadrature, grade=0.0):
     """Residual of Eq. 8 / W and the contact forces of the uphill and downhill wheels.
 
     x = (log deepest sinkage up [log m], down [log m], s [-], β [rad]). The two wheels go
@@ -168,7 +169,7 @@ def _pair_jacobian(soil, wheel, sinkages, slip, slip_angle, roll, slope, quadrat
                              slip_angle, roll, slope, quadrature)
 
 
-def _residual_and_jacobian(rover, soil, slope, roll, x, quadrature, grade=0.0):
+def residual_and_jacobian(rover, soil, slope, roll, x, quadrature, grade=0.0):
     """(∂residual/∂x (4, 4), residual (4,), (forces (2, 3) [N], wall_valid (2,))) of Eq. 8 / W
     at x, as `jax.jacfwd` of `residual` would give the first two, from `_pair_jacobian` and
     the chain rule; the third is what `finish` needs of the wheels there."""
@@ -235,7 +236,7 @@ def residual(rover: Rover, soil: Soil, slope, roll, x, quadrature=DEFAULT_QUADRA
     """The residual of Eq. 8 divided by the weight W [-], shape (4,), for one condition at
     unknowns x = (log of the deepest sinkage across the width of the uphill and downhill wheels
     [log m], s [-], β [rad]); `grade` [rad] is an optional inclination along the travel."""
-    return _evaluate(rover, soil, slope, roll, x, quadrature, grade)[0]
+    return evaluate(rover, soil, slope, roll, x, quadrature, grade)[0]
 
 
 _LOG_H_MAX = float(np.log(0.09))
@@ -302,13 +303,13 @@ def finish(rover, soil, slope, roll, x, iterations, quadrature, max_steps, tol, 
     result code, outputs masked to NaN where it did not converge. `res` [-] (4,) replaces
     the residual of Eq. 8 in the convergence test (a coupled solve's own equations).
     `evaluated`: (residual, (forces, wall_valid), current) as the solver's last evaluation
-    left them at x (`_residual_and_jacobian`), so that the model is not evaluated again;
+    left them at x (`residual_and_jacobian`), so that the model is not evaluated again;
     where `current` is False they are stale and the result does not count as converged."""
     w_up, w_down = rover.wheel_loads(slope, soil.gravity)
     tipped = w_up <= 0
     current = True
     if evaluated is None:
-        own_res, pair = _evaluate(rover, soil, slope, roll, x, quadrature, grade)
+        own_res, pair = evaluate(rover, soil, slope, roll, x, quadrature, grade)
         totals, wall = pair.total, pair.wall_valid
     else:
         own_res, (totals, wall), current = evaluated
@@ -357,7 +358,7 @@ def solve_one(rover, soil, slope, roll, init_x, has_init, quadrature, max_steps,
         return residual(rover, soil, slope, roll, x, quadrature.with_slip_speed_eps(eps), grade)
 
     def jacobian(x, eps):
-        return _residual_and_jacobian(rover, soil, slope, roll, x,
+        return residual_and_jacobian(rover, soil, slope, roll, x,
                                       quadrature.with_slip_speed_eps(eps), grade)
 
     guess = start_point(rover, soil, slope, roll, init_x, has_init)
@@ -394,7 +395,7 @@ def solve_many(make, shared, batched, init_x, has_init, quadrature, max_steps, t
 
 
 def _wheels_shape(dtype):
-    """The shapes of the (forces (2, 3) [N], wall_valid (2,)) of `_residual_and_jacobian`."""
+    """The shapes of the (forces (2, 3) [N], wall_valid (2,)) of `residual_and_jacobian`."""
     return (jax.ShapeDtypeStruct((2, 3), dtype), jax.ShapeDtypeStruct((2,), bool))
 
 
@@ -402,7 +403,7 @@ def _newton_unknowns(make, shared, batched, init_x, has_init, quadrature, max_st
                      jacobian=None, aux=None):
     """The Newton iterations of `solve_many` (no gradients): the final `NewtonState`s
     (leading axis N). `jacobian(b, x, eps)` → (∂F/∂x, F, aux), with `aux` the shapes of its
-    aux, replaces the default (`_residual_and_jacobian`, whose aux is the wheels' (forces,
+    aux, replaces the default (`residual_and_jacobian`, whose aux is the wheels' (forces,
     wall_valid))."""
     def fn(b, x, eps):
         rover, soil, slope, roll, grade = make(shared, b)
@@ -415,7 +416,7 @@ def _newton_unknowns(make, shared, batched, init_x, has_init, quadrature, max_st
 
     def default_jacobian(b, x, eps):
         rover, soil, slope, roll, grade = make(shared, b)
-        return _residual_and_jacobian(rover, soil, slope, roll, x,
+        return residual_and_jacobian(rover, soil, slope, roll, x,
                                       quadrature.with_slip_speed_eps(eps), grade)
 
     guesses, stages = jax.vmap(guess)(batched, init_x, has_init)

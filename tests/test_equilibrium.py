@@ -292,15 +292,44 @@ def test_coupled_axles_share_slip_and_balance_the_whole_rover():
 
 
 @pytest.mark.slow
+def test_coupled_axles_jacobian_equals_jacfwd_of_their_equations():
+    """The traverses' Newton step: the 7 × 7 Jacobian of the coupled axles, assembled from
+    each axle's own tangents, is `jax.jacfwd` of the coupled equations, with two different
+    soils, cross slopes, rolls and grades under the axles."""
+    from terrajax import _axles
+
+    rover = tj.Rover.el_dorado_2b()
+    firm = tj.Soil.toyoura()
+    loose = firm.replace(kphi=0.5 * float(firm.kphi), k=1.5 * float(firm.k))
+    soils = jax.tree_util.tree_map(lambda *v: jnp.stack(v), firm, loose)
+    slopes, rolls, grades = (jnp.radians(jnp.array(v)) for v in ((20.0, 12.0), (5.0, -3.0),
+                                                                   (4.0, -2.0)))
+    rule = tj.Quadrature()
+    z = jnp.array([math.log(0.02), math.log(0.025), -0.05, math.log(0.015), math.log(0.03),
+                   0.04, 0.2])
+
+    def equations(z):
+        return _axles._coupled(_axles._axle_residuals(rover, soils, slopes, rolls, grades, z,
+                                                      rule))
+
+    per_axle, res, _ = _axles._axle_jacobians(rover, soils, slopes, rolls, grades, z, rule)
+    jac = _axles._coupled_jacobian(per_axle)
+    reference = jax.jacfwd(equations)(z)
+    np.testing.assert_allclose(jac, reference, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(jac) == 0, np.asarray(reference) == 0)
+    np.testing.assert_allclose(_axles._coupled(res), equations(z), rtol=0, atol=1e-15)
+
+
+@pytest.mark.slow
 def test_structured_jacobian_equals_jacfwd_of_the_residual():
-    from terrajax._equilibrium import _residual_and_jacobian, residual
+    from terrajax._equilibrium import residual, residual_and_jacobian
 
     soil = tj.Soil.regolith_simulant()
     x = jnp.array([math.log(0.02), math.log(0.025), 0.2, -0.05])
     for slope, roll, grade in ((0.3, 0.1, 0.0), (0.2, 0.3, 0.05), (0.1, -0.1, 0.0)):
         reference = jax.jacfwd(lambda z, a=slope, p=roll, g=grade: residual(
             ROVER, soil, a, p, z, grade=g))(x)
-        jac, res, _ = _residual_and_jacobian(ROVER, soil, slope, roll, x, tj.Quadrature(),
+        jac, res, _ = residual_and_jacobian(ROVER, soil, slope, roll, x, tj.Quadrature(),
                                              grade)
         np.testing.assert_allclose(jac, reference, rtol=0, atol=1e-12)
         # The same residual, compiled as another program (inside the tangent computation):
