@@ -124,7 +124,7 @@ def solve_axles(rover, soils, slopes, rolls, grades, init_x, has_init, quadratur
     z, iterations = root_solve(fn, guess, stage_schedule(quadrature), max_steps, tol,
                                _project_axles,
                                (1.0, 1.0, 0.3, 1.0, 1.0, 0.3, 0.3), active,
-                               first_stage(warm), jacobian=jacobian, trials="residual")
+                               first_stage(warm), jacobian=jacobian)
     r, pair = _axle_evaluations(rover, soils, slopes, rolls, grades, z, quadrature)
     res = r.at[:, 2].set(0.5 * (r[0, 2] + r[1, 2]))
     return jax.vmap(lambda so, a, p, g, x, rr, own, totals, wall: finish(

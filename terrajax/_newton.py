@@ -156,7 +156,7 @@ def _select(flag, new, old):
 
 
 def newton_run(fn, state: NewtonState, schedule, max_steps, tol, project, step_limits,
-               jacobian=None, trials="jacobian") -> NewtonState:
+               jacobian=None) -> NewtonState:
     """Damped Newton with backtracking on ‖F‖₂ and projection onto the bounds, from `state`,
     until done, returning the state (`newton_batch` runs the same passes, `_trial_pass`,
     over a batch itself, skipping its finished elements).
@@ -178,20 +178,10 @@ def newton_run(fn, state: NewtonState, schedule, max_steps, tol, project, step_l
     call site anew; the model's compilation is most of a cold start). The iterates are
     those of the textbook loop: a trial is accepted when ‖F‖₂ ≤ (1 − 1e-4·t)·‖F(x)‖₂, with
     t = 1, 1/2, ..., and the last of `LINE_SEARCH_STEPS` trials is taken regardless.
-
-    `trials="residual"` runs that textbook loop itself instead: the Jacobian at the iterate,
-    then the residual alone at each trial (two call sites, so a longer compilation, but a
-    rejected trial costs a residual, not a Jacobian; the rollout's coupled axles, whose
-    hopeless steps backtrack often and whose compilation is paid once per traverse, use
-    it). The iterates are the same; `f`, `jac` and `aux` are then not kept (`evaluated`
-    stays False).
     """
-    if trials not in ("jacobian", "residual"):
-        raise ValueError(f"trials must be 'jacobian' or 'residual', got {trials!r}")
     loop = _make_loop(fn, schedule, tol, project, step_limits, jacobian, state.x.dtype)
-    body = _trial_pass if trials == "jacobian" else _textbook_iteration
-    return jax.lax.while_loop(lambda st: _pending(st, max_steps), lambda st: body(loop, st),
-                              state)
+    return jax.lax.while_loop(lambda st: _pending(st, max_steps),
+                              lambda st: _trial_pass(loop, st), state)
 
 
 def _pending(st: NewtonState, max_steps):
@@ -202,7 +192,7 @@ def _pending(st: NewtonState, max_steps):
 def _make_loop(fn, schedule, tol, project, step_limits, jacobian, dtype,
                stage_tol=STAGE_TOL) -> _Loop:
     schedule = jnp.asarray(schedule, dtype)
-    return _Loop(fn=fn, schedule=schedule, last=schedule.shape[0] - 1,
+    return _Loop(schedule=schedule, last=schedule.shape[0] - 1,
                  limits=jnp.asarray(step_limits, dtype), tol=tol,
                  stage_tol=jnp.maximum(stage_tol, tol), project=project,
                  evaluate=_default_jacobian(fn) if jacobian is None else jacobian)
@@ -212,7 +202,6 @@ def _make_loop(fn, schedule, tol, project, step_limits, jacobian, dtype,
 class _Loop:
     """What every pass of `newton_run`'s loop reads (closed over, not carried)."""
 
-    fn: Callable  # the residual fn(x, eps)
     schedule: jax.Array  # the stages' eps, (stages,)
     last: int  # the last stage's index
     limits: jax.Array  # each unknown's step cap, (d,)
@@ -247,34 +236,6 @@ def _trial_pass(loop: _Loop, st: NewtonState) -> NewtonState:
     return _select(~st.evaluated, started, _select(moves, moved, backtracked))
 
 
-def _textbook_iteration(loop: _Loop, st: NewtonState) -> NewtonState:
-    """One iteration of the textbook loop: the Jacobian at x, then the residual alone at each
-    line-search trial."""
-    x = st.x
-    eps = loop.schedule[st.stage]
-    jac, f, _ = loop.evaluate(x, eps)
-    step = _newton_step(jac, f, loop.limits)
-    f_norm = _norm(f)
-
-    def ls_cond(ls):
-        t, _, f_new, k, _ = ls
-        accepted = _norm(f_new) <= (1.0 - 1e-4 * t) * f_norm
-        return (k == 0) | ((k < LINE_SEARCH_STEPS) & ~accepted)
-
-    def ls_body(ls):
-        t, _, _, k, _ = ls
-        t = jnp.where(k == 0, 1.0, 0.5 * t)
-        trial = x - t * step
-        x_new = loop.project(trial)
-        return t, x_new, loop.fn(x_new, eps), k + 1, jnp.any(x_new != trial)
-
-    _, x_new, f_new, _, clipped = jax.lax.while_loop(
-        ls_cond, ls_body,
-        (jnp.asarray(1.0, x.dtype), x, f, jnp.asarray(0), jnp.asarray(False)))
-    moved, gave_up, _ = _iterated(loop, st, st, x_new, _norm(f_new), clipped)
-    return _restart_or_stop(moved, gave_up, loop.last)
-
-
 def _iterated(loop: _Loop, base: NewtonState, st: NewtonState, x_new, new_norm, clipped):
     """(`base` at the end of the Newton iteration from `st` to `x_new` with ‖F‖₂ `new_norm`,
     whether it gave up, whether its stage handed over): the stall and pin counts, the stage
@@ -299,11 +260,11 @@ def _iterated(loop: _Loop, base: NewtonState, st: NewtonState, x_new, new_norm, 
 
 
 def newton_solve(fn, x0, schedule, max_steps, tol, project, step_limits, active=True,
-                 stage=0, jacobian=None, aux=(), trials="jacobian"):
+                 stage=0, jacobian=None, aux=()):
     """`newton_run` from x0 to the end (`aux`: the shapes of `jacobian`'s aux, as in
     `newton_init`); returns (x, iterations)."""
     state = newton_run(fn, newton_init(x0, active, stage, aux), schedule, max_steps, tol,
-                       project, step_limits, jacobian, trials)
+                       project, step_limits, jacobian)
     state = settle(state, max_steps)
     return state.x, state.iterations
 
@@ -379,15 +340,15 @@ def implicit_root(fn, x, solve=None):
 
 
 def root_solve(fn, guess, schedule, max_steps, tol, project, step_limits, active=True,
-               stage=0, jacobian=None, aux=(), trials="jacobian"):
-    """Newton (`newton_solve` on `fn(x, eps)`; `jacobian`, `aux`, `trials` as there) for the forward
+               stage=0, jacobian=None, aux=()):
+    """Newton (`newton_solve` on `fn(x, eps)`; `jacobian`, `aux` as there) for the forward
     pass, `jax.lax.custom_root` on the last stage's `fn(x, schedule[-1])` for the implicit
     gradients. Returns (x, iterations as a float)."""
     target = jnp.asarray(schedule)[-1]
 
     def solve(_, x0):
         x, it = newton_solve(fn, x0, schedule, max_steps, tol, project, step_limits, active,
-                             stage, jacobian, aux, trials)
+                             stage, jacobian, aux)
         # custom_root's JVP rule wants a floating auxiliary output (no float0 tangents).
         return x, it.astype(x.dtype)
 

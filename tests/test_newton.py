@@ -122,10 +122,63 @@ def test_implicit_gradients_match_the_closed_form():
     check_grads(attached, (a,), order=1, modes=("fwd", "rev"))
 
 
-def test_both_trial_modes_take_the_same_iterates():
-    """`trials="jacobian"` (one evaluation per pass) and `"residual"` (the textbook loop:
-    the Jacobian at the iterate, the residual at each trial) are the same iteration: the
-    same roots and iteration counts, with backtracking, bounds and stages."""
+def _textbook_newton(fn, x, schedule, max_steps, tol, project, limits):
+    """The textbook loop in NumPy, with the solver's rules written out: at each iteration the
+    Jacobian (`jax.jacfwd`) at the iterate, the step capped by `limits`, then the residual
+    alone at trials t = 1, 1/2, 1/4, 1/8 (the last taken regardless); a stage hands over at
+    ‖F‖₂ < max(STAGE_TOL, tol); a cold start that stalls or stays pinned restarts once from
+    its origin at the last stage. Returns (x, iterations)."""
+    from terrajax._newton import LINE_SEARCH_STEPS, PIN_PATIENCE, STAGE_TOL, STALL_PATIENCE
+
+    def residual(x, eps):
+        return np.asarray(fn(jnp.asarray(x), eps))
+
+    def jacobian(x, eps):
+        return np.asarray(jax.jacfwd(fn)(jnp.asarray(x), eps))
+
+    def bounded(x):
+        return np.asarray(project(jnp.asarray(x)))
+
+    x = np.asarray(x, float)
+    origin, stage, last = x.copy(), 0, len(schedule) - 1
+    best, stall, pinned, restart = np.inf, 0, 0, True
+    for iterations in range(1, max_steps + 1):
+        eps = float(schedule[stage])
+        f = residual(x, eps)
+        step = np.linalg.solve(jacobian(x, eps), f)
+        step = step if np.all(np.isfinite(step)) else np.zeros_like(step)
+        step = step / max(np.max(np.abs(step) / np.asarray(limits)), 1.0)
+        f_norm, t = np.linalg.norm(f), 1.0
+        for k in range(LINE_SEARCH_STEPS):
+            trial = x - t * step
+            x_new = bounded(trial)
+            new_norm = np.linalg.norm(residual(x_new, eps))
+            if new_norm <= (1.0 - 1e-4 * t) * f_norm or k == LINE_SEARCH_STEPS - 1:
+                break
+            t *= 0.5
+        improved = new_norm < 0.9 * best
+        best, stall = (new_norm, 0) if improved else (best, stall + 1)
+        pinned = pinned + 1 if np.any(x_new != trial) else 0
+        final = stage == last
+        reached = new_norm < (tol if final else max(STAGE_TOL, tol)) or \
+            np.max(np.abs(x_new - x)) < 1e-15
+        x = x_new
+        if reached and final:
+            return x, iterations
+        if reached:
+            stage, best, stall, pinned = stage + 1, np.inf, 0, 0
+        elif stall >= STALL_PATIENCE or pinned >= PIN_PATIENCE:
+            if not restart:
+                return x, iterations
+            x, stage, best, stall, pinned, restart = origin.copy(), last, np.inf, 0, 0, False
+    return x, max_steps
+
+
+def test_the_one_evaluation_loop_takes_the_textbook_iterates():
+    """The solver evaluates the Jacobian once per pass, at the start or at a line-search
+    trial, and takes an accepted trial's Jacobian for the next step: the iteration of the
+    textbook loop (the Jacobian at the iterate, the residual at each trial) all the same,
+    with backtracking, bounds and stages: the same roots and iteration counts."""
     def fn(x, eps):  # backtracks from the start below; the bound x0 ≥ 0 matters
         return jnp.stack([jnp.arctan(4.0 * (x[0] - 1.0)) + eps, x[0] * x[1] - 2.0])
 
@@ -134,8 +187,11 @@ def test_both_trial_modes_take_the_same_iterates():
 
     schedule = jnp.array([0.3, 0.0])
     for start in ([5.0, 1.0], [0.1, 3.0], [2.5, -1.0]):
-        results = [newton_solve(fn, jnp.array(start), schedule, 60, 1e-12, project, (2.0, 2.0),
-                                trials=mode) for mode in ("jacobian", "residual")]
-        (x_a, it_a), (x_b, it_b) = results
-        np.testing.assert_array_equal(np.asarray(x_a), np.asarray(x_b))
-        assert int(it_a) == int(it_b)
+        x, iterations = newton_solve(fn, jnp.array(start), schedule, 60, 1e-12, project,
+                                     (2.0, 2.0))
+        x_ref, iterations_ref = _textbook_newton(fn, start, np.asarray(schedule), 60, 1e-12,
+                                                 project, (2.0, 2.0))
+        np.testing.assert_allclose(np.asarray(x), x_ref, rtol=0, atol=1e-12)
+        assert int(iterations) == iterations_ref, start
+        assert np.max(np.abs(np.asarray(fn(x, 0.0)))) < 1e-12
+
