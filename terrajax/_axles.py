@@ -62,8 +62,8 @@ def _coupled_jacobian(per_axle):
 
 
 # Each axle's pieces of `_equilibrium`, vmapped over the axles and jitted at module level: a
-# traverse's solve traces them many times (the residual in the line search, in custom_root's
-# function and its linearisation, at the placeholder's and the scan's trace of `solve_axles`)
+# traverse's solve traces them several times (the residual as custom_root's function and in
+# its linearisation, each piece at the placeholder's and the scan's trace of `solve_axles`),
 # and every trace after the first with the same shapes reuses the first's jaxpr.
 @jax.jit
 def _axle_residuals(rover, soils, slopes, rolls, grades, z, rule):
@@ -81,7 +81,7 @@ def _axle_jacobians(rover, soils, slopes, rolls, grades, z, rule):
 
 @jax.jit
 def _axle_evaluations(rover, soils, slopes, rolls, grades, z, rule):
-    """Each axle's (residual (2, 4), `Contact` of its wheels) at z."""
+    """Each axle's (residual (2, 4), `ContactForces` of its two wheels) at z."""
     return jax.vmap(lambda so, a, p, g, x: evaluate(rover, so, a, p, x, rule, g))(
         soils, slopes, rolls, grades, _axle_unknowns(z))
 

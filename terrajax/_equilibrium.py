@@ -359,7 +359,7 @@ def solve_one(rover, soil, slope, roll, init_x, has_init, quadrature, max_steps,
 
     def jacobian(x, eps):
         return residual_and_jacobian(rover, soil, slope, roll, x,
-                                      quadrature.with_slip_speed_eps(eps), grade)
+                                     quadrature.with_slip_speed_eps(eps), grade)
 
     guess = start_point(rover, soil, slope, roll, init_x, has_init)
     warm = has_init & jnp.all(jnp.isfinite(init_x))
@@ -417,7 +417,7 @@ def _newton_unknowns(make, shared, batched, init_x, has_init, quadrature, max_st
     def default_jacobian(b, x, eps):
         rover, soil, slope, roll, grade = make(shared, b)
         return residual_and_jacobian(rover, soil, slope, roll, x,
-                                      quadrature.with_slip_speed_eps(eps), grade)
+                                     quadrature.with_slip_speed_eps(eps), grade)
 
     guesses, stages = jax.vmap(guess)(batched, init_x, has_init)
     if jacobian is None:

@@ -330,7 +330,7 @@ def test_structured_jacobian_equals_jacfwd_of_the_residual():
         reference = jax.jacfwd(lambda z, a=slope, p=roll, g=grade: residual(
             ROVER, soil, a, p, z, grade=g))(x)
         jac, res, _ = residual_and_jacobian(ROVER, soil, slope, roll, x, tj.Quadrature(),
-                                             grade)
+                                            grade)
         np.testing.assert_allclose(jac, reference, rtol=0, atol=1e-12)
         # The same residual, compiled as another program (inside the tangent computation):
         # XLA may order its sums differently there, so equal to a few ulp, not bit for bit.
