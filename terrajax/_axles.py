@@ -8,6 +8,8 @@ Interface: `solve_axles`.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -61,28 +63,17 @@ def _coupled_jacobian(per_axle):
     return _coupled(spread)
 
 
-# Each axle's pieces of `_equilibrium`, vmapped over the axles and jitted at module level: a
-# traverse's solve traces them several times (the residual as custom_root's function and in
-# its linearisation, each piece at the placeholder's and the scan's trace of `solve_axles`),
-# and every trace after the first with the same shapes reuses the first's jaxpr.
-@jax.jit
-def _axle_residuals(rover, soils, slopes, rolls, grades, z, rule):
-    """Each axle's residual of Eq. 8 / W (2, 4) at coupled unknowns z (7,)."""
-    return jax.vmap(lambda so, a, p, g, x: residual(rover, so, a, p, x, rule, g))(
-        soils, slopes, rolls, grades, _axle_unknowns(z))
-
-
-@jax.jit
-def _axle_jacobians(rover, soils, slopes, rolls, grades, z, rule):
-    """Each axle's (∂residual/∂(its unknowns) (2, 4, 4), residual (2, 4), wheels) at z."""
-    return jax.vmap(lambda so, a, p, g, x: residual_and_jacobian(rover, so, a, p, x, rule, g))(
-        soils, slopes, rolls, grades, _axle_unknowns(z))
-
-
-@jax.jit
-def _axle_evaluations(rover, soils, slopes, rolls, grades, z, rule):
-    """Each axle's (residual (2, 4), `ContactForces` of its two wheels) at z."""
-    return jax.vmap(lambda so, a, p, g, x: evaluate(rover, so, a, p, x, rule, g))(
+# Each axle's piece of `_equilibrium` (`residual`, `residual_and_jacobian`, `evaluate`),
+# vmapped over the axles and jitted at module level: a traverse's solve traces them several
+# times (the residual as custom_root's function and in its linearisation, each piece at the
+# placeholder's and the scan's trace of `solve_axles`), and every trace after the first with
+# the same shapes reuses the first's jaxpr.
+@functools.partial(jax.jit, static_argnums=0)
+def _per_axle(piece, rover, soils, slopes, rolls, grades, z, rule):
+    """`piece(rover, soil, slope, roll, x, rule, grade)` of each axle (leading axis 2) at
+    coupled unknowns z (7,): the residual (2, 4), the (Jacobian (2, 4, 4), residual, wheels)
+    or the (residual, `ContactForces` of its two wheels)."""
+    return jax.vmap(lambda so, a, p, g, x: piece(rover, so, a, p, x, rule, g))(
         soils, slopes, rolls, grades, _axle_unknowns(z))
 
 
@@ -105,7 +96,7 @@ def solve_axles(rover, soils, slopes, rolls, grades, init_x, has_init, quadratur
     """
     def axle_residuals(z, eps):
         rule = quadrature.with_slip_speed_eps(eps)
-        return _axle_residuals(rover, soils, slopes, rolls, grades, z, rule)
+        return _per_axle(residual, rover, soils, slopes, rolls, grades, z, rule)
 
     def fn(z, eps):
         return _coupled(axle_residuals(z, eps))
@@ -114,7 +105,7 @@ def solve_axles(rover, soils, slopes, rolls, grades, init_x, has_init, quadratur
         # Each axle's Jacobian from its wheels' own tangents (`residual_and_jacobian`):
         # 3 per wheel, where `jax.jacfwd` of `fn` would push all 7 unknowns through both axles.
         rule = quadrature.with_slip_speed_eps(eps)
-        jac, res, _ = _axle_jacobians(rover, soils, slopes, rolls, grades, z, rule)
+        jac, res, _ = _per_axle(residual_and_jacobian, rover, soils, slopes, rolls, grades, z, rule)
         return _coupled_jacobian(jac), _coupled(res), ()
 
     starts = jax.vmap(lambda so, a, p, x0, has: start_point(rover, so, a, p, x0, has))(
@@ -125,7 +116,7 @@ def solve_axles(rover, soils, slopes, rolls, grades, init_x, has_init, quadratur
                                _project_axles,
                                (1.0, 1.0, 0.3, 1.0, 1.0, 0.3, 0.3), active,
                                first_stage(warm), jacobian=jacobian)
-    r, pair = _axle_evaluations(rover, soils, slopes, rolls, grades, z, quadrature)
+    r, pair = _per_axle(evaluate, rover, soils, slopes, rolls, grades, z, quadrature)
     res = r.at[:, 2].set(0.5 * (r[0, 2] + r[1, 2]))
     return jax.vmap(lambda so, a, p, g, x, rr, own, totals, wall: finish(
         rover, so, a, p, x, iterations, quadrature, max_steps, tol, g, rr,

@@ -297,6 +297,7 @@ def test_coupled_axles_jacobian_equals_jacfwd_of_their_equations():
     each axle's own tangents, is `jax.jacfwd` of the coupled equations, with two different
     soils, cross slopes, rolls and grades under the axles."""
     from terrajax import _axles
+    from terrajax._equilibrium import residual, residual_and_jacobian
 
     rover = tj.Rover.el_dorado_2b()
     firm = tj.Soil.toyoura()
@@ -309,10 +310,11 @@ def test_coupled_axles_jacobian_equals_jacfwd_of_their_equations():
                    0.04, 0.2])
 
     def equations(z):
-        return _axles._coupled(_axles._axle_residuals(rover, soils, slopes, rolls, grades, z,
-                                                      rule))
+        return _axles._coupled(_axles._per_axle(residual, rover, soils, slopes, rolls, grades,
+                                                z, rule))
 
-    per_axle, res, _ = _axles._axle_jacobians(rover, soils, slopes, rolls, grades, z, rule)
+    per_axle, res, _ = _axles._per_axle(residual_and_jacobian, rover, soils, slopes, rolls,
+                                        grades, z, rule)
     jac = _axles._coupled_jacobian(per_axle)
     reference = jax.jacfwd(equations)(z)
     np.testing.assert_allclose(jac, reference, rtol=0, atol=1e-12)
