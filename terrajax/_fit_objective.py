@@ -107,6 +107,8 @@ def evaluate_starts(u, soil, rover, data, bed, params, kinds, robust, quadrature
 
 
 def _over_starts(one, u, state, rows):
+    # jitted, so that the shapes' trace is the one the rows reuse (not a second trace)
+    one = jax.jit(one)
     shapes = jax.eval_shape(one, u[0], state[0])
 
     def skipped(*_):

@@ -116,7 +116,8 @@ def _optimise_one(rover, soil, slope, low, high, weights, coarse, iterations, qu
         return _cost_and_equilibrium(rover, soil, slope, roll, weights, quadrature, max_steps,
                                      tol)
 
-    value_and_grad = jax.value_and_grad(cost, has_aux=True)
+    # jitted, so that the placeholder's trace below is the one the loop's body reuses
+    value_and_grad = jax.jit(jax.value_and_grad(cost, has_aux=True))
     # 1. A coarse grid finds the basin (the cost can have several local minima, and where an
     #    equilibrium does not exist it is NaN, treated as +inf).
     grid = low + (high - low) * jnp.linspace(0.0, 1.0, coarse)

@@ -1,0 +1,120 @@
+"""Tracing and lowering the library's largest programs, this tree against another's, in one
+process: the time before XLA compiles anything, which no compilation cache saves.
+
+    git worktree add /tmp/base <commit>
+    python benchmarks/trace_ab.py /tmp/base [testbed joint rollout gradient roll] [--repeats 3]
+
+Programs (each traced and lowered to StableHLO, not compiled):
+
+- `testbed`, `joint`: the programs the fit evaluates at each descent step (loss, gradient and
+  the rest of `_fit_objective.evaluate_starts`) for `terrajax fit data/testbed --params
+  k,delta,ca,phi,kphi` and for `data/sandbox` with `data/testbed`, `--params k,delta,ca`;
+- `rollout`: an 8-step Table 5 rollout on `dune(0)`; `gradient`: its final lateral offset's
+  gradient in every controller parameter;
+- `roll`: `optimal_roll` on two slopes.
+
+JAX keeps every trace it makes (module-level jits, the transformations of their jaxprs), so
+each timing starts from `jax.clear_caches()`: every trace is a first one, in both trees.
+The two trees alternate; the best and median seconds per program and tree are printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+jax.config.update("jax_enable_x64", True)
+
+sys.path.insert(0, os.path.dirname(__file__))
+from _ab import HERE, machine, two_libraries  # noqa: E402
+
+PROGRAMS = ("testbed", "joint", "rollout", "gradient", "roll")
+
+
+class _Captured(Exception):
+    pass
+
+
+def _fit_requests(lib, campaign, bed, params):
+    """The requests (name, fn, args, ...) the fit hands to `exported_together` at its first
+    evaluation, captured there (nothing is traced)."""
+    objective = lib._fit_objective
+    original = objective.exported_together
+
+    def capture(requests):
+        raise _Captured(requests)
+
+    objective.exported_together = capture
+    try:
+        lib.fit(campaign, lib.Soil.toyoura(), params, testbed=bed, profile=False)
+    except _Captured as captured:
+        return captured.args[0]
+    finally:
+        objective.exported_together = original
+    raise SystemExit("the fit evaluated nothing through exported_together")
+
+
+def _lowering(lib, program):
+    """A function of no arguments that traces and lowers `program` in library `lib`."""
+    if program in ("testbed", "joint"):
+        bed = lib.read_testbed(HERE / "data" / "testbed")
+        if program == "testbed":
+            requests = _fit_requests(lib, None, bed, ("k", "delta", "ca", "phi", "kphi"))
+        else:
+            requests = _fit_requests(lib, lib.read_campaign(HERE / "data" / "sandbox"), bed,
+                                     ("k", "delta", "ca"))
+        return lambda: [lib._export.jitted(fn, options).lower(*args)
+                        for _name, fn, args, _rebuild, options in requests]
+    rover = lib.Rover.el_dorado_2b()
+    if program in ("rollout", "gradient"):
+        ctrl = lib.combine(lib.roll_controller(rover=rover), lib.yaw_controller(rover=rover))
+        pose, terrain = lib.Pose(0.0, 0.0, 0.0), lib.dune(0)
+
+        def final_y(c):
+            return lib.rollout(rover, terrain, c, pose, 8, 1.0).y[-1]
+
+        if program == "rollout":
+            return lambda: jax.jit(final_y).lower(ctrl)
+        return lambda: jax.jit(jax.grad(final_y)).lower(ctrl)
+    if program == "roll":
+        optimise = lib._optimize
+        args = (rover, lib.Soil.toyoura(), jnp.radians(jnp.array([10.0, 25.0])),
+                jnp.full(2, 35.0), jnp.asarray(rover.roll_min), jnp.asarray(rover.roll_max),
+                optimise.DEFAULT_WEIGHTS, 17, 30, optimise.DEFAULT_QUADRATURE, 40, 1e-10)
+        return lambda: optimise._optimise_batch.lower(*args)  # what `optimal_roll` runs
+    raise SystemExit(f"unknown program {program!r}; choose from {', '.join(PROGRAMS)}")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("base", type=os.path.abspath)
+    parser.add_argument("programs", nargs="*", default=list(PROGRAMS))
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args(argv)
+    from pathlib import Path
+
+    with two_libraries(Path(args.base)) as libs:
+        for program in args.programs:
+            calls = {name: _lowering(lib, program) for name, lib in libs.items()}
+            times = {name: [] for name in calls}
+            for _ in range(args.repeats):
+                for name, call in calls.items():
+                    jax.clear_caches()
+                    start = time.perf_counter()
+                    call()
+                    times[name].append(time.perf_counter() - start)
+            line = ", ".join(f"{name} best {min(ts):.2f} s, median {np.median(ts):.2f} s"
+                             for name, ts in times.items())
+            ratio = np.median(times["base"]) / np.median(times["this tree"])
+            print(f"{program}: {line}; base / this tree (medians) {ratio:.2f}x", flush=True)
+    print(f"(machine: {machine()})")
+
+
+if __name__ == "__main__":
+    main()
