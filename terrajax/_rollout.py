@@ -175,21 +175,15 @@ def _solve_with_retry(rover, quadrature, max_steps, tol, soils, crosses, grades,
     sides = jnp.where(crosses >= 0, 1.0, -1.0)
     args = (rover, soils, sides * crosses, sides * roll_relative, grades)
 
-    # jitted, so that the placeholder's trace below is the one the attempts reuse
-    @jax.jit
-    def solve(init_ok, active):
-        return solve_axles(*args, x0, init_ok, quadrature, max_steps, tol, active=active)
+    def attempt(done, warm):
+        eq = solve_axles(*args, x0, warm & has_init, quadrature, max_steps, tol, active=~done)
+        return done | jnp.all(eq.converged), eq
 
-    def attempt(best, warm):
-        done = jnp.all(best.converged)
-        eq = solve(warm & has_init, ~done)
-        best = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), best, eq)
-        return best, None
-
-    # The scan starts from an unconverged placeholder of the solution's structure.
-    shapes = jax.eval_shape(solve, has_init, jnp.ones((), bool))
-    placeholder = jax.tree_util.tree_map(lambda v: jnp.zeros(v.shape, v.dtype), shapes)
-    eq, _ = jax.lax.scan(attempt, placeholder, jnp.array([True, False]))
+    # The attempts' solutions are the scan's outputs, not its carry: the carry (whether
+    # attempt 0 converged) has no derivative, so differentiating the scan traces one pass.
+    _, both = jax.lax.scan(attempt, jnp.zeros((), bool), jnp.array([True, False]))
+    first_done = jnp.all(both.converged[0])
+    eq = jax.tree_util.tree_map(lambda v: jnp.where(first_done, v[0], v[1]), both)
     return eq, sides
 
 
