@@ -24,6 +24,7 @@ import argparse
 import os
 import sys
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -97,8 +98,6 @@ def main(argv=None):
     parser.add_argument("programs", nargs="*", default=list(PROGRAMS))
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args(argv)
-    from pathlib import Path
-
     with two_libraries(Path(args.base)) as libs:
         for program in args.programs:
             calls = {name: _lowering(lib, program) for name, lib in libs.items()}
