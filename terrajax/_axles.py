@@ -65,9 +65,9 @@ def _coupled_jacobian(per_axle):
 
 # Each axle's piece of `_equilibrium` (`residual`, `residual_and_jacobian`, `evaluate`),
 # vmapped over the axles and jitted at module level: a traverse's solve traces them several
-# times (the residual as custom_root's function and in its linearisation, each piece at the
-# placeholder's and the scan's trace of `solve_axles`), and every trace after the first with
-# the same shapes reuses the first's jaxpr.
+# times (the residual as custom_root's function and in its linearisation, the pieces again
+# under each transformation of the step), and every trace after the first with the same
+# shapes reuses the first's jaxpr.
 @functools.partial(jax.jit, static_argnums=0)
 def _per_axle(piece, rover, soils, slopes, rolls, grades, z, rule):
     """`piece(rover, soil, slope, roll, x, rule, grade)` of each axle (leading axis 2) at
