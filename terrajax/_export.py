@@ -10,6 +10,11 @@ compilation, cached by JAX, is shared too. `exported_together` does the same for
 programs, compiling or loading them on threads at once. Without a cache folder
 (`set_cache_dir(None)`, the default: only the command line sets one) it is
 `eqx.filter_jit(fn)(*args)`.
+
+A command records which programs it ran under a signature of its arguments and input files
+(`remember`); the same command on the same files starts loading them first thing
+(`prefetch`), on threads, while it reads its files: loading a program from the cache takes
+about a second, mostly XLA's, which releases the GIL.
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ import equinox as eqx
 import jax
 
 __all__ = ["before_next_call", "clear_before_next_call", "exported", "exported_together",
-           "jitted", "set_cache_dir"]
+           "jitted", "prefetch", "remember", "set_cache_dir"]
 
 _CACHE_DIR: Path | None = None
 _LOADED: dict = {}
@@ -33,6 +38,8 @@ _COMPILED: set = set()  # what `_jitted_together` compiled: (program key, compil
 _SOURCE_DIGEST: str | None = None
 _LAPACK_LOADED = False
 _BEFORE_NEXT_CALL: list = []  # callbacks for the next program's first call (`before_next_call`)
+_USED: dict = {}  # (program key, compiler options) → (name, key, options): what this process ran
+_PREFETCHING: dict = {}  # (program key, compiler options) → the thread loading it (`prefetch`)
 
 
 def set_cache_dir(path):
@@ -100,9 +107,15 @@ def exported_together(requests):
     for name, fn, args, _rebuild, options in requests:
         leaves, treedef, static, loaded = _flattened(name, args, options)
         entries.append((name, fn, leaves, treedef, static, options, loaded))
+        _USED[loaded] = (name, loaded[0], loaded[1])
+    _load_lapack_kernels()  # before any program's first call (once)
+    ahead = [_PREFETCHING.pop(e[-1]) for e in entries if e[-1] in _PREFETCHING]
+    if ahead:
+        _run_before_next_call()  # the wait releases the GIL, as a compilation does
+        for thread in ahead:
+            thread.join()
     missing = [e for e in entries if e[-1] not in _LOADED]
     if missing:
-        _load_lapack_kernels()
         damaged = _compile_together(missing, from_cache=True)
         for entry in damaged:
             sys.stderr.write(f"terrajax: the cached program {_path(entry).name} is damaged; "
@@ -111,6 +124,82 @@ def exported_together(requests):
     outs = [_LOADED[e[-1]](*e[2]) for e in entries]
     return [out if request[3] is tuple else request[3](*out)
             for out, request in zip(outs, requests, strict=True)]
+
+
+def prefetch(signature):
+    """Start loading, each on a thread of its own, the programs that the last run recorded
+    under `signature` (`remember`) ran, so that their loading overlaps what the command does
+    before it needs them (reading its input files). A program whose file changed since is
+    left to `exported_together`, as is everything when nothing was recorded."""
+    import json
+    import threading
+
+    _USED.clear()  # a command's start: what it runs is recorded anew
+    if _CACHE_DIR is None:
+        return
+    try:
+        listing = json.loads((_CACHE_DIR / f"prefetch-{signature}.json").read_text())
+        wanted = [(str(e["name"]), str(e["key"]),
+                   tuple((str(k), v) for k, v in e["options"]), str(e["sha256"]))
+                  for e in listing[:8]]
+    except Exception:  # noqa: BLE001 - none recorded, or unreadable: nothing to start
+        return
+    for name, key, options, digest in wanted:
+        loaded = (key, options)
+        if not (name.isidentifier() and key.isalnum()) or loaded in _LOADED or \
+                loaded in _PREFETCHING:
+            continue  # a name that is not one of ours, or loaded already
+        thread = threading.Thread(target=_prefetch_one, args=(name, loaded, digest),
+                                  name=f"terrajax-prefetch-{name}", daemon=True)
+        _PREFETCHING[loaded] = thread
+        thread.start()
+
+
+def _prefetch_one(name, loaded, digest):
+    """Load one program for `prefetch` into `_LOADED`, if its file is still the one recorded
+    (its SHA-256 `digest`): a damaged or replaced file is left to `exported_together`, which
+    says so and rebuilds it."""
+    try:
+        path = _CACHE_DIR / f"{name}-{loaded[0]}.bin"
+        if not path.is_file() or path.stat().st_size > MAX_EXPORT_BYTES:
+            return
+        data = path.read_bytes()
+        if hashlib.sha256(data).hexdigest() != digest:
+            return  # changed or damaged since it was recorded
+        program = jax.export.deserialize(bytearray(data))
+        call = jax.jit(program.call, compiler_options=dict(loaded[1]) or None)
+        call.lower(*[jax.ShapeDtypeStruct(a.shape, a.dtype) for a in program.in_avals]
+                   ).compile()
+        _LOADED[loaded] = call
+    except Exception:  # noqa: BLE001 - only a head start: exported_together loads it
+        return
+
+
+def remember(signature):
+    """Record under `signature` the programs this process ran since `prefetch` (each with its
+    file's SHA-256), for the next run's `prefetch`."""
+    import json
+
+    if _CACHE_DIR is None or not _USED:
+        return
+    listing = []
+    for name, key, options in _USED.values():
+        try:
+            digest = hashlib.sha256((_CACHE_DIR / f"{name}-{key}.bin").read_bytes())
+        except OSError:
+            continue
+        listing.append({"name": name, "key": key, "options": [list(o) for o in options],
+                        "sha256": digest.hexdigest()})
+    try:
+        handle, temporary = tempfile.mkstemp(dir=_CACHE_DIR, prefix=".prefetch-")
+    except OSError:
+        return  # a read-only cache: the next run loads them as it needs them
+    try:
+        with os.fdopen(handle, "w") as out:
+            json.dump(listing, out)
+        os.replace(temporary, _CACHE_DIR / f"prefetch-{signature}.json")  # whole or not at all
+    except (OSError, TypeError, ValueError):
+        Path(temporary).unlink(missing_ok=True)
 
 
 def _flattened(name, args, options):

@@ -16,6 +16,8 @@ def program(soil, x, power):
 @pytest.fixture
 def cache(tmp_path, monkeypatch):
     monkeypatch.setattr(_export, "_LOADED", {})
+    monkeypatch.setattr(_export, "_PREFETCHING", {})
+    monkeypatch.setattr(_export, "_USED", {})
     _export.set_cache_dir(tmp_path)
     yield tmp_path / "exports"
     _export.set_cache_dir(None)
@@ -196,3 +198,96 @@ def test_lapack_kernels_load_without_importing_scipy_linalg(tmp_path):
     assert "scipy.linalg imported: False" in done.stdout
     assert "left in sys.modules: []" in done.stdout
     assert done.stdout.strip().endswith("ok")
+
+
+def test_a_program_remembered_by_one_run_is_loaded_ahead_by_the_next(cache, monkeypatch):
+    """`remember` then `prefetch` (as the next process): the program is loaded on a thread
+    before it is asked for, `exported` then neither loads nor exports it, the results are
+    the same, and a callback waiting for the next program still runs."""
+    import threading
+
+    soil, x = tj.Soil.toyoura(), jnp.arange(1.0, 4.0)
+    expected = program(soil, x, 3)
+    _export.prefetch("one-run")
+    _export.exported("toy", program, (soil, x, 3))
+    _export.remember("one-run")
+    assert (cache / "prefetch-one-run.json").is_file()
+    assert not [p for p in cache.iterdir() if p.name.startswith(".")]  # no temporary left
+
+    _export._LOADED.clear()  # as a new process
+    _export.prefetch("one-run")
+    (thread,) = _export._PREFETCHING.values()
+    assert isinstance(thread, threading.Thread)
+    thread.join()
+    assert len(_export._LOADED) == 1
+    _export._PREFETCHING.clear()
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("loaded again although loaded ahead")
+
+    monkeypatch.setattr(_export, "_compile_together", refuse)
+    monkeypatch.setattr(_export, "_BEFORE_NEXT_CALL", [])
+    calls = []
+    _export.before_next_call(lambda: calls.append("ran"))
+    _export.prefetch("one-run")  # loaded already: nothing started
+    assert not _export._PREFETCHING
+    _export._LOADED.clear()
+    _export.prefetch("one-run")
+    out = _export.exported("toy", program, (soil, x, 3))
+    assert calls == ["ran"] and not _export._PREFETCHING
+    for a, b in zip(out, expected, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_a_program_changed_since_it_was_remembered_is_not_loaded_ahead(cache):
+    """A program file that differs from the one recorded (damaged, or replaced) is left to
+    `exported`, which rebuilds it; a recorded list that is not one, or none, starts nothing."""
+    soil, x = tj.Soil.toyoura(), jnp.arange(1.0, 5.0)
+    _export.prefetch("changed")
+    _export.exported("toy", program, (soil, x, 2))
+    _export.remember("changed")
+    (entry,) = [p for p in cache.iterdir() if p.suffix == ".bin"]
+    entry.write_bytes(b"not a program")
+    _export._LOADED.clear()
+    _export.prefetch("changed")
+    for thread in _export._PREFETCHING.values():
+        thread.join()
+    assert not _export._LOADED
+    _export._PREFETCHING.clear()
+    out = _export.exported("toy", program, (soil, x, 2))
+    np.testing.assert_array_equal(np.asarray(out[0]), np.asarray(program(soil, x, 2)[0]))
+    assert entry.read_bytes() != b"not a program"
+    for text in ("", "[{]", '[{"name": "../../x", "key": "k", "options": [], "sha256": ""}]',
+                 '{"name": 1}'):
+        (cache / "prefetch-bad.json").write_text(text)
+        _export._LOADED.clear()
+        _export.prefetch("bad")
+        assert not _export._PREFETCHING
+    _export.prefetch("never-recorded")
+    assert not _export._PREFETCHING
+
+
+def test_the_signature_of_a_run_follows_its_arguments_and_files_not_its_output(tmp_path):
+    """`run_signature`: the same for another --out or --quiet; another for another parameter
+    or a log that changed."""
+    import os
+    from argparse import Namespace
+
+    from terrajax.cli._common import run_signature
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    (logs / "run1.csv").write_text("slip,slip_angle\n0.1,0.2\n")
+
+    def signature(**changed):
+        fields = dict(folders=[str(logs)], params="k,delta", out="a", quiet=False)
+        return run_signature(Namespace(**{**fields, **changed}))
+
+    first = signature()
+    assert signature(out="b", quiet=True) == first
+    assert signature(params="k") != first
+    (logs / "run1.csv").write_text("slip,slip_angle\n0.1,0.25\n")
+    os.utime(logs / "run1.csv", ns=(1, 1))
+    assert signature() != first
+    (logs / "run2.csv").write_text("slip,slip_angle\n0.1,0.2\n")
+    assert signature() != signature(folders=[str(logs / "run1.csv")])

@@ -136,6 +136,7 @@ def test_one_damaged_program_of_a_fit_that_loads_two_at_once_is_rebuilt_alone(tm
     first, estimate = run("a")
     assert first.returncode == 0, first.stderr
     exports = tmp_path / "cache" / "exports"
+    assert len(list(exports.glob("prefetch-*.json"))) == 1  # what the next run loads first
     rover, = exports.glob("fit_rover_runs-*.bin")
     bed, = exports.glob("fit_testbed_runs-*.bin")
     rover_bytes = rover.read_bytes()

@@ -181,6 +181,32 @@ def _cache_dir():
                           os.path.join(os.path.expanduser("~"), ".cache", "terrajax", "jax"))
 
 
+def run_signature(args):
+    """A digest of a command's arguments (all but where it writes and how much it says) and
+    of the files and folders they name (each file's name, size and modification time): the
+    same command on the same files has the same signature (`terrajax._export.prefetch`)."""
+    import hashlib
+    import os
+
+    parts = []
+    for name, value in sorted(vars(args).items()):
+        if name in ("out", "quiet", "verbose", "func"):
+            continue
+        parts.append(f"{name}={value!r}")
+        for item in value if isinstance(value, (list, tuple)) else [value]:
+            if not isinstance(item, str) or not os.path.exists(item):
+                continue
+            try:
+                found = (sorted(os.scandir(item), key=lambda e: e.name)
+                         if os.path.isdir(item) else [item])
+                for entry in found:
+                    stat = os.stat(entry)
+                    parts.append(f"{os.fspath(entry)}:{stat.st_size}:{stat.st_mtime_ns}")
+            except OSError:
+                parts.append(f"{item}: unreadable")
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:32]
+
+
 def announce_compilation(command):
     """One line before the first result: whether the programs are compiled now (a first run,
     or the cache switched off) or loaded from the cache."""

@@ -19,6 +19,7 @@ from ._common import (
     preload_plots,
     progress_bar,
     read_logs,
+    run_signature,
     setup_jax,
     write_outputs,
 )
@@ -32,8 +33,12 @@ def cmd_design(args):
     if args.campaigns < 1:
         raise UsageError("--campaigns must be at least 1.")
 
-    campaign = read_logs(args)
     setup_jax()
+    from terrajax import _export
+
+    signature = run_signature(args)
+    _export.prefetch(signature)  # the programs load while the logs are read
+    campaign = read_logs(args)
 
     import terrajax as tj
     from terrajax._io import csv_text
@@ -97,6 +102,7 @@ def cmd_design(args):
                                [[c[0], c[1], c[2], int(n)]
                                 for c, n in zip(proposed, design.runs, strict=True)]),
         "design.json": json_text(payload), "design.png": fig})
+    _export.remember(signature)
     if failed_fits:
         sys.stderr.write(f"terrajax design: FAILED: {failed_fits} of the simulated campaigns' "
                          "fits did not converge, so the check's standard errors are not "

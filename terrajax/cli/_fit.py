@@ -19,6 +19,7 @@ from ._common import (
     fit_params,
     positive_int,
     preload_plots,
+    run_signature,
     setup_jax,
     write_outputs,
 )
@@ -31,8 +32,12 @@ EXIT_FIT_FAILED = 3
 
 def cmd_fit(args):
     check_work(args.starts, MAX_STARTS, "--starts", "a few starts find the minimum")
-    campaign, testbed = _read_folders(args)
     setup_jax()
+    from terrajax import _export
+
+    signature = run_signature(args)
+    _export.prefetch(signature)  # the programs load while the logs are read
+    campaign, testbed = _read_folders(args)
 
     import terrajax as tj
 
@@ -78,6 +83,7 @@ def cmd_fit(args):
     if testbed is not None:
         outputs["testbed.png"] = _testbed_figure(result, testbed, params)
     write_outputs(Path(args.out), outputs)
+    _export.remember(signature)
     if failed:
         sys.stderr.write(f"terrajax fit: FAILED: {failed}; fit.json is marked failed (exit "
                          f"{EXIT_FIT_FAILED}).\n")

@@ -218,8 +218,13 @@ def _agreed(given, kind, per_run):
     from pathlib import Path
 
     first_run, (first_spec, first) = given[0]
-    different = [(run, spec, obj) for run, (spec, obj) in given
-                 if _difference(obj, first, mass=False) is not None]
+    # Logs naming the same file or preset share one loaded object: each compared once.
+    differs = {}
+    for _, (_, obj) in given:
+        if id(obj) not in differs:
+            differs[id(obj)] = obj is not first and _difference(obj, first,
+                                                                mass=False) is not None
+    different = [(run, spec, obj) for run, (spec, obj) in given if differs[id(obj)]]
     if not different:
         return first, _title(first_spec, Path(first_run.path).parent), first_run.path
     if kind == "rover" and per_run:
