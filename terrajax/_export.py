@@ -144,6 +144,7 @@ def prefetch(signature):
                   for e in listing[:8]]
     except Exception:  # noqa: BLE001 - none recorded, or unreadable: nothing to start
         return
+    _load_lapack_kernels()  # here: a program's lowering would import all of scipy.linalg
     for name, key, options, digest in wanted:
         loaded = (key, options)
         if not (name.isidentifier() and key.isalnum()) or loaded in _LOADED or \
