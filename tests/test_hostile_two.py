@@ -184,13 +184,18 @@ def test_a_file_size_limit_while_writing_ends_in_one_line(tmp_path):
     and no staging folder."""
     import resource
 
+    # The modules (with matplotlib's font cache) are imported before the limit, and no
+    # bytecode is written under it: a .pyc cut short at the limit would be kept, and break
+    # every later import of its module from this checkout.
     code = ("import resource, sys\n"
-            "resource.setrlimit(resource.RLIMIT_FSIZE, (20000, 20000))\n"
             "from terrajax.cli import main\n"
+            "import terrajax.plots\n"
+            "resource.setrlimit(resource.RLIMIT_FSIZE, (20000, 20000))\n"
             f"sys.exit(main(['forces', '--slips', '0,0.3', '--out', {str(tmp_path / 'o')!r}]))")
     assert resource.getrlimit(resource.RLIMIT_FSIZE)  # the platform has the limit
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=600, env=dict(os.environ, TERRAJAX_CACHE_DIR=""))
+                          timeout=600, env=dict(os.environ, TERRAJAX_CACHE_DIR="",
+                                                PYTHONDONTWRITEBYTECODE="1"))
     assert done.returncode == 2, done.stderr
     lines = [line for line in done.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and "could not write the outputs" in lines[0]
