@@ -137,8 +137,11 @@ def prefetch(signature):
     _USED.clear()  # a command's start: what it runs is recorded anew
     if _CACHE_DIR is None:
         return
+    record = _CACHE_DIR / f"prefetch-{signature}.json"
     try:
-        listing = json.loads((_CACHE_DIR / f"prefetch-{signature}.json").read_text())
+        if not record.is_file() or record.stat().st_size > 2**20:
+            return  # none, or not one of ours (a FIFO would block)
+        listing = json.loads(record.read_text())
         wanted = [(str(e["name"]), str(e["key"]),
                    tuple((str(k), v) for k, v in e["options"]), str(e["sha256"]))
                   for e in listing[:8]]

@@ -1,6 +1,8 @@
 """Programs kept across processes (`terrajax._export`): exported once, loaded after, the same
 results; keyed by shapes and static arguments; a read-only or corrupt cache still runs."""
 
+import os
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -165,6 +167,8 @@ LAPACK_PROBE = """
 import sys
 import jax
 jax.config.update("jax_enable_x64", True)
+import os
+
 import jax.numpy as jnp
 import numpy as np
 from terrajax import _export
@@ -241,7 +245,8 @@ def test_a_program_remembered_by_one_run_is_loaded_ahead_by_the_next(cache, monk
 
 def test_a_program_changed_since_it_was_remembered_is_not_loaded_ahead(cache):
     """A program file that differs from the one recorded (damaged, or replaced) is left to
-    `exported`, which rebuilds it; a recorded list that is not one, or none, starts nothing."""
+    `exported`, which rebuilds it; a recorded list that is not one, a FIFO in its place, or
+    none, starts nothing."""
     soil, x = tj.Soil.toyoura(), jnp.arange(1.0, 5.0)
     _export.prefetch("changed")
     _export.exported("toy", program, (soil, x, 2))
@@ -264,6 +269,9 @@ def test_a_program_changed_since_it_was_remembered_is_not_loaded_ahead(cache):
         _export.prefetch("bad")
         assert not _export._PREFETCHING
     _export.prefetch("never-recorded")
+    assert not _export._PREFETCHING
+    os.mkfifo(cache / "prefetch-fifo.json")  # would block a reader
+    _export.prefetch("fifo")
     assert not _export._PREFETCHING
 
 
