@@ -164,13 +164,9 @@ def _prefetch_one(name, loaded, digest):
     (its SHA-256 `digest`): a damaged or replaced file is left to `exported_together`, which
     says so and rebuilds it."""
     try:
-        path = _CACHE_DIR / f"{name}-{loaded[0]}.bin"
-        if not path.is_file() or path.stat().st_size > MAX_EXPORT_BYTES:
+        program = _load(_CACHE_DIR / f"{name}-{loaded[0]}.bin", digest)
+        if program is None:
             return
-        data = path.read_bytes()
-        if hashlib.sha256(data).hexdigest() != digest:
-            return  # changed or damaged since it was recorded
-        program = jax.export.deserialize(bytearray(data))
         call = jax.jit(program.call, compiler_options=dict(loaded[1]) or None)
         call.lower(*[jax.ShapeDtypeStruct(a.shape, a.dtype) for a in program.in_avals]
                    ).compile()
@@ -394,13 +390,17 @@ class _held_stderr:
 MAX_EXPORT_BYTES = 256 * 2**20
 
 
-def _load(path):
+def _load(path, digest=None):
     """The exported program stored at `path`, or None (none yet; not a regular file, too
-    large, unreadable or not an export: it is then exported anew and replaced)."""
+    large, unreadable, not an export, or other bytes than the SHA-256 `digest` where one is
+    given: it is then exported anew and replaced)."""
     try:
         if not path.is_file() or path.stat().st_size > MAX_EXPORT_BYTES:
             return None  # a FIFO would block, a link to a device never end
-        return jax.export.deserialize(bytearray(path.read_bytes()))
+        data = path.read_bytes()
+        if digest is not None and hashlib.sha256(data).hexdigest() != digest:
+            return None
+        return jax.export.deserialize(bytearray(data))
     except Exception:  # noqa: BLE001 - unreadable or corrupt (any parser error): export anew
         return None
 
