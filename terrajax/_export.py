@@ -38,7 +38,7 @@ _COMPILED: set = set()  # what `_jitted_together` compiled: (program key, compil
 _SOURCE_DIGEST: str | None = None
 _LAPACK_LOADED = False
 _BEFORE_NEXT_CALL: list = []  # callbacks for the next program's first call (`before_next_call`)
-_USED: dict = {}  # (program key, compiler options) → (name, key, options): what this process ran
+_USED: dict = {}  # (program key, compiler options) → its name: what this process ran
 _PREFETCHING: dict = {}  # (program key, compiler options) → the thread loading it (`prefetch`)
 
 
@@ -107,7 +107,7 @@ def exported_together(requests):
     for name, fn, args, _rebuild, options in requests:
         leaves, treedef, static, loaded = _flattened(name, args, options)
         entries.append((name, fn, leaves, treedef, static, options, loaded))
-        _USED[loaded] = (name, loaded[0], loaded[1])
+        _USED[loaded] = name
     _load_lapack_kernels()  # before any program's first call (once)
     ahead = [_PREFETCHING.pop(e[-1]) for e in entries if e[-1] in _PREFETCHING]
     if ahead:
@@ -183,7 +183,7 @@ def remember(signature):
     if _CACHE_DIR is None or not _USED:
         return
     listing = []
-    for name, key, options in _USED.values():
+    for (key, options), name in _USED.items():
         try:
             digest = hashlib.sha256((_CACHE_DIR / f"{name}-{key}.bin").read_bytes())
         except OSError:
