@@ -1,6 +1,7 @@
 """Single-wheel test-bed logs: the reader, the model of a run (against the NumPy reference),
 its implicit gradients, the weights' variance model, and the fits (alone and joint)."""
 
+import functools
 import json
 import math
 import sys
@@ -259,6 +260,41 @@ def test_the_joint_fit_determines_ca_which_the_rover_logs_alone_do_not(tmp_path,
     assert len(payload["runs"]) == 60 and len(payload["testbed_runs"]) == 288
 
 
+def _bed_states():
+    """The test-bed campaign's (load, slip, slip angle, contact angle, slope) arrays."""
+    campaign = tj.read_testbed(TESTBED)
+    return [jnp.asarray(campaign.array(n)) for n in ("load", "slip", "slip_angle",
+                                                       "contact_angle", "slope")]
+
+
+@functools.partial(jax.jit, static_argnames=("method", "steps"))
+def _bed_sinkage(soil, states, method, steps, top=0.1):
+    """`sinkage_scalar` at every test-bed run, the soil an argument: one compiled program
+    per (method, steps) serves every soil of the tests below."""
+    from terrajax._wheel import sinkage_scalar
+
+    wheel, q = tj.Wheel(radius=0.1, width=0.1), tj.Quadrature()
+    return jax.vmap(lambda w, s, b, g, a: sinkage_scalar(soil, wheel, w, s, b, g, a, q, top,
+                                                         steps, method))(*states)
+
+
+@jax.jit
+def _warm_bed_sinkage(soil, states, guess, top=0.1):
+    """(the fit's sinkage solve from `guess` [m] at every test-bed run, its evaluations)."""
+    from terrajax._fit_testbed import BED_SINKAGE_STEPS
+    from terrajax._wheel import contact_scalar, newton_sinkage
+
+    wheel, q = tj.Wheel(radius=0.1, width=0.1), tj.Quadrature()
+
+    def one(w, s, b, g, a, h0):
+        def fz(h):
+            return contact_scalar(soil, wheel, h, s, b, g, a, q).total[2]
+
+        return newton_sinkage(fz, w, top, soil.n, BED_SINKAGE_STEPS, h0)
+
+    return jax.vmap(one)(*states, guess)
+
+
 @pytest.mark.parametrize("change", [{}, {"k": 0.0075}, {"kphi": 370.0}, {"n": 1.0},
                                     {"n": 2.5}, {"c": 1000.0, "kc": 30.0},
                                     {"kphi": 370.0, "n": 1.0}])
@@ -268,22 +304,13 @@ def test_the_fits_sinkage_solve_finds_the_bisections_sinkage(change):
     far from it (k ×0.3, kφ ×3, n = 1 and 2.5, a cohesive soil, kφ ×3 with n = 1, where the
     last runs need more than the 4 steps): within 1e-15 m."""
     from terrajax._fit_testbed import BED_SINKAGE_METHOD, BED_SINKAGE_STEPS
-    from terrajax._wheel import sinkage_scalar
 
-    campaign = tj.read_testbed(TESTBED)
-    wheel, q = tj.Wheel(radius=0.1, width=0.1), tj.Quadrature()
-    states = [jnp.asarray(campaign.array(n)) for n in ("load", "slip", "slip_angle",
-                                                       "contact_angle", "slope")]
+    states = _bed_states()
     soil = TRUE_SOIL.replace(**change)
-
-    def solve(method, steps):
-        return np.asarray(jax.jit(jax.vmap(
-            lambda w, s, b, g, a: sinkage_scalar(soil, wheel, w, s, b, g, a, q, 0.1, steps,
-                                                 method)))(*states))
-
-    reference = solve("bisection", 48)
+    reference = np.asarray(_bed_sinkage(soil, states, "bisection", 48))
     assert np.all(np.isfinite(reference))
-    assert np.max(np.abs(solve(BED_SINKAGE_METHOD, BED_SINKAGE_STEPS) - reference)) < 1e-15
+    found = np.asarray(_bed_sinkage(soil, states, BED_SINKAGE_METHOD, BED_SINKAGE_STEPS))
+    assert np.max(np.abs(found - reference)) < 1e-15
 
 
 def test_a_warm_started_sinkage_solve_finds_the_same_sinkage_in_fewer_evaluations():
@@ -293,26 +320,13 @@ def test_a_warm_started_sinkage_solve_finds_the_same_sinkage_in_fewer_evaluation
     close ones in at most 3 and 4 model evaluations where the cold solve takes 7; a guess
     outside (0, top) or NaN takes the cold solve, with its evaluations and result."""
     from terrajax._fit_testbed import BED_SINKAGE_STEPS
-    from terrajax._wheel import contact_scalar, newton_sinkage, sinkage_scalar
 
-    campaign = tj.read_testbed(TESTBED)
-    wheel, q, top = tj.Wheel(radius=0.1, width=0.1), tj.Quadrature(), 0.1
-    states = [jnp.asarray(campaign.array(n)) for n in ("load", "slip", "slip_angle",
-                                                       "contact_angle", "slope")]
+    states, top = _bed_states(), 0.1
     for soil in (TRUE_SOIL, TRUE_SOIL.replace(kphi=370.0)):
-        @jax.jit
         def solve(guess, soil=soil):
-            def one(w, s, b, g, a, h0):
-                def fz(h):
-                    return contact_scalar(soil, wheel, h, s, b, g, a, q).total[2]
+            return _warm_bed_sinkage(soil, states, guess)
 
-                return newton_sinkage(fz, w, top, soil.n, BED_SINKAGE_STEPS, h0)
-
-            return jax.vmap(one)(*states, guess)
-
-        reference = np.asarray(jax.jit(jax.vmap(
-            lambda w, s, b, g, a, soil=soil: sinkage_scalar(
-                soil, wheel, w, s, b, g, a, q, top, 48, "bisection")))(*states))
+        reference = np.asarray(_bed_sinkage(soil, states, "bisection", 48))
         n = len(reference)
         cold_h, cold_calls = (np.asarray(v) for v in solve(jnp.full(n, jnp.nan)))
         assert np.all(cold_calls == BED_SINKAGE_STEPS + 3)
