@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -85,7 +86,8 @@ def fit(campaign: Campaign | None, soil: Soil,
         seed: int = 0, quadrature: Quadrature = DEFAULT_QUADRATURE, profile: bool = True,
         weights: str = "components", curves: tuple | None = None, progress: bool | Callback = True,
         profile_progress: Callback = None, testbed: TestbedCampaign | None = None,
-        outliers: str = "refuse", condition_slots: int | None = None) -> FitResult:
+        outliers: str = "refuse", condition_slots: int | None = None,
+        on_estimate: Callable[[FitResult], None] | None = None) -> FitResult:
     """Fit `params` (fields of `soil`) to the measured slip ratio and slip angle of `campaign`,
     and/or the measured forces and sinkage of single-wheel `testbed` runs.
 
@@ -128,6 +130,11 @@ def fit(campaign: Campaign | None, soil: Soil,
             sinkage, each whitened by its σ) join the rover runs' in one weighted least-squares
             problem (one soil for both; the test bed's run-to-run soil variation is
             estimated apart from the sandbox's).
+        on_estimate: optional callback(result), called once with the `FitResult` as it
+            stands before the profile intervals are computed (Wald intervals, as with
+            `profile=False`; without a profile, the final result). Its estimate, predictions,
+            weights and curves are the final result's, so a caller can draw or save them
+            while the profiles run (the command line renders its figures meanwhile).
         outliers: "refuse" (default): a run whose measurement sits far from its replicates
             (`find_outliers`: a unit mistake, a failed run) stops the fit with an
             `InputError` naming it, before it can inflate the variance model that would hide
@@ -137,7 +144,8 @@ def fit(campaign: Campaign | None, soil: Soil,
         A `FitResult`.
     """
     params = _check_arguments(campaign, soil, params, solver, weights, starts, testbed)
-    _check_options(campaign, testbed, outliers, progress, profile_progress, condition_slots)
+    _check_options(campaign, testbed, outliers, progress, profile_progress, condition_slots,
+                   on_estimate)
     campaign, problem, run_rover, curves = _problem_of(campaign, soil, params, rover, robust,
                                                        quadrature, testbed, curves,
                                                        condition_slots)
@@ -147,14 +155,21 @@ def fit(campaign: Campaign | None, soil: Soil,
     width = max(starts, 2)
     problem, run, best, history, iterations, components = _two_passes(
         problem, campaign, starts, width, seed, weights, solver, progress)
-    found = _estimate(problem, run, best, iterations, components, profile, width, solver,
-                      profile_progress)
     curve = (None, None) if curves is None else _curves(problem, run.u[best], campaign,
                                                         run_rover, *curves, width)
+    found = _estimate(problem, run, best, iterations, components)
+    if profile and found.code != MODEL_FAILED:
+        if on_estimate is not None:
+            on_estimate(_result(problem, run, best, found, history, iterations, components,
+                                curve, starts, weights, testbed))
+        found = _with_profile(problem, run, best, found, width, solver, profile_progress)
+    result = _result(problem, run, best, found, history, iterations, components, curve,
+                     starts, weights, testbed)
     if line is not None:
         line.end()
-    return _result(problem, run, best, found, history, iterations, components, curve,
-                   starts, weights, testbed)
+    if on_estimate is not None and found.profiled is None:
+        on_estimate(result)
+    return result
 
 
 def _problem_of(campaign, soil, params, rover, robust, quadrature, testbed, curves,
@@ -190,10 +205,9 @@ class _Estimate(NamedTuple):
     reason: dict
 
 
-def _estimate(problem: Problem, run: Descent, best, iterations, components, profile, width,
-              solver, profile_progress) -> _Estimate:
+def _estimate(problem: Problem, run: Descent, best, iterations, components) -> _Estimate:
     """The best start's estimate in the natural parameters, its convergence code, covariance
-    and misfit tests, Wald and (with `profile`) profile intervals, and the verdicts."""
+    and misfit tests, Wald intervals, and the verdicts on them."""
     soil, params = problem.soil, problem.params
     u_best = run.u[best]
     theta, dtheta_du = np.array([natural_and_slope(k, u_best[i], soil)
@@ -208,21 +222,28 @@ def _estimate(problem: Problem, run: Descent, best, iterations, components, prof
     se = unc.stderr
     wald = {p: clip_to_domain(p, theta[i] - 1.96 * se[i], theta[i] + 1.96 * se[i], soil)
             for i, p in enumerate(params)}
-    profiled = None
-    if profile and code != MODEL_FAILED:
-        model_var = np.diag(unc.model_covariance)
-        scale = np.where(model_var > 0, se**2 / np.where(model_var > 0, model_var, 1.0), 1.0)
-        # the profile's constrained fits: the default descent, stopping at the fit's ftol
-        profiled = profile_intervals(problem, u_best, run.warm_state[best], theta, se,
-                                     np.maximum(scale, 1e-12), float(run.value[best]), width,
-                                     LevenbergMarquardt(ftol=solver.ftol), profile_progress,
-                                     run.jacobian[best])
-    interval = wald if profiled is None else profiled.interval
     failure = _failure(code, iterations, unc)
-    verdict, reason = verdicts(params, theta, se, interval, unc.correlation, problem.scales,
-                               profiled is not None, soil, failure)
-    return _Estimate(theta=theta, code=code, uncertainty=unc, wald=wald, profiled=profiled,
+    verdict, reason = verdicts(params, theta, se, wald, unc.correlation, problem.scales, False,
+                               soil, failure)
+    return _Estimate(theta=theta, code=code, uncertainty=unc, wald=wald, profiled=None,
                      failure=failure, verdict=verdict, reason=reason)
+
+
+def _with_profile(problem: Problem, run: Descent, best, found: _Estimate, width, solver,
+                  profile_progress) -> _Estimate:
+    """`found` with profile-likelihood intervals, and the verdicts on those."""
+    unc, theta = found.uncertainty, found.theta
+    se = unc.stderr
+    model_var = np.diag(unc.model_covariance)
+    scale = np.where(model_var > 0, se**2 / np.where(model_var > 0, model_var, 1.0), 1.0)
+    # the profile's constrained fits: the default descent, stopping at the fit's ftol
+    profiled = profile_intervals(problem, run.u[best], run.warm_state[best], theta, se,
+                                 np.maximum(scale, 1e-12), float(run.value[best]), width,
+                                 LevenbergMarquardt(ftol=solver.ftol), profile_progress,
+                                 run.jacobian[best])
+    verdict, reason = verdicts(problem.params, theta, se, profiled.interval, unc.correlation,
+                               problem.scales, True, problem.soil, found.failure)
+    return found._replace(profiled=profiled, verdict=verdict, reason=reason)
 
 
 def _result(problem: Problem, run: Descent, best, found: _Estimate, history, iterations,
@@ -398,7 +419,7 @@ def _check_arguments(campaign, soil, params, solver, weights, starts, testbed=No
 
 
 def _check_options(campaign, testbed, outliers, progress, profile_progress,
-                   condition_slots=None):
+                   condition_slots=None, on_estimate=None):
     """`fit`'s `outliers`, progress and `condition_slots` arguments checked, and the outliers
     refused, before any work."""
     if condition_slots is not None and (isinstance(condition_slots, bool)
@@ -412,6 +433,9 @@ def _check_options(campaign, testbed, outliers, progress, profile_progress,
         if not (value is None or isinstance(value, bool) or callable(value)):
             raise InputError(f"{name} must be True, False, None or a callback, got "
                              f"{type(value).__name__}.")
+    if on_estimate is not None and not callable(on_estimate):
+        raise InputError(f"on_estimate must be a callback or None, got "
+                         f"{type(on_estimate).__name__}.")
     if outliers == "refuse":
         found = find_outliers(campaign, testbed)
         if found:

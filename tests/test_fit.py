@@ -26,13 +26,30 @@ def subset():
 
 
 def test_fit_recovers_k_and_delta_within_intervals(subset, capsys):
-    result = tj.fit(subset, tj.Soil.toyoura(ca=TRUE["ca"]), ("k", "delta"), starts=1)
+    early = []
+
+    def on_estimate(r):
+        early.append(r)
+        print("on_estimate", file=sys.stderr)
+
+    result = tj.fit(subset, tj.Soil.toyoura(ca=TRUE["ca"]), ("k", "delta"), starts=1,
+                    on_estimate=on_estimate)
     assert result.code == "converged"
-    # by default a line per descent iteration on stderr, then the profiles' progress
+    # by default a line per descent iteration on stderr, then the profiles' progress; the
+    # result before the profiles in between
     lines = capsys.readouterr().err.splitlines()
     descent = [x for x in lines if x.startswith("fit: descent iteration")]
     assert len(descent) == result.diagnostics.iterations > 0
-    assert any(x.startswith("fit: profile intervals") for x in lines[len(descent):])
+    assert lines.index("on_estimate") > lines.index(descent[-1])
+    assert any(x.startswith("fit: profile intervals")
+               for x in lines[lines.index("on_estimate"):])
+    # the early result: Wald intervals, and the final result's estimate and predictions
+    (first,) = early
+    assert first.interval_kind == "Wald" and result.interval_kind == "profile likelihood"
+    assert first.interval95 == result.wald_interval95 and first.estimate == result.estimate
+    assert first.stderr == result.stderr
+    for name in ("predicted_slip", "predicted_slip_angle", "sigma_slip", "sigma_slip_angle"):
+        assert np.array_equal(getattr(first.rover_runs, name), getattr(result.rover_runs, name))
     for p in ("k", "delta"):
         lo, hi = result.interval95[p]
         assert lo <= TRUE[p] <= hi, (p, result.estimate[p], result.interval95[p])
@@ -62,9 +79,11 @@ def test_a_finished_or_padding_start_is_not_evaluated(subset, monkeypatch):
 
     monkeypatch.setattr(_fit_descent, "evaluate_starts", recorded)
     monkeypatch.setattr(_fit, "evaluate_starts", recorded)
+    early = []
     result = tj.fit(subset, tj.Soil.toyoura(ca=TRUE["ca"]), ("k", "delta"), starts=1,
-                    profile=False, progress=False)
+                    profile=False, progress=False, on_estimate=early.append)
     assert result.code == "converged" and calls
+    assert len(early) == 1 and early[0] is result  # without a profile: the final result
     assert all(np.array_equal(c[10], [True, False]) for c in calls)
     args = calls[-1][:10]
     both = evaluate(*args, np.array([True, True]))

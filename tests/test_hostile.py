@@ -3,6 +3,7 @@ used each end in one line naming the file or flag, exit code 2, nothing written.
 The commands run in this process (`terrajax.cli.main`), so no case compiles anything."""
 
 import os
+import sys
 
 import pytest
 
@@ -225,6 +226,38 @@ def test_a_signal_during_the_move_waits_until_the_new_set_is_in_place(tmp_path, 
         assert (out / "fit.png").read_bytes() == b"new png"
         assert (out / "notes.txt").read_text() == "the user's own"
     assert all(not p.name.startswith(".") for p in tmp_path.iterdir())
+
+
+def test_figures_drawn_ahead_come_back_rendered_or_raise_what_drawing_raised():
+    """`FiguresAhead`: drawn on a thread from `start`'s arguments, the PNG bytes come back
+    from `finish`, which raises whatever drawing raised (an interrupt too) and draws from
+    its own arguments when nothing was started; Python's switch interval is put back."""
+    import threading
+
+    from terrajax.cli._common import FiguresAhead
+
+    interval = sys.getswitchinterval()
+    drawn_on = []
+
+    def draw(payload):
+        drawn_on.append(threading.current_thread())
+        return {"a.png": _Figure(payload)}
+
+    ahead = FiguresAhead(draw)
+    ahead.start(b"early")
+    ahead.start(b"twice")  # a second start changes nothing
+    assert ahead.finish(b"late") == {"a.png": b"early"}
+    assert drawn_on[0] is not threading.main_thread() and len(drawn_on) == 1
+    assert FiguresAhead(draw).finish(b"late") == {"a.png": b"late"}
+    assert drawn_on[-1] is threading.main_thread()
+    assert sys.getswitchinterval() == interval
+    for failing in (lambda: {"a.png": _Figure(b"", interrupt=True)},
+                    lambda: 1 / 0):
+        ahead = FiguresAhead(failing)
+        ahead.start()
+        with pytest.raises((KeyboardInterrupt, ZeroDivisionError)):
+            ahead.finish()
+        assert sys.getswitchinterval() == interval
 
 
 def test_outputs_honour_the_umask(tmp_path):

@@ -362,9 +362,66 @@ def check_out(text):
     return out
 
 
-def write_outputs(out, files, dpi=110):
-    """Write `files` (name → text, or a matplotlib figure, saved as PNG at `dpi`) into the
-    folder `out` as one set, and say so.
+#: The resolution [dots per inch] of the commands' PNG figures.
+FIGURE_DPI = 110
+
+
+def render_png(figure, dpi=FIGURE_DPI):
+    """The PNG file's bytes of a matplotlib `figure` at `dpi`."""
+    import io
+
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=dpi)
+    return buffer.getvalue()
+
+
+class FiguresAhead:
+    """Figures drawn and rendered on a thread while the command computes on.
+
+    `start(*args)` begins `draw(*args)` (→ {file name: matplotlib figure}) and the figures'
+    PNG rendering on a thread; `finish(*args)` waits for it and returns {file name: PNG
+    bytes}, raising whatever drawing raised, or draws them there from its own `args` if
+    nothing was started. XLA's work releases the GIL, so drawing overlaps it."""
+
+    def __init__(self, draw):
+        self._draw, self._thread, self._outcome = draw, None, None
+        self._interval = sys.getswitchinterval()
+
+    def _run(self, args):
+        try:
+            self._outcome = (True, {name: render_png(fig)
+                                    for name, fig in self._draw(*args).items()})
+        except BaseException as exc:  # noqa: BLE001 - raised again by `finish`
+            self._outcome = (False, exc)
+        finally:
+            sys.setswitchinterval(self._interval)
+
+    def start(self, *args):
+        import threading
+
+        if self._thread is None:
+            # The command's thread waits on XLA in many short calls: it takes the GIL back
+            # from the drawing within 0.5 ms, not Python's 5 ms.
+            self._interval = sys.getswitchinterval()
+            sys.setswitchinterval(5e-4)
+            self._thread = threading.Thread(target=self._run, args=(args,), daemon=True,
+                                            name="terrajax-figures")
+            self._thread.start()
+
+    def finish(self, *args):
+        if self._thread is None:
+            self._run(args)
+        else:
+            self._thread.join()
+        done, value = self._outcome
+        if not done:
+            raise value
+        return value
+
+
+def write_outputs(out, files, dpi=FIGURE_DPI):
+    """Write `files` (name → text, PNG bytes (`render_png`), or a matplotlib figure, saved as
+    PNG at `dpi`) into the folder `out` as one set, and say so.
 
     The figures are rendered and every file written into a staging folder beside `out`
     first; then all of them move into place by renames, with SIGINT and SIGTERM noted and
@@ -372,7 +429,6 @@ def write_outputs(out, files, dpi=110):
     move) or the new one (during it), never a mix, and no staging folder:
     `InterruptedOutput` says which.
     Files honour the umask; other files in `out` are left alone."""
-    import io
     import os
     import shutil
     import signal
@@ -395,10 +451,10 @@ def write_outputs(out, files, dpi=110):
         for name, content in files.items():
             if isinstance(content, str):
                 blobs[name] = content.encode("utf-8")
+            elif isinstance(content, bytes):
+                blobs[name] = content
             else:
-                buffer = io.BytesIO()
-                content.savefig(buffer, format="png", dpi=dpi)
-                blobs[name] = buffer.getvalue()
+                blobs[name] = render_png(content, dpi)
         staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.new-", dir=out.parent))
         for name, blob in blobs.items():
             with open(staging / name, "wb") as handle:  # open() honours the umask

@@ -12,6 +12,7 @@ from terrajax._params import FITTABLE, SOIL_FIELDS
 
 from ._common import (
     MAX_STARTS,
+    FiguresAhead,
     IterationLine,
     UsageError,
     announce_compilation,
@@ -59,10 +60,14 @@ def cmd_fit(args):
     preload_plots()  # the checks are done: the figure will be needed
     announce_compilation("fit")
     progress, profile_progress, end_progress = _progress_lines()
+    # The figures need the estimate and the model at the runs, not the profile intervals:
+    # they are drawn while the profiles run.
+    figures = FiguresAhead(lambda r: _figures(r, campaign, testbed, params, panels))
     result = tj.fit(campaign, soil, params, rover=rover, starts=args.starts,
                     robust=args.robust, weights=args.weights,
                     curves=None if panels is None else panels.curves, progress=progress,
-                    profile_progress=profile_progress, testbed=testbed, outliers="keep")
+                    profile_progress=profile_progress, testbed=testbed, outliers="keep",
+                    on_estimate=figures.start)
     end_progress()
     failed = result.failure
     _report(result, campaign, testbed, params, rover_label, soil_label)
@@ -77,11 +82,7 @@ def cmd_fit(args):
                             "replicates_median": o.median, "robust_scatters": o.scatters,
                             "kept": bool(args.keep_outliers)} for o in found]
     payload["failed"] = failed
-    outputs = {"fit.json": json_text(payload)}
-    if campaign is not None:
-        outputs["fit.png"] = _figure(result, campaign, params, panels)
-    if testbed is not None:
-        outputs["testbed.png"] = _testbed_figure(result, testbed, params)
+    outputs = {"fit.json": json_text(payload), **figures.finish(result)}
     write_outputs(Path(args.out), outputs)
     _export.remember(signature)
     if failed:
@@ -198,6 +199,16 @@ def _report(result, campaign, testbed, params, rover_label, soil_label):
     counts = ([f"{len(campaign.runs)} rover runs"] if campaign else []) + \
         ([f"{len(testbed.runs)} test-bed runs"] if testbed else [])
     print(summary_text(result, counts))
+
+
+def _figures(result, campaign, testbed, params, panels):
+    """{file name: figure} of the fit: the rover runs' (`_figure`), the test bed's."""
+    figures = {}
+    if campaign is not None:
+        figures["fit.png"] = _figure(result, campaign, params, panels)
+    if testbed is not None:
+        figures["testbed.png"] = _testbed_figure(result, testbed, params)
+    return figures
 
 
 def _figure(result, campaign, params, panels):
