@@ -385,7 +385,6 @@ class FiguresAhead:
 
     def __init__(self, draw):
         self._draw, self._thread, self._outcome = draw, None, None
-        self._interval = sys.getswitchinterval()
 
     def _run(self, args):
         try:
@@ -393,20 +392,25 @@ class FiguresAhead:
                                     for name, fig in self._draw(*args).items()})
         except BaseException as exc:  # noqa: BLE001 - raised again by `finish`
             self._outcome = (False, exc)
-        finally:
-            sys.setswitchinterval(self._interval)
 
     def start(self, *args):
         import threading
 
-        if self._thread is None:
-            # The command's thread waits on XLA in many short calls: it takes the GIL back
-            # from the drawing within 0.5 ms, not Python's 5 ms.
-            self._interval = sys.getswitchinterval()
-            sys.setswitchinterval(5e-4)
-            self._thread = threading.Thread(target=self._run, args=(args,), daemon=True,
-                                            name="terrajax-figures")
-            self._thread.start()
+        if self._thread is not None:
+            return
+        # The command's thread waits on XLA in many short calls: it takes the GIL back from
+        # the drawing within 0.5 ms, not Python's 5 ms.
+        interval = sys.getswitchinterval()
+        sys.setswitchinterval(5e-4)
+
+        def run():
+            try:
+                self._run(args)
+            finally:
+                sys.setswitchinterval(interval)
+
+        self._thread = threading.Thread(target=run, daemon=True, name="terrajax-figures")
+        self._thread.start()
 
     def finish(self, *args):
         if self._thread is None:
