@@ -271,10 +271,13 @@ def test_traced_parameters_out_of_their_domain_give_nan_and_a_failure_code():
     assert math.isnan(float(bad.slip))
     assert tj.RESULT_CODES[int(solve(0.025).code)] == "converged"
     wheel = tj.Wheel.el_dorado_2a()
+    # one compiled program: the four fields traced, the soil built from them under jit
+    forces = jax.jit(lambda phi, n, delta, k: tj.wheel_forces(
+        tj.Soil.toyoura(phi=phi, n=n, delta=delta, k=k), wheel, 0.02, 0.3, -0.1))
+    toyoura = {f: float(getattr(tj.Soil.toyoura(), f)) for f in ("phi", "n", "delta", "k")}
+    assert np.all(np.isfinite(np.asarray(forces(**toyoura))))
     for field, value in (("phi", 2.0), ("n", -1.0), ("delta", 1.0), ("k", -0.01)):
-        forces = jax.jit(lambda v, f=field: tj.wheel_forces(tj.Soil.toyoura(**{f: v}), wheel,
-                                                            0.02, 0.3, -0.1))(value)
-        assert np.all(np.isnan(np.asarray(forces))), field
+        assert np.all(np.isnan(np.asarray(forces(**{**toyoura, field: value})))), field
 
 
 def test_an_interrupt_that_a_callback_swallowed_still_stops_the_outputs(tmp_path):
