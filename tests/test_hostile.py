@@ -251,11 +251,11 @@ def test_figures_drawn_ahead_come_back_rendered_or_raise_what_drawing_raised():
     assert FiguresAhead(draw).finish(b"late") == {"a.png": b"late"}
     assert drawn_on[-1] is threading.main_thread()
     assert sys.getswitchinterval() == interval
-    for failing in (lambda: {"a.png": _Figure(b"", interrupt=True)},
-                    lambda: 1 / 0):
+    for failing, raised in ((lambda: {"a.png": _Figure(b"", interrupt=True)},
+                             KeyboardInterrupt), (lambda: 1 / 0, ZeroDivisionError)):
         ahead = FiguresAhead(failing)
         ahead.start()
-        with pytest.raises((KeyboardInterrupt, ZeroDivisionError)):
+        with pytest.raises(raised):
             ahead.finish()
         assert sys.getswitchinterval() == interval
 
