@@ -388,19 +388,30 @@ def test_sinkage_for_load_has_the_implicit_gradients():
     against float64 finite differences in the load, the state and Soil and Wheel fields."""
     soil = SOILS["cohesive_sand"]
 
-    def sinkage(load, slip, kphi, radius):
-        wheel = WHEEL.replace(radius=radius)
-        return tj.sinkage_for_load(soil.replace(kphi=kphi), wheel, load, slip, deg(-8), deg(10),
-                                   deg(15))
+    # One jitted program for every state and limit below, so that the checks share its
+    # compiled primal, forward and reverse passes.
+    @jax.jit
+    def solve(load, slip, slip_angle, contact_angle, slope, kphi, radius, top):
+        return tj.sinkage_for_load(soil.replace(kphi=kphi), WHEEL.replace(radius=radius), load,
+                                   slip, slip_angle, contact_angle, slope, max_sinkage=top)
+
+    def sinkage(load, slip, kphi, radius):  # at the default limit, the wheel's radius
+        return solve(load, slip, deg(-8), deg(10), deg(15), kphi, radius, 0.1)
 
     args = (60.0, 0.2, float(soil.kphi), 0.1)
+    assert float(WHEEL.radius) == 0.1
+    np.testing.assert_array_equal(
+        sinkage(*args), tj.sinkage_for_load(soil, WHEEL, 60.0, 0.2, deg(-8), deg(10), deg(15)))
     check_grads(sinkage, args, order=1, modes=("fwd", "rev"), atol=1e-6, rtol=1e-4)
     # and they are not the bisection's zeros
-    assert abs(float(jax.grad(sinkage)(*args))) > 1e-5
-    # a load beyond Fz at the limit has no sinkage: NaN (also under jit), and zero gradient
-    def beyond(w):
-        return tj.sinkage_for_load(soil, WHEEL, w, 0.2, 0.0, max_sinkage=0.01)
+    assert abs(float(jax.grad(sinkage, argnums=(0, 1, 2, 3))(*args)[0])) > 1e-5
 
-    assert np.isnan(float(beyond(1e5))) and np.isnan(float(jax.jit(beyond)(1e5)))
-    assert float(jax.grad(beyond)(1e5)) == 0.0
-    assert np.isfinite(float(beyond(10.0)))
+    # a load beyond Fz at the limit has no sinkage: NaN (from the jitted program), and zero
+    # gradients
+    def beyond(load, slip, kphi, radius):
+        return solve(load, slip, 0.0, 0.0, 0.0, kphi, radius, 0.01)
+
+    over = (1e5, 0.2, float(soil.kphi), 0.1)
+    assert np.isnan(float(beyond(*over)))
+    assert [float(g) for g in jax.grad(beyond, argnums=(0, 1, 2, 3))(*over)] == [0.0] * 4
+    assert np.isfinite(float(beyond(10.0, *over[1:])))

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from jax.test_util import check_grads
+from jax.test_util import check_jvp
 
 import terrajax as tj
 from terrajax._fit_testbed import bed_residuals
@@ -169,7 +169,7 @@ def _small_bed():
 def test_the_testbed_residuals_have_the_implicit_gradients():
     """`bed_residuals`' Jacobian (parameters, soil multipliers, and the measured slip and
     load) is the forward-mode derivative of its residuals, and that derivative (through the
-    sinkage's `custom_root`) matches float64 central differences (`check_grads`)."""
+    sinkage's `custom_root`) matches float64 central differences (`check_jvp`)."""
     params, kinds = ("k", "delta", "ca", "phi", "kphi"), ("positive", "delta", "nonnegative",
                                                         "angle", "positive")
     soil = TRUE_SOIL
@@ -179,26 +179,28 @@ def test_the_testbed_residuals_have_the_implicit_gradients():
     u = jnp.asarray([to_unconstrained(k, float(getattr(soil, p)), soil)
                      for p, k in zip(params, kinds, strict=True)] + [0.0, 0.0])
     q = tj.Quadrature()
-
-    def residuals(v):
-        return bed_residuals(v, soil, bed, params, kinds, q)[0]
-
-    # Each derivative under jit: one compiled program instead of op-by-op dispatch.
-    r, jac, inputs, _ = jax.jit(lambda v: bed_residuals(v, soil, bed, params, kinds, q))(u)
-    assert r.shape == (16,) and jac.shape == (16, 7) and inputs.shape == (16, 2)
-    assert np.allclose(jac, jax.jit(jax.jacfwd(residuals))(u), rtol=1e-9, atol=1e-9)
-    check_grads(jax.jit(residuals), (u,), order=1, modes=["fwd"], eps=1e-6, atol=1e-4,
-                rtol=1e-4)
-
-    def with_inputs(z):  # z = (the runs' slips (4,), their loads (4,))
-        return bed_residuals(u, soil, (z[4:], z[:4]) + bed[2:], params, kinds, q)[0]
-
     z = jnp.concatenate([jnp.asarray(bed[1]), jnp.asarray(bed[0])])
-    by_inputs = jax.jit(jax.jacfwd(with_inputs))(z)  # (16, 8): slips, then loads
+
+    def residuals(v, z):  # z = (the runs' slips (4,), their loads (4,))
+        return bed_residuals(v, soil, (z[4:], z[:4]) + bed[2:], params, kinds, q)[0]
+
+    # Two compiled programs: the residuals with the structured Jacobian, and forward-mode
+    # automatic differentiation in the parameters and the inputs at once.
+    structured = jax.jit(lambda v: bed_residuals(v, soil, bed, params, kinds, q))
+    r, jac, inputs, _ = structured(u)
+    assert r.shape == (16,) and jac.shape == (16, 7) and inputs.shape == (16, 2)
+    by_params, by_inputs = jax.jit(jax.jacfwd(residuals, argnums=(0, 1)))(u, z)
+    assert by_inputs.shape == (16, 8)  # slips, then loads
+    assert np.allclose(jac, by_params, rtol=1e-9, atol=1e-9)
     for run in range(4):
         assert np.allclose(inputs[run::4, 0], by_inputs[run::4, run], rtol=1e-8, atol=1e-10)
         assert np.allclose(inputs[run::4, 1], by_inputs[run::4, 4 + run], rtol=1e-8,
                            atol=1e-10)
+    # the automatic derivative in a random direction against central differences of the
+    # residuals (the structured program's first output)
+    check_jvp(lambda v: structured(v)[0],
+              lambda primals, tangents: (structured(*primals)[0], by_params @ tangents[0]),
+              (u,), eps=1e-6, atol=1e-4, rtol=1e-4)
 
 
 @pytest.mark.slow
