@@ -23,7 +23,7 @@ from ._equilibrium import (
     stage_schedule,
     start_point,
 )
-from ._newton import root_solve
+from ._newton import root_solve, with_tangents_of
 
 __all__ = ["solve_axles"]
 
@@ -92,7 +92,9 @@ def solve_axles(rover, soils, slopes, rolls, grades, init_x, has_init, quadratur
 
     Returns an `Equilibrium` with leading axis 2 (front, rear); each axle's residual is its
     own (vertical up, vertical down, the rover's longitudinal balance, lateral) [-], so the
-    coupled solve converged where both axles did.
+    coupled solve converged where both axles did. The forces and residuals are the solver's
+    last evaluation (where it is stale, the solve did not converge), with the model's tangents
+    where differentiated (`with_tangents_of`): the model is compiled once per solve.
     """
     def axle_residuals(z, eps):
         rule = quadrature.with_slip_speed_eps(eps)
@@ -105,20 +107,29 @@ def solve_axles(rover, soils, slopes, rolls, grades, init_x, has_init, quadratur
         # Each axle's Jacobian from its wheels' own tangents (`residual_and_jacobian`):
         # 3 per wheel, where `jax.jacfwd` of `fn` would push all 7 unknowns through both axles.
         rule = quadrature.with_slip_speed_eps(eps)
-        jac, res, _ = _per_axle(residual_and_jacobian, rover, soils, slopes, rolls, grades, z, rule)
-        return _coupled_jacobian(jac), _coupled(res), ()
+        jac, res, wheels = _per_axle(residual_and_jacobian, rover, soils, slopes, rolls, grades,
+                                     z, rule)
+        return _coupled_jacobian(jac), _coupled(res), (res, wheels)
+
+    def model(rover, soils, slopes, rolls, grades, z):
+        r, pair = _per_axle(evaluate, rover, soils, slopes, rolls, grades, z, quadrature)
+        return r, pair.total
 
     starts = jax.vmap(lambda so, a, p, x0, has: start_point(rover, so, a, p, x0, has))(
         soils, slopes, rolls, init_x, has_init)
     guess = _coupled(starts)
     warm = jnp.all(has_init & jnp.all(jnp.isfinite(init_x), axis=-1))
-    z, iterations = root_solve(fn, guess, stage_schedule(quadrature), max_steps, tol,
-                               _project_axles,
-                               (1.0, 1.0, 0.3, 1.0, 1.0, 0.3, 0.3), active,
-                               first_stage(warm), jacobian=jacobian)
-    r, pair = _per_axle(evaluate, rover, soils, slopes, rolls, grades, z, quadrature)
+    dtype = guess.dtype
+    shapes = (jax.ShapeDtypeStruct((2, 4), dtype),
+              (jax.ShapeDtypeStruct((2, 2, 3), dtype), jax.ShapeDtypeStruct((2, 2), bool)))
+    z, iterations, (_, (r, (totals, wall)), current) = root_solve(
+        fn, guess, stage_schedule(quadrature), max_steps, tol, _project_axles,
+        (1.0, 1.0, 0.3, 1.0, 1.0, 0.3, 0.3), active, first_stage(warm), jacobian=jacobian,
+        aux=shapes, last_evaluation=True)
+    # The solver's last evaluation at z, with the model's tangents where differentiated.
+    r, totals = with_tangents_of(model, (rover, soils, slopes, rolls, grades, z), (r, totals))
     res = r.at[:, 2].set(0.5 * (r[0, 2] + r[1, 2]))
-    return jax.vmap(lambda so, a, p, g, x, rr, own, totals, wall: finish(
+    return jax.vmap(lambda so, a, p, g, x, rr, own, forces, valid: finish(
         rover, so, a, p, x, iterations, quadrature, max_steps, tol, g, rr,
-        (own, (totals, wall), True)))(
-        soils, slopes, rolls, grades, _axle_unknowns(z), res, r, pair.total, pair.wall_valid)
+        (own, (forces, valid), current)))(
+        soils, slopes, rolls, grades, _axle_unknowns(z), res, r, totals, wall)

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._errors import InputError
-from ._newton import implicit_root, newton_batch, root_solve
+from ._newton import implicit_root, newton_batch, root_solve, with_tangents_of
 from ._params import Rover, Soil, as_float_array, concrete_or_none, with_fields
 from ._quadrature import SLIP_SPEED_CONTINUATION, Quadrature
 from ._results import EQUILIBRIUM_RESULTS
@@ -353,7 +353,8 @@ def start_point(rover, soil, slope, roll, init_x, has_init):
 def solve_one(rover, soil, slope, roll, init_x, has_init, quadrature, max_steps, tol,
               grade=0.0, active=True):
     """The `Equilibrium` of one condition from `init_x` (4,) where `has_init` (else the
-    physical guess), the continuation stages of the rule's ε, implicit gradients."""
+    physical guess), the continuation stages of the rule's ε, implicit gradients; the forces
+    and residual from the solver's last evaluation, as in `solve_many`."""
     def fn(x, eps):
         return residual(rover, soil, slope, roll, x, quadrature.with_slip_speed_eps(eps), grade)
 
@@ -361,13 +362,23 @@ def solve_one(rover, soil, slope, roll, init_x, has_init, quadrature, max_steps,
         return residual_and_jacobian(rover, soil, slope, roll, x,
                                      quadrature.with_slip_speed_eps(eps), grade)
 
+    fixed_grade = isinstance(grade, float)  # Eq. 8 as written (`_assemble`), else an argument
+
+    def model(rover, soil, slope, roll, x, g):
+        res, pair = evaluate(rover, soil, slope, roll, x, quadrature, grade if fixed_grade else g)
+        return res, pair.total
+
     guess = start_point(rover, soil, slope, roll, init_x, has_init)
     warm = has_init & jnp.all(jnp.isfinite(init_x))
-    x, iterations = root_solve(fn, guess, stage_schedule(quadrature), max_steps, tol,
-                               project_unknowns, _STEP_LIMITS, active,
-                               first_stage(warm, slope, roll),
-                               jacobian, _wheels_shape(guess.dtype))
-    return finish(rover, soil, slope, roll, x, iterations, quadrature, max_steps, tol, grade)
+    x, iterations, (f, (totals, wall), current) = root_solve(
+        fn, guess, stage_schedule(quadrature), max_steps, tol, project_unknowns, _STEP_LIMITS,
+        active, first_stage(warm, slope, roll), jacobian, _wheels_shape(guess.dtype),
+        last_evaluation=True)
+    # The solver's last evaluation at x, with the model's tangents where differentiated.
+    res, totals = with_tangents_of(model, (rover, soil, slope, roll, x,
+                                           0.0 if fixed_grade else grade), (f, totals))
+    return finish(rover, soil, slope, roll, x, iterations, quadrature, max_steps, tol, grade,
+                  evaluated=(res, (totals, wall), current))
 
 
 def solve_many(make, shared, batched, init_x, has_init, quadrature, max_steps, tol):
@@ -378,20 +389,40 @@ def solve_many(make, shared, batched, init_x, has_init, quadrature, max_steps, t
     conditions share (rover, soil, ...). `init_x` (N, 4) and `has_init` (N,) are warm starts.
     The Newton iterations (`newton_batch`: a large batch's passes in chunks, the finished
     elements skipped) see neither gradient; `implicit_root` then attaches the implicit
-    gradients with respect to everything in `shared` and `batched`. Returns an
-    `Equilibrium` of leading shape (N,).
+    gradients with respect to everything in `shared` and `batched`. The forces and residuals
+    are the solver's last evaluation (`_finish_batch`'s rule: not current, not converged),
+    with the model's tangents where differentiated (`with_tangents_of`), so that a program
+    that differentiates nothing holds the model once. Returns an `Equilibrium` of leading
+    shape (N,).
     """
     shared_sg, batched_sg = jax.lax.stop_gradient((shared, batched))
     state = _newton_unknowns(make, shared_sg, batched_sg, init_x, has_init, quadrature,
                              max_steps, tol)
+    current = state.evaluated & (state.stage == len(SLIP_SPEED_CONTINUATION))
 
-    def finish_one(b, x, it):
+    def model(sh, bs, xs):
+        def one(b, x):
+            rover, soil, slope, roll, grade = make(sh, b)
+            res, pair = evaluate(rover, soil, slope, roll, x, quadrature, grade)
+            return res, pair.total
+
+        return jax.vmap(one)(bs, xs)
+
+    def root(b, x):
         rover, soil, slope, roll, grade = make(shared, b)
-        x = implicit_root(lambda z: residual(rover, soil, slope, roll, z, quadrature, grade), x)
-        return finish(rover, soil, slope, roll, x, it.astype(x.dtype), quadrature, max_steps,
-                      tol, grade)
+        return implicit_root(lambda z: residual(rover, soil, slope, roll, z, quadrature, grade), x)
 
-    return jax.vmap(finish_one)(batched, state.x, state.iterations)
+    def finish_one(b, x, it, res, totals, wall, cur):
+        rover, soil, slope, roll, grade = make(shared, b)
+        return finish(rover, soil, slope, roll, x, it.astype(x.dtype), quadrature, max_steps,
+                      tol, grade, evaluated=(res, (totals, wall), cur))
+
+    xs = jax.vmap(root)(batched, state.x)
+    # The solver's last evaluation at the roots, with the model's tangents where
+    # differentiated.
+    forces, wall = state.aux
+    res, totals = with_tangents_of(model, (shared, batched, xs), (state.f, forces))
+    return jax.vmap(finish_one)(batched, xs, state.iterations, res, totals, wall, current)
 
 
 def _wheels_shape(dtype):

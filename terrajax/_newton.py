@@ -10,7 +10,7 @@ the last stage's residual counts as converged. Gradients come from `jax.lax.cust
 iterations.
 
 Interface (used by `_equilibrium` and `_axles`): `NewtonState`, `newton_init`, `newton_run`,
-`newton_solve`, `newton_batch`, `root_solve`, `implicit_root`.
+`newton_solve`, `newton_batch`, `root_solve`, `implicit_root`, `with_tangents_of`.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import jax.numpy as jnp
 from ._fusion import map_in_chunks
 
 __all__ = ["NewtonState", "newton_init", "newton_run", "newton_solve", "newton_batch",
-           "root_solve", "implicit_root"]
+           "root_solve", "implicit_root", "with_tangents_of"]
 
 STALL_PATIENCE = 6  # iterations without a 10 % drop of ‖F‖₂ before giving up
 PIN_PATIENCE = 4  # consecutive iterations whose step the bounds cut before giving up
@@ -339,18 +339,54 @@ def implicit_root(fn, x, solve=None):
     return jax.lax.custom_root(fn, jax.lax.stop_gradient(x), solve, _tangent_solve)
 
 
+def with_tangents_of(model, args, values):
+    """`model(*args)` where it is differentiated, `values` where it is not: `values` are the
+    model's outputs at `args` as computed already (the solver's last evaluation, made
+    without gradients), so that a program that differentiates nothing does not evaluate the
+    model again, and one that does evaluates it once, in the JVP (whose primal is then the
+    model's own, so that higher derivatives hold too). `model` (a pure function of `args`,
+    closing over no traced value) gives a pytree of floating arrays shaped as `values`."""
+    @jax.custom_jvp
+    def reuse(args, values):
+        del args
+        return values
+
+    @reuse.defjvp
+    def reuse_jvp(primals, tangents):
+        (args, _), (args_dot, _) = primals, tangents
+        return jax.jvp(lambda a: model(*a), (args,), (args_dot,))
+
+    return reuse(args, values)
+
+
 def root_solve(fn, guess, schedule, max_steps, tol, project, step_limits, active=True,
-               stage=0, jacobian=None, aux=()):
+               stage=0, jacobian=None, aux=(), last_evaluation=False):
     """Newton (`newton_solve` on `fn(x, eps)`; `jacobian`, `aux` as there) for the forward
     pass, `jax.lax.custom_root` on the last stage's `fn(x, schedule[-1])` for the implicit
-    gradients. Returns (x, iterations as a float)."""
+    gradients. Returns (x, iterations as a float); with `last_evaluation`, also (f, aux,
+    current): the solver's last evaluation (the residual, `jacobian`'s aux), without
+    gradients, and whether it is at x and the last stage (else it is stale)."""
     target = jnp.asarray(schedule)[-1]
+    last = jnp.asarray(schedule).shape[0] - 1
 
     def solve(_, x0):
-        x, it = newton_solve(fn, x0, schedule, max_steps, tol, project, step_limits, active,
-                             stage, jacobian, aux)
+        state = newton_run(fn, newton_init(x0, active, stage, aux), schedule, max_steps, tol,
+                           project, step_limits, jacobian)
+        state = settle(state, max_steps)
         # custom_root's JVP rule wants a floating auxiliary output (no float0 tangents).
-        return x, it.astype(x.dtype)
+        iterations = state.iterations.astype(x0.dtype)
+        if not last_evaluation:
+            return state.x, iterations
+        current = state.evaluated & (state.stage == last)
+        evaluation = jax.tree_util.tree_map(lambda a: a.astype(x0.dtype),
+                                            (state.f, state.aux, current))
+        return state.x, (iterations, evaluation)
 
-    return jax.lax.custom_root(lambda x: fn(x, target), guess, solve, _tangent_solve,
-                               has_aux=True)
+    x, out = jax.lax.custom_root(lambda x: fn(x, target), guess, solve, _tangent_solve,
+                                 has_aux=True)
+    if not last_evaluation:
+        return x, out
+    iterations, (f, evaluated_aux, current) = out
+    evaluated_aux = jax.tree_util.tree_map(lambda a, shape: a.astype(shape.dtype),
+                                           evaluated_aux, aux)
+    return x, iterations, (f, evaluated_aux, current > 0.5)

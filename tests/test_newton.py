@@ -6,7 +6,14 @@ import jax.numpy as jnp
 import numpy as np
 from jax.test_util import check_grads
 
-from terrajax._newton import PASS_CHUNK, implicit_root, newton_batch, newton_solve, root_solve
+from terrajax._newton import (
+    PASS_CHUNK,
+    implicit_root,
+    newton_batch,
+    newton_solve,
+    root_solve,
+    with_tangents_of,
+)
 
 
 def no_bounds(x):
@@ -195,3 +202,22 @@ def test_the_one_evaluation_loop_takes_the_textbook_iterates():
         assert int(iterations) == iterations_ref, start
         assert np.max(np.abs(np.asarray(fn(x, 0.0)))) < 1e-12
 
+
+
+def test_with_tangents_of_reuses_the_values_and_differentiates_the_model():
+    """Undifferentiated, the given values and no evaluation of the model; differentiated (in
+    forward and reverse mode, to second order, under vmap), the model's own derivatives."""
+    def model(a, b):
+        return (jnp.sin(a) * b,)
+
+    given = (jnp.asarray(123.0),)  # not the model's value, to show which one comes out
+    assert float(with_tangents_of(model, (0.3, 2.0), given)[0]) == 123.0
+    assert "sin" not in str(jax.make_jaxpr(lambda a: with_tangents_of(model, (a, 2.0), given))(
+        0.3))
+
+    def reused(a):
+        return with_tangents_of(model, (a, 2.0), jax.lax.stop_gradient(model(a, 2.0)))[0]
+
+    check_grads(reused, (0.3,), order=2, modes=("fwd", "rev"))
+    np.testing.assert_allclose(jax.vmap(jax.grad(reused))(jnp.array([0.1, 0.7])),
+                               2.0 * np.cos([0.1, 0.7]), rtol=1e-14)
