@@ -1,8 +1,12 @@
 """Tracing and lowering the library's largest programs, this tree against another's, in one
-process: the time before XLA compiles anything, which no compilation cache saves.
+process: the time before XLA compiles anything, which no compilation cache saves; with
+`--compile`, XLA's compilation of the lowered programs instead (the command line's code
+generator, `fast_compilation`; no compilation cache), the time of a first call that no
+cache holds.
 
     git worktree add /tmp/base <commit>
-    python benchmarks/trace_ab.py /tmp/base [testbed joint rollout gradient roll] [--repeats 3]
+    python benchmarks/trace_ab.py /tmp/base [testbed joint rollout gradient roll equilibrium
+                                             equilibrium_gradient] [--repeats 3] [--compile]
 
 Programs (each traced and lowered to StableHLO, not compiled):
 
@@ -11,7 +15,9 @@ Programs (each traced and lowered to StableHLO, not compiled):
   k,delta,ca,phi,kphi` and for `data/sandbox` with `data/testbed`, `--params k,delta,ca`;
 - `rollout`: an 8-step Table 5 rollout on `dune(0)`; `gradient`: its final lateral offset's
   gradient in every controller parameter;
-- `roll`: `optimal_roll` on two slopes.
+- `roll`: `optimal_roll` on two slopes;
+- `equilibrium`: `solve_equilibrium` of El-Dorado-II-A at 21 rolls on a 20° slope;
+  `equilibrium_gradient`: the gradient of its slip at one roll in every soil field.
 
 JAX keeps every trace it makes (module-level jits, the transformations of their jaxprs), so
 each timing starts from `jax.clear_caches()`: every trace is a first one, in both trees.
@@ -35,7 +41,8 @@ jax.config.update("jax_enable_x64", True)
 sys.path.insert(0, os.path.dirname(__file__))
 from _ab import HERE, machine, two_libraries  # noqa: E402
 
-PROGRAMS = ("testbed", "joint", "rollout", "gradient", "roll")
+PROGRAMS = ("testbed", "joint", "rollout", "gradient", "roll", "equilibrium",
+            "equilibrium_gradient")
 
 
 class _Captured(Exception):
@@ -89,7 +96,30 @@ def _lowering(lib, program):
                 jnp.full(2, 35.0), jnp.asarray(rover.roll_min), jnp.asarray(rover.roll_max),
                 optimise.DEFAULT_WEIGHTS, 17, 30, optimise.DEFAULT_QUADRATURE, 40, 1e-10)
         return lambda: optimise._optimise_batch.lower(*args)  # what `optimal_roll` runs
+    if program in ("equilibrium", "equilibrium_gradient"):
+        rover, soil = lib.Rover.el_dorado_2a(), lib.Soil.toyoura()
+        if program == "equilibrium":
+            return lambda: jax.jit(lambda r: lib.solve_equilibrium(rover, soil, 0.349, r)).lower(
+                jnp.radians(jnp.arange(0.0, 21.0)))
+        return lambda: jax.jit(jax.grad(
+            lambda s: lib.solve_equilibrium(rover, s, 0.349, 0.1).slip)).lower(soil)
     raise SystemExit(f"unknown program {program!r}; choose from {', '.join(PROGRAMS)}")
+
+
+def _compiling(lowering):
+    """A function of no arguments that compiles what `lowering` lowers (lowered untimed)."""
+    def compile_them():
+        for lowered in lowered_now:
+            lowered.compile()
+
+    lowered_now = []
+
+    def prepare():
+        jax.clear_caches()
+        out = lowering()
+        lowered_now[:] = out if isinstance(out, list) else [out]
+
+    return prepare, compile_them
 
 
 def main(argv=None):
@@ -97,14 +127,26 @@ def main(argv=None):
     parser.add_argument("base", type=os.path.abspath)
     parser.add_argument("programs", nargs="*", default=list(PROGRAMS))
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--compile", action="store_true",
+                        help="time XLA's compilation of the lowered programs instead")
     args = parser.parse_args(argv)
+    if args.compile:
+        from terrajax._fusion import fast_compilation
+
+        if not fast_compilation() and "xla_cpu_use_fusion_emitters" not in os.environ.get(
+                "XLA_FLAGS", ""):
+            raise SystemExit("XLA started before its code generator could be chosen")
     with two_libraries(Path(args.base)) as libs:
         for program in args.programs:
             calls = {name: _lowering(lib, program) for name, lib in libs.items()}
+            if args.compile:
+                calls = {name: _compiling(call) for name, call in calls.items()}
+            else:
+                calls = {name: (jax.clear_caches, call) for name, call in calls.items()}
             times = {name: [] for name in calls}
             for _ in range(args.repeats):
-                for name, call in calls.items():
-                    jax.clear_caches()
+                for name, (prepare, call) in calls.items():
+                    prepare()
                     start = time.perf_counter()
                     call()
                     times[name].append(time.perf_counter() - start)
