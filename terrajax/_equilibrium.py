@@ -398,7 +398,7 @@ def solve_many(make, shared, batched, init_x, has_init, quadrature, max_steps, t
     shared_sg, batched_sg = jax.lax.stop_gradient((shared, batched))
     state = _newton_unknowns(make, shared_sg, batched_sg, init_x, has_init, quadrature,
                              max_steps, tol)
-    current = state.evaluated & (state.stage == len(SLIP_SPEED_CONTINUATION))
+    current = _at_last_stage(state)
 
     def model(sh, bs, xs):
         def one(b, x):
@@ -458,10 +458,15 @@ def _newton_unknowns(make, shared, batched, init_x, has_init, quadrature, max_st
                         BATCH_STAGE_TOL)
 
 
+def _at_last_stage(state):
+    """(N,) whether each element's last evaluation is at its x and the last stage."""
+    return state.evaluated & (state.stage == len(SLIP_SPEED_CONTINUATION))
+
+
 def _finish_batch(make, shared, batched, state, wheels, quadrature, max_steps, tol):
     """`finish` of every condition from the solver's last evaluation (`wheels`: the
     (forces, wall_valid) it computed at each x); no model evaluation of its own."""
-    current = state.evaluated & (state.stage == len(SLIP_SPEED_CONTINUATION))
+    current = _at_last_stage(state)
 
     def finish_one(b, x, it, f, w, cur):
         rover, soil, slope, roll, grade = make(shared, b)

@@ -263,10 +263,17 @@ def newton_solve(fn, x0, schedule, max_steps, tol, project, step_limits, active=
                  stage=0, jacobian=None, aux=()):
     """`newton_run` from x0 to the end (`aux`: the shapes of `jacobian`'s aux, as in
     `newton_init`); returns (x, iterations)."""
+    state = _solved(fn, x0, schedule, max_steps, tol, project, step_limits, active, stage,
+                    jacobian, aux)
+    return state.x, state.iterations
+
+
+def _solved(fn, x0, schedule, max_steps, tol, project, step_limits, active, stage, jacobian,
+            aux) -> NewtonState:
+    """`newton_solve`'s final state (`settle`d)."""
     state = newton_run(fn, newton_init(x0, active, stage, aux), schedule, max_steps, tol,
                        project, step_limits, jacobian)
-    state = settle(state, max_steps)
-    return state.x, state.iterations
+    return settle(state, max_steps)
 
 
 #: Elements per chunk of a batch's pass: beyond a few hundred, the forward-mode model's
@@ -370,9 +377,8 @@ def root_solve(fn, guess, schedule, max_steps, tol, project, step_limits, active
     last = jnp.asarray(schedule).shape[0] - 1
 
     def solve(_, x0):
-        state = newton_run(fn, newton_init(x0, active, stage, aux), schedule, max_steps, tol,
-                           project, step_limits, jacobian)
-        state = settle(state, max_steps)
+        state = _solved(fn, x0, schedule, max_steps, tol, project, step_limits, active, stage,
+                        jacobian, aux)
         # custom_root's JVP rule wants a floating auxiliary output (no float0 tangents).
         iterations = state.iterations.astype(x0.dtype)
         if not last_evaluation:
