@@ -23,6 +23,7 @@ this module's own.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 
@@ -398,7 +399,6 @@ def solve_many(make, shared, batched, init_x, has_init, quadrature, max_steps, t
     shared_sg, batched_sg = jax.lax.stop_gradient((shared, batched))
     state = _newton_unknowns(make, shared_sg, batched_sg, init_x, has_init, quadrature,
                              max_steps, tol)
-    current = _at_last_stage(state)
 
     def model(sh, bs, xs):
         def one(b, x):
@@ -412,17 +412,13 @@ def solve_many(make, shared, batched, init_x, has_init, quadrature, max_steps, t
         rover, soil, slope, roll, grade = make(shared, b)
         return implicit_root(lambda z: residual(rover, soil, slope, roll, z, quadrature, grade), x)
 
-    def finish_one(b, x, it, res, totals, wall, cur):
-        rover, soil, slope, roll, grade = make(shared, b)
-        return finish(rover, soil, slope, roll, x, it.astype(x.dtype), quadrature, max_steps,
-                      tol, grade, evaluated=(res, (totals, wall), cur))
-
     xs = jax.vmap(root)(batched, state.x)
     # The solver's last evaluation at the roots, with the model's tangents where
     # differentiated.
     forces, wall = state.aux
     res, totals = with_tangents_of(model, (shared, batched, xs), (state.f, forces))
-    return jax.vmap(finish_one)(batched, xs, state.iterations, res, totals, wall, current)
+    return _finish_batch(make, shared, batched, dataclasses.replace(state, x=xs, f=res),
+                         (totals, wall), quadrature, max_steps, tol)
 
 
 def _wheels_shape(dtype):
@@ -458,15 +454,10 @@ def _newton_unknowns(make, shared, batched, init_x, has_init, quadrature, max_st
                         BATCH_STAGE_TOL)
 
 
-def _at_last_stage(state):
-    """(N,) whether each element's last evaluation is at its x and the last stage."""
-    return state.evaluated & (state.stage == len(SLIP_SPEED_CONTINUATION))
-
-
 def _finish_batch(make, shared, batched, state, wheels, quadrature, max_steps, tol):
     """`finish` of every condition from the solver's last evaluation (`wheels`: the
     (forces, wall_valid) it computed at each x); no model evaluation of its own."""
-    current = _at_last_stage(state)
+    current = state.evaluated & (state.stage == len(SLIP_SPEED_CONTINUATION))
 
     def finish_one(b, x, it, f, w, cur):
         rover, soil, slope, roll, grade = make(shared, b)
