@@ -50,22 +50,24 @@ class _Captured(Exception):
 
 
 def _fit_requests(lib, campaign, bed, params):
-    """The requests (name, fn, args, ...) the fit hands to `exported_together` at its first
-    evaluation, captured there (nothing is traced)."""
+    """The requests (name, fn, args, ...) the fit hands to `exported_programs` (or, in older
+    trees, `exported_together`) at its first evaluation, captured there (nothing is
+    traced)."""
     objective = lib._fit_objective
-    original = objective.exported_together
+    name = next(n for n in ("exported_programs", "exported_together") if hasattr(objective, n))
+    original = getattr(objective, name)
 
     def capture(requests):
         raise _Captured(requests)
 
-    objective.exported_together = capture
+    setattr(objective, name, capture)
     try:
         lib.fit(campaign, lib.Soil.toyoura(), params, testbed=bed, profile=False)
     except _Captured as captured:
         return captured.args[0]
     finally:
-        objective.exported_together = original
-    raise SystemExit("the fit evaluated nothing through exported_together")
+        setattr(objective, name, original)
+    raise SystemExit(f"the fit evaluated nothing through {name}")
 
 
 def _lowering(lib, program):

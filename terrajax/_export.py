@@ -34,7 +34,7 @@ __all__ = ["before_next_call", "clear_before_next_call", "exported", "exported_t
 _CACHE_DIR: Path | None = None
 _LOADED: dict = {}
 _JITTED: dict = {}  # (fn, compiler options) → its `eqx.filter_jit`, without a cache folder
-_COMPILED: set = set()  # what `_jitted_together` compiled: (program key, compiler options)
+_COMPILED: set = set()  # what `_compile_jitted_together` compiled: (program key, compiler options)
 _SOURCE_DIGEST: str | None = None
 _LAPACK_LOADED = False
 _BEFORE_NEXT_CALL: list = []  # callbacks for the next program's first call (`before_next_call`)
@@ -101,8 +101,19 @@ def exported_together(requests):
     cache) at once, each on a thread of its own: XLA's work releases the GIL, so one
     program's compilation overlaps the next one's tracing and compilation. Without a cache
     folder, `jitted(fn)(*args)` each, compiled at once in the same way."""
+    programs = exported_programs(requests)
+    return [program(*request[2]) for program, request in zip(programs, requests, strict=True)]
+
+
+def exported_programs(requests):
+    """For every request (name, fn, args, rebuild, compiler_options), a function that runs
+    `fn` as `exported` does, on arguments like `args` (array leaves of the same shapes and
+    dtypes, the same static rest); the programs not yet loaded in this process are compiled
+    (or loaded) at once first, as in `exported_together`. So a program whose inputs are
+    another's outputs is compiled beside it, from inputs of the right shapes."""
     if _CACHE_DIR is None:
-        return _jitted_together(requests)
+        _compile_jitted_together(requests)
+        return [jitted(fn, options) for _name, fn, _args, _rebuild, options in requests]
     entries = []
     for name, fn, args, _rebuild, options in requests:
         leaves, treedef, static, loaded = _flattened(name, args, options)
@@ -121,9 +132,27 @@ def exported_together(requests):
             sys.stderr.write(f"terrajax: the cached program {_path(entry).name} is damaged; "
                              "rebuilding it.\n")
         _compile_together(damaged, from_cache=False)
-    outs = [_LOADED[e[-1]](*e[2]) for e in entries]
-    return [out if request[3] is tuple else request[3](*out)
-            for out, request in zip(outs, requests, strict=True)]
+    return [_exported_program(request, entry)
+            for request, entry in zip(requests, entries, strict=True)]
+
+
+def _exported_program(request, entry):
+    """A function running `request`'s program: on the request's own arguments, from their
+    flattening in `entry`; on others (of the same structure), flattened anew."""
+    name, fn, request_args, rebuild, options = request
+    request_leaves, request_loaded = entry[2], entry[-1]
+
+    def run(*args):
+        if len(args) == len(request_args) and all(
+                a is b for a, b in zip(args, request_args, strict=True)):
+            leaves, loaded = request_leaves, request_loaded  # the request's own arguments
+        else:
+            leaves, _treedef, _static, loaded = _flattened(name, args, options)
+        if loaded not in _LOADED:  # other shapes than the request's: its own program
+            exported_programs([(name, fn, args, rebuild, options)])
+        out = _LOADED[loaded](*leaves)
+        return out if rebuild is tuple else rebuild(*out)
+    return run
 
 
 def prefetch(signature):
@@ -211,20 +240,18 @@ def _flattened(name, args, options):
             (_key(name, leaves, treedef, static), tuple(sorted((options or {}).items()))))
 
 
-def _jitted_together(requests):
-    """`jitted(fn)(*args)` for every request; with several, those not compiled yet in this
-    process are lowered here and compiled at once on threads of their own."""
-    calls = [(jitted(fn, options), args) for _name, fn, args, _rebuild, options in requests]
-    if len(calls) > 1:
-        keys = [_flattened(name, args, options)[-1]
-                for name, _fn, args, _rebuild, options in requests]
-        fresh = [(call, args, request[0])
-                 for (call, args), key, request in zip(calls, keys, requests, strict=True)
-                 if key not in _COMPILED]
-        if len(fresh) > 1:
-            _join([_compile_on_thread(call.lower(*args), name) for call, args, name in fresh])
-        _COMPILED.update(keys)
-    return [call(*args) for call, args in calls]
+def _compile_jitted_together(requests):
+    """With several requests, compile those not compiled yet in this process (`jitted(fn)`
+    for their `args`) at once, each on a thread of its own."""
+    if len(requests) < 2:
+        return
+    keys = [_flattened(name, args, options)[-1] for name, _fn, args, _rebuild, options in requests]
+    fresh = [(jitted(fn, options), args, name)
+             for (name, fn, args, _rebuild, options), key in zip(requests, keys, strict=True)
+             if key not in _COMPILED]
+    if len(fresh) > 1:
+        _join([_compile_on_thread(call.lower(*args), name) for call, args, name in fresh])
+    _COMPILED.update(keys)
 
 
 def _compile_on_thread(lowered, name):

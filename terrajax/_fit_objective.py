@@ -7,12 +7,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._export import exported_together
+from ._export import exported_programs
 from ._fit_problem import Problem
 from ._fit_rover import prepare_rover, rover_residuals
-from ._fit_testbed import bed_residuals, prepare_bed
+from ._fit_testbed import bed_residuals, bed_sinkages, prepare_bed
 
-__all__ = ["bed_objective", "cold_state", "evaluate_starts", "prepare", "rover_objective"]
+__all__ = ["bed_objective", "bed_sinkage_state", "cold_state", "evaluate_starts", "prepare",
+           "rover_objective"]
 
 
 def prepare(campaign, soil, params, rovers, run_rover, robust, quadrature,
@@ -64,13 +65,21 @@ def rover_objective(u, soil, rover, data, params, kinds, robust, quadrature, sta
     return (*_masked(r, full, jnp.zeros((r.shape[0], 2), r.dtype), robust), x.reshape(-1))
 
 
-def bed_objective(u, soil, bed, params, kinds, robust, quadrature, state):
+def bed_objective(u, soil, bed, params, kinds, robust, quadrature, sinkages):
     """The test-bed runs' share, as `rover_objective`'s, with their soil Jacobian's columns
-    for each run's measured slip and load; the warm state is each run's sinkage [m] (n_bed,),
-    where the sinkage solves start (NaN: cold)."""
+    for each run's measured slip and load, at the runs' sinkages [m] (n_bed,) at `u`
+    (`bed_sinkage_state`), which are also the warm state."""
     theta = jnp.concatenate([u, jnp.zeros(2, u.dtype)])
-    r, full, extra, sinkages = bed_residuals(theta, soil, bed, params, kinds, quadrature, state)
+    r, full, extra, sinkages = bed_residuals(theta, soil, bed, params, kinds, quadrature,
+                                             sinkages=sinkages)
     return (*_masked(r, full, extra, robust), sinkages)
+
+
+def bed_sinkage_state(u, soil, bed, params, kinds, quadrature, state):
+    """Each test-bed run's sinkage [m] (n_bed,) at `u`, solved from `state` (n_bed,), a
+    previous evaluation's (NaN: cold): `bed_sinkages`."""
+    theta = jnp.concatenate([u, jnp.zeros(2, u.dtype)])
+    return bed_sinkages(theta, soil, bed, params, kinds, quadrature, state)
 
 
 def evaluate_starts(u, soil, rover, data, bed, params, kinds, robust, quadrature, state,
@@ -81,12 +90,14 @@ def evaluate_starts(u, soil, rover, data, bed, params, kinds, robust, quadrature
     start (rows of `u`, B of them), warm-started from `state` where finite. The residuals are
     the rover runs' (slip, slip angle), then the test-bed runs' (Fx, Fy, sinkage, torque).
 
-    Each data kind is its own compiled program (`rover_objective`, `bed_objective`), compiled
-    once per problem shape, so repeated fits (coverage studies, design checks) reuse it, and
-    kept across processes (`exported`); with both kinds, the two are compiled (or loaded) at
-    once on two threads: XLA's work releases the GIL. `rows` (B,) bool: the rows to evaluate
-    (default all); the others cost nothing and come back NaN (a descent's finished rows, a
-    line search's accepted ones)."""
+    Each data kind is its own compiled program (`rover_objective`), the test bed's two: its
+    runs' sinkage solves (`bed_sinkage_state`), then the residuals and Jacobian at those
+    sinkages (`bed_objective`). Each is compiled once per problem shape, so repeated fits
+    (coverage studies, design checks) reuse it, and kept across processes (`exported`); all
+    are compiled (or loaded) at once, each on a thread: XLA's work releases the GIL, and its
+    passes over one program run on one core. `rows` (B,) bool: the rows to evaluate (default
+    all); the others cost nothing and come back NaN (a descent's finished rows, a line
+    search's accepted ones)."""
     rows = np.ones(len(u), bool) if rows is None else np.asarray(rows, bool)
     split = 4 * data[0].shape[0]
     requests = []
@@ -95,10 +106,23 @@ def evaluate_starts(u, soil, rover, data, bed, params, kinds, robust, quadrature
                          (u, soil, rover, data, params, kinds, robust, quadrature,
                           state[:, :split], rows), tuple, None))
     if bed is not None:
+        bed_state = state[:, split:]
+        requests.append(("fit_testbed_sinkages", _bed_sinkages_traced,
+                         (u, soil, bed, params, kinds, quadrature, bed_state, rows), tuple,
+                         None))
+        # compiled beside the others: the sinkages it takes are shaped as the state
         requests.append(("fit_testbed_runs", _bed_starts_traced,
-                         (u, soil, bed, params, kinds, robust, quadrature, state[:, split:],
-                          rows), tuple, None))
-    parts = [[np.asarray(a) for a in out] for out in exported_together(requests)]
+                         (u, soil, bed, params, kinds, robust, quadrature, bed_state, rows),
+                         tuple, None))
+    programs = exported_programs(requests)
+    parts = []
+    if split:
+        parts.append(programs[0](*requests[0][2]))
+    if bed is not None:
+        sinkages = np.asarray(programs[-2](*requests[-2][2])[0])
+        args = requests[-1][2]
+        parts.append(programs[-1](*args[:-2], sinkages, rows))
+    parts = [[np.asarray(a) for a in out] for out in parts]
     if len(parts) == 1:
         return tuple(parts[0])
     (rover_loss, rover_grad, *rover_rest), (bed_loss, bed_grad, *bed_rest) = parts
@@ -127,3 +151,8 @@ def _rover_starts_traced(u, soil, rover, data, params, kinds, robust, quadrature
 def _bed_starts_traced(u, soil, bed, params, kinds, robust, quadrature, state, rows):
     return _over_starts(lambda v, s: bed_objective(v, soil, bed, params, kinds, robust,
                                                    quadrature, s), u, state, rows)
+
+
+def _bed_sinkages_traced(u, soil, bed, params, kinds, quadrature, state, rows):
+    return _over_starts(lambda v, s: (bed_sinkage_state(v, soil, bed, params, kinds,
+                                                        quadrature, s),), u, state, rows)

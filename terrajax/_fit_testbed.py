@@ -25,7 +25,7 @@ from ._variance import replicate_dof, replicate_sigma
 from ._wheel import contact_jacobian, sinkage_scalar
 
 __all__ = ["BED_MEASURED", "BED_SINKAGE_METHOD", "BED_SINKAGE_STEPS", "bed_channels",
-           "bed_parts", "bed_residuals", "prepare_bed"]
+           "bed_parts", "bed_residuals", "bed_sinkages", "prepare_bed"]
 
 
 #: The test-bed sinkage's solve: Newton steps in log h after a power-law guess
@@ -50,13 +50,38 @@ def bed_parts(bed):
 BED_CHUNK = 288
 
 
-def bed_residuals(u, soil, bed, params, kinds, quadrature, init_sinkage=None):
+def _run_wheel(template, radius, width):
+    return eqx.tree_at(lambda z: (z.radius, z.width), template, (radius, width))
+
+
+def bed_sinkages(u, soil, bed, params, kinds, quadrature, init_sinkage=None):
+    """Each test-bed run's model sinkage [m] (n_bed,): the central sinkage at which the
+    wheel's Fz equals the run's measured load (`sinkage_scalar`), NaN beyond the wheel's
+    capacity; `u`, `init_sinkage` as in `bed_residuals`."""
+    (load, slip, slip_angle, contact, slope, radius, width), _, _ = bed_parts(bed)
+    template = Wheel(radius=1.0, width=1.0)
+    values, _ = varied_values(u, soil, params, kinds)
+    at = with_fields(soil, varied_fields(params), values)
+
+    def one(w, s, b, g, a, r, wd, h0):
+        return sinkage_scalar(at, _run_wheel(template, r, wd), w, s, b, g, a, quadrature, r,
+                              BED_SINKAGE_STEPS, BED_SINKAGE_METHOD, h0)
+
+    if init_sinkage is None:
+        init_sinkage = jnp.full(load.shape, jnp.nan, values.dtype)
+    return vmap_in_chunks(one, BED_CHUNK, load, slip, slip_angle, contact, slope, radius,
+                          width, init_sinkage)
+
+
+def bed_residuals(u, soil, bed, params, kinds, quadrature, init_sinkage=None, sinkages=None):
     """Whitened residuals of every test-bed run, (Fx, then Fy [N], then sinkage [m], then,
     where the logs have it, the torque [N·m]) shape (channels·n_bed,), and their Jacobian in
     `u` (channels·n_bed, p + 2) (`u` as in `rover_residuals`), and in the run's measured slip and
     load (channels·n_bed, 2) (the inputs' errors, which `component_weights` adds to σ), and
     each run's model sinkage [m] (n_bed,). `init_sinkage` (n_bed,): a previous evaluation's
     sinkages, where the sinkage solves start (NaN or None: cold; `sinkage_scalar`'s `guess`).
+    `sinkages` (n_bed,): the runs' sinkages at `u` as `bed_sinkages` gives them, solved
+    elsewhere (a program of their own); None: solved here.
 
     A run's model: the central sinkage at which the wheel's Fz equals the measured load
     (`sinkage_scalar`), then Fx, Fy and T there at the run's slip, slip angle, tilt and bin
@@ -66,6 +91,8 @@ def bed_residuals(u, soil, bed, params, kinds, quadrature, init_sinkage=None):
     theorem, dh/dz = −∂(Fz − load)/∂z / ∂Fz/∂h, the forces' by the chain rule through it,
     so the tangents go through the model once rather than through the sinkage's implicit
     root and then the contact."""
+    if sinkages is None:
+        sinkages = bed_sinkages(u, soil, bed, params, kinds, quadrature, init_sinkage)
     (load, slip, slip_angle, contact, slope, radius, width), measured, sigma = bed_parts(bed)
     channels = len(measured)
     template = Wheel(radius=1.0, width=1.0)
@@ -75,13 +102,13 @@ def bed_residuals(u, soil, bed, params, kinds, quadrature, init_sinkage=None):
     values, dvalues_du = varied_values(u, soil, params, kinds)
     load_column = jnp.asarray([0.0, 0.0, -1.0, 0.0], values.dtype)[:, None]  # ∂(Fz − load)
 
-    def one(w, s, b, g, a, r, wd, h0):
-        wheel = eqx.tree_at(lambda z: (z.radius, z.width), template, (r, wd))
+    def one(w, s, b, g, a, r, wd, h):
+        wheel = _run_wheel(template, r, wd)
         # The returned Jacobian takes the sinkage's derivatives from the contact's below; the
         # sinkage keeps its own (implicit) ones for whoever differentiates the residuals.
         at = with_fields(soil, names, values)
         sink = sinkage_scalar(at, wheel, w, s, b, g, a, quadrature, r, BED_SINKAGE_STEPS,
-                              BED_SINKAGE_METHOD, h0)
+                              BED_SINKAGE_METHOD, root=h)
         # The forward pass with the sinkage as a tangent too; the sinkage's own derivative
         # is the implicit function's, dh/dz = −∂(Fz − load)/∂z / ∂Fz/∂h, z = (u, slip, load).
         contact, d = contact_jacobian(at, wheel, (sink, s, b, g, a), quadrature,
@@ -95,10 +122,8 @@ def bed_residuals(u, soil, bed, params, kinds, quadrature, init_sinkage=None):
         jac = jnp.stack([total[0], total[1], dh_dz, total[3]])[:channels]
         return jac, out, sink
 
-    if init_sinkage is None:
-        init_sinkage = jnp.full(load.shape, jnp.nan, values.dtype)
     jac, value, sinkages = vmap_in_chunks(one, BED_CHUNK, load, slip, slip_angle, contact,
-                                          slope, radius, width, init_sinkage)
+                                          slope, radius, width, sinkages)
     sigma = jnp.concatenate(sigma)
     residuals = (value.T.reshape(-1) - jnp.concatenate(measured)) / sigma
     jacobian = jnp.concatenate([jac[:, j] for j in range(channels)]) / sigma[:, None]

@@ -555,7 +555,7 @@ def newton_sinkage(fz, load, top, exponent, iterations, guess=None):
 
 
 def sinkage_scalar(soil, wheel, load, slip, slip_angle, contact_angle, slope, quadrature, top,
-                   iterations, method="bisection", guess=None):
+                   iterations, method="bisection", guess=None, root=None):
     """`sinkage_for_load` of one scalar state (traceable, implicit gradients, NaN beyond the
     capacity Fz(top)): `iterations` halvings of [0, top] [m] (`method="bisection"`), or
     `iterations` Newton steps in log h (`"newton"`: the bracket's ends evaluated first, then
@@ -568,7 +568,10 @@ def sinkage_scalar(soil, wheel, load, slip, slip_angle, contact_angle, slope, qu
     descent), from which Newton steps start directly, each evaluating the model once, until
     a step moves log h by less than `WARM_STEP_TOL` (the next iterate is then the root to
     rounding); a step that would leave [0, top], or more than `iterations` + 3 of them,
-    starts the bracketed solve above instead. NaN, or outside (0, top): that solve."""
+    starts the bracketed solve above instead. NaN, or outside (0, top): that solve.
+
+    `root` [m]: this state's sinkage as the same solve found it elsewhere (another compiled
+    program's): returned as it is, with the implicit gradients, and no solve is traced."""
     def vertical_imbalance(h):  # (1,) → (1,) [N]
         return contact_scalar(soil, wheel, h[0], slip, slip_angle, contact_angle, slope,
                               quadrature).total[2:] - load
@@ -593,7 +596,10 @@ def sinkage_scalar(soil, wheel, load, slip, slip_angle, contact_angle, slope, qu
     def newton(_, h0):
         return newton_sinkage(fz, load, top, soil.n, iterations, guess)[0][None]
 
-    solve = {"bisection": bisect, "newton": newton}[method]
-    h = implicit_root(vertical_imbalance, jnp.zeros((1,), jnp.result_type(load)), solve)[0]
+    if root is not None:
+        h = implicit_root(vertical_imbalance, jnp.reshape(root, (1,)))[0]
+    else:
+        solve = {"bisection": bisect, "newton": newton}[method]
+        h = implicit_root(vertical_imbalance, jnp.zeros((1,), jnp.result_type(load)), solve)[0]
     capped = jax.lax.stop_gradient(h) >= jax.lax.stop_gradient(top) * (1 - 1e-9)
     return jnp.where(capped, jnp.nan, h)

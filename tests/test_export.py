@@ -157,6 +157,60 @@ def test_programs_asked_for_together_compile_on_threads_and_give_their_own_resul
         _export.set_cache_dir(None)
 
 
+@pytest.mark.parametrize("kept", [True, False])
+def test_a_program_fed_by_another_compiles_beside_it_and_runs_on_its_outputs(
+        kept, tmp_path, monkeypatch):
+    """`exported_programs`: a program whose input is another's output compiles beside it, on
+    a thread of its own, from an input of that shape; each then runs on the actual inputs
+    with its own results and nothing compiles again; an input of another shape compiles a
+    program of its own."""
+    import logging
+
+    import jax
+
+    monkeypatch.setattr(_export, "_LOADED", {})
+    monkeypatch.setattr(_export, "_COMPILED", set())
+    _export.set_cache_dir(tmp_path if kept else None)
+    compiled_on = []
+
+    class Threads(logging.Handler):
+        def emit(self, record):
+            if "Finished XLA compilation of" in record.getMessage():
+                compiled_on.append(record.threadName)
+
+    handler, logger = Threads(), logging.getLogger("jax")
+    logger.addHandler(handler)
+    jax.config.update("jax_log_compiles", True)
+    try:
+        soil, x = tj.Soil.regolith_simulant(), jnp.arange(1.0, 6.0)
+        power = 7 if kept else 8  # a static argument no other test compiles with
+        placeholder, shorter = jnp.zeros(5), jnp.arange(1.0, 4.0)
+        fed_expected, = other_program(soil, x, power)
+        expected = program(soil, fed_expected, power)
+        expected_shorter = program(soil, shorter, power)
+        compiled_on.clear()
+        first, second = _export.exported_programs([
+            ("first", other_program, (soil, x, power), tuple, None),
+            ("second", program, (soil, placeholder, power), tuple, None)])
+        assert sorted(compiled_on) == ["terrajax-compile-first", "terrajax-compile-second"]
+        compiled_on.clear()
+        fed, = first(soil, x, power)
+        fed = np.asarray(fed)
+        out = second(soil, fed, power)
+        assert compiled_on == []
+        np.testing.assert_array_equal(fed, np.asarray(fed_expected))
+        for a, b in zip(out, expected, strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        out = second(soil, shorter, power)
+        assert len(compiled_on) == 1
+        for a, b in zip(out, expected_shorter, strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    finally:
+        jax.config.update("jax_log_compiles", False)
+        logger.removeHandler(handler)
+        _export.set_cache_dir(None)
+
+
 def test_without_a_cache_folder_it_is_a_plain_jit():
     soil = tj.Soil.toyoura()
     out = _export.exported("toy", program, (soil, jnp.arange(3.0), 2))

@@ -14,7 +14,7 @@ import pytest
 from jax.test_util import check_jvp
 
 import terrajax as tj
-from terrajax._fit_testbed import bed_residuals
+from terrajax._fit_testbed import bed_residuals, bed_sinkages
 from terrajax._testbed import replicate_groups
 
 from . import _numpy_reference as ref
@@ -168,8 +168,9 @@ def _small_bed():
 @pytest.mark.slow
 def test_the_testbed_residuals_have_the_implicit_gradients():
     """`bed_residuals`' Jacobian (parameters, soil multipliers, and the measured slip and
-    load) is the forward-mode derivative of its residuals, and that derivative (through the
-    sinkage's `custom_root`) matches float64 central differences (`check_jvp`)."""
+    load) at the sinkages `bed_sinkages` solved (as the fit runs them, two programs) is the
+    forward-mode derivative of its residuals, and that derivative (through the sinkage's
+    `custom_root`) matches float64 central differences (`check_jvp`)."""
     params, kinds = ("k", "delta", "ca", "phi", "kphi"), ("positive", "delta", "nonnegative",
                                                         "angle", "positive")
     soil = TRUE_SOIL
@@ -184,10 +185,18 @@ def test_the_testbed_residuals_have_the_implicit_gradients():
     def residuals(v, z):  # z = (the runs' slips (4,), their loads (4,))
         return bed_residuals(v, soil, (z[4:], z[:4]) + bed[2:], params, kinds, q)[0]
 
-    # Two compiled programs: the residuals with the structured Jacobian, and forward-mode
-    # automatic differentiation in the parameters and the inputs at once.
-    structured = jax.jit(lambda v: bed_residuals(v, soil, bed, params, kinds, q))
-    r, jac, inputs, _ = structured(u)
+    # As the fit runs it, the sinkages solved by a program of their own, then the residuals
+    # with the structured Jacobian at them; and forward-mode automatic differentiation in
+    # the parameters and the inputs at once, through the sinkages' implicit root.
+    solve = jax.jit(lambda v: bed_sinkages(v, soil, bed, params, kinds, q))
+    at_sinkages = jax.jit(lambda v, h: bed_residuals(v, soil, bed, params, kinds, q,
+                                                     sinkages=h))
+
+    def structured(v):
+        return at_sinkages(v, solve(v))
+
+    r, jac, inputs, sinkages = structured(u)
+    assert np.array_equal(sinkages, solve(u)) and np.all(np.isfinite(sinkages))
     assert r.shape == (16,) and jac.shape == (16, 7) and inputs.shape == (16, 2)
     by_params, by_inputs = jax.jit(jax.jacfwd(residuals, argnums=(0, 1)))(u, z)
     assert by_inputs.shape == (16, 8)  # slips, then loads
@@ -197,7 +206,7 @@ def test_the_testbed_residuals_have_the_implicit_gradients():
         assert np.allclose(inputs[run::4, 1], by_inputs[run::4, 4 + run], rtol=1e-8,
                            atol=1e-10)
     # the automatic derivative in a random direction against central differences of the
-    # residuals (the structured program's first output)
+    # residuals, each solved as the fit solves them
     check_jvp(lambda v: structured(v)[0],
               lambda primals, tangents: (structured(*primals)[0], by_params @ tangents[0]),
               (u,), eps=1e-6, atol=1e-4, rtol=1e-4)
