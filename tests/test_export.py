@@ -108,107 +108,101 @@ def other_program(soil, x, power):
     return (jnp.cumsum(x) ** power * soil.c,)
 
 
-@pytest.mark.parametrize("kept", [True, False])
-def test_programs_asked_for_together_compile_on_threads_and_give_their_own_results(
-        kept, tmp_path, monkeypatch):
-    """`exported_together`: each program's results are its own alone, in order; those not
-    compiled yet in the process compile on threads of their own (stored anew, loaded from
-    the files, and without a cache folder alike), and once compiled, nothing compiles again."""
+def _no_programs_yet(monkeypatch, folder):
+    """As a new process with `folder` as its cache folder (None: none): nothing loaded or
+    compiled yet."""
+    monkeypatch.setattr(_export, "_LOADED", {})
+    monkeypatch.setattr(_export, "_COMPILED", set())
+    _export.set_cache_dir(folder)
+
+
+@pytest.fixture
+def compile_threads():
+    """The names of the threads on which XLA compiled something, as it happens (JAX's
+    compile log); the cache folder is unset afterwards."""
     import logging
 
     import jax
 
-    monkeypatch.setattr(_export, "_LOADED", {})
-    monkeypatch.setattr(_export, "_COMPILED", set())
-    _export.set_cache_dir(tmp_path if kept else None)
-    compiled_on = []
+    names = []
 
     class Threads(logging.Handler):
         def emit(self, record):
             if "Finished XLA compilation of" in record.getMessage():
-                compiled_on.append(record.threadName)
+                names.append(record.threadName)
 
     handler, logger = Threads(), logging.getLogger("jax")
     logger.addHandler(handler)
     jax.config.update("jax_log_compiles", True)
     try:
-        soil, x = tj.Soil.regolith_simulant(), jnp.arange(1.0, 6.0)
-        power = 5 if kept else 6  # a static argument no other test compiles with
-        requests = [("toy", program, (soil, x, power), tuple, None),
-                    ("other", other_program, (soil, x, power), tuple, None)]
-        expected = [program(soil, x, power), other_program(soil, x, power)]
-        compiled_on.clear()
-        for as_new_process in (False, True) if kept else (False,):
-            if as_new_process:
-                _export._LOADED.clear()  # from the files
-            compiled_on.clear()
-            outs = _export.exported_together(requests)
-            for out, want in zip(outs, expected, strict=True):
-                assert len(out) == len(want)
-                for a, b in zip(out, want, strict=True):
-                    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-            assert sorted(compiled_on) == ["terrajax-compile-other", "terrajax-compile-toy"]
-        compiled_on.clear()
-        _export.exported_together(requests)  # both compiled already
-        assert compiled_on == []
+        yield names
     finally:
         jax.config.update("jax_log_compiles", False)
         logger.removeHandler(handler)
         _export.set_cache_dir(None)
+
+
+@pytest.mark.parametrize("kept", [True, False])
+def test_programs_asked_for_together_compile_on_threads_and_give_their_own_results(
+        kept, tmp_path, monkeypatch, compile_threads):
+    """`exported_together`: each program's results are its own alone, in order; those not
+    compiled yet in the process compile on threads of their own (stored anew, loaded from
+    the files, and without a cache folder alike), and once compiled, nothing compiles again."""
+    _no_programs_yet(monkeypatch, tmp_path if kept else None)
+    compiled_on = compile_threads
+    soil, x = tj.Soil.regolith_simulant(), jnp.arange(1.0, 6.0)
+    power = 5 if kept else 6  # a static argument no other test compiles with
+    requests = [("toy", program, (soil, x, power), tuple, None),
+                ("other", other_program, (soil, x, power), tuple, None)]
+    expected = [program(soil, x, power), other_program(soil, x, power)]
+    compiled_on.clear()
+    for as_new_process in (False, True) if kept else (False,):
+        if as_new_process:
+            _export._LOADED.clear()  # from the files
+        compiled_on.clear()
+        outs = _export.exported_together(requests)
+        for out, want in zip(outs, expected, strict=True):
+            assert len(out) == len(want)
+            for a, b in zip(out, want, strict=True):
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        assert sorted(compiled_on) == ["terrajax-compile-other", "terrajax-compile-toy"]
+    compiled_on.clear()
+    _export.exported_together(requests)  # both compiled already
+    assert compiled_on == []
 
 
 @pytest.mark.parametrize("kept", [True, False])
 def test_a_program_fed_by_another_compiles_beside_it_and_runs_on_its_outputs(
-        kept, tmp_path, monkeypatch):
+        kept, tmp_path, monkeypatch, compile_threads):
     """`exported_programs`: a program whose input is another's output compiles beside it, on
     a thread of its own, from an input of that shape; each then runs on the actual inputs
     with its own results and nothing compiles again; an input of another shape compiles a
     program of its own."""
-    import logging
-
-    import jax
-
-    monkeypatch.setattr(_export, "_LOADED", {})
-    monkeypatch.setattr(_export, "_COMPILED", set())
-    _export.set_cache_dir(tmp_path if kept else None)
-    compiled_on = []
-
-    class Threads(logging.Handler):
-        def emit(self, record):
-            if "Finished XLA compilation of" in record.getMessage():
-                compiled_on.append(record.threadName)
-
-    handler, logger = Threads(), logging.getLogger("jax")
-    logger.addHandler(handler)
-    jax.config.update("jax_log_compiles", True)
-    try:
-        soil, x = tj.Soil.regolith_simulant(), jnp.arange(1.0, 6.0)
-        power = 7 if kept else 8  # a static argument no other test compiles with
-        placeholder, shorter = jnp.zeros(5), jnp.arange(1.0, 4.0)
-        fed_expected, = other_program(soil, x, power)
-        expected = program(soil, fed_expected, power)
-        expected_shorter = program(soil, shorter, power)
-        compiled_on.clear()
-        first, second = _export.exported_programs([
-            ("first", other_program, (soil, x, power), tuple, None),
-            ("second", program, (soil, placeholder, power), tuple, None)])
-        assert sorted(compiled_on) == ["terrajax-compile-first", "terrajax-compile-second"]
-        compiled_on.clear()
-        fed, = first(soil, x, power)
-        fed = np.asarray(fed)
-        out = second(soil, fed, power)
-        assert compiled_on == []
-        np.testing.assert_array_equal(fed, np.asarray(fed_expected))
-        for a, b in zip(out, expected, strict=True):
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-        out = second(soil, shorter, power)
-        assert len(compiled_on) == 1
-        for a, b in zip(out, expected_shorter, strict=True):
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    finally:
-        jax.config.update("jax_log_compiles", False)
-        logger.removeHandler(handler)
-        _export.set_cache_dir(None)
+    _no_programs_yet(monkeypatch, tmp_path if kept else None)
+    compiled_on = compile_threads
+    soil, x = tj.Soil.regolith_simulant(), jnp.arange(1.0, 6.0)
+    power = 7 if kept else 8  # a static argument no other test compiles with
+    placeholder, shorter = jnp.zeros(5), jnp.arange(1.0, 4.0)
+    fed_expected, = other_program(soil, x, power)
+    expected = program(soil, fed_expected, power)
+    expected_shorter = program(soil, shorter, power)
+    compiled_on.clear()
+    first, second = _export.exported_programs([
+        ("first", other_program, (soil, x, power), tuple, None),
+        ("second", program, (soil, placeholder, power), tuple, None)])
+    assert sorted(compiled_on) == ["terrajax-compile-first", "terrajax-compile-second"]
+    compiled_on.clear()
+    fed, = first(soil, x, power)
+    fed = np.asarray(fed)
+    out = second(soil, fed, power)
+    assert compiled_on == []
+    np.testing.assert_array_equal(fed, np.asarray(fed_expected))
+    for a, b in zip(out, expected, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    out = second(soil, shorter, power)
+    assert len(compiled_on) == 1
+    for a, b in zip(out, expected_shorter, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_without_a_cache_folder_it_is_a_plain_jit():
