@@ -28,8 +28,8 @@ from pathlib import Path
 import equinox as eqx
 import jax
 
-__all__ = ["before_next_call", "clear_before_next_call", "exported", "exported_together",
-           "jitted", "prefetch", "remember", "set_cache_dir"]
+__all__ = ["before_next_call", "clear_before_next_call", "exported", "exported_programs",
+           "exported_together", "jitted", "prefetch", "remember", "set_cache_dir"]
 
 _CACHE_DIR: Path | None = None
 _LOADED: dict = {}
