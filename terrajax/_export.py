@@ -15,6 +15,11 @@ A command records which programs it ran under a signature of its arguments and i
 (`remember`); the same command on the same files starts loading them first thing
 (`prefetch`), on threads, while it reads its files: loading a program from the cache takes
 about a second, mostly XLA's, which releases the GIL.
+
+Programs called from one thread run one after the other on the CPU device, even when JAX
+dispatches them asynchronously; called from threads of their own they run at once, one per
+core. `exported_programs` returns `Program`s, whose `start` runs a program on a thread of its
+own beside whatever the calling thread runs next.
 """
 
 from __future__ import annotations
@@ -28,13 +33,14 @@ from pathlib import Path
 import equinox as eqx
 import jax
 
-__all__ = ["before_next_call", "clear_before_next_call", "exported", "exported_programs",
-           "exported_together", "jitted", "prefetch", "remember", "set_cache_dir"]
+__all__ = ["Program", "before_next_call", "clear_before_next_call", "exported",
+           "exported_programs", "exported_together", "jitted", "prefetch", "remember",
+           "set_cache_dir"]
 
 _CACHE_DIR: Path | None = None
-_LOADED: dict = {}
+_LOADED: dict = {}  # (program key, compiler options) → its compiled executable
 _JITTED: dict = {}  # (fn, compiler options) → its `eqx.filter_jit`, without a cache folder
-_COMPILED: set = set()  # what `_compile_jitted_together` compiled: (program key, compiler options)
+_COMPILED: dict = {}  # without a cache folder: (program key, compiler options) → its executable
 _SOURCE_DIGEST: str | None = None
 _LAPACK_LOADED = False
 _BEFORE_NEXT_CALL: list = []  # callbacks for the next program's first call (`before_next_call`)
@@ -106,14 +112,15 @@ def exported_together(requests):
 
 
 def exported_programs(requests):
-    """For every request (name, fn, args, rebuild, compiler_options), a function that runs
+    """For every request (name, fn, args, rebuild, compiler_options), a `Program` that runs
     `fn` as `exported` does, on arguments like `args` (array leaves of the same shapes and
     dtypes, the same static rest); the programs not yet loaded in this process are compiled
     (or loaded) at once first, as in `exported_together`. So a program whose inputs are
     another's outputs is compiled beside it, from inputs of the right shapes."""
     if _CACHE_DIR is None:
-        _compile_jitted_together(requests)
-        return [jitted(fn, options) for _name, fn, _args, _rebuild, options in requests]
+        keys = _compile_jitted_together(requests)
+        return [Program(request, _jitted_executable(request, key))
+                for request, key in zip(requests, keys, strict=True)]
     entries = []
     for name, fn, args, _rebuild, options in requests:
         leaves, treedef, static, loaded = _flattened(name, args, options)
@@ -132,27 +139,87 @@ def exported_programs(requests):
             sys.stderr.write(f"terrajax: the cached program {_path(entry).name} is damaged; "
                              "rebuilding it.\n")
         _compile_together(damaged, from_cache=False)
-    return [_exported_program(request, entry)
+    return [Program(request, _loaded_executable(request, entry))
             for request, entry in zip(requests, entries, strict=True)]
 
 
-def _exported_program(request, entry):
-    """A function running `request`'s program: on the request's own arguments, from their
-    flattening in `entry`; on others (of the same structure), flattened anew."""
-    name, fn, request_args, rebuild, options = request
-    request_leaves, request_loaded = entry[2], entry[-1]
+class Program:
+    """One request's program (`exported_programs`), called like its function: on the
+    request's own arguments it runs the executable compiled (or loaded) for them; on others
+    (of the same structure) it is looked up, or compiled, anew."""
 
-    def run(*args):
+    def __init__(self, request, executable):
+        self._request = request
+        self._executable = executable  # () → a function of no arguments running it
+
+    def __call__(self, *args):
+        request_args = self._request[2]
         if len(args) == len(request_args) and all(
                 a is b for a, b in zip(args, request_args, strict=True)):
-            leaves, loaded = request_leaves, request_loaded  # the request's own arguments
-        else:
-            leaves, _treedef, _static, loaded = _flattened(name, args, options)
-        if loaded not in _LOADED:  # other shapes than the request's: its own program
-            exported_programs([(name, fn, args, rebuild, options)])
-        out = _LOADED[loaded](*leaves)
-        return out if rebuild is tuple else rebuild(*out)
-    return run
+            return self._executable()()
+        name, fn, _args, rebuild, options = self._request
+        if _CACHE_DIR is None:
+            return jitted(fn, options)(*args)
+        return exported_programs([(name, fn, args, rebuild, options)])[0](*args)
+
+    def start(self):
+        """Run on the request's own arguments on a thread of its own, while the calling
+        thread goes on (with other programs: they run at once, one per core); returns a
+        function of no arguments that waits for the outputs and returns them (or raises the
+        program's error). The thread runs the compiled executable only: nothing is traced
+        there, where JAX's configuration of the calling thread would not hold."""
+        import threading
+
+        run, outcome = self._executable(), {}
+
+        def run_it():
+            try:
+                outcome["out"] = jax.block_until_ready(run())
+            except Exception as error:  # noqa: BLE001 - raised on the waiting thread
+                outcome["error"] = error
+
+        thread = threading.Thread(target=run_it, name=f"terrajax-run-{self._request[0]}",
+                                  daemon=True)
+        thread.start()
+
+        def wait():
+            thread.join()
+            if "error" in outcome:
+                raise outcome["error"]
+            return outcome["out"]
+        return wait
+
+
+def _loaded_executable(request, entry):
+    """For `Program`: a function giving a function of no arguments that runs `request`'s
+    loaded executable on its own arguments (flattened in `entry`), loading it first where it
+    is not (any longer)."""
+    rebuild = request[3]
+    leaves, loaded = entry[2], entry[-1]
+
+    def executable():
+        if loaded not in _LOADED:
+            exported_programs([request])
+        compiled = _LOADED[loaded]
+
+        def run():
+            out = compiled(*leaves)
+            return out if rebuild is tuple else rebuild(*out)
+        return run
+    return executable
+
+
+def _jitted_executable(request, key):
+    """The same without a cache folder: `request`'s executable compiled by
+    `_compile_jitted_together` under `key`."""
+    args = request[2]
+
+    def executable():
+        if key not in _COMPILED:
+            _compile_jitted_together([request])
+        compiled = _COMPILED[key]
+        return lambda: compiled(*args)
+    return executable
 
 
 def prefetch(signature):
@@ -197,9 +264,8 @@ def _prefetch_one(name, loaded, digest):
         if program is None:
             return
         call = jax.jit(program.call, compiler_options=dict(loaded[1]) or None)
-        call.lower(*[jax.ShapeDtypeStruct(a.shape, a.dtype) for a in program.in_avals]
-                   ).compile()
-        _LOADED[loaded] = call
+        _LOADED[loaded] = call.lower(
+            *[jax.ShapeDtypeStruct(a.shape, a.dtype) for a in program.in_avals]).compile()
     except Exception:  # noqa: BLE001 - only a head start: exported_together loads it
         return
 
@@ -241,30 +307,35 @@ def _flattened(name, args, options):
 
 
 def _compile_jitted_together(requests):
-    """With several requests, compile those not compiled yet in this process (`jitted(fn)`
-    for their `args`) at once, each on a thread of its own."""
-    if len(requests) < 2:
-        return
+    """Compile the requests not compiled yet in this process (`jitted(fn)` for their
+    `args`), several at once each on a thread of its own, into `_COMPILED`; returns each
+    request's key there. The jitted functions' own caches keep the compilations too."""
     keys = [_flattened(name, args, options)[-1] for name, _fn, args, _rebuild, options in requests]
-    fresh = [(jitted(fn, options), args, name)
-             for (name, fn, args, _rebuild, options), key in zip(requests, keys, strict=True)
-             if key not in _COMPILED]
+    fresh = {}
+    for (name, fn, args, _rebuild, options), key in zip(requests, keys, strict=True):
+        if key not in _COMPILED and key not in fresh:
+            fresh[key] = (jitted(fn, options).lower(*args), name)
     if len(fresh) > 1:
-        _join([_compile_on_thread(call.lower(*args), name) for call, args, name in fresh])
-    _COMPILED.update(keys)
+        started = {key: _compile_on_thread(lowered, name)
+                   for key, (lowered, name) in fresh.items()}
+        _join(list(started.values()))
+        _COMPILED.update({key: outcome["compiled"] for key, (_t, outcome) in started.items()})
+    else:
+        _COMPILED.update({key: lowered.compile() for key, (lowered, _name) in fresh.items()})
+    return keys
 
 
 def _compile_on_thread(lowered, name):
     """Start `lowered.compile()` on a thread of its own (its compilation is kept in JAX's
-    caches for the jitted function's first call); returns (thread, outcome): `outcome`
-    holds the error, if any, once the thread is done."""
+    caches for the jitted function's first call too); returns (thread, outcome): `outcome`
+    holds the compiled executable ("compiled"), or the error, once the thread is done."""
     import threading
 
     outcome = {}
 
     def compile_it():
         try:
-            lowered.compile()
+            outcome["compiled"] = lowered.compile()
         except Exception as error:  # noqa: BLE001 - judged on the calling thread
             outcome["error"] = error
 
@@ -313,11 +384,11 @@ def _compile_together(entries, from_cache):
                 damaged.append(entry)
                 continue
             _run_before_next_call()
-            pending.append((entry, call, *_compile_on_thread(lowered, name), from_disk))
-        for entry, call, thread, outcome, from_disk in pending:
+            pending.append((entry, *_compile_on_thread(lowered, name), from_disk))
+        for entry, thread, outcome, from_disk in pending:
             thread.join()
             if "error" not in outcome:
-                _LOADED[entry[-1]] = call
+                _LOADED[entry[-1]] = outcome["compiled"]
             elif from_disk:
                 damaged.append(entry)
             else:

@@ -95,9 +95,10 @@ def evaluate_starts(u, soil, rover, data, bed, params, kinds, robust, quadrature
     sinkages (`bed_objective`). Each is compiled once per problem shape, so repeated fits
     (coverage studies, design checks) reuse it, and kept across processes (`exported`); all
     are compiled (or loaded) at once, each on a thread: XLA's work releases the GIL, and its
-    passes over one program run on one core. `rows` (B,) bool: the rows to evaluate (default
-    all); the others cost nothing and come back NaN (a descent's finished rows, a line
-    search's accepted ones)."""
+    passes over one program run on one core. The rover runs' program runs on a thread of its
+    own beside the test bed's (`Program.start`), each on a core. `rows` (B,) bool: the rows
+    to evaluate (default all); the others cost nothing and come back NaN (a descent's
+    finished rows, a line search's accepted ones)."""
     rows = np.ones(len(u), bool) if rows is None else np.asarray(rows, bool)
     split = 4 * data[0].shape[0]
     requests = []
@@ -115,13 +116,14 @@ def evaluate_starts(u, soil, rover, data, bed, params, kinds, robust, quadrature
                          (u, soil, bed, params, kinds, robust, quadrature, bed_state, rows),
                          tuple, None))
     programs = exported_programs(requests)
+    rover_outputs = programs[0].start() if split else None  # beside the test bed's
     parts = []
-    if split:
-        parts.append(programs[0](*requests[0][2]))
     if bed is not None:
         sinkages = np.asarray(programs[-2](*requests[-2][2])[0])
         args = requests[-1][2]
         parts.append(programs[-1](*args[:-2], sinkages, rows))
+    if split:
+        parts.insert(0, rover_outputs())
     parts = [[np.asarray(a) for a in out] for out in parts]
     if len(parts) == 1:
         return tuple(parts[0])

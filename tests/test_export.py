@@ -112,7 +112,7 @@ def _no_programs_yet(monkeypatch, folder):
     """As a new process with `folder` as its cache folder (None: none): nothing loaded or
     compiled yet."""
     monkeypatch.setattr(_export, "_LOADED", {})
-    monkeypatch.setattr(_export, "_COMPILED", set())
+    monkeypatch.setattr(_export, "_COMPILED", {})
     _export.set_cache_dir(folder)
 
 
@@ -203,6 +203,46 @@ def test_a_program_fed_by_another_compiles_beside_it_and_runs_on_its_outputs(
     assert len(compiled_on) == 1
     for a, b in zip(out, expected_shorter, strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.parametrize("kept", [True, False])
+def test_a_started_program_runs_its_executable_on_a_thread_with_its_own_results(
+        kept, tmp_path, monkeypatch, compile_threads):
+    """`Program.start`: two programs started at once each give their own results, as when
+    called; the thread runs the executable compiled for the request's arguments, tracing and
+    compiling nothing (JAX's configuration is per thread), and a program's error is raised
+    on the thread that waits for it."""
+    _no_programs_yet(monkeypatch, tmp_path if kept else None)
+    compiled_on = compile_threads
+    soil, x = tj.Soil.regolith_simulant(), jnp.arange(1.0, 6.0)
+    power = 9 if kept else 10  # a static argument no other test compiles with
+    requests = [("toy", program, (soil, x, power), tuple, None),
+                ("other", other_program, (soil, x, power), tuple, None)]
+    programs = _export.exported_programs(requests)
+    expected = [p(*r[2]) for p, r in zip(programs, requests, strict=True)]
+    compiled_on.clear()
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("traced on the program's thread")
+
+    monkeypatch.setattr(_export, "jitted", refuse)
+    monkeypatch.setattr(_export, "exported_programs", refuse)
+    waits = [p.start() for p in programs]
+    for wait, want in zip(waits, expected, strict=True):
+        out = wait()
+        assert len(out) == len(want)
+        for a, b in zip(out, want, strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert compiled_on == []
+
+    def failing_executable():
+        def run():
+            raise RuntimeError("the program failed")
+        return run
+
+    wait = _export.Program(requests[0], failing_executable).start()
+    with pytest.raises(RuntimeError, match="the program failed"):
+        wait()
 
 
 def test_without_a_cache_folder_it_is_a_plain_jit():
