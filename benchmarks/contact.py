@@ -3,8 +3,9 @@
     python benchmarks/contact.py [--batch 10000] [--repeats 5]
 
 Every number comes from this one run and process: compile time of `wheel_forces`, evaluations
-per second after compilation, the NumPy baseline at the same rule sizes (accuracy checked first:
-both against terrajax's converged reference rule), and the ratio.
+per second after compilation (under `jit`, and called outside it as a script does), the NumPy
+baseline at the same rule sizes (accuracy checked first: both against terrajax's converged
+reference rule), and the ratio.
 """
 
 from __future__ import annotations
@@ -81,6 +82,13 @@ def main(argv=None):
         results[name] = args.batch / dt
         print(f"terrajax {name}: compile {compile_s:.2f} s, batch of {args.batch} in "
               f"{dt * 1000:.1f} ms = {args.batch / dt:,.0f} evaluations/s")
+
+    # called as a script calls it, outside `jit` (NumPy states, the checks on the host)
+    tj.wheel_forces(soil, wheel, *x64).block_until_ready()
+    dt = best_time(lambda: tj.wheel_forces(soil, wheel, *x64).block_until_ready(),
+                   args.repeats)
+    print(f"terrajax float64 outside jit: batch of {args.batch} in {dt * 1000:.1f} ms = "
+          f"{args.batch / dt:,.0f} evaluations/s")
 
     n_np = min(args.batch, 2000)
     sub_np = tuple(a[:n_np] for a in x64)

@@ -323,10 +323,17 @@ def contact_forces(soil: Soil, wheel: Wheel, sinkage: ArrayLike, slip: ArrayLike
         slope: α, the slope angle [rad].
         quadrature: discretisation sizes (static).
     """
-    arrays, shape = _prepare(soil, wheel, (sinkage, slip, slip_angle, contact_angle, slope),
-                             quadrature)
+    return _contact_part(soil, wheel, (sinkage, slip, slip_angle, contact_angle, slope),
+                         quadrature)
+
+
+def _contact_part(soil, wheel, state, quadrature, part=None):
+    """`contact_forces` of the wheel states `state` (its five arguments), or only its field
+    `part` (a name), which is then all that the compiled program computes: called outside
+    `jit`, the whole breakdown costs about twice the total alone."""
+    arrays, shape = _prepare(soil, wheel, state, quadrature)
     flat = [a.reshape(-1) for a in arrays]
-    result = _contact_batch(soil, wheel, quadrature, *flat)
+    result = _contact_batch(soil, wheel, quadrature, *flat, part=part)
     return jax.tree_util.tree_map(lambda x: x.reshape(shape + x.shape[1:]), result)
 
 
@@ -337,15 +344,17 @@ def contact_forces(soil: Soil, wheel: Wheel, sinkage: ArrayLike, slip: ArrayLike
 _CHUNK = 2048
 
 
-@jax.jit
-def _contact_batch(soil, wheel, quadrature, *flat_state):
-    """The vmapped scalar model over flat state arrays (compiled once per shape and rule)."""
+@functools.partial(jax.jit, static_argnames=("part",))
+def _contact_batch(soil, wheel, quadrature, *flat_state, part=None):
+    """The vmapped scalar model over flat state arrays (compiled once per shape, rule and
+    `part`: one `ContactForces` field's name, or None for all of them)."""
 
     def one(state):
         return contact_scalar(soil, wheel, *state, quadrature)
 
-    return _flag_outside_domain(soil, wheel, flat_state,
-                                vmap_in_chunks(one, _CHUNK, flat_state))
+    result = _flag_outside_domain(soil, wheel, flat_state,
+                                  vmap_in_chunks(one, _CHUNK, flat_state))
+    return result if part is None else getattr(result, part)
 
 
 def _flag_outside_domain(soil, wheel, flat_state, result):
@@ -381,24 +390,24 @@ def wheel_forces(soil: Soil, wheel: Wheel, sinkage: ArrayLike, slip: ArrayLike,
     Fx is the drawbar pull, Fy the side force (positive uphill), Fz the vertical force. Arguments
     as in `contact_forces`.
     """
-    return contact_forces(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope,
-                          quadrature=quadrature).total
+    return _contact_part(soil, wheel, (sinkage, slip, slip_angle, contact_angle, slope),
+                         quadrature, "total")
 
 
 def bottom_forces(soil: Soil, wheel: Wheel, sinkage: ArrayLike, slip: ArrayLike,
                   slip_angle: ArrayLike, contact_angle: ArrayLike = 0.0, slope: ArrayLike = 0.0, *,
                   quadrature: Quadrature = DEFAULT_QUADRATURE):
     """Bottom forces (Fxb, Fyb, Fzb) [N], shape S + (3,) (Eq. 10–13)."""
-    return contact_forces(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope,
-                          quadrature=quadrature).bottom
+    return _contact_part(soil, wheel, (sinkage, slip, slip_angle, contact_angle, slope),
+                         quadrature, "bottom")
 
 
 def sidewall_forces(soil: Soil, wheel: Wheel, sinkage: ArrayLike, slip: ArrayLike,
                     slip_angle: ArrayLike, contact_angle: ArrayLike = 0.0, slope: ArrayLike = 0.0,
                     *, quadrature: Quadrature = DEFAULT_QUADRATURE):
     """Sidewall forces (Fxs, Fys, Fzs) [N], shape S + (3,) (Eq. 26–31)."""
-    return contact_forces(soil, wheel, sinkage, slip, slip_angle, contact_angle, slope,
-                          quadrature=quadrature).sidewall
+    return _contact_part(soil, wheel, (sinkage, slip, slip_angle, contact_angle, slope),
+                         quadrature, "sidewall")
 
 
 class StressField(eqx.Module):

@@ -28,6 +28,26 @@ def forces(soil, *state, **kw):
     return np.asarray(tj.wheel_forces(soil, WHEEL, *state, **kw))
 
 
+def test_each_force_function_is_its_part_of_the_whole_breakdown():
+    """`wheel_forces`, `bottom_forces` and `sidewall_forces` (their programs compute only
+    what they return) give `contact_forces`' fields, in the states' broadcast shape, with a
+    state outside the domain NaN in all of them."""
+    soil = SOILS["regolith_simulant"]
+    rng = np.random.default_rng(3)
+    state = (rng.uniform(0.002, 0.04, (2, 1)), rng.uniform(0.0, 0.9, (1, 4)),
+             np.radians(rng.uniform(-30, 30, 4)), np.radians(20.0), np.radians(20.0))
+    whole = tj.contact_forces(soil, WHEEL, *state)
+    for part, fn in (("total", tj.wheel_forces), ("bottom", tj.bottom_forces),
+                     ("sidewall", tj.sidewall_forces)):
+        got = np.asarray(fn(soil, WHEEL, *state))
+        assert got.shape == (2, 4, 3)
+        np.testing.assert_allclose(got, np.asarray(getattr(whole, part)), rtol=1e-13,
+                                   atol=1e-12)
+    outside = jax.jit(lambda h: tj.wheel_forces(soil, WHEEL, h, 0.2, 0.1))(
+        jnp.array([0.01, -0.01]))  # traced: flagged, not refused
+    assert np.all(np.isfinite(outside[0])) and np.all(np.isnan(outside[1]))
+
+
 @pytest.mark.parametrize("name", SOILS)
 def test_level_ground_symmetry_in_slip_angle(name):
     soil = SOILS[name]
