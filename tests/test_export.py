@@ -116,6 +116,13 @@ def _no_programs_yet(monkeypatch, folder):
     _export.set_cache_dir(folder)
 
 
+def _toy_requests(power):
+    """(soil, x, the requests of `program` and `other_program` at them and `power`)."""
+    soil, x = tj.Soil.regolith_simulant(), jnp.arange(1.0, 6.0)
+    return soil, x, [("toy", program, (soil, x, power), tuple, None),
+                     ("other", other_program, (soil, x, power), tuple, None)]
+
+
 @pytest.fixture
 def compile_threads():
     """The names of the threads on which XLA compiled something, as it happens (JAX's
@@ -150,10 +157,8 @@ def test_programs_asked_for_together_compile_on_threads_and_give_their_own_resul
     the files, and without a cache folder alike), and once compiled, nothing compiles again."""
     _no_programs_yet(monkeypatch, tmp_path if kept else None)
     compiled_on = compile_threads
-    soil, x = tj.Soil.regolith_simulant(), jnp.arange(1.0, 6.0)
     power = 5 if kept else 6  # a static argument no other test compiles with
-    requests = [("toy", program, (soil, x, power), tuple, None),
-                ("other", other_program, (soil, x, power), tuple, None)]
+    soil, x, requests = _toy_requests(power)
     expected = [program(soil, x, power), other_program(soil, x, power)]
     compiled_on.clear()
     for as_new_process in (False, True) if kept else (False,):
@@ -214,10 +219,7 @@ def test_a_started_program_runs_its_executable_on_a_thread_with_its_own_results(
     on the thread that waits for it."""
     _no_programs_yet(monkeypatch, tmp_path if kept else None)
     compiled_on = compile_threads
-    soil, x = tj.Soil.regolith_simulant(), jnp.arange(1.0, 6.0)
-    power = 9 if kept else 10  # a static argument no other test compiles with
-    requests = [("toy", program, (soil, x, power), tuple, None),
-                ("other", other_program, (soil, x, power), tuple, None)]
+    _soil, _x, requests = _toy_requests(9 if kept else 10)  # a power no other test uses
     programs = _export.exported_programs(requests)
     expected = [p(*r[2]) for p, r in zip(programs, requests, strict=True)]
     compiled_on.clear()
