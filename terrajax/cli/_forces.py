@@ -57,7 +57,7 @@ def cmd_forces(args):
                                                                                  forces[i, j])])
     table = csv_text(["slip", "slip_angle_deg", "sinkage_mm", "fx_N", "fy_N", "fz_N"], rows)
     fig = plots.fig11_forces(slips, betas_deg, forces[..., 0], forces[..., 1],
-                             title=f"{soil_label}, {rover_label} wheel, vertical wheel, "
+                             title=f"{soil_label}, {rover_label} wheel, vertical wheel\n"
                                    f"{condition} (cf. Fig. 11)")
     write_outputs(out, {"forces.csv": table, "forces.png": fig}, dpi=120)
     return 0
