@@ -297,7 +297,8 @@ def optimal_roll_figure(slopes_deg, strategies, title=""):
     for ax in axes:
         ax.set_xlabel("slope α [deg]")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
+    # long enough handles that a dashed line shows its gaps beside the marker
+    axes[0].legend(fontsize=7, handlelength=3.2)
     if title:
         fig.suptitle(title)
     return fig
