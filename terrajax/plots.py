@@ -327,19 +327,20 @@ def design_figure(params, labels, stderrs, reference, design, runs, title=""):
                facecolors="none", edgecolors="0.4", label="reference (Table 2)")
     runs = np.asarray(runs)
     masses = np.concatenate([reference[:, 0], design[:, 0]])
-    sc = ax.scatter(design[:, 1], design[:, 2], s=40 + 8 * runs, c=design[:, 0],  # area [pt²]
+    area = 40 + 8 * runs  # of each condition's disc [pt²]
+    sc = ax.scatter(design[:, 1], design[:, 2], s=area, c=design[:, 0],
                     cmap="viridis", vmin=masses.min(), vmax=max(masses.max(), masses.min() + 1),
                     edgecolors="k", linewidths=0.5, label="designed", zorder=3)
     span_a = np.concatenate([reference[:, 1], design[:, 1]])
     span_p = np.concatenate([reference[:, 2], design[:, 2]])
     x_lo, x_hi = span_a.min() - 3, span_a.max() + 3
-    for (m, a, p), n in zip(design, runs, strict=True):
-        # toward the panel's middle from a point near its left or right edge, so that the
-        # label stays inside the panel
+    for (m, a, p), n, disc in zip(design, runs, area, strict=True):
+        # above the disc, and toward the panel's middle from a point near its left or right
+        # edge, so that the label stays inside the panel
         where = (a - x_lo) / (x_hi - x_lo)
         ha = "right" if where > 0.7 else "left" if where < 0.3 else "center"
         ax.annotate(f"{int(n)} runs, {m:g} kg", (a, p), textcoords="offset points",
-                    xytext=(0, 0.5 * np.sqrt(40 + 8 * n) + 3), ha=ha, fontsize=7)  # above the disc
+                    xytext=(0, 0.5 * np.sqrt(disc) + 3), ha=ha, fontsize=7)
     fig.colorbar(sc, ax=ax, label="mass [kg]")
     ax.set_xlim(x_lo, x_hi)
     ax.set_ylim(span_p.min() - 2.5, span_p.max() + 4)
